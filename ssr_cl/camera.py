@@ -1,0 +1,125 @@
+"""Camera matrices and the packed camera struct the kernels read.
+
+Conventions (DESIGN.md "Camera and pixels"):
+- view space is right-handed, the camera at the origin looking down -Z, +Y up;
+  ``depth = -z_view`` (distance along the viewing axis);
+- clip space is OpenGL's: ``ndc = clip.xyz / clip.w`` in [-1, 1], ``clip.w = -z_view``;
+- pixel (x, y) has its centre at (x + 0.5, y + 0.5), row 0 is the top (NDC y = +1).
+
+Matrices are row-major 4x4 and act on column vectors: ``p_view = world_to_view @ p_world``.
+``CAMERA_DTYPE`` mirrors ``struct Camera`` in ``kernels/common.h`` field for field.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+CAMERA_DTYPE = np.dtype(
+    [
+        ("world_to_view", np.float32, 16),
+        ("view_to_world", np.float32, 16),
+        ("view_to_clip", np.float32, 16),
+        ("clip_to_view", np.float32, 16),
+        ("position", np.float32, 4),
+        ("width", np.float32),
+        ("height", np.float32),
+        ("near_plane", np.float32),
+        ("far_plane", np.float32),
+        ("tan_half_fov_y", np.float32),
+        ("aspect", np.float32),
+        ("pad0", np.float32),
+        ("pad1", np.float32),
+    ]
+)
+
+
+def look_at(position, target, up) -> np.ndarray:
+    """World-to-view matrix of a camera at ``position`` looking at ``target``."""
+    eye = np.asarray(position, dtype=np.float64)
+    forward = np.asarray(target, dtype=np.float64) - eye
+    forward /= np.linalg.norm(forward)
+    right = np.cross(forward, np.asarray(up, dtype=np.float64))
+    right /= np.linalg.norm(right)
+    true_up = np.cross(right, forward)
+    m = np.eye(4)
+    m[0, :3], m[1, :3], m[2, :3] = right, true_up, -forward
+    m[:3, 3] = -m[:3, :3] @ eye
+    return m
+
+
+def perspective(fov_y_degrees: float, aspect: float, near: float, far: float) -> np.ndarray:
+    """OpenGL perspective projection: view space to clip space."""
+    f = 1.0 / np.tan(np.radians(fov_y_degrees) / 2.0)
+    m = np.zeros((4, 4))
+    m[0, 0] = f / aspect
+    m[1, 1] = f
+    m[2, 2] = (far + near) / (near - far)
+    m[2, 3] = 2.0 * far * near / (near - far)
+    m[3, 2] = -1.0
+    return m
+
+
+@dataclass(frozen=True)
+class CameraMatrices:
+    """The matrices of one camera at one image size, in float64 for the host."""
+
+    world_to_view: np.ndarray
+    view_to_clip: np.ndarray
+    position: np.ndarray
+    width: int
+    height: int
+    near: float
+    far: float
+    fov_y: float
+
+    @classmethod
+    def from_camera(cls, camera, width: int | None = None, height: int | None = None):
+        """Build from a ``scene.Camera`` (any object with its fields); sizes override it."""
+        w = int(width if width is not None else camera.width)
+        h = int(height if height is not None else camera.height)
+        return cls(
+            world_to_view=look_at(camera.position, camera.look_at, camera.up),
+            view_to_clip=perspective(camera.fov_y, w / h, camera.near, camera.far),
+            position=np.asarray(camera.position, dtype=np.float64),
+            width=w,
+            height=h,
+            near=float(camera.near),
+            far=float(camera.far),
+            fov_y=float(camera.fov_y),
+        )
+
+    @property
+    def world_to_clip(self) -> np.ndarray:
+        return self.view_to_clip @ self.world_to_view
+
+    @property
+    def tan_half_fov_y(self) -> float:
+        return float(np.tan(np.radians(self.fov_y) / 2.0))
+
+    def primary_directions(self) -> np.ndarray:
+        """World-space primary ray directions, shape (H, W, 3), scaled so that the ray
+        parameter t equals view-axis depth (the view-space direction has z = -1)."""
+        ys, xs = np.mgrid[0 : self.height, 0 : self.width]
+        ndc_x = 2.0 * (xs + 0.5) / self.width - 1.0
+        ndc_y = 1.0 - 2.0 * (ys + 0.5) / self.height
+        t = self.tan_half_fov_y
+        d_view = np.stack(
+            [ndc_x * t * self.width / self.height, ndc_y * t, -np.ones_like(ndc_x)], axis=-1
+        )
+        return d_view @ self.world_to_view[:3, :3]  # rows of R are the view axes: R^T d
+
+    def pack(self) -> np.ndarray:
+        """The ``struct Camera`` the kernels read, as a one-element CAMERA_DTYPE array."""
+        c = np.zeros(1, dtype=CAMERA_DTYPE)
+        c["world_to_view"] = self.world_to_view.ravel()
+        c["view_to_world"] = np.linalg.inv(self.world_to_view).ravel()
+        c["view_to_clip"] = self.view_to_clip.ravel()
+        c["clip_to_view"] = np.linalg.inv(self.view_to_clip).ravel()
+        c["position"][0, :3] = self.position
+        c["width"], c["height"] = self.width, self.height
+        c["near_plane"], c["far_plane"] = self.near, self.far
+        c["tan_half_fov_y"] = self.tan_half_fov_y
+        c["aspect"] = self.width / self.height
+        return c

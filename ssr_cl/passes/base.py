@@ -1,0 +1,87 @@
+"""What every pass shares: declared ports, the per-device context it runs in, and launches.
+
+A pass is a small object with a ``name``, the ``inputs`` and ``outputs`` it declares (``Port``),
+``defines(features)`` (the ``-D`` options its kernel is built with) and ``run(ctx, images,
+wait_for) -> cl.Event``, which reads and writes only the images named by its ports. The frame
+graph (``ssr_cl.graph``) decides order and device and allocates the images.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+import pyopencl as cl
+
+from ssr_cl.programs import ProgramCache
+
+# Work-group shape of every 2D image kernel. PoCL vectorises across the work-items of a group
+# (DESIGN.md), so the group must hold more than one; 64 items suit GPUs as well.
+LOCAL_SIZE = (16, 4)
+
+
+@dataclass(frozen=True)
+class Port:
+    """A named planar image a pass reads or writes."""
+
+    name: str
+    channels: int
+    dtype: Any = np.float32
+    description: str = ""
+
+    def nbytes(self, width: int, height: int) -> int:
+        return self.channels * width * height * np.dtype(self.dtype).itemsize
+
+    def empty(self, width: int, height: int) -> np.ndarray:
+        shape = (height, width) if self.channels == 1 else (self.channels, height, width)
+        return np.empty(shape, dtype=self.dtype)
+
+
+@dataclass
+class PassContext:
+    """Everything a pass needs on one device for one frame size."""
+
+    queue: cl.CommandQueue
+    programs: ProgramCache
+    width: int
+    height: int
+    camera: cl.Buffer  # struct Camera
+    scene: Any = None  # geometry.SceneBuffers, for passes that trace rays
+    settings: Any = None  # RenderSettings
+    features: Mapping[str, object] = field(default_factory=dict)
+
+    @property
+    def context(self) -> cl.Context:
+        return self.queue.context
+
+
+def global_size(width: int, height: int, local=LOCAL_SIZE) -> tuple[int, int]:
+    """The image size rounded up to whole work-groups (kernels guard the overhang)."""
+    return (math.ceil(width / local[0]) * local[0], math.ceil(height / local[1]) * local[1])
+
+
+def launch(
+    kernel: cl.Kernel,
+    ctx: PassContext,
+    args: Sequence[Any],
+    wait_for: Sequence[cl.Event] | None = None,
+) -> cl.Event:
+    """Enqueue a 2D image kernel over the whole frame and return its event."""
+    kernel.set_args(*args)
+    return cl.enqueue_nd_range_kernel(
+        ctx.queue,
+        kernel,
+        global_size(ctx.width, ctx.height),
+        LOCAL_SIZE,
+        wait_for=list(wait_for) if wait_for else None,
+    )
+
+
+def allocate(context: cl.Context, ports: Sequence[Port], width: int, height: int) -> dict[str, cl.Buffer]:
+    """One device buffer per port, allocated once per frame size."""
+    return {
+        p.name: cl.Buffer(context, cl.mem_flags.READ_WRITE, size=max(p.nbytes(width, height), 4))
+        for p in ports
+    }

@@ -1,0 +1,108 @@
+"""Loading and building the OpenCL programs of ``kernels/``.
+
+(The module is not called ``kernels`` because ``ssr_cl.kernels`` is the package of sources.)
+
+The ``.cl`` and ``.h`` files ship inside the installed package as ``ssr_cl.kernels`` (setup.cfg
+maps the top-level ``kernels/`` there) and are found through ``importlib.resources``, so a wheel
+install finds them too. Programs are built with ``-I`` pointing at that folder (``#include
+"common.h"``) and with sorted ``-D`` options; a ``ProgramCache`` belongs to one context and
+builds each (file, options) pair once.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import tempfile
+import time
+import warnings
+from importlib import resources
+from pathlib import Path
+from typing import Mapping
+
+import pyopencl as cl
+
+from ssr_cl.errors import KernelBuildError
+
+KERNEL_PACKAGE = "ssr_cl.kernels"
+
+
+def kernel_dir() -> Path:
+    """The folder holding the installed kernel sources."""
+    return Path(str(resources.files(KERNEL_PACKAGE)))
+
+
+def kernel_source(name: str) -> str:
+    """Source text of ``kernels/<name>.cl``."""
+    return (resources.files(KERNEL_PACKAGE) / f"{name}.cl").read_text(encoding="utf-8")
+
+
+def kernel_files() -> list[str]:
+    """Names of every ``.cl`` and ``.h`` file shipped with the package."""
+    return sorted(
+        p.name for p in resources.files(KERNEL_PACKAGE).iterdir() if p.name.endswith((".cl", ".h"))
+    )
+
+
+def define_options(defines: Mapping[str, object] | None) -> tuple[str, ...]:
+    """``{"HAS_SHADOWS": 1}`` -> ``("-DHAS_SHADOWS=1",)``, sorted so equal sets give equal keys."""
+    if not defines:
+        return ()
+    return tuple(sorted(f"-D{k}={int(v) if isinstance(v, bool) else v}" for k, v in defines.items()))
+
+
+class ProgramCache:
+    """The built programs of one OpenCL context, keyed by (file stem, build options)."""
+
+    def __init__(self, context: cl.Context, fail_builds: bool = False):
+        self.context = context
+        self.build_seconds: dict[tuple[str, tuple[str, ...]], float] = {}
+        self._programs: dict[tuple[str, tuple[str, ...]], cl.Program] = {}
+        self._kernels: dict[tuple[str, str, tuple[str, ...]], cl.Kernel] = {}
+        self._fail_builds = fail_builds  # fault injection for tests of the fallback path
+
+    def program(self, name: str, defines: Mapping[str, object] | None = None) -> cl.Program:
+        options = define_options(defines)
+        key = (name, options)
+        if key not in self._programs:
+            self._programs[key] = self._build(name, options)
+        return self._programs[key]
+
+    def kernel(self, name: str, kernel_name: str | None = None, defines=None) -> cl.Kernel:
+        """The ``cl.Kernel`` object of one program, made once. A kernel holds its arguments,
+        so one cache must serve one thread (each device has its own)."""
+        key = (name, kernel_name or name, define_options(defines))
+        if key not in self._kernels:
+            self._kernels[key] = cl.Kernel(self.program(name, defines), kernel_name or name)
+        return self._kernels[key]
+
+    def _build(self, name: str, options: tuple[str, ...]) -> cl.Program:
+        source = kernel_source(name)
+        if self._fail_builds:
+            source = "#error injected build failure\n" + source
+        flags = [*options, "-I", str(kernel_dir())]
+        start = time.perf_counter()
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", cl.CompilerWarning)
+                program = cl.Program(self.context, source).build(options=flags)
+        except cl.RuntimeError as error:
+            log = _write_build_log(name, options, self.context, str(error))
+            raise KernelBuildError(
+                f"kernels/{name}.cl failed to build on {_device_names(self.context)}; build log: {log}"
+            ) from None
+        self.build_seconds[(name, options)] = time.perf_counter() - start
+        return program
+
+
+def _device_names(context: cl.Context) -> str:
+    return ", ".join(d.name.strip() for d in context.devices)
+
+
+def _write_build_log(name: str, options: tuple[str, ...], context: cl.Context, text: str) -> Path:
+    digest = hashlib.sha1(" ".join(options).encode()).hexdigest()[:8]
+    path = Path(tempfile.gettempdir()) / f"ssr-cl-build-{name}-{digest}.log"
+    path.write_text(
+        f"kernels/{name}.cl options={' '.join(options)} devices={_device_names(context)}\n\n{text}\n",
+        encoding="utf-8",
+    )
+    return path
