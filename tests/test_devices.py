@@ -1,0 +1,343 @@
+"""Device discovery, SPEC parsing and role choice (ssr_cl.devices).
+
+SPEC and role tests run on fake DeviceInfo lists (no OpenCL). Tests on real PoCL devices run in
+subprocesses, because POCL_DEVICES is read once per process when PoCL loads.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import textwrap
+import warnings
+
+import pytest
+
+from ssr_cl.devices import (
+    CpuSplitWarning,
+    DeviceInfo,
+    Roles,
+    choose_roles,
+    configure_cpu_split,
+    describe_devices,
+    devices_as_json,
+    resolve_spec,
+    strength,
+)
+from ssr_cl.errors import DeviceError
+
+GiB = 2**30
+POCL = "Portable Computing Language"
+
+
+def dev(index, name, type="cpu", platform=POCL, cu=4, mhz=2000, unified=None, mem=8 * GiB):
+    if unified is None:
+        unified = type == "cpu"
+    return DeviceInfo(
+        index=index,
+        platform_index=int(index.split(":")[0]),
+        platform_name=platform,
+        name=name,
+        type=type,
+        compute_units=cu,
+        global_mem=mem,
+        max_alloc=mem // 4,
+        host_unified_memory=unified,
+        opencl_version="OpenCL 3.0",
+        max_clock_mhz=mhz,
+        cl_device=None,
+    )
+
+
+# A laptop: NVIDIA dGPU, Intel iGPU, PoCL CPU.
+DGPU = dev("0:0", "NVIDIA GeForce RTX 3060 Laptop GPU", "gpu", "NVIDIA CUDA", cu=30, mhz=1700, unified=False)
+IGPU = dev("1:0", "Intel(R) UHD Graphics 770", "gpu", "Intel(R) OpenCL Graphics", cu=32, mhz=1450, unified=True)
+CPU = dev("2:0", "pthread-12th Gen Intel(R) Core(TM) i7", "cpu", POCL, cu=16, mhz=4700)
+LAPTOP = [DGPU, IGPU, CPU]
+
+TWIN = [dev("0:0", "pthread-AMD EPYC"), dev("0:1", "pthread-AMD EPYC")]
+SPLIT = [dev("0:0", "basic-AMD EPYC", cu=1), dev("0:1", "pthread-AMD EPYC", cu=1)]
+
+
+# ------------------------------------------------------------------ SPEC parsing
+
+
+def test_spec_indices():
+    assert resolve_spec("1:0", LAPTOP) is IGPU
+    assert resolve_spec(" 0:1 ", TWIN) is TWIN[1]
+    assert resolve_spec("2", LAPTOP) is CPU  # platform with one device
+
+
+def test_spec_platform_with_several_devices_is_an_error():
+    with pytest.raises(DeviceError, match=r"platform 0 has 2 devices \(0:0 pthread-AMD EPYC, 0:1 pthread-AMD EPYC\); use P:D"):
+        resolve_spec("0", TWIN, "--ssr-device")
+
+
+def test_spec_bad_indices():
+    with pytest.raises(DeviceError, match=r"--main-device '3:0': no device 3:0; devices: 0:0 NVIDIA"):
+        resolve_spec("3:0", LAPTOP, "--main-device")
+    with pytest.raises(DeviceError, match="no platform 7"):
+        resolve_spec("7", LAPTOP)
+
+
+def test_spec_substring_device_and_platform_case_insensitive():
+    assert resolve_spec("rtx", LAPTOP) is DGPU
+    assert resolve_spec("uhd", LAPTOP) is IGPU
+    assert resolve_spec("portable", LAPTOP) is CPU  # platform name
+    assert resolve_spec("CUDA", LAPTOP) is DGPU
+
+
+def test_spec_ambiguous_lists_devices_on_one_line():
+    with pytest.raises(DeviceError) as e:
+        resolve_spec("pthread", TWIN, "--main-device")
+    msg = str(e.value)
+    assert msg == (
+        "--main-device 'pthread': matches 2 devices "
+        "(0:0 pthread-AMD EPYC, 0:1 pthread-AMD EPYC); use P:D"
+    )
+    assert "\n" not in msg
+
+
+def test_spec_no_match_lists_devices():
+    with pytest.raises(DeviceError) as e:
+        resolve_spec("radeon", LAPTOP, "--ssr-device")
+    msg = str(e.value)
+    assert msg.startswith("--ssr-device 'radeon': matches no device")
+    assert "0:0 NVIDIA" in msg and "1:0 Intel" in msg and "2:0 pthread" in msg and "\n" not in msg
+
+
+def test_spec_empty_and_no_devices():
+    with pytest.raises(DeviceError, match="empty"):
+        resolve_spec("", LAPTOP)
+    with pytest.raises(DeviceError, match="pocl-binary-distribution"):
+        resolve_spec("gpu", [])
+
+
+def test_spec_kinds():
+    assert resolve_spec("igpu", LAPTOP) is IGPU
+    assert resolve_spec("dgpu", LAPTOP) is DGPU
+    assert resolve_spec("IGPU", LAPTOP) is IGPU
+    assert resolve_spec("gpu", LAPTOP) is DGPU  # both GPUs match: the strongest, no error
+    assert resolve_spec("cpu", LAPTOP) is CPU
+    with pytest.raises(DeviceError, match=r"'igpu': no integrated GPU .*devices: 0:0"):
+        resolve_spec("igpu", TWIN)
+    with pytest.raises(DeviceError, match="no GPU"):
+        resolve_spec("gpu", TWIN)
+
+
+def test_kind_picks_strongest_of_several():
+    small = dev("0:0", "dGPU small", "gpu", "X", cu=10, mhz=1000, unified=False)
+    big = dev("0:1", "dGPU big", "gpu", "X", cu=40, mhz=1000, unified=False)
+    assert resolve_spec("dgpu", [small, big]) is big
+    assert resolve_spec("cpu", TWIN) is TWIN[0]  # a tie goes to the first listed
+
+
+def test_strength_order():
+    acc = dev("3:0", "FPGA", "accelerator", "X", cu=1000, mhz=9999)
+    ranked = sorted([CPU, acc, IGPU, DGPU], key=strength, reverse=True)
+    assert ranked == [DGPU, IGPU, acc, CPU]
+
+
+# ------------------------------------------------------------------ roles
+
+
+def test_roles_dgpu_igpu():
+    r = choose_roles(LAPTOP)
+    assert (r.main, r.ssr) == (DGPU, IGPU)
+    assert "integrated" in r.reason and not r.same_device
+    assert r.role_of(CPU) == "-"
+
+
+def test_roles_gpu_cpu():
+    r = choose_roles([CPU, DGPU])
+    assert (r.main, r.ssr) == (DGPU, CPU)
+
+
+def test_roles_cpu_only_same_device():
+    r = choose_roles([CPU])
+    assert r.main is CPU and r.ssr is CPU and r.same_device
+    assert r.role_of(CPU) == "main+ssr"
+    assert "second context" in r.reason
+
+
+def test_roles_twin_pthread():
+    r = choose_roles(TWIN)
+    assert (r.main, r.ssr) == (TWIN[0], TWIN[1])
+
+
+def test_roles_cpu_split_basic_main_pthread_ssr():
+    # PoCL lists them in driver order; try both orders.
+    for devs in (SPLIT, SPLIT[::-1]):
+        r = choose_roles(devs)
+        assert r.main.name.startswith("basic-") and r.ssr.name.startswith("pthread-")
+        assert "CPU split" in r.reason
+
+
+def test_roles_split_with_explicit_main_avoids_basic_for_ssr():
+    r = choose_roles(SPLIT, main_spec="basic")
+    assert r.ssr.name.startswith("pthread-")
+    r = choose_roles(SPLIT, ssr_spec="pthread")
+    assert r.main.name.startswith("basic-")
+
+
+def test_roles_explicit_specs_override():
+    r = choose_roles(LAPTOP, main_spec="cpu", ssr_spec="dgpu")
+    assert (r.main, r.ssr) == (CPU, DGPU)
+    assert "command line" in r.reason
+    r = choose_roles(LAPTOP, main_spec="igpu")
+    assert r.main is IGPU and r.ssr is DGPU
+    r = choose_roles(LAPTOP, ssr_spec="2:0")
+    assert r.main is DGPU and r.ssr is CPU
+    r = choose_roles(LAPTOP, main_spec="0:0", ssr_spec="0:0")
+    assert r.same_device
+
+
+def test_roles_bad_spec_names_the_flag():
+    with pytest.raises(DeviceError, match=r"^--ssr-device 'pthread': matches 2 devices"):
+        choose_roles(TWIN, ssr_spec="pthread")
+    with pytest.raises(DeviceError, match=r"^--main-device 'igpu'"):
+        choose_roles(TWIN, main_spec="igpu")
+
+
+# ------------------------------------------------------------------ output
+
+
+def test_describe_and_json():
+    r = choose_roles(LAPTOP)
+    text = describe_devices(LAPTOP, r)
+    lines = text.splitlines()
+    assert lines[0].split()[:3] == ["index", "type", "CUs"]
+    assert len([l for l in lines if l[:3] in ("0:0", "1:0", "2:0")]) == 3
+    assert "main" in lines[1] and lines[2].rstrip().endswith("ssr") and lines[3].rstrip().endswith("-")
+    assert r.reason in text
+    j = devices_as_json(LAPTOP, r)
+    json.dumps(j)
+    assert [d["role"] for d in j["devices"]] == ["main", "ssr", "-"]
+    assert j["devices"][1]["kind"] == "igpu" and j["devices"][1]["host_unified_memory"] is True
+    assert j["roles"] == {"main": "0:0", "ssr": "1:0", "same_device": False, "reason": r.reason}
+    one = choose_roles([CPU])
+    assert describe_devices([CPU], one).splitlines()[1].rstrip().endswith("main+ssr")
+
+
+# ------------------------------------------------------------------ --cpu-split (no OpenCL)
+
+
+def test_configure_cpu_split_sets_env():
+    env = {}
+    configure_cpu_split(env)
+    assert env == {"POCL_DEVICES": "basic pthread", "POCL_MAX_PTHREAD_COUNT": "1"}
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        configure_cpu_split(env)  # twice: harmless, silent
+
+
+def test_configure_cpu_split_leaves_user_setting():
+    env = {"POCL_DEVICES": "pthread pthread"}
+    with pytest.warns(CpuSplitWarning, match="already set to 'pthread pthread'"):
+        configure_cpu_split(env)
+    assert env == {"POCL_DEVICES": "pthread pthread"}
+
+
+def test_import_makes_no_opencl_call():
+    code = (
+        "import sys, ssr_cl.devices; "
+        "print(any('libpocl' in l for l in open('/proc/self/maps')))"
+    )
+    out = _run(code, {})
+    assert out.strip() == "False"
+
+
+# ------------------------------------------------------------------ real PoCL devices
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+def _run(code: str, env_changes: dict[str, str | None]) -> str:
+    env = dict(os.environ)
+    for k in ("POCL_DEVICES", "POCL_MAX_PTHREAD_COUNT", "PYOPENCL_CTX"):
+        env.pop(k, None)
+    for k, v in env_changes.items():
+        if v is None:
+            env.pop(k, None)
+        else:
+            env[k] = v
+    env["PYTHONPATH"] = ROOT + os.pathsep + env.get("PYTHONPATH", "")
+    p = subprocess.run(
+        [sys.executable, "-c", textwrap.dedent(code)], env=env, capture_output=True, text=True, timeout=120
+    )
+    assert p.returncode == 0, p.stderr
+    return p.stdout
+
+
+def _pocl_present():
+    try:
+        import pyopencl  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+needs_cl = pytest.mark.skipif(not _pocl_present(), reason="pyopencl not installed")
+
+
+@needs_cl
+def test_real_two_pthread_devices():
+    out = _run(
+        """
+        import json, os
+        from ssr_cl.devices import Device, list_devices, resolve_spec, choose_roles, configure_cpu_split, describe_devices
+        from ssr_cl.errors import DeviceError
+        devs = [d for d in list_devices() if d.is_pocl]
+        res = {"names": [d.name for d in devs], "index": [d.index for d in devs]}
+        try:
+            resolve_spec("pthread", devs, "--main-device")
+        except DeviceError as e:
+            res["ambiguous"] = str(e)
+        a, b = Device.open(devs[0]), Device.open(devs[0])
+        res["two_contexts"] = a.context != b.context and a.queue != b.queue
+        res["same_device"] = a.info == b.info
+        res["repr"] = repr(a)
+        import pyopencl as cl
+        res["profiling"] = bool(a.queue.properties & cl.command_queue_properties.PROFILING_ENABLE)
+        res["text"] = describe_devices(devs, choose_roles(devs))
+        del os.environ["POCL_DEVICES"]
+        try:
+            configure_cpu_split()
+        except DeviceError as e:
+            res["too_late"] = str(e)
+        print(json.dumps(res))
+        """,
+        {"POCL_DEVICES": "pthread pthread"},
+    )
+    res = json.loads(out)
+    assert len(res["names"]) == 2 and res["names"][0] == res["names"][1]
+    assert res["names"][0].startswith("pthread-")
+    assert res["ambiguous"].startswith("--main-device 'pthread': matches 2 devices (")
+    assert res["ambiguous"].endswith("; use P:D")
+    assert all(i in res["ambiguous"] for i in res["index"])
+    assert res["two_contexts"] and res["same_device"] and res["profiling"]
+    assert res["repr"].startswith("<Device ")
+    assert "main" in res["text"] and "ssr" in res["text"]
+    assert res["too_late"] == "--cpu-split must be set before any OpenCL device is opened (PoCL is loaded already and has read POCL_DEVICES)"
+
+
+@needs_cl
+def test_real_cpu_split():
+    out = _run(
+        """
+        import json, os
+        from ssr_cl.devices import configure_cpu_split, list_devices, choose_roles
+        configure_cpu_split()
+        devs = [d for d in list_devices() if d.is_pocl]
+        r = choose_roles(devs)
+        print(json.dumps({"drivers": sorted(d.pocl_driver for d in devs), "main": r.main.pocl_driver,
+                          "ssr": r.ssr.pocl_driver, "env": os.environ["POCL_MAX_PTHREAD_COUNT"]}))
+        """,
+        {},
+    )
+    res = json.loads(out)
+    assert res["drivers"] == ["basic", "pthread"]
+    assert (res["main"], res["ssr"]) == ("basic", "pthread")
+    assert res["env"] == "1"
