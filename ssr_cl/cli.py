@@ -1,0 +1,165 @@
+"""The ``ssr-cl`` command: ``devices`` and ``render`` (``python -m ssr_cl`` is the same).
+
+``main(argv) -> int`` parses, calls the library and turns every ``SsrError`` into one line on
+stderr with its exit status (2 for usage, 1 for runtime); ``--debug`` shows tracebacks.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import warnings
+from pathlib import Path
+
+from ssr_cl import __version__
+from ssr_cl.errors import SsrError, UsageError
+
+PROG = "ssr-cl"
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse that raises a one-line UsageError instead of printing usage and exiting."""
+
+    def error(self, message):  # noqa: D401 - argparse's API
+        raise UsageError(message)
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"{text} must be at least 1")
+    return value
+
+
+def _finite_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if value != value or value in (float("inf"), float("-inf")):
+        raise argparse.ArgumentTypeError(f"{text} is not finite")
+    return value
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(prog=PROG, description="Two-device OpenCL renderer with screen-space reflections.")
+    parser.add_argument("--version", action="version", version=f"{PROG} {__version__}")
+    common = _Parser(add_help=False)
+    common.add_argument("-v", "--verbose", action="store_true", help="print per-pass times")
+    common.add_argument("--debug", action="store_true", help="tracebacks instead of one-line errors")
+    common.add_argument("--cpu-split", action="store_true",
+                        help="on a CPU-only machine, run the two devices on separate cores (PoCL basic + pthread)")
+    common.add_argument("--main-device", metavar="SPEC", help="P:D, a name substring, gpu, cpu, igpu or dgpu")
+    common.add_argument("--ssr-device", metavar="SPEC", help="the device of the SSR pass (same SPEC forms)")
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+
+    dev = sub.add_parser("devices", parents=[common], help="list OpenCL devices and the auto roles")
+    dev.add_argument("--json", action="store_true", help="machine-readable output")
+
+    ren = sub.add_parser("render", parents=[common], help="render a scene to a multi-channel EXR")
+    ren.add_argument("scene", help="a scene .toml, or a .glb/.gltf/.obj/.ply mesh")
+    ren.add_argument("-o", "--output", required=True, help="output .exr path")
+    ren.add_argument("--width", type=_positive_int)
+    ren.add_argument("--height", type=_positive_int)
+    ren.add_argument("--mode", default="single", choices=("single", "hybrid", "auto"))
+    ren.add_argument("--step-length", type=_finite_float, help="RayStepLength, metres (linear march)")
+    ren.add_argument("--max-distance", type=_finite_float, help="MaxDistance, metres")
+    ren.add_argument("--max-steps", type=_positive_int, help="hard cap on march steps")
+    ren.add_argument("--thickness", type=_finite_float, help="depth-buffer thickness, metres")
+    ren.add_argument("--ssr-method", default="linear", choices=("linear", "dda"))
+    ren.add_argument("--reference", action="store_true", help="add the ray-traced reference reflection")
+    ren.add_argument("--lag", type=int, choices=(0, 1), help="hybrid: 0 synchronous, 1 pipelined")
+    ren.add_argument("--frames", type=_positive_int, default=1, help="render a sequence along the camera path")
+    ren.add_argument("--preview", metavar="PNG", help="also write a tone-mapped PNG of the beauty")
+    ren.add_argument("--trace", metavar="JSON", help="write a Chrome/Perfetto trace of both devices")
+    ren.add_argument("--half", action="store_true", help="store EXR channels as half floats (Z and id stay float)")
+    return parser
+
+
+def _ssr_params(args):
+    from ssr_cl.passes.ssr import SsrParams
+
+    overrides = {
+        "step_length": args.step_length,
+        "max_distance": args.max_distance,
+        "max_steps": args.max_steps,
+        "thickness": args.thickness,
+    }
+    return SsrParams(**{k: v for k, v in overrides.items() if v is not None})
+
+
+def _open_roles(args):
+    from ssr_cl import devices
+
+    if args.cpu_split:
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            devices.configure_cpu_split()
+        for w in caught:
+            print(f"{PROG}: warning: {w.message}", file=sys.stderr)
+    found = devices.list_devices()
+    roles = devices.choose_roles(found, args.main_device, args.ssr_device)
+    return devices, found, roles
+
+
+def cmd_devices(args) -> int:
+    devices, found, roles = _open_roles(args)
+    if args.json:
+        print(json.dumps(devices.devices_as_json(found, roles), indent=2))
+    else:
+        print(devices.describe_devices(found, roles))
+    return 0
+
+
+def cmd_render(args) -> int:
+    from ssr_cl.frames import render_to_files
+    from ssr_cl.scene import load_scene
+    from ssr_cl.settings import RenderSettings
+
+    output = Path(args.output)
+    if output.suffix.lower() != ".exr":
+        raise UsageError(f"-o {args.output}: the output must be an .exr file")
+    if args.preview and Path(args.preview).suffix.lower() != ".png":
+        raise UsageError(f"--preview {args.preview}: the preview must be a .png file")
+    settings = RenderSettings(
+        mode=args.mode, ssr_method=args.ssr_method, ssr=_ssr_params(args),
+        reference=args.reference, lag=args.lag, half=args.half,
+    )
+    scene = load_scene(args.scene).with_size(args.width, args.height)
+    devices, found, roles = _open_roles(args)
+    if args.verbose:
+        print(f"main device {roles.main.label}, ssr device {roles.ssr.label}: {roles.reason}",
+              file=sys.stderr)
+    render_to_files(scene, settings, roles, output, frames=args.frames, preview=args.preview,
+                    trace=args.trace, verbose=args.verbose)
+    return 0
+
+
+COMMANDS = {"devices": cmd_devices, "render": cmd_render}
+
+
+def main(argv=None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    debug = "--debug" in argv
+    try:
+        args = build_parser().parse_args(argv)
+        return COMMANDS[args.command](args)
+    except SsrError as error:
+        if debug:
+            raise
+        print(f"{PROG}: error: {error}", file=sys.stderr)
+        return error.exit_status
+    except KeyboardInterrupt:
+        print(f"{PROG}: interrupted", file=sys.stderr)
+        return 130
+    except Exception as error:  # a bug: still one line, the traceback with --debug
+        if debug:
+            raise
+        message = str(error).splitlines()[0] if str(error) else ""
+        print(f"{PROG}: internal error: {type(error).__name__}: {message} (run with --debug for a traceback)",
+              file=sys.stderr)
+        return 1

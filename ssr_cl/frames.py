@@ -1,0 +1,80 @@
+"""Frames to files: the EXR channels and header of a rendered frame, and sequences of them.
+
+``frame_channels`` and ``frame_header`` turn a ``render.Frame`` into what DESIGN.md "EXR
+channels" promises; ``render_to_files`` renders one frame or a sequence along the scene's
+camera path with a progress bar, writing each file atomically as soon as it is done.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import sys
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from ssr_cl.exr import channels_from_planes, frame_path, write_exr, write_preview
+
+# render image name -> EXR channel group (exr.GROUPS)
+_GROUP_OF = {"material": "id"}
+
+
+def frame_channels(frame) -> dict[str, np.ndarray]:
+    """Every contract channel of one frame; SSR channels are zero where no SSR pass ran."""
+    images = dict(frame.images)
+    h, w = images["depth"].shape
+    if "ssr" not in images:
+        images["ssr"] = np.zeros((4, h, w), np.float32)
+    planes = {_GROUP_OF.get(k, k): v.astype(np.float32) for k, v in images.items() if k != "prim"}
+    return channels_from_planes(planes)
+
+
+def frame_header(frame, settings, roles) -> dict:
+    cam = frame.camera
+    return {
+        "worldToCamera": cam.world_to_view,
+        "worldToNDC": cam.world_to_clip,
+        "ssr": {k: v for k, v in dataclasses.asdict(settings.ssr).items()},
+        "ssr_method": settings.ssr_method,
+        "mode": settings.mode,
+        "devices": {"main": roles.main.label, "ssr": roles.ssr.label},
+        "passes": ",".join(frame.passes),
+        "time_ms": {k: float(v) for k, v in frame.timings_ms.items()},
+        **frame.extra,
+    }
+
+
+def write_frame(path, frame, settings, roles, preview=None) -> None:
+    write_exr(path, frame_channels(frame), frame_header(frame, settings, roles), half=settings.half)
+    if preview:
+        write_preview(preview, frame.images["beauty"][:3])
+
+
+def print_timings(frame, file=sys.stderr) -> None:
+    parts = ", ".join(f"{k} {v:.2f} ms" for k, v in frame.timings_ms.items())
+    print(f"times: {parts}", file=file)
+
+
+def render_to_files(scene, settings, roles, output: Path, frames: int = 1, preview=None,
+                    trace=None, verbose=False) -> list:
+    """Render ``frames`` frames of ``scene`` to ``output`` (numbered when ``frames > 1``)."""
+    from ssr_cl.pipeline import make_renderer
+
+    renderer = make_renderer(scene, settings, roles)
+    written = []
+    progress = tqdm(total=frames, desc="frames", unit="frame", disable=frames == 1, file=sys.stderr)
+    try:
+        for index, frame in renderer.frames(frames):
+            path = output if frames == 1 else Path(frame_path(output, index, frames))
+            png = preview if frames == 1 or not preview else frame_path(preview, index, frames)
+            write_frame(path, frame, settings, roles, png)
+            written.append(path)
+            if verbose:
+                print_timings(frame)
+            progress.update(1)
+    finally:
+        progress.close()
+        if trace:
+            renderer.write_trace(trace)
+    return written

@@ -1,0 +1,38 @@
+"""Render settings: one frozen dataclass, defaults in one place, built from the command line
+or by library users. SSR parameters live in ``ssr_cl.passes.ssr.SsrParams``."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from ssr_cl.errors import UsageError
+
+MODES = ("single", "hybrid", "auto")
+
+
+def _default_ssr():
+    from ssr_cl.passes.ssr import SsrParams
+
+    return SsrParams()
+
+
+@dataclass(frozen=True)
+class RenderSettings:
+    mode: str = "single"
+    ssr_method: str = "linear"
+    ssr: object = field(default_factory=_default_ssr)  # SsrParams
+    reference: bool = False
+    lag: int | None = None  # hybrid: 0 synchronous, 1 pipelined (None: 0 for stills)
+    half: bool = False
+
+    def __post_init__(self):
+        if self.mode not in MODES:
+            raise UsageError(f"--mode {self.mode!r}: choose one of {', '.join(MODES)}")
+        if self.ssr_method not in ("linear", "dda"):
+            raise UsageError(f"--ssr-method {self.ssr_method!r}: choose linear or dda")
+        if self.lag not in (None, 0, 1):
+            raise UsageError(f"--lag {self.lag}: choose 0 or 1")
+
+    @property
+    def roughness_cutoff(self) -> float:
+        return self.ssr.roughness_cutoff
