@@ -1,0 +1,750 @@
+"""Scene loading: a TOML scene file (or a bare mesh file) -> flat numpy arrays.
+
+The contract is DESIGN.md "Scenes" and "Camera and pixels"; the array layout is
+docs/architecture.md "Scene arrays". In short::
+
+    scene = load_scene("scenes/mirror_floor.toml")
+    scene.triangles      # (T, 3, 3) float32 world-space corners
+    scene.normals        # (T, 3, 3) float32 unit per-corner normals (CCW winding is the front)
+    scene.material_ids   # (T,) int32 index into scene.materials
+    scene.camera_at(f, n)  # the camera of frame f of n (follows [[camera.path]] if any)
+
+Keys (every table rejects keys it does not know, naming them):
+
+- ``[camera]``: ``position``, ``look_at``, ``up``, ``fov_y`` (degrees, full vertical angle),
+  ``near``, ``far``, ``width``, ``height``.
+- ``[[camera.path]]``: keyframes with ``position``, ``look_at``, ``up``, ``fov_y``; a key left
+  out takes the ``[camera]`` value. Keys are spread evenly over the frames of a sequence and
+  the camera moves linearly between them (``Scene.camera_at``).
+- ``[environment]``: ``color`` (radiance of rays that hit nothing).
+- ``[[lights]]``: ``type`` ("point" | "directional"), ``position`` (point), ``direction``
+  (directional, pointing from the light), ``color``, ``intensity``, ``shadows`` (bool: the
+  light casts shadow rays).
+- ``[[materials]]``: ``name``, ``base_color``, ``roughness``, ``metalness``, ``occlusion``.
+- ``[[objects]]``: ``mesh`` (a primitive name or a mesh file relative to the scene file),
+  ``name`` (a label), ``material``, ``scale`` (3 numbers or one), ``rotate`` (Euler degrees,
+  applied X, then Y, then Z), ``translate``; primitive parameters:
+  ``box``: ``extents``; ``sphere``: ``radius``, ``subdivisions`` (icosphere, smooth normals);
+  ``plane``: ``size`` = [x, z] (in y = 0, normal +Y); ``cylinder``: ``radius``, ``height``,
+  ``sections`` (axis along +Y, smooth sides, flat caps).
+
+A scene with no ``[camera]`` table gets a camera that frames its bounding box (fov 45 deg);
+one with no ``[[lights]]`` has none (a bare mesh file gets ``MESH_FILE_LIGHT``). Objects that
+name no material (and whose file brings none) use the material named "default", added with
+the ``DEFAULTS["material"]`` values unless the scene defines it. A file's own materials join
+the table under their names, made unique with a ``#2``, ``#3``... suffix.
+
+Every problem raises ``SceneError`` with one line naming the file and the key.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ssr_cl.errors import SceneError
+
+Vec3 = tuple[float, float, float]
+
+MESH_SUFFIXES = (".glb", ".gltf", ".obj", ".ply", ".stl", ".off")
+
+# ---------------------------------------------------------------------------------------------
+# Defaults: every default value of a scene key lives here.
+# ---------------------------------------------------------------------------------------------
+DEFAULTS: dict[str, dict[str, Any]] = {
+    "camera": {
+        "position": (0.0, 1.5, 5.0),
+        "look_at": (0.0, 0.5, 0.0),
+        "up": (0.0, 1.0, 0.0),
+        "fov_y": 45.0,
+        "near": 0.05,
+        "far": 100.0,
+        "width": 640,
+        "height": 360,
+    },
+    "environment": {"color": (0.05, 0.05, 0.06)},
+    "light": {
+        "type": "point",
+        "position": None,  # required for point lights
+        "direction": None,  # required for directional lights
+        "color": (1.0, 1.0, 1.0),
+        "intensity": 1.0,
+        "shadows": False,
+    },
+    "material": {
+        "name": None,  # required
+        "base_color": (0.8, 0.8, 0.8),
+        "roughness": 0.5,
+        "metalness": 0.0,
+        "occlusion": 1.0,
+    },
+    "object": {
+        "mesh": None,  # required
+        "name": None,
+        "material": None,  # None: the mesh file's own materials, or DEFAULT_MATERIAL
+        "scale": (1.0, 1.0, 1.0),
+        "rotate": (0.0, 0.0, 0.0),
+        "translate": (0.0, 0.0, 0.0),
+    },
+    # primitive parameters, by primitive
+    "box": {"extents": (1.0, 1.0, 1.0)},
+    "sphere": {"radius": 0.5, "subdivisions": 3},
+    "plane": {"size": (10.0, 10.0)},
+    "cylinder": {"radius": 0.5, "height": 1.0, "sections": 32},
+}
+# the material used by objects that name none and whose mesh brings none
+DEFAULT_MATERIAL_NAME = "default"
+# the light of a bare mesh file (and of a TOML scene with no [[lights]]: none; it is dark)
+MESH_FILE_LIGHT = {"type": "directional", "direction": (-0.4, -1.0, -0.6), "intensity": 3.0}
+MAX_SUBDIVISIONS = 8  # 1.3 M triangles
+MAX_SECTIONS = 4096
+
+PRIMITIVES = ("box", "sphere", "plane", "cylinder")
+TOP_LEVEL_KEYS = ("camera", "environment", "lights", "materials", "objects")
+CAMERA_KEY_KEYS = ("position", "look_at", "up", "fov_y")
+
+
+# ---------------------------------------------------------------------------------------------
+# The scene description
+# ---------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Camera:
+    """A pinhole camera (DESIGN.md "Camera and pixels"); ``fov_y`` in degrees."""
+
+    position: Vec3
+    look_at: Vec3
+    up: Vec3
+    fov_y: float
+    near: float
+    far: float
+    width: int
+    height: int
+
+    @property
+    def aspect(self) -> float:
+        return self.width / self.height
+
+
+@dataclass(frozen=True)
+class CameraKey:
+    """One ``[[camera.path]]`` keyframe (what changes between frames of a sequence)."""
+
+    position: Vec3
+    look_at: Vec3
+    up: Vec3
+    fov_y: float
+
+
+@dataclass(frozen=True)
+class Light:
+    """A point light (``position``, intensity falls off as 1/d^2) or a directional light
+    (``direction``, a unit vector pointing from the light). ``shadows``: casts shadow rays."""
+
+    type: str
+    position: Vec3
+    direction: Vec3
+    color: Vec3
+    intensity: float
+    shadows: bool = False
+
+
+@dataclass(frozen=True)
+class Material:
+    """glTF metallic-roughness parameters."""
+
+    name: str
+    base_color: Vec3
+    roughness: float
+    metalness: float
+    occlusion: float
+
+
+@dataclass(frozen=True)
+class Environment:
+    color: Vec3
+
+
+@dataclass(frozen=True, eq=False)
+class Scene:
+    """A loaded scene; arrays as in docs/architecture.md "Scene arrays"."""
+
+    camera: Camera
+    camera_path: tuple[CameraKey, ...]
+    environment: Environment
+    lights: tuple[Light, ...]
+    materials: tuple[Material, ...]
+    triangles: np.ndarray  # (T, 3, 3) float32
+    normals: np.ndarray  # (T, 3, 3) float32
+    material_ids: np.ndarray  # (T,) int32
+    source: str
+
+    @property
+    def n_triangles(self) -> int:
+        return int(self.triangles.shape[0])
+
+    def with_size(self, width: int | None = None, height: int | None = None) -> Scene:
+        """The same scene with the image size overridden (``--width/--height``; None keeps)."""
+        w = self.camera.width if width is None else width
+        h = self.camera.height if height is None else height
+        for key, v in (("width", w), ("height", h)):
+            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+                raise SceneError(f"{self.source}: camera.{key}: must be an integer >= 1, got {v!r}")
+        return dataclasses.replace(self, camera=dataclasses.replace(self.camera, width=w, height=h))
+
+    def camera_at(self, frame: int, n_frames: int) -> Camera:
+        """The camera of frame ``frame`` (0-based) of a sequence of ``n_frames``.
+
+        Without a path this is ``self.camera``. With K keys, key k sits at frame
+        ``k * (n_frames - 1) / (K - 1)``; in between, position, look_at, up and fov_y are
+        interpolated linearly (up is renormalised). One frame gets the first key.
+        """
+        if not self.camera_path:
+            return self.camera
+        keys = self.camera_path
+        if len(keys) == 1 or n_frames <= 1:
+            k0, k1, t = keys[0], keys[0], 0.0
+        else:
+            s = min(max(frame, 0), n_frames - 1) / (n_frames - 1) * (len(keys) - 1)
+            i = min(int(math.floor(s)), len(keys) - 2)
+            k0, k1, t = keys[i], keys[i + 1], s - i
+
+        def lerp(a, b):
+            return tuple(float(x + (y - x) * t) for x, y in zip(a, b))
+
+        position, look_at = lerp(k0.position, k1.position), lerp(k0.look_at, k1.look_at)
+        up = np.asarray(lerp(k0.up, k1.up))
+        if np.linalg.norm(up) < 1e-9:
+            up = np.asarray(k0.up)
+        up = tuple(float(x) for x in up / np.linalg.norm(up))
+        where = f"{self.source}: camera.path (frame {frame} of {n_frames})"
+        _check_view(position, look_at, up, where)
+        return dataclasses.replace(
+            self.camera,
+            position=position,
+            look_at=look_at,
+            up=up,
+            fov_y=float(k0.fov_y + (k1.fov_y - k0.fov_y) * t),
+        )
+
+
+# ---------------------------------------------------------------------------------------------
+# Value checks: each takes the value and the "file: key" prefix for messages
+# ---------------------------------------------------------------------------------------------
+def _fail(where: str, msg: str) -> SceneError:
+    return SceneError(f"{where}: {msg}")
+
+
+def _number(v: Any, where: str, lo=None, hi=None, lo_open=False, hi_open=False) -> float:
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        raise _fail(where, f"must be a number, got {type(v).__name__}")
+    v = float(v)
+    if not math.isfinite(v):
+        raise _fail(where, f"must be finite, got {v}")
+    bad_lo = lo is not None and (v <= lo if lo_open else v < lo)
+    bad_hi = hi is not None and (v >= hi if hi_open else v > hi)
+    if bad_lo or bad_hi:
+        left = "(" if lo_open else "["
+        right = ")" if hi_open else "]"
+        lo_s = "-inf" if lo is None else f"{lo:g}"
+        hi_s = "inf" if hi is None else f"{hi:g}"
+        raise _fail(where, f"must be in {left}{lo_s}, {hi_s}{right}, got {v:g}")
+    return v
+
+
+def _integer(v: Any, where: str, lo: int, hi: int | None = None) -> int:
+    if isinstance(v, bool) or not isinstance(v, int):
+        raise _fail(where, f"must be an integer, got {type(v).__name__}")
+    if v < lo or (hi is not None and v > hi):
+        raise _fail(where, f"must be an integer in [{lo}, {hi if hi is not None else 'inf'}], got {v}")
+    return v
+
+
+def _vec(v: Any, where: str, n: int = 3, lo=None, hi=None) -> tuple[float, ...]:
+    if not isinstance(v, (list, tuple)) or len(v) != n:
+        raise _fail(where, f"must be a list of {n} numbers")
+    return tuple(_number(x, f"{where}[{i}]", lo, hi) for i, x in enumerate(v))
+
+
+def _unit(v: Any, where: str) -> Vec3:
+    x = np.asarray(_vec(v, where))
+    n = float(np.linalg.norm(x))
+    if n < 1e-12:
+        raise _fail(where, "must not be a zero vector")
+    return tuple(float(c) for c in x / n)
+
+
+def _string(v: Any, where: str) -> str:
+    if not isinstance(v, str) or not v:
+        raise _fail(where, "must be a non-empty string")
+    return v
+
+
+def _table(v: Any, where: str, allowed) -> dict:
+    """A TOML table whose keys are all in ``allowed``."""
+    if not isinstance(v, dict):
+        raise _fail(where, "must be a table")
+    for key in v:
+        if key not in allowed:
+            raise SceneError(f"{where}.{key}: unknown key")
+    return v
+
+
+def _array_of_tables(v: Any, where: str) -> list:
+    if not isinstance(v, list) or not all(isinstance(x, dict) for x in v):
+        raise _fail(where, "must be an array of tables ([[...]])")
+    return v
+
+
+def _check_view(position, look_at, up, where: str) -> None:
+    view = np.subtract(look_at, position)
+    if np.linalg.norm(view) < 1e-9:
+        raise _fail(where, "position and look_at coincide")
+    cross = np.cross(view / np.linalg.norm(view), np.asarray(up) / np.linalg.norm(up))
+    if np.linalg.norm(cross) < 1e-6:
+        raise _fail(where, "up is parallel to the view direction")
+
+
+# ---------------------------------------------------------------------------------------------
+# Sections
+# ---------------------------------------------------------------------------------------------
+def _parse_camera(data: Any, src: str) -> tuple[Camera, tuple[CameraKey, ...]]:
+    d = DEFAULTS["camera"]
+    c = _table(data, f"{src}: camera", (*d, "path"))
+    w = f"{src}: camera"
+    get = lambda k: c.get(k, d[k])  # noqa: E731
+    position = _vec(get("position"), f"{w}.position")
+    look_at = _vec(get("look_at"), f"{w}.look_at")
+    up = _unit(get("up"), f"{w}.up")
+    fov_y = _number(get("fov_y"), f"{w}.fov_y", 0.0, 180.0, lo_open=True, hi_open=True)
+    near = _number(get("near"), f"{w}.near", 0.0, lo_open=True)
+    far = _number(get("far"), f"{w}.far", near, lo_open=True)
+    width = _integer(get("width"), f"{w}.width", 1)
+    height = _integer(get("height"), f"{w}.height", 1)
+    _check_view(position, look_at, up, w)
+    camera = Camera(position, look_at, up, fov_y, near, far, width, height)
+
+    keys = []
+    for i, k in enumerate(_array_of_tables(c.get("path", []), f"{w}.path")):
+        kw = f"{w}.path[{i}]"
+        _table(k, kw, CAMERA_KEY_KEYS)
+        key = CameraKey(
+            position=_vec(k.get("position", position), f"{kw}.position"),
+            look_at=_vec(k.get("look_at", look_at), f"{kw}.look_at"),
+            up=_unit(k.get("up", up), f"{kw}.up"),
+            fov_y=_number(k.get("fov_y", fov_y), f"{kw}.fov_y", 0.0, 180.0, True, True),
+        )
+        _check_view(key.position, key.look_at, key.up, kw)
+        keys.append(key)
+    return camera, tuple(keys)
+
+
+def _parse_environment(data: Any, src: str) -> Environment:
+    d = DEFAULTS["environment"]
+    e = _table(data, f"{src}: environment", d)
+    return Environment(_vec(e.get("color", d["color"]), f"{src}: environment.color", lo=0.0))
+
+
+def _parse_light(data: dict, where: str) -> Light:
+    d = DEFAULTS["light"]
+    _table(data, where, d)
+    get = lambda k: data.get(k, d[k])  # noqa: E731
+    kind = get("type")
+    if kind not in ("point", "directional"):
+        raise _fail(f"{where}.type", f'must be "point" or "directional", got {kind!r}')
+    shadows = get("shadows")
+    if not isinstance(shadows, bool):
+        raise _fail(f"{where}.shadows", "must be true or false")
+    color = _vec(get("color"), f"{where}.color", lo=0.0)
+    intensity = _number(get("intensity"), f"{where}.intensity", 0.0)
+    if kind == "point":
+        if "direction" in data:
+            raise _fail(f"{where}.direction", "only for directional lights")
+        if "position" not in data:
+            raise _fail(f"{where}.position", "missing (required for a point light)")
+        position, direction = _vec(data["position"], f"{where}.position"), (0.0, -1.0, 0.0)
+    else:
+        if "position" in data:
+            raise _fail(f"{where}.position", "only for point lights")
+        if "direction" not in data:
+            raise _fail(f"{where}.direction", "missing (required for a directional light)")
+        position, direction = (0.0, 0.0, 0.0), _unit(data["direction"], f"{where}.direction")
+    return Light(kind, position, direction, color, intensity, shadows)
+
+
+def _parse_material(data: dict, where: str) -> Material:
+    d = DEFAULTS["material"]
+    _table(data, where, d)
+    if "name" not in data:
+        raise _fail(f"{where}.name", "missing")
+    get = lambda k: data.get(k, d[k])  # noqa: E731
+    return Material(
+        name=_string(data["name"], f"{where}.name"),
+        base_color=_vec(get("base_color"), f"{where}.base_color", lo=0.0, hi=1.0),
+        roughness=_number(get("roughness"), f"{where}.roughness", 0.0, 1.0),
+        metalness=_number(get("metalness"), f"{where}.metalness", 0.0, 1.0),
+        occlusion=_number(get("occlusion"), f"{where}.occlusion", 0.0, 1.0),
+    )
+
+
+# ---------------------------------------------------------------------------------------------
+# Geometry
+# ---------------------------------------------------------------------------------------------
+def _euler_matrix(degrees: Vec3) -> np.ndarray:
+    """Rotation of Euler angles in degrees applied X, then Y, then Z: ``Rz @ Ry @ Rx``."""
+    ax, ay, az = np.radians(degrees)
+    cx, sx, cy, sy, cz, sz = np.cos(ax), np.sin(ax), np.cos(ay), np.sin(ay), np.cos(az), np.sin(az)
+    rx = np.array([[1, 0, 0], [0, cx, -sx], [0, sx, cx]])
+    ry = np.array([[cy, 0, sy], [0, 1, 0], [-sy, 0, cy]])
+    rz = np.array([[cz, -sz, 0], [sz, cz, 0], [0, 0, 1]])
+    return rz @ ry @ rx
+
+
+def object_matrix(scale: Vec3, rotate: Vec3, translate: Vec3) -> np.ndarray:
+    """The 4x4 object-to-world matrix: scale first, then rotate (X, Y, Z), then translate."""
+    m = np.eye(4)
+    m[:3, :3] = _euler_matrix(rotate) @ np.diag(scale)
+    m[:3, 3] = translate
+    return m
+
+
+def _transform(corners: np.ndarray, normals: np.ndarray, m: np.ndarray):
+    """Apply a 4x4 affine to (T,3,3) corners and (T,3,3) normals (inverse transpose).
+
+    A mirroring transform (negative determinant) swaps two corners of every triangle so that
+    the winding still agrees with the normals (CCW front)."""
+    lin = m[:3, :3]
+    corners = corners @ lin.T + m[:3, 3]
+    normals = normals @ np.linalg.inv(lin)  # == normals @ (inv(lin).T).T
+    normals = normals / np.maximum(np.linalg.norm(normals, axis=-1, keepdims=True), 1e-30)
+    if np.linalg.det(lin) < 0:
+        corners, normals = corners[:, ::-1], normals[:, ::-1]
+    return corners, normals
+
+
+def _face_normal_corners(corners: np.ndarray) -> np.ndarray:
+    n = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
+    n = n / np.maximum(np.linalg.norm(n, axis=-1, keepdims=True), 1e-30)
+    return np.repeat(n[:, None, :], 3, axis=1)
+
+
+def _mesh_corners(mesh, smooth: bool) -> tuple[np.ndarray, np.ndarray]:
+    """(T,3,3) corners and normals of a trimesh; vertex normals if ``smooth``."""
+    v = np.asarray(mesh.vertices, dtype=np.float64)
+    f = np.asarray(mesh.faces, dtype=np.int64)
+    corners = v[f]
+    if smooth:
+        normals = np.asarray(mesh.vertex_normals, dtype=np.float64)[f]
+    else:
+        normals = _face_normal_corners(corners)
+    return corners, normals
+
+
+def _primitive(kind: str, obj: dict, where: str) -> tuple[np.ndarray, np.ndarray]:
+    import trimesh
+
+    d = DEFAULTS[kind]
+    get = lambda k: obj.get(k, d[k])  # noqa: E731
+    if kind == "box":
+        ext = _vec(get("extents"), f"{where}.extents", lo=0.0)
+        return _mesh_corners(trimesh.creation.box(extents=ext), smooth=False)
+    if kind == "sphere":
+        r = _number(get("radius"), f"{where}.radius", 0.0, lo_open=True)
+        sub = _integer(get("subdivisions"), f"{where}.subdivisions", 0, MAX_SUBDIVISIONS)
+        mesh = trimesh.creation.icosphere(subdivisions=sub, radius=r)
+        corners = np.asarray(mesh.vertices)[mesh.faces]
+        # the exact sphere normal at each corner
+        normals = corners / np.linalg.norm(corners, axis=-1, keepdims=True)
+        return corners, normals
+    if kind == "plane":
+        sx, sz = _vec(get("size"), f"{where}.size", n=2, lo=0.0)
+        x, z = sx / 2, sz / 2
+        # counter-clockwise seen from +Y
+        corners = np.array(
+            [[[-x, 0, -z], [-x, 0, z], [x, 0, z]], [[-x, 0, -z], [x, 0, z], [x, 0, -z]]], float
+        )
+        normals = np.zeros_like(corners)
+        normals[..., 1] = 1.0
+        return corners, normals
+    # cylinder: trimesh builds it along Z; turn it to +Y
+    r = _number(get("radius"), f"{where}.radius", 0.0, lo_open=True)
+    h = _number(get("height"), f"{where}.height", 0.0, lo_open=True)
+    sections = _integer(get("sections"), f"{where}.sections", 3, MAX_SECTIONS)
+    mesh = trimesh.creation.cylinder(radius=r, height=h, sections=sections)
+    corners = np.asarray(mesh.vertices)[mesh.faces]
+    normals = _face_normal_corners(corners)
+    side = np.abs(normals[:, 0, 2]) < 0.5  # faces whose normal is not along the axis
+    radial = corners[side].copy()
+    radial[..., 2] = 0.0
+    normals[side] = radial / np.linalg.norm(radial, axis=-1, keepdims=True)
+    z_to_y = np.array([[1.0, 0, 0], [0, 0, 1], [0, -1, 0]])  # (x, y, z) -> (x, z, -y)
+    return corners @ z_to_y.T, normals @ z_to_y.T
+
+
+def _has_vertex_normals(mesh) -> bool:
+    """Whether the file gave vertex normals (trimesh computes them on demand otherwise)."""
+    try:
+        return "vertex_normals" in mesh._cache.cache
+    except AttributeError:
+        return False
+
+
+def _file_material(mesh, label: str) -> Material | None:
+    """A glTF metallic-roughness material of a trimesh mesh, read as it is (None if none)."""
+    from trimesh.visual.material import PBRMaterial
+
+    mat = getattr(getattr(mesh, "visual", None), "material", None)
+    if mat is None:
+        return None
+    if not isinstance(mat, PBRMaterial):
+        try:
+            mat = mat.to_pbr()
+        except Exception:
+            return None
+    # trimesh stores baseColorFactor as RGBA uint8; absent factors take glTF's defaults
+    bc = mat.baseColorFactor
+    base = (1.0, 1.0, 1.0) if bc is None else tuple(float(c) / 255.0 for c in np.asarray(bc)[:3])
+    rough = 1.0 if mat.roughnessFactor is None else float(mat.roughnessFactor)
+    metal = 1.0 if mat.metallicFactor is None else float(mat.metallicFactor)
+    name = mat.name or label
+
+    def clamp(x):
+        return float(min(max(x, 0.0), 1.0)) if math.isfinite(x) else 1.0
+
+    return Material(name, tuple(clamp(c) for c in base), clamp(rough), clamp(metal), 1.0)
+
+
+def _load_mesh_file(path: Path, where: str):
+    """Triangles of every mesh in a file, scene-graph transforms applied.
+
+    Returns a list of (corners, normals, Material | None), one per mesh instance."""
+    import trimesh
+
+    if not path.is_file():
+        raise _fail(where, f"file not found: {path}")
+    try:
+        loaded = trimesh.load(str(path), force="scene", process=False)
+    except Exception as e:  # trimesh raises many kinds of errors on bad files
+        msg = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+        raise _fail(where, f"cannot read {path.name}: {msg}") from None
+    parts = []
+    for node in sorted(loaded.graph.nodes_geometry):  # sorted: a stable material order
+        matrix, geom_name = loaded.graph[node]
+        mesh = loaded.geometry.get(geom_name)
+        if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
+            continue  # point clouds, paths
+        v = np.asarray(mesh.vertices, dtype=np.float64)
+        if not np.all(np.isfinite(v)):
+            raise _fail(where, f"{path.name}: mesh {geom_name!r} has non-finite vertices")
+        corners = v[np.asarray(mesh.faces, dtype=np.int64)]
+        normals = _face_normal_corners(corners)
+        if _has_vertex_normals(mesh):
+            vn = np.asarray(mesh.vertex_normals, dtype=np.float64)[mesh.faces]
+            ok = np.all(np.isfinite(vn), axis=-1) & (np.linalg.norm(vn, axis=-1) > 1e-8)
+            normals = np.where(ok[..., None], vn, normals)
+        with np.errstate(all="ignore"):
+            corners, normals = _transform(corners, normals, np.asarray(matrix, dtype=np.float64))
+        parts.append((corners, normals, _file_material(mesh, f"{path.stem}.{geom_name}")))
+    if not parts:
+        raise _fail(where, f"{path.name}: no triangle meshes in the file")
+    return parts
+
+
+def _clean(corners: np.ndarray, normals: np.ndarray, where: str):
+    """float32 arrays with degenerate triangles dropped; errors on non-finite data."""
+    c32 = corners.astype(np.float32)
+    if not np.all(np.isfinite(c32)):
+        raise _fail(where, "non-finite vertex (NaN, inf or out of float32 range)")
+    c = c32.astype(np.float64)
+    e1, e2 = c[:, 1] - c[:, 0], c[:, 2] - c[:, 0]
+    area2 = np.linalg.norm(np.cross(e1, e2), axis=-1)
+    longest = np.max(np.linalg.norm(c - c[:, [1, 2, 0]], axis=-1), axis=-1)
+    keep = (area2 > 1e-6 * longest**2) & (area2 > 1e-30)
+    if not np.any(keep):
+        raise _fail(where, "every triangle is degenerate (zero area)")
+    n = normals[keep]
+    face = _face_normal_corners(c[keep])
+    bad = ~np.all(np.isfinite(n), axis=-1) | (np.linalg.norm(n, axis=-1) < 1e-8)
+    n = np.where(bad[..., None], face, n)
+    n = n / np.linalg.norm(n, axis=-1, keepdims=True)
+    return c32[keep], n.astype(np.float32)
+
+
+# ---------------------------------------------------------------------------------------------
+# Loading
+# ---------------------------------------------------------------------------------------------
+class _MaterialTable:
+    def __init__(self, materials: list[Material]):
+        self.materials = list(materials)
+        self.index = {m.name: i for i, m in enumerate(materials)}
+
+    def named(self, name: str) -> int | None:
+        return self.index.get(name)
+
+    def add(self, m: Material) -> int:
+        """Add a material under a unique name (a file's material may reuse a name)."""
+        name, k = m.name, 1
+        while name in self.index:
+            if self.materials[self.index[name]] == dataclasses.replace(m, name=name):
+                return self.index[name]  # the same material again
+            k += 1
+            name = f"{m.name}#{k}"
+        self.index[name] = len(self.materials)
+        self.materials.append(dataclasses.replace(m, name=name))
+        return self.index[name]
+
+    def default(self) -> int:
+        i = self.named(DEFAULT_MATERIAL_NAME)
+        if i is None:
+            d = DEFAULTS["material"]
+            i = self.add(
+                Material(DEFAULT_MATERIAL_NAME, d["base_color"], d["roughness"], d["metalness"],
+                         d["occlusion"])
+            )
+        return i
+
+
+def _parse_object(obj: dict, where: str, base_dir: Path, table: _MaterialTable):
+    """(corners, normals, material_ids) of one [[objects]] entry."""
+    d = DEFAULTS["object"]
+    if "mesh" not in obj:
+        _table(obj, where, (*d, *(k for p in PRIMITIVES for k in DEFAULTS[p])))
+        raise _fail(f"{where}.mesh", "missing")
+    mesh = _string(obj["mesh"], f"{where}.mesh")
+    primitive = mesh if mesh in PRIMITIVES else None
+    allowed = (*d, *(DEFAULTS[primitive] if primitive else ()))
+    for key in obj:
+        if key not in allowed and any(key in DEFAULTS[p] for p in PRIMITIVES):
+            raise SceneError(f"{where}.{key}: unknown key for mesh {mesh!r}")
+    _table(obj, where, allowed)
+    if "name" in obj:
+        _string(obj["name"], f"{where}.name")
+        where = f"{where} ({obj['name']})"
+    get = lambda k: obj.get(k, d[k])  # noqa: E731
+    s = get("scale")
+    if isinstance(s, (int, float)) and not isinstance(s, bool):
+        s = [s, s, s]
+    scale = _vec(s, f"{where}.scale")
+    if any(abs(x) < 1e-12 for x in scale):
+        raise _fail(f"{where}.scale", "must not be zero")
+    matrix = object_matrix(scale, _vec(get("rotate"), f"{where}.rotate"),
+                           _vec(get("translate"), f"{where}.translate"))
+    mat_index = None
+    if obj.get("material") is not None:
+        name = _string(obj["material"], f"{where}.material")
+        mat_index = table.named(name)
+        if mat_index is None:
+            raise _fail(f"{where}.material", f"unknown material {name!r}")
+
+    if primitive:
+        parts = [(*_primitive(primitive, obj, where), None)]
+    else:
+        if Path(mesh).suffix.lower() not in MESH_SUFFIXES:
+            raise _fail(f"{where}.mesh", f"{mesh!r} is neither a primitive (box, sphere, plane, "
+                        f"cylinder) nor a mesh file ({', '.join(MESH_SUFFIXES)})")
+        parts = _load_mesh_file(base_dir / mesh, f"{where}.mesh")
+
+    out_c, out_n, out_m = [], [], []
+    for corners, normals, file_mat in parts:
+        with np.errstate(all="ignore"):  # overflow becomes inf, which _clean reports
+            corners, normals = _transform(corners, normals, matrix)
+            corners, normals = _clean(corners, normals, where)
+        if mat_index is not None:
+            mi = mat_index
+        elif file_mat is not None:
+            mi = table.add(file_mat)
+        else:
+            mi = table.default()
+        out_c.append(corners)
+        out_n.append(normals)
+        out_m.append(np.full(len(corners), mi, dtype=np.int32))
+    return np.concatenate(out_c), np.concatenate(out_n), np.concatenate(out_m)
+
+
+def framed_camera(triangles: np.ndarray, fov_y: float | None = None) -> Camera:
+    """A default camera that frames the bounding box of ``triangles`` (front, a bit above)."""
+    d = DEFAULTS["camera"]
+    fov = d["fov_y"] if fov_y is None else fov_y
+    lo, hi = triangles.reshape(-1, 3).min(0).astype(float), triangles.reshape(-1, 3).max(0)
+    centre = (lo + hi) / 2
+    radius = max(float(np.linalg.norm(hi - lo)) / 2, 1e-3)
+    # the bounding sphere fits the vertical fov (and the wider horizontal one)
+    dist = radius / math.sin(math.radians(fov) / 2)
+    direction = np.array([0.0, 0.35, 1.0]) / np.linalg.norm([0.0, 0.35, 1.0])
+    position = centre + direction * dist
+    return Camera(
+        position=tuple(float(x) for x in position),
+        look_at=tuple(float(x) for x in centre),
+        up=(0.0, 1.0, 0.0),
+        fov_y=float(fov),
+        near=max(dist - radius, dist * 1e-3) * 0.5,
+        far=(dist + radius) * 2.0,
+        width=d["width"],
+        height=d["height"],
+    )
+
+
+def scene_from_dict(data: dict, source: str = "<scene>", base_dir: Path | str = ".") -> Scene:
+    """Build a Scene from a parsed TOML dict; mesh paths are relative to ``base_dir``."""
+    src = source
+    base_dir = Path(base_dir)
+    if not isinstance(data, dict):
+        raise SceneError(f"{src}: the scene must be a table")
+    for key in data:
+        if key not in TOP_LEVEL_KEYS:
+            raise SceneError(f"{src}: {key}: unknown key")
+    has_camera = "camera" in data
+    camera, path = _parse_camera(data.get("camera", {}), src)
+    environment = _parse_environment(data.get("environment", {}), src)
+    lights = tuple(
+        _parse_light(x, f"{src}: lights[{i}]")
+        for i, x in enumerate(_array_of_tables(data.get("lights", []), f"{src}: lights"))
+    )
+    materials = []
+    for i, x in enumerate(_array_of_tables(data.get("materials", []), f"{src}: materials")):
+        m = _parse_material(x, f"{src}: materials[{i}]")
+        if any(m.name == other.name for other in materials):
+            raise _fail(f"{src}: materials[{i}].name", f"duplicate material name {m.name!r}")
+        materials.append(m)
+    table = _MaterialTable(materials)
+
+    objects = _array_of_tables(data.get("objects", []), f"{src}: objects")
+    if not objects:
+        raise SceneError(f"{src}: objects: the scene has no objects (no triangles)")
+    parts = [_parse_object(o, f"{src}: objects[{i}]", base_dir, table) for i, o in enumerate(objects)]
+    triangles = np.ascontiguousarray(np.concatenate([p[0] for p in parts]), dtype=np.float32)
+    normals = np.ascontiguousarray(np.concatenate([p[1] for p in parts]), dtype=np.float32)
+    material_ids = np.ascontiguousarray(np.concatenate([p[2] for p in parts]), dtype=np.int32)
+    if not has_camera:
+        camera = framed_camera(triangles)
+    for a in (triangles, normals, material_ids):
+        a.setflags(write=False)
+    return Scene(camera, path, environment, lights, tuple(table.materials), triangles, normals,
+                 material_ids, source)
+
+
+def load_scene(path: str | Path) -> Scene:
+    """Load a TOML scene file, or a bare mesh file (.glb/.gltf/.obj/.ply) with a framed
+    default camera, a default light and the default environment."""
+    path = Path(path)
+    src = str(path)
+    if not path.is_file():
+        raise SceneError(f"{src}: file not found")
+    if path.suffix.lower() in MESH_SUFFIXES:
+        data = {"objects": [{"mesh": path.name}], "lights": [dict(MESH_FILE_LIGHT)]}
+        return scene_from_dict(data, src, path.parent)
+    try:
+        with open(path, "rb") as f:
+            data = tomllib.load(f)
+    except tomllib.TOMLDecodeError as e:
+        raise SceneError(f"{src}: invalid TOML: {e}") from None
+    except UnicodeDecodeError as e:
+        raise SceneError(f"{src}: invalid TOML: not UTF-8 text ({e.reason} at byte {e.start})") from None
+    except OSError as e:
+        raise SceneError(f"{src}: cannot read: {e.strerror}") from None
+    return scene_from_dict(data, src, path.parent)
