@@ -1,0 +1,70 @@
+"""Camera matrices against hand-derived values, and the host/kernel struct layout."""
+
+import numpy as np
+import pyopencl as cl
+import pyopencl.tools
+import pytest
+
+from ssr_cl.camera import CAMERA_DTYPE, CameraMatrices, look_at, perspective
+from ssr_cl.programs import kernel_dir
+
+
+class Cam:
+    position = (1.0, 2.0, 3.0)
+    look_at = (1.0, 2.0, 0.0)
+    up = (0.0, 1.0, 0.0)
+    fov_y = 90.0
+    near = 0.1
+    far = 50.0
+    width = 8
+    height = 4
+
+
+def test_look_at_down_minus_z_is_a_translation():
+    m = look_at(Cam.position, Cam.look_at, Cam.up)
+    np.testing.assert_allclose(m[:3, :3], np.eye(3), atol=1e-12)
+    np.testing.assert_allclose(m @ [1, 2, 0, 1], [0, 0, -3, 1], atol=1e-12)
+
+
+def test_projection_maps_near_far_to_ndc_minus_one_one():
+    p = perspective(60.0, 2.0, 0.5, 20.0)
+    for z, ndc in ((-0.5, -1.0), (-20.0, 1.0)):
+        clip = p @ [0, 0, z, 1]
+        assert clip[2] / clip[3] == pytest.approx(ndc)
+        assert clip[3] == pytest.approx(-z)  # w is view depth
+
+
+def test_primary_directions_have_view_z_minus_one_and_hit_pixel_centres():
+    cm = CameraMatrices.from_camera(Cam)
+    d = cm.primary_directions()
+    d_view = d @ cm.world_to_view[:3, :3].T
+    np.testing.assert_allclose(d_view[..., 2], -1.0, atol=1e-12)
+    # fov 90: tan = 1, aspect 2; top-left pixel centre is at ndc (-7/8, +3/4)
+    np.testing.assert_allclose(d_view[0, 0, :2], [-7 / 8 * 2, 3 / 4], atol=1e-12)
+    # project a point on that ray back: lands on the pixel centre (0.5, 0.5)
+    p = cm.position + 5.0 * d[0, 0]
+    clip = cm.world_to_clip @ [*p, 1]
+    ndc = clip[:2] / clip[3]
+    px = ((ndc[0] + 1) / 2 * cm.width, (1 - ndc[1]) / 2 * cm.height)
+    np.testing.assert_allclose(px, (0.5, 0.5), atol=1e-9)
+
+
+def test_camera_struct_matches_common_h(device):
+    # the device lays out a struct of these fields at numpy's offsets...
+    matched, _ = pyopencl.tools.match_dtype_to_c_struct(device.info.cl_device, "Camera", CAMERA_DTYPE)
+    assert matched == CAMERA_DTYPE and CAMERA_DTYPE.itemsize == 304
+    # the kernel reads fields at the offsets numpy writes them
+    prg = cl.Program(device.context, f'#include "common.h"\n'
+                     "__kernel void k(__constant Camera *c, __global float *o) {"
+                     " o[0] = c->world_to_view[3]; o[1] = c->position[2]; o[2] = c->aspect;"
+                     " o[3] = c->far_plane; o[4] = c->clip_to_view[15]; }").build(["-I", str(kernel_dir())])
+    cm = CameraMatrices.from_camera(Cam)
+    packed = cm.pack()
+    mf = cl.mem_flags
+    cbuf = cl.Buffer(device.context, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=packed)
+    out = np.zeros(5, np.float32)
+    obuf = cl.Buffer(device.context, mf.WRITE_ONLY, out.nbytes)
+    prg.k(device.queue, (1,), None, cbuf, obuf)
+    cl.enqueue_copy(device.queue, out, obuf)
+    expect = [packed["world_to_view"][0, 3], 3.0, 2.0, 50.0, packed["clip_to_view"][0, 15]]
+    np.testing.assert_allclose(out, expect, rtol=1e-6)
