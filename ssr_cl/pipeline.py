@@ -1,33 +1,301 @@
 """Schedules: how the frames of a sequence run on the devices.
 
 - ``single``: every pass on the main device, frame after frame.
-- ``hybrid``: the SSR pass on the second device, its inputs and result crossing through Shared
-  Data (``ssr_cl.transfer``); ``lag 0`` waits for the reflection of the same frame, ``lag 1``
-  merges frame N with the reflection of frame N-1, as in the paper.
+- ``hybrid``: the SSR pass on the second device (its own context), its packed inputs and its
+  result crossing through Shared Data (``ssr_cl.transfer``). ``lag 0`` waits for the
+  reflection of the same frame (the image equals ``single``); ``lag 1`` merges frame N with
+  the reflection computed from frame N-1's G-buffer, as in the paper, so the second device
+  reflects frame N while the main device renders frame N+1. The first frame of a lag-1 run
+  has no reflection (confidence 0: the merge shows the environment); the last SSR is drained.
+
+Order of work in a hybrid frame N (lag 1)::
+
+    main:  camera, gbuffer, lighting, pack | download packed -> slot N%2 |          | merge(N) with SSR(N-1)
+    ssr:                                   |   (gate) upload, ssr, download -> slot |  ... runs on while main renders N+1
+
+On PoCL's split CPU the main device is ``basic``, which runs each command inside the enqueue
+call and must not wait on user events, so host-side waits order its work; the SSR device
+(``pthread``) waits on user events completed by callbacks (``transfer.bridge``).
+If the second device fails (a build error, a failed copy or command), the run goes on in
+single mode on the main device with a one-line warning, and every frame is still produced.
 """
 
 from __future__ import annotations
 
+import os
+import statistics
+import sys
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import pyopencl as cl
+
+from ssr_cl.bvh import build_bvh
+from ssr_cl.camera import CameraMatrices
 from ssr_cl.devices import Device
-from ssr_cl.errors import UsageError
-from ssr_cl.render import SingleDeviceRenderer
+from ssr_cl.errors import SsrError, UsageError
+from ssr_cl.graph import RunPass, compile_graph
+from ssr_cl.programs import ProgramCache
+from ssr_cl.render import SingleDeviceRenderer, build_passes, port_table, wanted_images
+from ssr_cl.stage import DeviceStage, Frame, event_ms
+from ssr_cl.trace import Trace
+from ssr_cl.transfer import SharedData, bridge
+
+FAULT_ENV = "SSR_CL_FAULT"  # test hook: "build" or "copy:K" (fail the SSR device at frame K)
+
+
+class InjectedFault(SsrError):
+    """A failure of the second device made on purpose by a test (``SSR_CL_FAULT``)."""
+
+
+@dataclass(frozen=True)
+class Fault:
+    kind: str  # "build" | "copy"
+    frame: int = 0
+
+    @classmethod
+    def from_env(cls, environ=os.environ) -> "Fault | None":
+        text = environ.get(FAULT_ENV, "").strip()
+        if not text:
+            return None
+        kind, _, frame = text.partition(":")
+        if kind not in ("build", "copy"):
+            raise UsageError(f"{FAULT_ENV}={text!r}: use 'build' or 'copy:K'")
+        return cls(kind, int(frame or 0))
+
+
+def steady_state_ms(frame_ms: list[float], warmup: int = 2) -> float:
+    """Median frame time with the first ``warmup`` frames left out (when there are more)."""
+    body = frame_ms[warmup:] if len(frame_ms) > warmup else frame_ms
+    return statistics.median(body) if body else float("nan")
 
 
 class SingleSchedule:
-    def __init__(self, scene, settings, roles):
+    mode = "single"
+
+    def __init__(self, scene, settings, roles, bvh=None):
         self.scene = scene
         self.device = Device.open(roles.main)
-        self.renderer = SingleDeviceRenderer(self.device, scene, settings)
+        self.renderer = SingleDeviceRenderer(self.device, scene, settings, bvh)
+        self.trace = Trace()
+        self.trace.add_device("main device", self.device.queue)
+        self.frame_ms: list[float] = []
 
     def frames(self, n: int):
         for index in range(n):
-            yield index, self.renderer.render(self.scene.camera_at(index, n))
+            frame = self.renderer.render(self.scene.camera_at(index, n))
+            self.frame_ms.append(frame.timings_ms["frame_wall"])
+            for name, ev in frame.extra.pop("events", {}).items():
+                self.trace.add_event("main device", name, ev, frame=index)
+            yield index, frame
 
     def write_trace(self, path) -> None:
-        raise UsageError("--trace needs --mode hybrid")
+        self.trace.write(path)
 
 
-def make_renderer(scene, settings, roles):
+class HybridSchedule:
+    """Two contexts, SSR on the second; see the module docstring for the order of work."""
+
+    mode = "hybrid"
+
+    def __init__(self, scene, settings, roles, bvh=None, fault: Fault | None = None, warn=None):
+        self.scene = scene
+        self.settings = settings
+        self.fault = fault
+        self.warn = warn or (lambda msg: print(f"ssr-cl: warning: {msg}", file=sys.stderr))
+        self.width, self.height = scene.camera.width, scene.camera.height
+        self.bvh = bvh if bvh is not None else build_bvh(scene.triangles)
+        self.main = Device.open(roles.main)
+        self.passes = build_passes(scene, settings)
+        self.wanted = wanted_images(self.passes, settings)
+        self.plan = compile_graph(port_table(self.passes), self.wanted, {"main": "main", "ssr": "ssr"})
+        self.fallback: SingleDeviceRenderer | None = None
+        self.trace = Trace()
+        self.trace.add_device("main device", self.main.queue)
+        self.frame_ms: list[float] = []
+        names = {role: [p for p in self.plan.passes if self.plan.devices[p] == role] for role in ("main", "ssr")}
+        self.main_stage = DeviceStage(self.main, scene, self.bvh, self.passes, names["main"],
+                                      self.width, self.height, settings)
+        self.main_stage.build_all()
+        self.ssr_stage = None
+        if not names["ssr"]:
+            self.warn("the scene has no reflective surface: no SSR pass, nothing crosses devices")
+            return
+        # passes before the first crossing run ahead of it; the rest (merge) after the result
+        first_copy = next(i for i, s in enumerate(self.plan.steps) if not isinstance(s, RunPass))
+        self.pre = [s.pass_name for s in self.plan.steps[:first_copy] if isinstance(s, RunPass)]
+        self.post = [p for p in names["main"] if p not in self.pre]
+        self.to_ssr = [t.image for t in self.plan.transfers if t.dst == "ssr"]
+        self.to_main = [t.image for t in self.plan.transfers if t.dst == "main"]
+        try:
+            self.ssr_device = Device.open(roles.ssr)
+            programs = ProgramCache(self.ssr_device.context, fail_builds=bool(fault and fault.kind == "build"))
+            self.ssr_stage = DeviceStage(self.ssr_device, scene, self.bvh, self.passes, names["ssr"],
+                                         self.width, self.height, settings, with_geometry=False,
+                                         programs=programs)
+            self.ssr_stage.build_all()
+            self.trace.add_device("ssr device", self.ssr_stage.queue)
+            ports = self.main_stage.ports | self.ssr_stage.ports
+            self.shared = SharedData(self.main_stage, self.ssr_stage,
+                                     [ports[n] for n in self.to_ssr], [ports[n] for n in self.to_main],
+                                     self.width, self.height)
+        except (SsrError, cl.Error) as error:
+            self._fall_back(f"the SSR device could not be set up ({error})")
+
+    # ------------------------------------------------------------------ public
+
+    @property
+    def bytes_per_frame(self) -> dict[str, int]:
+        if self.ssr_stage is None:
+            return {"to_ssr": 0, "to_main": 0}
+        return {"to_ssr": self.shared.bytes_to_ssr_per_frame, "to_main": self.shared.bytes_to_main_per_frame}
+
+    def frames(self, n: int, lag: int | None = None):
+        """Render ``n`` frames along the camera path; yields (index, Frame) in order."""
+        lag = self.settings.lag if lag is None else lag
+        lag = (0 if n == 1 else 1) if lag is None else lag
+        self.lag = lag
+        pending: dict[int, dict] = {}  # frame -> SSR-side events still running
+        try:
+            for k in range(n):
+                camera = self.scene.camera_at(k, n)
+                if self.ssr_stage is None:  # no SSR pass, or fell back to single
+                    frame = self._render_main_only(camera, k)
+                else:
+                    frame = self._hybrid_frame(k, camera, lag, pending)
+                self.frame_ms.append(frame.timings_ms["frame_wall"])
+                yield k, frame
+        finally:
+            self._drain(pending)
+
+    def write_trace(self, path) -> None:
+        self.trace.write(path)
+
+    # ------------------------------------------------------------------ one frame
+
+    def _hybrid_frame(self, k: int, camera, lag: int, pending: dict) -> Frame:
+        start = time.perf_counter()
+        main, ssr, shared = self.main_stage, self.ssr_stage, self.shared
+        cam = CameraMatrices.from_camera(camera, self.width, self.height)
+        main_events = {"camera": main.set_camera(cam)}
+        last = main_events["camera"]
+        for name in self.pre:
+            last = main_events[name] = main.run(name, [last])
+        # Shared Data: the slot of frame k must no longer be read (frame k-2's copies)
+        slot = shared.slot(k)
+        slot.wait_readers()
+        downloads = shared.download(main, "main", self.to_ssr, k, [last])
+        main.queue.flush()
+        try:
+            pending[k] = self._enqueue_ssr(k, cam, downloads)
+        except (SsrError, cl.Error) as error:
+            self._fall_back(f"the SSR device failed at frame {k} ({error})")
+            return self._render_main_only(camera, k)
+        # merge with the reflection of frame k - lag (none before the first)
+        source = k - lag
+        if source < 0:
+            fill = cl.enqueue_fill_buffer(main.queue, main.images["ssr"], np.float16(0), 0,
+                                          main.ports["ssr"].nbytes(self.width, self.height))
+            waits = [fill]
+        else:
+            try:
+                self._finish_ssr(source, pending)
+            except (SsrError, cl.Error, RuntimeError) as error:
+                self._fall_back(f"the SSR device failed at frame {source} ({error})")
+                return self._render_main_only(camera, k)
+            waits = shared.upload(main, "main", self.to_main, source)
+        last = waits[-1]
+        for name in self.post:
+            last = main_events[name] = main.run(name, [last])
+        reads = main.read(self.wanted, [last])
+        cl.wait_for_events(reads)
+        wall = (time.perf_counter() - start) * 1e3
+        for name, ev in main_events.items():
+            if name != "camera":
+                self.trace.add_event("main device", name, ev, frame=k)
+        timings = {name: event_ms(ev) for name, ev in main_events.items() if name != "camera"}
+        timings["download_to_shared"] = sum(event_ms(e) for e in downloads)
+        if source >= 0:
+            timings["upload_from_shared"] = sum(event_ms(e) for e in waits)
+        timings.update(pending.get(source, {}).get("timings", {}) if source >= 0 else {})
+        timings["readback"] = sum(event_ms(e) for e in reads)
+        timings["frame_wall"] = wall
+        if source >= 0:
+            pending.pop(source, None)
+        images = {n: main.host[n].copy() for n in self.wanted}
+        extra = {"ssr_source_frame": source, "lag": lag, "bytes_to_ssr": shared.bytes_to_ssr_per_frame,
+                 "bytes_to_main": shared.bytes_to_main_per_frame}
+        return Frame(images, timings, self.plan.passes, cam, extra)
+
+    def _enqueue_ssr(self, k: int, cam: CameraMatrices, downloads) -> dict:
+        """Queue frame k's SSR on the second device, gated on the packed download."""
+        if self.fault and self.fault.kind == "copy" and self.fault.frame == k:
+            raise InjectedFault(f"injected copy failure at frame {k}")
+        ssr, shared = self.ssr_stage, self.shared
+        gate = bridge(downloads, ssr.device.context)
+        camera_ev = ssr.set_camera(cam)
+        uploads = shared.upload(ssr, "ssr", self.to_ssr, k, [gate, camera_ev])
+        run = ssr.run("ssr", uploads)
+        results = shared.download(ssr, "ssr", self.to_main, k, [run])
+        ssr.queue.flush()
+        return {"gate": gate, "uploads": uploads, "run": run, "results": results, "downloads": downloads}
+
+    def _finish_ssr(self, source: int, pending: dict) -> None:
+        """Host wait for frame ``source``'s reflection to be in its slot; trace its events."""
+        entry = pending[source]
+        cl.wait_for_events(entry["results"])
+        for ev in (*entry["uploads"], entry["run"], *entry["results"]):
+            if ev.command_execution_status < 0:
+                raise SsrError(f"SSR command ended with status {ev.command_execution_status}")
+        self.trace.add_event("ssr device", "ssr", entry["run"], frame=source)
+        for ev in entry["downloads"]:
+            self.trace.add_event("copies", "main->shared", ev, clock="main device", frame=source)
+        for ev in entry["uploads"]:
+            self.trace.add_event("copies", "shared->ssr", ev, clock="ssr device", frame=source)
+        for ev in entry["results"]:
+            self.trace.add_event("copies", "ssr->shared", ev, clock="ssr device", frame=source)
+        entry["timings"] = {
+            "ssr": event_ms(entry["run"]),
+            "upload_to_ssr": sum(event_ms(e) for e in entry["uploads"]),
+            "download_from_ssr": sum(event_ms(e) for e in entry["results"]),
+        }
+
+    # ------------------------------------------------------------------ faults and teardown
+
+    def _fall_back(self, reason: str) -> None:
+        self.warn(f"{reason}; continuing in single mode on the main device")
+        self.ssr_stage = None
+        self.fallback = SingleDeviceRenderer(self.main, self.scene, self.settings, self.bvh)
+
+    def _render_main_only(self, camera, k: int) -> Frame:
+        if self.fallback is None:
+            self.fallback = SingleDeviceRenderer(self.main, self.scene, self.settings, self.bvh)
+        frame = self.fallback.render(camera)
+        frame.extra.pop("events", None)
+        frame.extra.update({"fallback": "single"})
+        return frame
+
+    def _drain(self, pending: dict) -> None:
+        """Let every queued SSR command finish (or fail) before buffers can be released."""
+        for entry in pending.values():
+            gate = entry.get("gate")
+            try:
+                if gate is not None and gate.command_execution_status > 0:
+                    # the producer never completed (e.g. an exception on the host): cut off
+                    gate.set_status(-1)
+                cl.wait_for_events(entry["results"])
+            except cl.Error:
+                pass
+        pending.clear()
+        for stage in (self.main_stage, self.ssr_stage):
+            if stage is not None:
+                stage.queue.finish()
+
+
+def make_renderer(scene, settings, roles, bvh=None):
     if settings.mode == "single":
-        return SingleSchedule(scene, settings, roles)
+        return SingleSchedule(scene, settings, roles, bvh)
+    if settings.mode == "hybrid":
+        return HybridSchedule(scene, settings, roles, bvh, fault=Fault.from_env())
     raise UsageError(f"--mode {settings.mode} is not available yet")

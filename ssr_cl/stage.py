@@ -1,0 +1,80 @@
+"""What one device holds for a scene, made once and reused every frame.
+
+``DeviceStage``: its program cache, the scene geometry (when its passes trace rays), the camera
+buffer, one device buffer and one reused host array per image of the passes placed on it.
+A single-device run has one stage; a hybrid run has one per device.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Mapping, Sequence
+
+import numpy as np
+import pyopencl as cl
+
+from ssr_cl.camera import CAMERA_DTYPE, CameraMatrices
+from ssr_cl.geometry import upload_scene
+from ssr_cl.passes.base import PassContext, Port, allocate
+from ssr_cl.programs import ProgramCache
+from ssr_cl.settings import RenderSettings
+
+
+def event_ms(event: cl.Event) -> float:
+    """Device time of a finished command from its profiling counters, in milliseconds."""
+    return (event.profile.end - event.profile.start) * 1e-6
+
+
+@dataclass
+class Frame:
+    """What one rendered frame hands back: host images by port name, and its timings."""
+
+    images: dict[str, np.ndarray]
+    timings_ms: dict[str, float]
+    passes: tuple[str, ...]
+    camera: CameraMatrices
+    extra: dict = field(default_factory=dict)
+
+
+class DeviceStage:
+    """The resources of one scene on one device, made once and reused every frame."""
+
+    def __init__(self, device, scene, bvh, passes: Mapping[str, object], names: Sequence[str],
+                 width: int, height: int, settings: RenderSettings, with_geometry: bool = True,
+                 programs: ProgramCache | None = None):
+        self.device = device
+        self.passes = {n: passes[n] for n in names}
+        self.programs = programs or ProgramCache(device.context)
+        ports: dict[str, Port] = {}
+        for obj in passes.values():  # every image a pass here reads or writes
+            for p in (*obj.inputs, *obj.outputs):
+                ports.setdefault(p.name, p)
+        used = {p.name for n in names for p in (*passes[n].inputs, *passes[n].outputs)}
+        self.ports = {k: v for k, v in ports.items() if k in used}
+        self.images = allocate(device.context, list(self.ports.values()), width, height)
+        self.geometry = upload_scene(device.context, scene, bvh) if with_geometry else None
+        self.camera = cl.Buffer(device.context, cl.mem_flags.READ_ONLY, CAMERA_DTYPE.itemsize)
+        self.ctx = PassContext(device.queue, self.programs, width, height, self.camera,
+                               self.geometry, settings)
+        self.host = {k: p.empty(width, height) for k, p in self.ports.items()}
+
+    @property
+    def queue(self) -> cl.CommandQueue:
+        return self.device.queue
+
+    def set_camera(self, camera: CameraMatrices, wait_for=None) -> cl.Event:
+        return cl.enqueue_copy(self.queue, self.camera, camera.pack(), is_blocking=False,
+                               wait_for=wait_for)
+
+    def run(self, name: str, wait_for=None) -> cl.Event:
+        return self.passes[name].run(self.ctx, self.images, wait_for)
+
+    def read(self, names: Sequence[str], wait_for=None) -> list[cl.Event]:
+        """Non-blocking read-back of images into this stage's reused host arrays."""
+        return [cl.enqueue_copy(self.queue, self.host[n], self.images[n], is_blocking=False,
+                                wait_for=wait_for) for n in names]
+
+    def build_all(self) -> None:
+        """Build every program up front, so that build time never counts as frame time."""
+        for obj in self.passes.values():
+            self.programs.program(getattr(obj, "kernel_file", obj.name), obj.defines(self.ctx.features))

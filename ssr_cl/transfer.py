@@ -1,0 +1,165 @@
+"""Shared Data: the host staging memory between two OpenCL contexts.
+
+Two contexts share nothing, so every crossing is device A -> host slot -> device B, the model of
+a cross-adapter heap. ``SharedData`` owns ``n_slots`` staging slots (double buffering: frame
+N+1's download never waits for frame N's upload), each holding one host array per crossing
+image. Arrays are allocated once, from pinned (``ALLOC_HOST_PTR``) memory of the producing
+context where the platform gives it, and touched once: a fresh array per frame made a 15 MB
+download 7-15x slower here (page faults).
+
+Ordering across contexts: an event of one context cannot be waited on in another
+(``INVALID_CONTEXT``). ``bridge`` makes a ``UserEvent`` in the consumer's context and completes
+it from a callback on the producer's events; a failed producer sets it to a negative status,
+which cuts off every command waiting on it. PoCL's ``basic`` device must never wait on a user
+event (PoCL issue 1177), so work for the main device is ordered on the host instead
+(``Slot.wait_readers``).
+"""
+
+from __future__ import annotations
+
+import threading
+from dataclasses import dataclass, field
+from typing import Iterable, Mapping, Sequence
+
+import numpy as np
+import pyopencl as cl
+
+from ssr_cl.passes.base import Port
+
+COMPLETE = cl.command_execution_status.COMPLETE
+
+
+@dataclass
+class Copy:
+    """One timed crossing: an image between a device and a staging slot."""
+
+    image: str
+    direction: str  # "download" (device -> host) or "upload" (host -> device)
+    device: str  # role of the device that ran it
+    nbytes: int
+    event: cl.Event
+    frame: int
+
+
+def pinned_array(context: cl.Context, queue: cl.CommandQueue, port: Port, width: int, height: int):
+    """A host array backed by a mapped ``ALLOC_HOST_PTR`` buffer of ``context`` (page-locked
+    on GPU platforms), or a plain touched numpy array where mapping is not available.
+    Returns (array, buffer or None); the buffer must outlive the array."""
+    shape = port.empty(width, height).shape
+    nbytes = max(port.nbytes(width, height), 4)
+    try:
+        buf = cl.Buffer(context, cl.mem_flags.READ_WRITE | cl.mem_flags.ALLOC_HOST_PTR, nbytes)
+        mapped, _ = cl.enqueue_map_buffer(queue, buf, cl.map_flags.READ | cl.map_flags.WRITE, 0,
+                                          shape, port.dtype, is_blocking=True)
+        mapped[...] = 0  # touch every page now, not in the first frame's copy
+        return mapped, buf
+    except cl.Error:
+        return np.zeros(shape, dtype=port.dtype), None
+
+
+@dataclass
+class Slot:
+    """One staging slot: a host array per crossing image, and the events still reading it."""
+
+    index: int
+    arrays: dict[str, np.ndarray]
+    readers: list[cl.Event] = field(default_factory=list)
+
+    def wait_readers(self) -> None:
+        """Block until nothing still reads this slot (before it is overwritten)."""
+        if self.readers:
+            cl.wait_for_events(self.readers)
+        self.readers = []
+
+
+class SharedData:
+    """Double-buffered staging between the main stage and the SSR stage."""
+
+    def __init__(self, main_stage, ssr_stage, to_ssr: Sequence[Port], to_main: Sequence[Port],
+                 width: int, height: int, n_slots: int = 2):
+        self.to_ssr = tuple(to_ssr)
+        self.to_main = tuple(to_main)
+        self._keep_alive = []
+        self.slots = []
+        for index in range(n_slots):
+            arrays = {}
+            for port in self.to_ssr:  # produced on the main device
+                arrays[port.name], buf = pinned_array(main_stage.device.context, main_stage.queue, port, width, height)
+                self._keep_alive.append(buf)
+            for port in self.to_main:  # produced on the SSR device
+                arrays[port.name], buf = pinned_array(ssr_stage.device.context, ssr_stage.queue, port, width, height)
+                self._keep_alive.append(buf)
+            self.slots.append(Slot(index, arrays))
+        self.copies: list[Copy] = []
+
+    @property
+    def bytes_to_ssr_per_frame(self) -> int:
+        return sum(self.slots[0].arrays[p.name].nbytes for p in self.to_ssr)
+
+    @property
+    def bytes_to_main_per_frame(self) -> int:
+        return sum(self.slots[0].arrays[p.name].nbytes for p in self.to_main)
+
+    def slot(self, frame: int) -> Slot:
+        return self.slots[frame % len(self.slots)]
+
+    def download(self, stage, role: str, names: Iterable[str], frame: int, wait_for=None) -> list[cl.Event]:
+        """Device images -> the frame's slot, non-blocking; returns the copy events."""
+        slot = self.slot(frame)
+        events = []
+        for name in names:
+            host = slot.arrays[name]
+            ev = cl.enqueue_copy(stage.queue, host, stage.images[name], is_blocking=False, wait_for=wait_for)
+            self.copies.append(Copy(name, "download", role, host.nbytes, ev, frame))
+            events.append(ev)
+        return events
+
+    def upload(self, stage, role: str, names: Iterable[str], frame: int, wait_for=None) -> list[cl.Event]:
+        """The frame's slot -> device images, non-blocking; the events become slot readers."""
+        slot = self.slot(frame)
+        events = []
+        for name in names:
+            host = slot.arrays[name]
+            ev = cl.enqueue_copy(stage.queue, stage.images[name], host, is_blocking=False, wait_for=wait_for)
+            self.copies.append(Copy(name, "upload", role, host.nbytes, ev, frame))
+            events.append(ev)
+        slot.readers.extend(events)
+        return events
+
+
+def bridge(events: Sequence[cl.Event], context: cl.Context) -> cl.UserEvent:
+    """A ``UserEvent`` of ``context`` that completes when every event of ``events`` (of
+    another context) has completed, or fails (negative status) if one of them fails."""
+    user = cl.UserEvent(context)
+    remaining = [len(events)]
+    lock = threading.Lock()
+
+    def done(status):
+        with lock:
+            remaining[0] -= 1
+            last = remaining[0] == 0
+            failed = status < 0
+        if failed:
+            _set_once(user, -1)
+        elif last:
+            _set_once(user, COMPLETE)
+
+    if not events:
+        user.set_status(COMPLETE)
+    for ev in events:
+        ev.set_callback(COMPLETE, done)
+    return user
+
+
+def _set_once(user: cl.UserEvent, status: int) -> None:
+    try:
+        user.set_status(status)
+    except cl.Error:  # already set (a failure after the completion, or twice)
+        pass
+
+
+def bytes_by_direction(copies: Sequence[Copy], frames: Mapping[int, object] | None = None) -> dict[str, int]:
+    out: dict[str, int] = {}
+    for c in copies:
+        out[c.direction] = out.get(c.direction, 0) + c.nbytes
+    return out
