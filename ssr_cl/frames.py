@@ -59,8 +59,15 @@ def print_timings(frame, file=sys.stderr) -> None:
 def render_to_files(scene, settings, roles, output: Path, frames: int = 1, preview=None,
                     trace=None, verbose=False) -> list:
     """Render ``frames`` frames of ``scene`` to ``output`` (numbered when ``frames > 1``)."""
+    from ssr_cl.errors import SsrError
     from ssr_cl.pipeline import make_renderer
 
+    for target in (output, preview, trace):
+        if target:
+            try:
+                Path(target).parent.mkdir(parents=True, exist_ok=True)
+            except OSError as error:
+                raise SsrError(f"cannot create the folder of {target}: {error.strerror}") from None
     renderer = make_renderer(scene, settings, roles)
     written = []
     progress = tqdm(total=frames, desc="frames", unit="frame", disable=frames == 1, file=sys.stderr)

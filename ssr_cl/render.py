@@ -40,13 +40,13 @@ def build_passes(scene, settings: RenderSettings) -> dict[str, object]:
     passes = {
         "gbuffer": GBufferPass(),
         "lighting": LightingPass(scene.lights, scene.environment),
-        "merge": MergePass(scene.environment, with_ssr=reflects),
+        "merge": MergePass(scene.environment, with_ssr=reflects, roughness_cutoff=settings.roughness_cutoff),
     }
     if reflects:
         passes["pack"] = PackPass()
         passes["ssr"] = SsrPass(settings.ssr_method, settings.ssr)
     if settings.reference:
-        passes["reference"] = ReferencePass(scene.lights, scene.environment)
+        passes["reference"] = ReferencePass(scene.lights, scene.environment, settings.roughness_cutoff)
     return passes
 
 
