@@ -1,0 +1,106 @@
+"""Pack pass: G-buffer + lit image -> the compact SSR inputs (kernels/pack.cl).
+
+Runs on the main device. Its outputs are the only data that crosses to the SSR device, 18 bytes
+a pixel (``PACKED_BYTES_PER_PIXEL``):
+
+========== ====== ======= ====================================================================
+port       planes dtype   meaning
+========== ====== ======= ====================================================================
+ssr_depth  1      float32 view-axis depth, ``+inf`` on a miss (NaN/zero/negative -> ``+inf``)
+ssr_normal 2      float16 octahedral world normal (``oct_encode``), ``(0, 0)`` if invalid
+ssr_material 2    float16 roughness, metalness, clamped to [0, 1] (NaN roughness -> 1)
+ssr_color  3      float16 lit colour clamped to [-65504, 65504], NaN -> 0
+========== ====== ======= ====================================================================
+
+Half planes are stored by the kernel with ``vstore_half_rte`` into ushort buffers; on the host
+they are plain ``np.float16`` arrays. :func:`oct_encode` / :func:`oct_decode` are the numpy
+mirrors of the functions in ``kernels/common.h``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ssr_cl.passes.base import PassContext, Port, launch
+
+HALF_MAX = 65504.0
+
+
+class PackPass:
+    name = "pack"
+    inputs = (
+        Port("depth", 1, np.float32, "view-axis depth in metres, +inf on a miss"),
+        Port("normal", 3, np.float32, "world-space unit normal"),
+        Port("orm", 3, np.float32, "occlusion, roughness, metalness"),
+        Port("direct", 3, np.float32, "lit colour (lighting pass)"),
+    )
+    outputs = (
+        Port("ssr_depth", 1, np.float32, "view-axis depth, +inf on a miss"),
+        Port("ssr_normal", 2, np.float16, "octahedral world normal in [-1, 1]^2"),
+        Port("ssr_material", 2, np.float16, "roughness, metalness"),
+        Port("ssr_color", 3, np.float16, "lit colour, clamped to the half range"),
+    )
+
+    def defines(self, features) -> dict:
+        return {}
+
+    def run(self, ctx: PassContext, images, wait_for=None):
+        kernel = ctx.programs.kernel("pack", defines=self.defines(ctx.features))
+        args = [
+            np.int32(ctx.width), np.int32(ctx.height),
+            *(images[p.name] for p in self.inputs),
+            *(images[p.name] for p in self.outputs),
+        ]
+        return launch(kernel, ctx, args, wait_for)
+
+
+PACKED_BYTES_PER_PIXEL = sum(p.channels * np.dtype(p.dtype).itemsize for p in PackPass.outputs)
+
+
+# ---------------------------------------------------------------------------------------------
+# numpy mirrors (tests, references)
+
+
+def oct_encode(n: np.ndarray) -> np.ndarray:
+    """Octahedral encoding of vectors ``n[..., 3]`` (need not be unit) -> ``[..., 2]``."""
+    n = np.asarray(n, dtype=np.float64)
+    l1 = np.abs(n).sum(axis=-1, keepdims=True)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        p = n[..., :2] / l1
+    s = np.where(p >= 0.0, 1.0, -1.0)
+    folded = (1.0 - np.abs(p[..., ::-1])) * s
+    return np.where(n[..., 2:3] < 0.0, folded, p)
+
+
+def oct_decode(e: np.ndarray) -> np.ndarray:
+    """Inverse of :func:`oct_encode`: ``e[..., 2]`` -> unit vectors ``[..., 3]``."""
+    e = np.asarray(e, dtype=np.float64)
+    z = 1.0 - np.abs(e[..., 0]) - np.abs(e[..., 1])
+    t = np.maximum(-z, 0.0)
+    x = e[..., 0] + np.where(e[..., 0] >= 0.0, -t, t)
+    y = e[..., 1] + np.where(e[..., 1] >= 0.0, -t, t)
+    n = np.stack([x, y, z], axis=-1)
+    return n / np.linalg.norm(n, axis=-1, keepdims=True)
+
+
+def pack_reference(depth, normal, orm, direct) -> dict[str, np.ndarray]:
+    """What the pack kernel writes, computed in numpy (planar inputs as the ports describe)."""
+    depth = np.asarray(depth, dtype=np.float32)
+    with np.errstate(invalid="ignore"):
+        d = np.where(depth > 0, depth, np.float32(np.inf)).astype(np.float32)
+    n = np.moveaxis(np.asarray(normal, dtype=np.float32), 0, -1).astype(np.float64)
+    l1 = np.abs(n).sum(axis=-1)
+    ok = np.isfinite(l1) & (l1 > 0)
+    e = np.zeros(n.shape[:-1] + (2,))
+    e[ok] = np.clip(oct_encode(n[ok]), -1.0, 1.0)
+    orm = np.asarray(orm, dtype=np.float32)
+    rough = np.where(np.isnan(orm[1]), 1.0, np.clip(orm[1], 0, 1))
+    metal = np.where(np.isnan(orm[2]), 0.0, np.clip(orm[2], 0, 1))
+    c = np.asarray(direct, dtype=np.float32)
+    c = np.where(np.isnan(c), 0.0, np.clip(c, -HALF_MAX, HALF_MAX))
+    return {
+        "ssr_depth": d,
+        "ssr_normal": np.moveaxis(e, -1, 0).astype(np.float16),
+        "ssr_material": np.stack([rough, metal]).astype(np.float16),
+        "ssr_color": c.astype(np.float16),
+    }
