@@ -7,7 +7,7 @@ a pixel (``PACKED_BYTES_PER_PIXEL``):
 port       planes dtype   meaning
 ========== ====== ======= ====================================================================
 ssr_depth  1      float32 view-axis depth, ``+inf`` on a miss (NaN/zero/negative -> ``+inf``)
-ssr_normal 2      float16 octahedral world normal (``oct_encode``), ``(0, 0)`` if invalid
+ssr_normal 2      float16 octahedral world normal (:func:`oct_encode_half`), ``(0, 0)`` if invalid
 ssr_material 2    float16 roughness, metalness, clamped to [0, 1] (NaN roughness -> 1)
 ssr_color  3      float16 lit colour clamped to [-65504, 65504], NaN -> 0
 ========== ====== ======= ====================================================================
@@ -83,6 +83,33 @@ def oct_decode(e: np.ndarray) -> np.ndarray:
     return n / np.linalg.norm(n, axis=-1, keepdims=True)
 
 
+def _half_bracket(v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """|v| truncated to half and one half ulp above it (``pack_half_bracket`` of pack.cl)."""
+    a = np.abs(v)
+    t = a.astype(np.float16)
+    t = np.where(t.astype(np.float64) > a, np.nextafter(t, np.float16(0)), t)
+    return t, np.nextafter(t, np.float16(np.inf))
+
+
+def oct_encode_half(n: np.ndarray) -> np.ndarray:
+    """Octahedral code of ``n[..., 3]`` as float16, the best of the 4 half codes around the
+    exact one (``pack_oct_encode_half`` of pack.cl)."""
+    n = np.asarray(n, dtype=np.float64)
+    e = np.clip(oct_encode(n), -1.0, 1.0)
+    (x0, x1), (y0, y1) = _half_bracket(e[..., 0]), _half_bracket(e[..., 1])
+    sx, sy = np.where(e[..., 0] < 0, -1.0, 1.0), np.where(e[..., 1] < 0, -1.0, 1.0)
+    nn = n / np.abs(n).sum(axis=-1, keepdims=True)
+    best = np.stack([sx * x0, sy * y0], axis=-1).astype(np.float64)
+    best_dot = np.full(n.shape[:-1], -2.0)
+    for cx, cy in ((x0, y0), (x1, y0), (x0, y1), (x1, y1)):
+        c = np.stack([sx * cx, sy * cy], axis=-1).astype(np.float64)
+        d = (oct_decode(c) * nn).sum(axis=-1)
+        better = (d > best_dot) & (cx <= 1) & (cy <= 1)
+        best = np.where(better[..., None], c, best)
+        best_dot = np.where(better, d, best_dot)
+    return best.astype(np.float16)
+
+
 def pack_reference(depth, normal, orm, direct) -> dict[str, np.ndarray]:
     """What the pack kernel writes, computed in numpy (planar inputs as the ports describe)."""
     depth = np.asarray(depth, dtype=np.float32)
@@ -91,8 +118,8 @@ def pack_reference(depth, normal, orm, direct) -> dict[str, np.ndarray]:
     n = np.moveaxis(np.asarray(normal, dtype=np.float32), 0, -1).astype(np.float64)
     l1 = np.abs(n).sum(axis=-1)
     ok = np.isfinite(l1) & (l1 > 0)
-    e = np.zeros(n.shape[:-1] + (2,))
-    e[ok] = np.clip(oct_encode(n[ok]), -1.0, 1.0)
+    e = np.zeros(n.shape[:-1] + (2,), np.float16)
+    e[ok] = oct_encode_half(n[ok])
     orm = np.asarray(orm, dtype=np.float32)
     rough = np.where(np.isnan(orm[1]), 1.0, np.clip(orm[1], 0, 1))
     metal = np.where(np.isnan(orm[2]), 0.0, np.clip(orm[2], 0, 1))

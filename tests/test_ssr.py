@@ -1,0 +1,395 @@
+"""The SSR pass (kernels/ssr.cl, ssr_cl/passes/ssr.py): both marches against the numpy
+reference ssr_cl.ssr_reference on hand-made analytic G-buffers, against the analytic reflection
+off a mirror floor, and for robustness (garbage and NaN/Inf inputs, extreme parameters, rays
+straight at the camera, step cap, roughness cut-off, parameter validation).
+
+The G-buffers are traced analytically in numpy (planes and boxes, one ray per pixel centre
+through ``CameraMatrices.primary_directions``) and packed with ``pack_reference`` (the pack
+kernel has its own tests in test_pack.py), so the SSR checks do not depend on other kernels.
+Images are 32x24: one reference march is ~0.2 s of Python.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import lru_cache
+from types import SimpleNamespace
+
+import numpy as np
+import pyopencl as cl
+import pytest
+
+from ssr_cl import ssr_reference
+from ssr_cl.camera import CameraMatrices
+from ssr_cl.errors import UsageError
+from ssr_cl.passes.base import PassContext, allocate
+from ssr_cl.passes.pack import pack_reference
+from ssr_cl.passes.ssr import (
+    STATUS_HIT,
+    STATUS_OFFSCREEN,
+    STATUS_SKIPPED,
+    STATUS_STEP_CAP,
+    SsrParams,
+    SsrPass,
+)
+from ssr_cl.programs import ProgramCache
+
+MF = cl.mem_flags
+METHODS = ("linear", "dda")
+
+
+# --------------------------------------------------------------------------------------------
+# helpers (each test module keeps its own)
+# --------------------------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def cl_env():
+    device = cl.get_platforms()[0].get_devices()[0]
+    context = cl.Context([device])
+    queue = cl.CommandQueue(context, properties=cl.command_queue_properties.PROFILING_ENABLE)
+    return SimpleNamespace(context=context, queue=queue, programs=ProgramCache(context))
+
+
+def make_camera(position=(0.0, 1.0, 3.0), look_at=(0.0, 0.6, 0.0), fov_y=50.0, width=32,
+                height=24, near=0.05, far=50.0) -> CameraMatrices:
+    cam = SimpleNamespace(position=position, look_at=look_at, up=(0.0, 1.0, 0.0), fov_y=fov_y,
+                          near=near, far=far, width=width, height=height)
+    return CameraMatrices.from_camera(cam)
+
+
+def run_ssr(env, cam: CameraMatrices, packed, method="linear", params=None, settings=None):
+    """Run SsrPass(debug=True) on numpy inputs; returns its outputs as numpy arrays."""
+    p = SsrPass(method, params, debug=True)
+    W, H = cam.width, cam.height
+    cbuf = cl.Buffer(env.context, MF.READ_ONLY | MF.COPY_HOST_PTR, hostbuf=cam.pack())
+    ctx = PassContext(env.queue, env.programs, W, H, cbuf, None, settings)
+    images = allocate(env.context, p.inputs + p.outputs, W, H)
+    for port in p.inputs:
+        cl.enqueue_copy(env.queue, images[port.name], np.ascontiguousarray(packed[port.name], port.dtype))
+    p.run(ctx, images).wait()
+    out = {}
+    for port in p.outputs:
+        out[port.name] = port.empty(W, H)
+        cl.enqueue_copy(env.queue, out[port.name], images[port.name])
+    return out
+
+
+# --------------------------------------------------------------------------------------------
+# analytic scenes
+# --------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Plane:
+    point: tuple
+    normal: tuple
+    roughness: float = 0.0
+    color: tuple = (0.8, 0.8, 0.8)
+
+
+@dataclass(frozen=True)
+class Box:
+    bmin: tuple
+    bmax: tuple
+    roughness: float = 0.0
+    color: tuple = (0.2, 0.6, 0.9)
+
+
+def trace_gbuffer(cam: CameraMatrices, objects) -> dict[str, np.ndarray]:
+    """The pack pass inputs (planar float32) of a scene of planes and axis-aligned boxes."""
+    d = cam.primary_directions().reshape(-1, 3)  # t = view-axis depth
+    o = cam.position
+    n_px = d.shape[0]
+    best = np.full(n_px, np.inf)
+    normal, rough, color = np.zeros((n_px, 3)), np.zeros(n_px), np.zeros((n_px, 3))
+    rows = np.arange(n_px)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        for obj in objects:
+            if isinstance(obj, Plane):
+                nrm = np.asarray(obj.normal, float)
+                t = ((np.asarray(obj.point) - o) @ nrm) / (d @ nrm)
+                n_hit = np.broadcast_to(nrm, (n_px, 3))
+            else:
+                lo, hi = (np.asarray(obj.bmin) - o) / d, (np.asarray(obj.bmax) - o) / d
+                t0, t1 = np.minimum(lo, hi), np.maximum(lo, hi)
+                tn, tf = t0.max(axis=1), t1.min(axis=1)
+                t = np.where((tn <= tf) & (tn > 0), tn, np.inf)
+                axis = t0.argmax(axis=1)
+                n_hit = np.zeros((n_px, 3))
+                n_hit[rows, axis] = -np.sign(d[rows, axis])
+            t = np.where((t >= cam.near) & (t <= cam.far), t, np.inf)
+            closer = t < best
+            best = np.where(closer, t, best)
+            normal[closer], rough[closer] = n_hit[closer], obj.roughness
+            p = o + d[closer] * t[closer, None]
+            checker = np.floor(2 * p).sum(axis=1) % 2  # a pattern, so that wrong hits show
+            color[closer] = np.asarray(obj.color) * (0.5 + 0.5 * checker[:, None])
+    hit = np.isfinite(best)
+    normal[~hit], color[~hit] = 0.0, 0.0
+    H, W = cam.height, cam.width
+    orm = np.stack([np.ones(n_px), rough, np.ones(n_px)]) * hit
+    planar = lambda a: np.ascontiguousarray(a.T.reshape(-1, H, W), dtype=np.float32)
+    return {"depth": best.reshape(H, W).astype(np.float32), "normal": planar(normal),
+            "orm": np.ascontiguousarray(orm.reshape(3, H, W), dtype=np.float32),
+            "direct": planar(color)}
+
+
+WALL_Z = -1.5
+
+
+def mirror_room():
+    """A mirror floor under a rough back wall, a glossy side wall and a mirror box."""
+    return [
+        Plane((0, 0, 0), (0, 1, 0), 0.0, (0.9, 0.9, 0.9)),
+        Plane((0, 0, WALL_Z), (0, 0, 1), 0.9, (0.9, 0.3, 0.2)),
+        Plane((1.6, 0, 0), (-1, 0, 0), 0.1, (0.2, 0.9, 0.3)),
+        Box((-0.7, 0.0, -0.6), (-0.1, 0.5, 0.0), 0.0, (0.2, 0.4, 0.9)),
+    ]
+
+
+def floor_and_wall():
+    """The analytic mirror: a mirror floor y = 0 and a rough wall z = WALL_Z facing +Z."""
+    return [Plane((0, 0, 0), (0, 1, 0), 0.0, (0.9, 0.9, 0.9)),
+            Plane((0, 0, WALL_Z), (0, 0, 1), 0.9, (0.9, 0.3, 0.2))]
+
+
+@lru_cache(maxsize=None)
+def scene(name: str):
+    cam = make_camera()
+    g = trace_gbuffer(cam, mirror_room() if name == "room" else floor_and_wall())
+    return cam, g, pack_reference(**g)
+
+
+@lru_cache(maxsize=None)
+def reference(name: str, method: str, params: SsrParams):
+    cam, _, packed = scene(name)
+    return ssr_reference.march(cam, **packed, params=params, method=method)
+
+
+# --------------------------------------------------------------------------------------------
+# kernel against the numpy reference
+# --------------------------------------------------------------------------------------------
+PARAM_SETS = [
+    SsrParams(),
+    SsrParams(thickness=0.0, step_length=0.2, refine_steps=8),
+    SsrParams(stride=3.0, jitter=0.5, max_steps=64, max_distance=6.0),
+]
+
+
+@pytest.mark.parametrize("params", PARAM_SETS, ids=["default", "thin-coarse", "stride-jitter"])
+@pytest.mark.parametrize("method", METHODS)
+def test_matches_reference(cl_env, method, params):
+    cam, _, packed = scene("room")
+    got = run_ssr(cl_env, cam, packed, method, params)
+    ref = reference("room", method, params)
+    # The kernel is float32, the reference float64: a sample within rounding of a depth or a
+    # pixel boundary may decide differently, so ask for 97 % agreement, not 100 %.
+    same = got["ssr_status"] == ref["ssr_status"]
+    assert same.mean() >= 0.97, np.bincount((got["ssr_status"] * 7 + ref["ssr_status"]).ravel())
+    both = (got["ssr_status"] == STATUS_HIT) & (ref["ssr_status"] == STATUS_HIT)
+    assert both.sum() > 200  # the scene has plenty of reflections
+    err = np.abs(got["ssr_hit_px"] - ref["ssr_hit_px"]).max(axis=0)[both]
+    assert (err <= 1.0).mean() >= 0.97 and err.max() <= 1.0 + 1e-3, err.max()
+    # radiance and confidence: colour of the same pixel (half in, half out), and the fades
+    # evaluated at hit positions within a pixel of each other
+    ssr = got["ssr"].astype(np.float64)
+    same_px = both & (np.floor(got["ssr_hit_px"]) == np.floor(ref["ssr_hit_px"])).all(axis=0)
+    assert np.abs(ssr[:3] - ref["ssr"][:3])[:, same_px].max() <= 1e-3
+    assert np.abs(ssr[3] - ref["ssr"][3])[same_px].max() <= 0.05
+    assert (ssr[:, got["ssr_status"] != STATUS_HIT] == 0).all()
+
+
+@pytest.mark.parametrize("method", METHODS)
+def test_analytic_mirror(cl_env, method):
+    """A mirror floor under a wall: the hit pixel is the projection of the point where the
+    view ray, reflected off the floor, meets the wall."""
+    cam, g, packed = scene("mirror")
+    H, W = cam.height, cam.width
+    p = cam.position + cam.primary_directions() * g["depth"][..., None]
+    floor = np.isfinite(g["depth"]) & (g["normal"][1] > 0.5)
+    r = (p - cam.position) * np.array([1.0, -1.0, 1.0])  # reflect off y = 0
+    with np.errstate(all="ignore"):
+        wall = p + r * ((WALL_Z - p[..., 2]) / r[..., 2])[..., None]
+        clip = np.concatenate([wall, np.ones((H, W, 1))], -1) @ cam.world_to_clip.T
+        ndc = clip[..., :2] / clip[..., 3:]
+    ex, ey = (ndc[..., 0] + 1) * 0.5 * W, (1 - ndc[..., 1]) * 0.5 * H
+    # pixels whose reflection lands on the wall, 2 px inside the screen (away from the fades'
+    # zero and from rays that leave the screen between two samples)
+    check = floor & (r[..., 2] < 0) & (wall[..., 1] > 0) & (ex > 2) & (ex < W - 2) & (ey > 2) & (ey < H - 2)
+    assert check.sum() > 200
+    for params in (SsrParams(), SsrParams(thickness=0.0)):
+        got = run_ssr(cl_env, cam, packed, method, params)
+        hit = got["ssr_status"][check] == STATUS_HIT
+        assert hit.mean() >= 0.97
+        err = np.hypot(got["ssr_hit_px"][0] - ex, got["ssr_hit_px"][1] - ey)[check][hit]
+        # depth is looked up at pixel centres (a staircase), so the crossing found lies within
+        # about a pixel of the exact one; measured here: <= 0.3 px
+        assert err.max() <= 1.0, err.max()
+        # radiance is the wall's lit colour at the hit pixel
+        hx, hy = got["ssr_hit_px"].astype(int)
+        hit_all = got["ssr_status"] == STATUS_HIT
+        colour = packed["ssr_color"][:, hy[hit_all], hx[hit_all]]
+        assert np.array_equal(got["ssr"][:3][:, hit_all], colour)
+
+
+# --------------------------------------------------------------------------------------------
+# status codes, cut-offs, robustness
+# --------------------------------------------------------------------------------------------
+@pytest.mark.parametrize("method", METHODS)
+def test_step_cap_is_reported(cl_env, method):
+    cam, _, packed = scene("room")
+    full = reference("room", method, SsrParams())
+    got = run_ssr(cl_env, cam, packed, method, SsrParams(max_steps=1))
+    needs_more = full["ssr_steps"] > 1
+    assert needs_more.sum() > 200
+    # a ray that needs more than one step stops at the cap with status 4, never a hit
+    assert (got["ssr_status"][needs_more] == STATUS_STEP_CAP).mean() >= 0.97
+    assert (got["ssr_steps"] <= 1).all()
+
+
+@pytest.mark.parametrize("method", METHODS)
+def test_rough_pixels_are_skipped(cl_env, method):
+    cam, _, packed = scene("room")
+    rough = dict(packed)
+    rough["ssr_material"] = packed["ssr_material"].copy()
+    rough["ssr_material"][0] = np.float16(0.7)
+    got = run_ssr(cl_env, cam, rough, method, SsrParams(roughness_cutoff=0.6))
+    assert (got["ssr_status"] == STATUS_SKIPPED).all()
+    assert (got["ssr"] == 0).all() and (got["ssr_steps"] == 0).all()
+    # 0.5 <= 0.6: marched again; the cut-off also skips the rough back wall of the scene
+    rough["ssr_material"][0] = np.float16(0.5)
+    got = run_ssr(cl_env, cam, rough, method, SsrParams(roughness_cutoff=0.6))
+    assert (got["ssr_status"] == STATUS_HIT).sum() > 300
+    got = run_ssr(cl_env, cam, packed, method, SsrParams(roughness_cutoff=0.6))
+    wall = packed["ssr_material"][0] == np.float16(0.9)
+    assert wall.sum() > 100 and (got["ssr_status"][wall] == STATUS_SKIPPED).all()
+
+
+def check_outputs_sane(out, W, H):
+    ssr = out["ssr"].astype(np.float32)
+    assert np.isfinite(ssr).all()
+    assert (ssr[3] >= 0).all() and (ssr[3] <= 1).all()
+    st = out["ssr_status"]
+    assert ((st >= 0) & (st <= 6)).all()
+    assert np.isfinite(out["ssr_hit_px"]).all()
+    hit = st == STATUS_HIT
+    assert (out["ssr_hit_px"][:, ~hit] == -1).all() and (ssr[:, ~hit] == 0).all()
+    hx, hy = out["ssr_hit_px"][:, hit]
+    assert ((hx >= 0) & (hx < W) & (hy >= 0) & (hy < H)).all()
+    assert ((out["ssr_steps"] >= 0) & (out["ssr_steps"] <= 4096)).all()
+
+
+EXTREME = [
+    SsrParams(),
+    SsrParams(max_distance=float("inf"), max_steps=300, thickness=0.0),
+    SsrParams(step_length=1e-4, max_steps=50),  # RayStepLength -> 0
+    SsrParams(step_length=20.0, max_distance=1.0),  # RayStepLength > MaxDistance
+    SsrParams(stride=64.0, jitter=1.0, refine_steps=16, edge_fade=0.5, distance_fade=1.0),
+    SsrParams(thickness=1e6, start_offset=0.0, edge_fade=0.0, distance_fade=0.0),
+]
+
+
+@pytest.mark.parametrize("method", METHODS)
+def test_garbage_inputs_never_give_nan(cl_env, method):
+    """Random bits (NaN, Inf, denormals, huge values) in every input, and NaN/Inf planted in a
+    valid scene: outputs stay finite and in range, whatever the parameters."""
+    cam, _, packed = scene("room")
+    W, H = cam.width, cam.height
+    rng = np.random.default_rng(1234)
+    garbage = {
+        "ssr_depth": rng.integers(0, 2**32, (H, W), dtype=np.uint32).view(np.float32),
+        "ssr_normal": rng.integers(0, 2**16, (2, H, W), dtype=np.uint16).view(np.float16),
+        "ssr_material": rng.integers(0, 2**16, (2, H, W), dtype=np.uint16).view(np.float16),
+        "ssr_color": rng.integers(0, 2**16, (3, H, W), dtype=np.uint16).view(np.float16),
+    }
+    garbage["ssr_material"][0, ::2] = np.float16(0.0)  # let half of the pixels march
+    planted = {k: v.copy() for k, v in packed.items()}
+    bad = rng.random((H, W)) < 0.15
+    planted["ssr_depth"][bad] = rng.choice([np.nan, np.inf, -np.inf, 0.0, -1.0, 1e38], bad.sum())
+    for name in ("ssr_normal", "ssr_color"):
+        planes = planted[name]
+        mask = rng.random(planes.shape) < 0.1
+        planes[mask] = rng.choice(np.array([np.nan, np.inf, -np.inf, 2.0], np.float16), mask.sum())
+    for inputs in (garbage, planted):
+        for params in EXTREME:
+            check_outputs_sane(run_ssr(cl_env, cam, inputs, method, params), W, H)
+
+
+@pytest.mark.parametrize("method", METHODS)
+def test_rays_straight_at_the_camera(cl_env, method):
+    """A mirror wall facing the camera head-on: the central rays come straight back (w -> 0,
+    a zero-length screen ray). They leave through the near plane: status 2, finite output."""
+    cam = make_camera(position=(0.0, 0.0, 3.0), look_at=(0.0, 0.0, 0.0), width=31, height=23)
+    g = trace_gbuffer(cam, [Plane((0, 0, 0), (0, 0, 1), 0.0)])
+    packed = pack_reference(**g)
+    for params in (SsrParams(), SsrParams(max_distance=float("inf"), max_steps=4096, thickness=0.0)):
+        got = run_ssr(cl_env, cam, packed, method, params)
+        check_outputs_sane(got, cam.width, cam.height)
+        assert got["ssr_status"][11, 15] == STATUS_OFFSCREEN  # the exact centre pixel
+        assert (got["ssr_status"] == STATUS_OFFSCREEN).mean() > 0.9
+
+
+def test_background_and_sky_gaps(cl_env):
+    """Only sky: everything skipped. Rays crossing sky keep marching (no hit on +inf depth)."""
+    cam, _, packed = scene("room")
+    sky = dict(packed, ssr_depth=np.full_like(packed["ssr_depth"], np.inf))
+    got = run_ssr(cl_env, cam, sky, "linear")
+    assert (got["ssr_status"] == STATUS_SKIPPED).all()
+    got = run_ssr(cl_env, cam, packed, "linear")
+    hx, hy = got["ssr_hit_px"][:, got["ssr_status"] == STATUS_HIT].astype(int)
+    assert np.isfinite(packed["ssr_depth"][hy, hx]).all()
+
+
+# --------------------------------------------------------------------------------------------
+# the pass object and its parameters
+# --------------------------------------------------------------------------------------------
+def test_ports_and_defines():
+    plain, debug = SsrPass(), SsrPass("dda", debug=True)
+    assert [p.name for p in plain.inputs] == ["ssr_depth", "ssr_normal", "ssr_material", "ssr_color"]
+    assert [p.name for p in plain.outputs] == ["ssr"]
+    assert plain.outputs[0].nbytes(10, 10) == 8 * 100  # 8 bytes a pixel back
+    assert [p.name for p in debug.outputs] == ["ssr", "ssr_status", "ssr_hit_px", "ssr_steps"]
+    assert plain.defines({}) == {} and debug.defines({}) == {"SSR_WRITE_DEBUG": 1}
+    assert plain.kernel_name == "ssr_linear" and debug.kernel_name == "ssr_dda"
+
+
+def test_settings_override_constructor_params(cl_env):
+    cam, _, packed = scene("room")
+    capped = run_ssr(cl_env, cam, packed, "linear", SsrParams(),
+                     settings=SimpleNamespace(ssr=SsrParams(max_steps=1)))
+    assert (capped["ssr_steps"] <= 1).all()
+    as_dict = run_ssr(cl_env, cam, packed, "linear", SsrParams(),
+                      settings=SimpleNamespace(ssr={"max_steps": 1}))
+    assert (as_dict["ssr_steps"] <= 1).all()
+    plain = run_ssr(cl_env, cam, packed, "linear", SsrParams(max_steps=1), settings=SimpleNamespace())
+    assert (plain["ssr_steps"] <= 1).all()
+
+
+@pytest.mark.parametrize(
+    "kwargs, word",
+    [
+        ({"step_length": 0.0}, "step_length"), ({"step_length": -1.0}, "step_length"),
+        ({"step_length": float("inf")}, "step_length"), ({"max_distance": 0.0}, "max_distance"),
+        ({"max_distance": float("nan")}, "max_distance"), ({"max_steps": 0}, "max_steps"),
+        ({"max_steps": 5000}, "max_steps"), ({"max_steps": 2.5}, "max_steps"),
+        ({"thickness": -0.1}, "thickness"), ({"roughness_cutoff": 1.5}, "roughness_cutoff"),
+        ({"edge_fade": 0.6}, "edge_fade"), ({"distance_fade": -1}, "distance_fade"),
+        ({"stride": 0.5}, "stride"), ({"jitter": 2.0}, "jitter"),
+        ({"refine_steps": -1}, "refine_steps"), ({"refine_steps": 17}, "refine_steps"),
+        ({"start_offset": -1e-3}, "start_offset"), ({"thickness": "thick"}, "thickness"),
+        ({"max_steps": True}, "max_steps"),
+    ],
+)
+def test_parameter_validation(kwargs, word):
+    with pytest.raises(UsageError) as info:
+        SsrParams(**kwargs)
+    message = str(info.value)
+    assert word in message and "\n" not in message
+
+
+def test_parameter_helpers():
+    assert SsrParams.from_mapping({"max_steps": 7}).max_steps == 7
+    with pytest.raises(UsageError, match="unknown SSR parameter 'steps'"):
+        SsrParams.from_mapping({"steps": 7})
+    with pytest.raises(UsageError, match="method"):
+        SsrPass("hiz")
+    p = SsrParams(max_distance=float("inf"))
+    assert np.isinf(p.kernel_args()[1]) and len(p.kernel_args()) == 11
+    assert SsrParams().replace(jitter=0.5).jitter == 0.5
