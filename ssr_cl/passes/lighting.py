@@ -1,0 +1,136 @@
+"""Lighting pass: direct light and the ambient term of every G-buffer pixel (kernels/lighting.cl).
+
+Inputs ``depth, normal, position, albedo, orm``; output ``direct`` (3 planes, float32). The BRDF
+and the light loop are in ``kernels/shading.h``; ``ssr_cl.shading_reference`` is the numpy
+version used by the tests.
+
+Lights are packed once, at construction, by ``pack_lights``: ``(L, 12)`` float32 rows
+
+==========  ===========================================================================
+column      meaning
+==========  ===========================================================================
+0           type: 0 point, 1 directional
+1..3        position (point lights; 0 for directional)
+4..6        unit direction pointing from the light (directional; 0 for point)
+7..9        colour * intensity: radiant intensity of a point light (falls off as 1/d^2),
+            irradiance at normal incidence of a directional light
+10          1 if the light casts shadow rays, else 0
+11          unused, 0
+==========  ===========================================================================
+
+The kernel is built with ``-DN_LIGHTS=<L>`` (the light loop then has a constant trip count and
+is unrolled, which keeps PoCL's vectoriser on) and ``-DHAS_SHADOWS=1`` only when a light casts
+shadows; ``features["shadows"] = False`` turns shadow rays off for a whole render.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pyopencl as cl
+
+from ssr_cl.passes.base import PassContext, Port, launch
+
+LIGHT_FLOATS = 12
+LIGHT_TYPES = {"point": 0.0, "directional": 1.0}
+
+
+def pack_lights(lights) -> np.ndarray:
+    """``(L, LIGHT_FLOATS)`` float32 table of the layout in the module docstring.
+
+    ``lights``: objects with ``type`` ('point' | 'directional'), ``position``, ``direction``
+    (pointing from the light; normalised here), ``color``, ``intensity``, ``shadows``."""
+    table = np.zeros((len(lights), LIGHT_FLOATS), dtype=np.float32)
+    for row, light in zip(table, lights):
+        if light.type not in LIGHT_TYPES:
+            raise ValueError(f"light type {light.type!r}: choose point or directional")
+        row[0] = LIGHT_TYPES[light.type]
+        if light.type == "point":
+            row[1:4] = np.asarray(light.position, dtype=np.float64)
+        else:
+            d = np.asarray(light.direction, dtype=np.float64)
+            norm = np.linalg.norm(d)
+            if not np.isfinite(norm) or norm == 0.0:
+                raise ValueError("directional light: direction must be a non-zero vector")
+            row[4:7] = d / norm
+        row[7:10] = np.asarray(light.color, dtype=np.float64) * float(light.intensity)
+        row[10] = 1.0 if getattr(light, "shadows", False) else 0.0
+    return table
+
+
+def environment_color(environment) -> np.ndarray:
+    """The environment radiance as 3 float32 (an ``Environment``, or a colour, or None = 0)."""
+    color = getattr(environment, "color", environment)
+    if color is None:
+        color = (0.0, 0.0, 0.0)
+    return np.asarray(color, dtype=np.float32).reshape(3)
+
+
+class LightBuffers:
+    """The packed light table on one context, uploaded once per context."""
+
+    def __init__(self, table: np.ndarray):
+        self.table = table
+        self._buffers: dict[int, tuple[cl.Context, cl.Buffer, cl.Buffer]] = {}
+
+    def get(self, context: cl.Context) -> tuple[cl.Buffer, cl.Buffer]:
+        """(lights buffer, a 1-node dummy for the BVH arguments when nothing is traced)."""
+        key = id(context)
+        entry = self._buffers.get(key)
+        if entry is None or entry[0] is not context:
+            flags = cl.mem_flags.READ_ONLY | cl.mem_flags.COPY_HOST_PTR
+            data = self.table if len(self.table) else np.zeros((1, LIGHT_FLOATS), np.float32)
+            lights = cl.Buffer(context, flags, hostbuf=np.ascontiguousarray(data))
+            dummy = cl.Buffer(context, cl.mem_flags.READ_ONLY, size=64)
+            entry = self._buffers[key] = (context, lights, dummy)
+        return entry[1], entry[2]
+
+
+def shadow_defines(table: np.ndarray, features) -> dict:
+    shadows = bool(len(table)) and bool(table[:, 10].any()) and bool(
+        (features or {}).get("shadows", True))
+    return {"N_LIGHTS": len(table), "HAS_SHADOWS": int(shadows)}
+
+
+def scene_args(ctx: PassContext, has_shadows: bool, dummy: cl.Buffer) -> list:
+    """The BVH node and triangle arguments: the scene's, or a dummy when no ray is traced."""
+    if has_shadows:
+        if ctx.scene is None:
+            raise ValueError("shadow rays need ctx.scene (geometry.SceneBuffers)")
+        return [ctx.scene.nodes, ctx.scene.tris]
+    return [dummy, dummy]
+
+
+class LightingPass:
+    name = "lighting"
+    kernel_file = "lighting"
+    inputs = (
+        Port("depth", 1, np.float32, "view-axis depth in metres, +inf on a miss"),
+        Port("normal", 3, np.float32, "world-space unit normal"),
+        Port("position", 3, np.float32, "world-space position"),
+        Port("albedo", 3, np.float32, "base colour"),
+        Port("orm", 3, np.float32, "occlusion, roughness, metalness"),
+    )
+    outputs = (Port("direct", 3, np.float32, "direct + ambient radiance; environment on the background"),)
+
+    def __init__(self, lights=(), environment=None):
+        self.lights = tuple(lights)
+        self.table = pack_lights(self.lights)
+        self.env = environment_color(environment)
+        self._buffers = LightBuffers(self.table)
+
+    def defines(self, features) -> dict:
+        return shadow_defines(self.table, features)
+
+    def run(self, ctx: PassContext, images, wait_for=None) -> cl.Event:
+        defines = self.defines(ctx.features)
+        kernel = ctx.programs.kernel(self.kernel_file, defines=defines)
+        lights, dummy = self._buffers.get(ctx.context)
+        args = [
+            ctx.camera, lights, np.int32(len(self.table)),
+            *(np.float32(c) for c in self.env),
+            *scene_args(ctx, defines["HAS_SHADOWS"], dummy),
+            np.int32(ctx.width), np.int32(ctx.height),
+            *(images[p.name] for p in self.inputs),
+            images["direct"],
+        ]
+        return launch(kernel, ctx, args, wait_for)

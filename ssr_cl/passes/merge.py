@@ -1,0 +1,63 @@
+"""Merge pass: lit image + Fresnel-weighted reflection (SSR or environment) -> ``beauty``
+(kernels/merge.cl, whose header states the formula).
+
+Inputs ``direct, normal, depth, albedo, orm`` and, unless ``with_ssr=False``, ``ssr`` (4 planes
+of float16: reflected radiance rgb + confidence, written by the SSR pass). Output ``beauty``
+(4 planes float32: RGB, A = 1 on geometry and 0 on the background).
+
+``MergePass(environment, with_ssr=False)`` builds with ``-DHAS_SSR=0``: reflection = environment
+everywhere; it serves the first frame of the pipelined hybrid and scenes without reflective
+surfaces. The roughness cut-off is the constructor's, else ``ctx.settings.roughness_cutoff``,
+else ``DEFAULT_ROUGHNESS_CUTOFF``; it is a kernel argument, so changing it rebuilds nothing.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pyopencl as cl
+
+from ssr_cl.passes.base import PassContext, Port, launch
+from ssr_cl.passes.lighting import environment_color
+
+DEFAULT_ROUGHNESS_CUTOFF = 0.5
+
+
+def roughness_cutoff(explicit, ctx: PassContext) -> float:
+    if explicit is not None:
+        return float(explicit)
+    value = getattr(ctx.settings, "roughness_cutoff", None)
+    return float(value) if value is not None else DEFAULT_ROUGHNESS_CUTOFF
+
+
+class MergePass:
+    name = "merge"
+    kernel_file = "merge"
+    SSR_PORT = Port("ssr", 4, np.float16, "reflected radiance rgb + hit confidence (SSR pass)")
+
+    def __init__(self, environment=None, with_ssr: bool = True, roughness_cutoff: float | None = None):
+        self.env = environment_color(environment)
+        self.with_ssr = bool(with_ssr)
+        self.cutoff = roughness_cutoff
+        base = (
+            Port("direct", 3, np.float32, "lighting pass output"),
+            Port("normal", 3, np.float32, "world-space unit normal"),
+            Port("depth", 1, np.float32, "view-axis depth, +inf on a miss"),
+            Port("albedo", 3, np.float32, "base colour"),
+            Port("orm", 3, np.float32, "occlusion, roughness, metalness"),
+        )
+        self.inputs = base + ((self.SSR_PORT,) if self.with_ssr else ())
+        self.outputs = (Port("beauty", 4, np.float32, "final RGB, A = 1 on geometry"),)
+
+    def defines(self, features) -> dict:
+        return {"HAS_SSR": int(self.with_ssr)}
+
+    def run(self, ctx: PassContext, images, wait_for=None) -> cl.Event:
+        kernel = ctx.programs.kernel(self.kernel_file, defines=self.defines(ctx.features))
+        args = [
+            ctx.camera, *(np.float32(c) for c in self.env),
+            np.float32(roughness_cutoff(self.cutoff, ctx)),
+            np.int32(ctx.width), np.int32(ctx.height),
+            *(images[p.name] for p in self.inputs),
+            images["beauty"],
+        ]
+        return launch(kernel, ctx, args, wait_for)
