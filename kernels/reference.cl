@@ -1,0 +1,121 @@
+/* reference.cl: the ray-traced reference reflection, ground truth for the SSR pass.
+ *
+ * For every reflective pixel (geometry, roughness < roughness_cutoff): V points from the
+ * surface to the camera, N is the G-buffer normal (flipped towards V: two-sided), and the
+ * mirror ray R = reflect(-V, N) = -V + 2 (N.V) N starts at the position offset along N by
+ * REF_BIAS * (1 + max|p|). Its nearest hit in the BVH is shaded with shade_point (shading.h),
+ * viewed along -R, with the hit triangle's material and interpolated corner normals; a miss
+ * sees the environment colour.
+ *
+ * Reads:  camera, lights (12 floats a light, shading.h), env colour, roughness cut-off, BVH
+ *         nodes, triangles, corner normals, per-triangle material, material table (8 floats:
+ *         base_color.rgb, roughness, metalness, occlusion, 0, 0), and the planar G-buffer
+ *         images depth (1), normal (3), position (3), orm (3).
+ * Writes: ref (4 planes, f32): rgb = reflected radiance; A = 1 when the hit point is visible on
+ *         screen (in front of the near plane, inside the image, and its view depth matches,
+ *         within 1% + 1e-3 m, either the G-buffer depth of the pixel it projects to or the
+ *         depth interpolated (bilinear in 1/depth, exact on a plane) from the four pixel
+ *         centres around it: on oblique faces depth changes by more than 1% within a pixel),
+ *         else 0 (misses too).
+ *         Non-reflective and background pixels: rgb 0, A 0.
+ * Build options: -DN_LIGHTS, -DHAS_SHADOWS as for the lighting pass.
+ */
+#include "common.h"
+#include "shading.h"
+
+#define REF_BIAS 1e-4f
+#define REF_DEPTH_REL 0.01f
+#define REF_DEPTH_ABS 1e-3f
+
+__kernel void reference(__constant const Camera *cam,
+                        __global const float *lights, const int n_lights,
+                        const float env_r, const float env_g, const float env_b,
+                        const float roughness_cutoff,
+                        __global const BvhNode *nodes,
+                        __global const float4 *tris,
+                        __global const float4 *tri_normals,
+                        __global const int *tri_material,
+                        __global const float *materials,
+                        const int width, const int height,
+                        __global const float *depth,
+                        __global const float *normal,
+                        __global const float *position,
+                        __global const float *orm,
+                        __global float *ref) {
+    const int x = get_global_id(0), y = get_global_id(1);
+    if (x >= width || y >= height) return;
+    const int npix = width * height;
+    const int i = y * width + x;
+
+    const float z = depth[i];
+    const float roughness = PLANE(orm, 1, i, npix);
+    const int reflective = z > 0.0f && z <= SHADING_MAX_FLOAT && roughness < roughness_cutoff;
+    float3 p = (float3)(PLANE(position, 0, i, npix), PLANE(position, 1, i, npix),
+                        PLANE(position, 2, i, npix));
+    float pmax = fmax(fmax(fabs(p.x), fabs(p.y)), fabs(p.z));
+    if (!reflective || !(pmax <= SHADING_MAX_FLOAT)) {
+        for (int c = 0; c < 4; ++c) PLANE(ref, c, i, npix) = 0.0f;
+        return;
+    }
+    const float3 env = (float3)(env_r, env_g, env_b);
+    float3 eye = (float3)(cam->position[0], cam->position[1], cam->position[2]);
+    float3 v = sh_normalize_or(eye - p, (float3)(0.0f, 1.0f, 0.0f));
+    float3 n = sh_normalize_or((float3)(PLANE(normal, 0, i, npix), PLANE(normal, 1, i, npix),
+                                        PLANE(normal, 2, i, npix)), v);
+    float n_dot_v = sh_dot(n, v);
+    if (n_dot_v < 0.0f) { n = -n; n_dot_v = -n_dot_v; }
+    float3 r = sh_normalize_or(2.0f * n_dot_v * n - v, n);
+
+    float bias = REF_BIAS * (1.0f + pmax);
+    float3 o = p + n * bias;
+    Hit hit = bvh_trace(nodes, tris, o, r, bias, 1e30f, 0);
+    float3 color = env;
+    float visible = 0.0f;
+    if (hit.tri >= 0) {
+        const int s = hit.tri;
+        float3 hp = o + hit.t * r;
+        float w0 = 1.0f - hit.u - hit.v;
+        float3 hn = w0 * tri_normals[3 * s].xyz + hit.u * tri_normals[3 * s + 1].xyz +
+                    hit.v * tri_normals[3 * s + 2].xyz;
+        float3 v0 = tris[3 * s].xyz;
+        float3 face = cross(tris[3 * s + 1].xyz - v0, tris[3 * s + 2].xyz - v0);
+        hn = sh_normalize_or(hn, sh_normalize_or(face, (float3)(0.0f, 1.0f, 0.0f)));
+        __global const float *mat = materials + 8 * tri_material[s];
+        color = shade_point(hp, hn, -r, (float3)(mat[0], mat[1], mat[2]), mat[3], mat[4], mat[5],
+                            lights, n_lights, env, nodes, tris);
+
+        float3 hv = mat4_point(cam->world_to_view, hp);
+        float hz = -hv.z;
+        if (hz > cam->near_plane) {
+            float2 px = view_to_pixel(cam, hv);
+            if (px.x >= 0.0f && px.y >= 0.0f && px.x < (float)width && px.y < (float)height) {
+                float tol = REF_DEPTH_REL * hz + REF_DEPTH_ABS;
+                int qx = min((int)px.x, width - 1), qy = min((int)px.y, height - 1);
+                float gz = depth[qy * width + qx];
+                int ok = fabs(gz - hz) <= tol;
+                /* oblique surfaces: the depth changes within a pixel by more than the tolerance,
+                 * so also interpolate 1/depth (linear in screen space on a plane) between the
+                 * four pixel centres around the point, where all four see geometry */
+                float fx = clamp(px.x - 0.5f, 0.0f, (float)(width - 1));
+                float fy = clamp(px.y - 0.5f, 0.0f, (float)(height - 1));
+                int x0 = min((int)fx, max(width - 2, 0)), y0 = min((int)fy, max(height - 2, 0));
+                int x1 = min(x0 + 1, width - 1), y1 = min(y0 + 1, height - 1);
+                float wx = clamp(fx - (float)x0, 0.0f, 1.0f), wy = clamp(fy - (float)y0, 0.0f, 1.0f);
+                float z00 = depth[y0 * width + x0], z10 = depth[y0 * width + x1];
+                float z01 = depth[y1 * width + x0], z11 = depth[y1 * width + x1];
+                int all = z00 > 0.0f && z10 > 0.0f && z01 > 0.0f && z11 > 0.0f &&
+                          z00 < INFINITY && z10 < INFINITY && z01 < INFINITY && z11 < INFINITY;
+                if (all) {
+                    float inv = (1.0f - wy) * ((1.0f - wx) / z00 + wx / z10) +
+                                wy * ((1.0f - wx) / z01 + wx / z11);
+                    ok = ok || fabs(1.0f / inv - hz) <= tol;
+                }
+                visible = ok ? 1.0f : 0.0f;
+            }
+        }
+    }
+    PLANE(ref, 0, i, npix) = sh_finite_pos(color.x);
+    PLANE(ref, 1, i, npix) = sh_finite_pos(color.y);
+    PLANE(ref, 2, i, npix) = sh_finite_pos(color.z);
+    PLANE(ref, 3, i, npix) = visible;
+}

@@ -1,0 +1,57 @@
+"""Reference pass: ray-traced mirror reflection of every reflective pixel (kernels/reference.cl),
+the ground truth the SSR result is measured against.
+
+Inputs ``depth, normal, position, orm`` (the depth also serves the on-screen visibility test)
+and ``ctx.scene`` (geometry.SceneBuffers). Output ``ref`` (4 planes float32): reflected radiance
+rgb, A = 1 where the reflected hit is visible on screen (what SSR could find), else 0;
+non-reflective and background pixels are 0. Lights and environment as for ``LightingPass``;
+the roughness cut-off as for ``MergePass``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pyopencl as cl
+
+from ssr_cl.passes.base import PassContext, Port, launch
+from ssr_cl.passes.lighting import LightBuffers, environment_color, pack_lights, shadow_defines
+from ssr_cl.passes.merge import roughness_cutoff
+
+
+class ReferencePass:
+    name = "reference"
+    kernel_file = "reference"
+    inputs = (
+        Port("depth", 1, np.float32, "view-axis depth, +inf on a miss"),
+        Port("normal", 3, np.float32, "world-space unit normal"),
+        Port("position", 3, np.float32, "world-space position"),
+        Port("orm", 3, np.float32, "occlusion, roughness, metalness"),
+    )
+    outputs = (Port("ref", 4, np.float32, "ray-traced reflection rgb, A = 1 where visible on screen"),)
+
+    def __init__(self, lights=(), environment=None, roughness_cutoff: float | None = None):
+        self.lights = tuple(lights)
+        self.table = pack_lights(self.lights)
+        self.env = environment_color(environment)
+        self.cutoff = roughness_cutoff
+        self._buffers = LightBuffers(self.table)
+
+    def defines(self, features) -> dict:
+        return shadow_defines(self.table, features)
+
+    def run(self, ctx: PassContext, images, wait_for=None) -> cl.Event:
+        if ctx.scene is None:
+            raise ValueError("the reference pass traces rays: it needs ctx.scene")
+        kernel = ctx.programs.kernel(self.kernel_file, defines=self.defines(ctx.features))
+        lights, _ = self._buffers.get(ctx.context)
+        s = ctx.scene
+        args = [
+            ctx.camera, lights, np.int32(len(self.table)),
+            *(np.float32(c) for c in self.env),
+            np.float32(roughness_cutoff(self.cutoff, ctx)),
+            s.nodes, s.tris, s.tri_normals, s.tri_material, s.materials,
+            np.int32(ctx.width), np.int32(ctx.height),
+            *(images[p.name] for p in self.inputs),
+            images["ref"],
+        ]
+        return launch(kernel, ctx, args, wait_for)
