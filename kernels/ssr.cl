@@ -138,6 +138,31 @@ inline int ssr_behind(__constant const Camera *cam, int width, int height,
     return -q.z >= depth[iy * width + ix] ? 1 : 0;
 }
 
+/* Linear march, after a hit between t_prev and *t_hit: binary refinement when the two samples
+ * straddle the buffer, then the verdict. Updates *hp and *t_hit; returns the status. */
+inline int ssr_linear_finish(__constant const Camera *cam, int width, int height, int npix,
+                             int x, int y, float3 o, float3 r, float t_prev, float *t_hit,
+                             float2 *hp, int refine_steps, __global const float *depth,
+                             __global const half *nrm) {
+    float lo = t_prev, hi = *t_hit;
+    int s_hi = ssr_behind(cam, width, height, depth, o + r * hi, x, y);
+    int s_lo = ssr_behind(cam, width, height, depth, o + r * lo, x, y);
+    if (s_lo >= 0 && s_hi >= 0 && s_lo != s_hi) {
+        int nref = clamp(refine_steps, 0, SSR_MAX_REFINE);
+        for (int k = 0; k < nref; ++k) {
+            float mid = 0.5f * (lo + hi);
+            if (ssr_behind(cam, width, height, depth, o + r * mid, x, y) == s_hi) hi = mid;
+            else lo = mid;
+        }
+        float2 rp = view_to_pixel(cam, o + r * hi);
+        if (ssr_on_screen(rp, width, height) && ((int)rp.x != x || (int)rp.y != y)) {
+            *hp = rp;
+            *t_hit = hi;
+        }
+    }
+    return ssr_accept(cam, width, npix, *hp, depth, nrm, r);
+}
+
 #define SSR_KERNEL_ARGS                                                                       \
     __constant const Camera *cam, const int width, const int height,                          \
         const float step_length, const float max_distance, const int max_steps,               \
@@ -235,26 +260,9 @@ __kernel void ssr_linear(SSR_KERNEL_ARGS) {
         d_prev = dq;
     }
 
-    if (status == SSR_HIT) {
-        /* binary refinement between the last two samples, when they straddle the buffer */
-        float lo = t_prev, hi = t_hit;
-        int s_hi = ssr_behind(cam, width, height, ssr_depth, o + r * hi, x, y);
-        int s_lo = ssr_behind(cam, width, height, ssr_depth, o + r * lo, x, y);
-        if (s_lo >= 0 && s_hi >= 0 && s_lo != s_hi) {
-            int nref = clamp(refine_steps, 0, SSR_MAX_REFINE);
-            for (int k = 0; k < nref; ++k) {
-                float mid = 0.5f * (lo + hi);
-                if (ssr_behind(cam, width, height, ssr_depth, o + r * mid, x, y) == s_hi) hi = mid;
-                else lo = mid;
-            }
-            float2 rp = view_to_pixel(cam, o + r * hi);
-            if (ssr_on_screen(rp, width, height) && ((int)rp.x != x || (int)rp.y != y)) {
-                hp = rp;
-                t_hit = hi;
-            }
-        }
-        status = ssr_accept(cam, width, npix, hp, ssr_depth, nrm, r);
-    }
+    if (status == SSR_HIT)
+        status = ssr_linear_finish(cam, width, height, npix, x, y, o, r, t_prev, &t_hit, &hp,
+                                   refine_steps, ssr_depth, nrm);
     float conf = status == SSR_HIT
                      ? ssr_confidence(hp, width, height, t_hit, max_distance, edge_fade, distance_fade)
                      : 0.0f;
@@ -378,4 +386,103 @@ __kernel void ssr_dda(SSR_KERNEL_ARGS) {
                      ? ssr_confidence(hp, width, height, t_hit, max_distance, edge_fade, distance_fade)
                      : 0.0f;
     SSR_WRITE(status, hp, conf, steps);
+}
+
+/* ssr_linear8: ssr_linear with the march loop written over 8 pixels of a row per work-item
+ * (float8 lanes), because PoCL does not vectorise a loop across work-items (DESIGN.md). The
+ * per-pixel setup, the refinement and the verdict are the scalar code above, lane by lane;
+ * the results are those of ssr_linear. Global size: (ceil(width / 8), height). */
+__kernel void ssr_linear8(SSR_KERNEL_ARGS) {
+    const int xg = get_global_id(0), y = get_global_id(1);
+    const int x0 = xg * 8;
+    if (x0 >= width || y >= height) return;
+    const int npix = width * height;
+    __global const half *nrm = (__global const half *)ssr_normal;
+    __global const half *mat = (__global const half *)ssr_material;
+    __global const half *col = (__global const half *)ssr_color;
+    const float near = cam->near_plane, far = cam->far_plane;
+
+    float ox[8], oy[8], oz[8], rx[8], ry[8], rz[8], jt[8];
+    int act[8];
+    for (int k = 0; k < 8; ++k) {
+        float3 o = (float3)(0.0f, 0.0f, -1.0f), r = (float3)(0.0f, 0.0f, -1.0f);
+        int x = x0 + k;
+        act[k] = x < width ? -ssr_setup(cam, x, y, y * width + x, npix, ssr_depth, nrm, mat,
+                                        roughness_cutoff, start_offset, &o, &r)
+                           : 0;
+        if (!act[k]) { o = (float3)(0.0f, 0.0f, -1.0f); r = (float3)(0.0f, 0.0f, -1.0f); }
+        ox[k] = o.x; oy[k] = o.y; oz[k] = o.z;
+        rx[k] = r.x; ry[k] = r.y; rz[k] = r.z;
+        jt[k] = jitter * ssr_hash01(x, y);
+    }
+    const float8 o_x = vload8(0, ox), o_y = vload8(0, oy), o_z = vload8(0, oz);
+    const float8 r_x = vload8(0, rx), r_y = vload8(0, ry), r_z = vload8(0, rz);
+    const float8 jit = vload8(0, jt);
+    const int8 xs = (int8)(x0) + (int8)(0, 1, 2, 3, 4, 5, 6, 7);
+    int8 active = vload8(0, act);
+
+    const int cap = min(max_steps, SSR_MAX_STEPS);
+    const float n_dist = ceil(max_distance / step_length);
+    const int capped = !(n_dist <= (float)cap);
+    const int n = capped ? cap : (int)n_dist;
+    /* projection constants of view_to_pixel */
+    const float ta = cam->tan_half_fov_y * cam->aspect, tt = cam->tan_half_fov_y;
+    const float cw = cam->width, ch = cam->height;
+    const float fw = (float)width, fh = (float)height;
+
+    int8 status = (int8)(capped ? SSR_STEP_CAP : SSR_MAX_DISTANCE);
+    int8 steps = (int8)(n);
+    float8 t_prev = (float8)(0.0f), d_prev = -o_z, t_hit = (float8)(0.0f);
+    float8 hpx = (float8)(-1.0f), hpy = (float8)(-1.0f);
+    for (int s = 1; s <= n; ++s) {
+        if (!any(active)) break;
+        float8 t = fmin(((float8)((float)s) + jit) * step_length, (float8)(max_distance));
+        float8 qx = o_x + r_x * t, qy = o_y + r_y * t, dq = -(o_z + r_z * t);
+        float8 inv = 1.0f / dq;
+        /* the operations of view_to_pixel, so that lanes match ssr_linear bit for bit */
+        float8 px = (qx * inv / ta + 1.0f) * 0.5f * cw, py = (1.0f - qy * inv / tt) * 0.5f * ch;
+        int8 inside = (dq >= near) & (dq <= far) & (px >= 0.0f) & (px < fw) & (py >= 0.0f) & (py < fh);
+        int8 leave = active & ~inside;
+        status = select(status, (int8)(SSR_OFFSCREEN), leave);
+        steps = select(steps, (int8)(s), leave);
+        active &= inside;
+        int8 ix = convert_int8(select((float8)(0.0f), px, active));
+        int8 iy = convert_int8(select((float8)(0.0f), py, active));
+        int8 idx = iy * width + ix;
+        float8 db = (float8)(ssr_depth[idx.s0], ssr_depth[idx.s1], ssr_depth[idx.s2], ssr_depth[idx.s3],
+                             ssr_depth[idx.s4], ssr_depth[idx.s5], ssr_depth[idx.s6], ssr_depth[idx.s7]);
+        int8 hit = active & ((ix != xs) | (iy != (int8)(y))) &
+                   (fmax(d_prev, dq) >= db) & (fmin(d_prev, dq) <= db + thickness);
+        status = select(status, (int8)(SSR_HIT), hit);
+        steps = select(steps, (int8)(s), hit);
+        t_hit = select(t_hit, t, hit);
+        hpx = select(hpx, px, hit);
+        hpy = select(hpy, py, hit);
+        active &= ~hit;
+        t_prev = select(t_prev, t, active);
+        d_prev = select(d_prev, dq, active);
+    }
+
+    int st[8], sp[8];
+    float tp[8], th[8], hx[8], hy[8];
+    vstore8(status, 0, st); vstore8(steps, 0, sp);
+    vstore8(t_prev, 0, tp); vstore8(t_hit, 0, th);
+    vstore8(hpx, 0, hx); vstore8(hpy, 0, hy);
+    for (int k = 0; k < 8; ++k) {
+        const int x = x0 + k;
+        if (x >= width) break;
+        const int i = y * width + x;
+        int stat = act[k] ? st[k] : SSR_SKIPPED;
+        int nsteps = act[k] ? sp[k] : 0;
+        float2 hp = (float2)(hx[k], hy[k]);
+        float thit = th[k];
+        float3 o = (float3)(ox[k], oy[k], oz[k]), r = (float3)(rx[k], ry[k], rz[k]);
+        if (stat == SSR_HIT)
+            stat = ssr_linear_finish(cam, width, height, npix, x, y, o, r, tp[k], &thit, &hp,
+                                     refine_steps, ssr_depth, nrm);
+        float conf = stat == SSR_HIT
+                         ? ssr_confidence(hp, width, height, thit, max_distance, edge_fade, distance_fade)
+                         : 0.0f;
+        SSR_WRITE(stat, hp, conf, nsteps);
+    }
 }

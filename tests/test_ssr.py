@@ -56,9 +56,9 @@ def make_camera(position=(0.0, 1.0, 3.0), look_at=(0.0, 0.6, 0.0), fov_y=50.0, w
     return CameraMatrices.from_camera(cam)
 
 
-def run_ssr(env, cam: CameraMatrices, packed, method="linear", params=None, settings=None):
+def run_ssr(env, cam: CameraMatrices, packed, method="linear", params=None, settings=None, lanes=8):
     """Run SsrPass(debug=True) on numpy inputs; returns its outputs as numpy arrays."""
-    p = SsrPass(method, params, debug=True)
+    p = SsrPass(method, params, debug=True, lanes=lanes)
     W, H = cam.width, cam.height
     cbuf = cl.Buffer(env.context, MF.READ_ONLY | MF.COPY_HOST_PTR, hostbuf=cam.pack())
     ctx = PassContext(env.queue, env.programs, W, H, cbuf, None, settings)
@@ -166,6 +166,11 @@ def reference(name: str, method: str, params: SsrParams):
 # --------------------------------------------------------------------------------------------
 # kernel against the numpy reference
 # --------------------------------------------------------------------------------------------
+EXTREME_FOR_LANES = [
+    SsrParams(max_distance=float("inf"), max_steps=300, thickness=0.0, jitter=1.0),
+    SsrParams(step_length=0.5, max_steps=3, refine_steps=16),
+]
+
 PARAM_SETS = [
     SsrParams(),
     SsrParams(thickness=0.0, step_length=0.2, refine_steps=8),
@@ -194,6 +199,21 @@ def test_matches_reference(cl_env, method, params):
     assert np.abs(ssr[:3] - ref["ssr"][:3])[:, same_px].max() <= 1e-3
     assert np.abs(ssr[3] - ref["ssr"][3])[same_px].max() <= 0.05
     assert (ssr[:, got["ssr_status"] != STATUS_HIT] == 0).all()
+
+
+@pytest.mark.parametrize("params", PARAM_SETS[:2] + EXTREME_FOR_LANES,
+                         ids=["default", "thin-coarse", "inf-jitter", "cap3"])
+def test_vector_linear_matches_scalar(cl_env, params):
+    """ssr_linear8 (float8 over 8 pixels of a row, the default for "linear") gives the results
+    of the scalar ssr_linear bit for bit: same operations, lane by lane. 37x23 leaves a partial
+    group of lanes at the end of each row."""
+    cam = make_camera(width=37, height=23)
+    packed = pack_reference(**trace_gbuffer(cam, mirror_room()))
+    vec = run_ssr(cl_env, cam, packed, "linear", params, lanes=8)
+    one = run_ssr(cl_env, cam, packed, "linear", params, lanes=1)
+    for name in vec:
+        assert np.array_equal(vec[name], one[name]), name
+    assert (vec["ssr_status"] == STATUS_HIT).sum() > 100
 
 
 @pytest.mark.parametrize("method", METHODS)
@@ -347,7 +367,10 @@ def test_ports_and_defines():
     assert plain.outputs[0].nbytes(10, 10) == 8 * 100  # 8 bytes a pixel back
     assert [p.name for p in debug.outputs] == ["ssr", "ssr_status", "ssr_hit_px", "ssr_steps"]
     assert plain.defines({}) == {} and debug.defines({}) == {"SSR_WRITE_DEBUG": 1}
-    assert plain.kernel_name == "ssr_linear" and debug.kernel_name == "ssr_dda"
+    assert plain.kernel_name == "ssr_linear8" and debug.kernel_name == "ssr_dda"
+    assert SsrPass(lanes=1).kernel_name == "ssr_linear" and SsrPass("dda", lanes=8).lanes == 1
+    with pytest.raises(UsageError, match="lanes"):
+        SsrPass(lanes=4)
 
 
 def test_settings_override_constructor_params(cl_env):

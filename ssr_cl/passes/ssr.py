@@ -24,7 +24,9 @@ from typing import Mapping
 import numpy as np
 
 from ssr_cl.errors import UsageError
-from ssr_cl.passes.base import PassContext, Port, launch
+import pyopencl as cl
+
+from ssr_cl.passes.base import LOCAL_SIZE, PassContext, Port, global_size, launch
 
 METHODS = ("linear", "dda")
 
@@ -158,9 +160,13 @@ class SsrPass:
         Port("ssr_steps", 1, np.int32, "steps taken"),
     )
 
-    def __init__(self, method: str = "linear", params: SsrParams | None = None, debug: bool = False):
+    def __init__(self, method: str = "linear", params: SsrParams | None = None, debug: bool = False,
+                 lanes: int = 8):
         if method not in METHODS:
             raise UsageError(f"unknown SSR method {method!r} (choose linear or dda)")
+        if lanes not in (1, 8):
+            raise UsageError(f"SsrPass lanes must be 1 or 8, got {lanes!r}")
+        self.lanes = lanes if method == "linear" else 1
         if params is not None and not isinstance(params, SsrParams):
             raise UsageError(f"SsrPass params must be an SsrParams, got {type(params).__name__}")
         self.method = method
@@ -170,7 +176,7 @@ class SsrPass:
 
     @property
     def kernel_name(self) -> str:
-        return f"ssr_{self.method}"
+        return "ssr_linear8" if self.lanes == 8 else f"ssr_{self.method}"
 
     def defines(self, features) -> dict:
         return {"SSR_WRITE_DEBUG": 1} if self.debug else {}
@@ -194,4 +200,9 @@ class SsrPass:
             *(images[p.name] for p in self.inputs),
             *(images[p.name] for p in self.outputs),
         ]
-        return launch(kernel, ctx, args, wait_for)
+        if self.lanes == 1:
+            return launch(kernel, ctx, args, wait_for)
+        kernel.set_args(*args)  # one work-item per 8 pixels of a row
+        return cl.enqueue_nd_range_kernel(
+            ctx.queue, kernel, global_size(-(-ctx.width // self.lanes), ctx.height), LOCAL_SIZE,
+            wait_for=list(wait_for) if wait_for else None)
