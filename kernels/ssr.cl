@@ -434,33 +434,44 @@ __kernel void ssr_linear8(SSR_KERNEL_ARGS) {
     int8 steps = (int8)(n);
     float8 t_prev = (float8)(0.0f), d_prev = -o_z, t_hit = (float8)(0.0f);
     float8 hpx = (float8)(-1.0f), hpy = (float8)(-1.0f);
+    /* Operators only in this loop: PoCL 3.0 from PyPI calls builtins (fmin, select, any,
+     * convert_int8...) out of line, which cost more than the rest of the step (DESIGN.md). */
+    const float8 xlo = convert_float8(xs), xhi = xlo + 1.0f;
+    const float ylo = (float)y, yhi = ylo + 1.0f;
+    const float8 tmax = (float8)(max_distance);
     for (int s = 1; s <= n; ++s) {
-        if (!any(active)) break;
-        float8 t = fmin(((float8)((float)s) + jit) * step_length, (float8)(max_distance));
+        int4 a4 = active.lo | active.hi;
+        int2 a2 = a4.lo | a4.hi;
+        if (!(a2.x | a2.y)) break;
+        float8 t = ((float8)((float)s) + jit) * step_length;
+        t = t < tmax ? t : tmax;
         float8 qx = o_x + r_x * t, qy = o_y + r_y * t, dq = -(o_z + r_z * t);
         float8 inv = 1.0f / dq;
         /* the operations of view_to_pixel, so that lanes match ssr_linear bit for bit */
         float8 px = (qx * inv / ta + 1.0f) * 0.5f * cw, py = (1.0f - qy * inv / tt) * 0.5f * ch;
         int8 inside = (dq >= near) & (dq <= far) & (px >= 0.0f) & (px < fw) & (py >= 0.0f) & (py < fh);
         int8 leave = active & ~inside;
-        status = select(status, (int8)(SSR_OFFSCREEN), leave);
-        steps = select(steps, (int8)(s), leave);
+        status = leave ? (int8)(SSR_OFFSCREEN) : status;
+        steps = leave ? (int8)(s) : steps;
         active &= inside;
-        int8 ix = convert_int8(select((float8)(0.0f), px, active));
-        int8 iy = convert_int8(select((float8)(0.0f), py, active));
-        int8 idx = iy * width + ix;
-        float8 db = (float8)(ssr_depth[idx.s0], ssr_depth[idx.s1], ssr_depth[idx.s2], ssr_depth[idx.s3],
-                             ssr_depth[idx.s4], ssr_depth[idx.s5], ssr_depth[idx.s6], ssr_depth[idx.s7]);
-        int8 hit = active & ((ix != xs) | (iy != (int8)(y))) &
-                   (fmax(d_prev, dq) >= db) & (fmin(d_prev, dq) <= db + thickness);
-        status = select(status, (int8)(SSR_HIT), hit);
-        steps = select(steps, (int8)(s), hit);
-        t_hit = select(t_hit, t, hit);
-        hpx = select(hpx, px, hit);
-        hpy = select(hpy, py, hit);
+        /* gather the depth under each lane (lanes that are done read pixel 0) */
+        float8 gx = active ? px : 0.0f, gy = active ? py : 0.0f;
+        float8 db = (float8)(
+            ssr_depth[(int)gy.s0 * width + (int)gx.s0], ssr_depth[(int)gy.s1 * width + (int)gx.s1],
+            ssr_depth[(int)gy.s2 * width + (int)gx.s2], ssr_depth[(int)gy.s3 * width + (int)gx.s3],
+            ssr_depth[(int)gy.s4 * width + (int)gx.s4], ssr_depth[(int)gy.s5 * width + (int)gx.s5],
+            ssr_depth[(int)gy.s6 * width + (int)gx.s6], ssr_depth[(int)gy.s7 * width + (int)gx.s7]);
+        int8 in_origin = (px >= xlo) & (px < xhi) & (py >= ylo) & (py < yhi);
+        float8 zmax = d_prev > dq ? d_prev : dq, zmin = d_prev > dq ? dq : d_prev;
+        int8 hit = active & ~in_origin & (zmax >= db) & (zmin <= db + thickness);
+        status = hit ? (int8)(SSR_HIT) : status;
+        steps = hit ? (int8)(s) : steps;
+        t_hit = hit ? t : t_hit;
+        hpx = hit ? px : hpx;
+        hpy = hit ? py : hpy;
         active &= ~hit;
-        t_prev = select(t_prev, t, active);
-        d_prev = select(d_prev, dq, active);
+        t_prev = active ? t : t_prev;
+        d_prev = active ? dq : d_prev;
     }
 
     int st[8], sp[8];
