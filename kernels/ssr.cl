@@ -1,6 +1,7 @@
 /* ssr.cl: the screen-space reflection ray march, run on the SSR device.
  *
- * Two kernels with one argument list:
+ * Three kernels with one argument list (ssr_linear8 is ssr_linear over 8 pixels of a row per
+ * work-item, float8 lanes in the march loop, bit for bit the same results; the default):
  *   ssr_linear  the paper's march: fixed steps of `step_length` metres in view space from the
  *               reconstructed position along R = reflect(V, N), at most
  *               min(ceil(max_distance / step_length), max_steps) steps, each sample projected

@@ -10,6 +10,10 @@ outputs ``ssr_status`` (int32, the ``STATUS_*`` codes below), ``ssr_hit_px`` (2 
 continuous pixel coordinates of the hit, -1 when none) and ``ssr_steps`` (int32, steps taken):
 the port list depends on the flag.
 
+``lanes`` (linear only): 8 (default) runs ``ssr_linear8``, the march loop in float8 over 8
+pixels of a row per work-item (PoCL does not vectorise loops across work-items; ~1.5-1.9x
+faster on PoCL 3.0), 1 the scalar ``ssr_linear``; both give the same results bit for bit.
+
 Parameters: an :class:`SsrParams`. ``run`` takes ``ctx.settings.ssr`` when the render settings
 carry one (an ``SsrParams``, or a mapping of its fields), else the ``params`` given to the
 constructor (default ``SsrParams()``).
