@@ -35,8 +35,8 @@
  *   The specular part of the environment is added by the merge pass (F * occlusion * env/SSR).
  *
  * The light loop has no branch on the light type (point and directional are blended with the
- * type as a 0/1 weight), so PoCL can vectorise it across work-items; building with
- * -DN_LIGHTS=<count> makes its trip count a constant, which LLVM unrolls.
+ * type as a 0/1 weight); building with -DN_LIGHTS=<count> makes its trip count a constant,
+ * which is unrolled.
  *
  * Shadows: only compiled when -DHAS_SHADOWS=1. For a light with shadows = 1 and n.l > 0, an
  * any-hit ray goes from the point, offset along the normal by SHADOW_BIAS * (1 + max|p|), to
@@ -47,16 +47,24 @@
  * are clamped to [0, 1] (which also maps NaN to 0); the result of shade_point is finite and
  * >= 0 for finite lights and environment.
  *
- * Formulation for PoCL (DESIGN.md): PoCL 3.0 from PyPI calls builtins (sqrt, rsqrt, dot, clamp,
- * fmax, fabs, isfinite ...) out of line, and its loop vectoriser also gives up on vector types
- * (float3 arithmetic). So the shading maths is scalar: Vec3 is a struct of three floats (scalars
- * once inlined), clamps are ternaries, and square roots use sh_rsqrt, a bit-trick estimate with
- * three Newton steps (relative error < 5e-7, about 4 ulp) in plain arithmetic. Per light the BRDF costs
- * 4 sh_rsqrt and one division: D and V are fused into one quotient, and the half vector is never
- * normalised: with H = v + l, (n.h)^2 = (n.H)^2 / H.H and 1 - (n.h)^2 = |n x H|^2 / H.H (no
- * cancellation near the peak), so D * V = 0.5 alpha^2 (H.H)^2 / (pi q^2 (g_v + g_l)) with
- * q = |n x H|^2 + (n.H)^2 alpha^2; v.h = (1 + v.l) / sqrt(H.H). ggx_d and smith_ggx_correlated_v
- * are the plain definitions, used by the tests.
+ * Lanes: the maths is written once over `sfloat` / `sint`, which are float / int by default
+ * and float8 / int8 with -DSHADE_LANES=8: the lighting pass then shades 8 pixels of a row per
+ * work-item with explicit vectors (PoCL, CPU devices). Why: PoCL vectorises scalar code across
+ * work-items only when nothing in the body is a vector already, and its pipeline runs LLVM's
+ * SLP vectoriser first, which bundles the isomorphic RGB and per-light arithmetic of a shading
+ * kernel into <2 x float> pieces, after which the work-item loop stays scalar (measured: 20
+ * Mpix/s with one light). Explicit float8 does not depend on either vectoriser. Selects are bit
+ * operations (sh_sel), clamps are comparisons, and square roots use sh_rsqrt, a bit-level
+ * estimate with two Newton steps (relative error < 5e-6) in plain arithmetic: PoCL 3.0 from
+ * PyPI calls sqrt, rsqrt, fmax, clamp, select ... out of line. SHADE_LANES = 8 requires
+ * HAS_SHADOWS = 0 (shadow rays walk the BVH one ray at a time).
+ *
+ * Per light the BRDF costs 3 sh_rsqrt and one division (the view part of V is per pixel): D and V are fused into one quotient,
+ * and the half vector is never normalised: with H = v + l, (n.h)^2 = (n.H)^2 / H.H and
+ * 1 - (n.h)^2 = |n x H|^2 / H.H (no cancellation near the peak), so
+ * D * V = 0.5 alpha^2 (H.H)^2 / (pi q^2 (g_v + g_l)) with q = |n x H|^2 + (n.H)^2 alpha^2, and
+ * v.h = (1 + v.l) / sqrt(H.H). ggx_d and smith_ggx_correlated_v are the plain definitions
+ * (scalar builds), used by the tests.
  */
 #ifndef SSR_CL_SHADING_H
 #define SSR_CL_SHADING_H
@@ -67,6 +75,9 @@
 #ifndef HAS_SHADOWS
 #define HAS_SHADOWS 0
 #endif
+#ifndef SHADE_LANES
+#define SHADE_LANES 1
+#endif
 
 #define SHADING_PI 3.14159265358979323846f
 #define SHADING_INV_PI 0.31830988618379067154f
@@ -75,75 +86,204 @@
 #define LIGHT_FLOATS 12
 #define SHADING_MAX_FLOAT 3.0e38f
 
-/* Everything is force-inlined: a call left in the body (PoCL's inliner declines the larger
- * functions) returning a struct stops the vectoriser. */
+/* Everything is force-inlined: a call left in the body stops PoCL's vectoriser. */
 #if defined(__clang__) || defined(__GNUC__)
 #define SH_INLINE inline __attribute__((always_inline))
 #else
 #define SH_INLINE inline
 #endif
 
-/* ---- scalar 3-vectors ------------------------------------------------------------------- */
+#if SHADE_LANES == 1
+typedef float sfloat;
+typedef int sint; /* comparisons give 1 / 0 */
+#define SH_AS_FLOAT as_float
+#define SH_AS_INT as_int
+SH_INLINE sfloat sh_sel(sint c, sfloat a, sfloat b) { return c ? a : b; }
+#elif SHADE_LANES == 8
+#if HAS_SHADOWS
+#error "SHADE_LANES=8 needs HAS_SHADOWS=0"
+#endif
+typedef float8 sfloat;
+typedef int8 sint; /* comparisons give -1 / 0 per lane */
+#define SH_AS_FLOAT as_float8
+#define SH_AS_INT as_int8
+SH_INLINE sfloat sh_sel(sint c, sfloat a, sfloat b) {
+    return as_float8((as_int8(a) & c) | (as_int8(b) & ~c));
+}
+#else
+#error "SHADE_LANES must be 1 or 8"
+#endif
+
+/* ---- 3-vectors of sfloat ------------------------------------------------------------------ */
 typedef struct {
-    float x, y, z;
+    sfloat x, y, z;
 } Vec3;
 
-SH_INLINE Vec3 v3(float x, float y, float z) { Vec3 r = {x, y, z}; return r; }
-SH_INLINE Vec3 v3s(float s) { Vec3 r = {s, s, s}; return r; }
-SH_INLINE Vec3 v3_from(float3 a) { Vec3 r = {a.x, a.y, a.z}; return r; }
-SH_INLINE float3 v3_to(Vec3 a) { return (float3)(a.x, a.y, a.z); }
+SH_INLINE Vec3 v3(sfloat x, sfloat y, sfloat z) { Vec3 r = {x, y, z}; return r; }
+SH_INLINE Vec3 v3s(sfloat s) { Vec3 r = {s, s, s}; return r; }
 SH_INLINE Vec3 v3_add(Vec3 a, Vec3 b) { return v3(a.x + b.x, a.y + b.y, a.z + b.z); }
 SH_INLINE Vec3 v3_sub(Vec3 a, Vec3 b) { return v3(a.x - b.x, a.y - b.y, a.z - b.z); }
 SH_INLINE Vec3 v3_mul(Vec3 a, Vec3 b) { return v3(a.x * b.x, a.y * b.y, a.z * b.z); }
-SH_INLINE Vec3 v3_scale(Vec3 a, float s) { return v3(a.x * s, a.y * s, a.z * s); }
+SH_INLINE Vec3 v3_scale(Vec3 a, sfloat s) { return v3(a.x * s, a.y * s, a.z * s); }
 SH_INLINE Vec3 v3_neg(Vec3 a) { return v3(-a.x, -a.y, -a.z); }
-SH_INLINE float v3_dot(Vec3 a, Vec3 b) { return a.x * b.x + a.y * b.y + a.z * b.z; }
+SH_INLINE sfloat v3_dot(Vec3 a, Vec3 b) { return a.x * b.x + a.y * b.y + a.z * b.z; }
 SH_INLINE Vec3 v3_cross(Vec3 a, Vec3 b) {
     return v3(a.y * b.z - a.z * b.y, a.z * b.x - a.x * b.z, a.x * b.y - a.y * b.x);
 }
-SH_INLINE Vec3 v3_select(int c, Vec3 a, Vec3 b) {
-    return v3(c ? a.x : b.x, c ? a.y : b.y, c ? a.z : b.z);
+SH_INLINE Vec3 v3_select(sint c, Vec3 a, Vec3 b) {
+    return v3(sh_sel(c, a.x, b.x), sh_sel(c, a.y, b.y), sh_sel(c, a.z, b.z));
 }
 
 /* 1/sqrt(x) for finite x > 0 (x = 0 gives a large finite value, so x * sh_rsqrt(x) = 0):
- * the classic bit-level estimate (constant 0x5f375a86, error < 0.18%) refined by three Newton
- * steps; relative error < 5e-7. Plain arithmetic, so PoCL vectorises it. */
-SH_INLINE float sh_rsqrt(float x) {
-    float y = as_float(0x5f375a86 - (as_int(x) >> 1));
-    float hx = 0.5f * x;
-    y = y * (1.5f - hx * y * y);
+ * the classic bit-level estimate (constant 0x5f375a86, error < 0.18%) refined by two Newton
+ * steps; relative error < 5e-6 (one more step would give ~1e-7 at 30% more cost; 5e-6 moves
+ * a colour by far less than an 8-bit or half-float step). Plain arithmetic: it vectorises. */
+SH_INLINE sfloat sh_rsqrt(sfloat x) {
+    sfloat y = SH_AS_FLOAT(0x5f375a86 - (SH_AS_INT(x) >> 1));
+    sfloat hx = 0.5f * x;
     y = y * (1.5f - hx * y * y);
     y = y * (1.5f - hx * y * y);
     return y;
 }
 
-SH_INLINE float sh_sqrt(float x) { return x > 0.0f ? x * sh_rsqrt(x) : 0.0f; }
-
-/* kept for callers that use float3 (the shade itself uses Vec3) */
-SH_INLINE float sh_dot(float3 a, float3 b) { return a.x * b.x + a.y * b.y + a.z * b.z; }
+SH_INLINE sfloat sh_sqrt(sfloat x) { return sh_sel(x > 0.0f, x * sh_rsqrt(x), (sfloat)(0.0f)); }
 
 /* x clamped to [0, 1]; NaN -> 0. */
-SH_INLINE float sh_sat(float x) { return x > 0.0f ? (x < 1.0f ? x : 1.0f) : 0.0f; }
+SH_INLINE sfloat sh_sat(sfloat x) {
+    return sh_sel(x > 0.0f, sh_sel(x < 1.0f, x, (sfloat)(1.0f)), (sfloat)(0.0f));
+}
 
 /* x if it is finite and >= 0, else 0 (NaN, Inf and negatives -> 0). */
-SH_INLINE float sh_finite_pos(float x) { return (x >= 0.0f && x <= SHADING_MAX_FLOAT) ? x : 0.0f; }
+SH_INLINE sfloat sh_finite_pos(sfloat x) {
+    return sh_sel((x >= 0.0f) & (x <= SHADING_MAX_FLOAT), x, (sfloat)(0.0f));
+}
 
 /* v / |v|, or `fallback` when v is zero, tiny or not finite. */
 SH_INLINE Vec3 v3_normalize_or(Vec3 v, Vec3 fallback) {
-    float l2 = v3_dot(v, v);
-    int ok = l2 > 1e-30f && l2 <= SHADING_MAX_FLOAT;
-    return v3_select(ok, v3_scale(v, sh_rsqrt(ok ? l2 : 1.0f)), fallback);
+    sfloat l2 = v3_dot(v, v);
+    sint ok = (l2 > 1e-30f) & (l2 <= SHADING_MAX_FLOAT);
+    return v3_select(ok, v3_scale(v, sh_rsqrt(sh_sel(ok, l2, (sfloat)(1.0f)))), fallback);
 }
 
+SH_INLINE sfloat ggx_alpha(sfloat roughness) {
+    sfloat r = sh_sel(roughness > SHADING_MIN_ROUGHNESS,
+                      sh_sel(roughness < 1.0f, roughness, (sfloat)(1.0f)),
+                      (sfloat)(SHADING_MIN_ROUGHNESS));
+    return r * r;
+}
+
+/* Schlick, RGB (common.h's fresnel_schlick calls clamp out of line). */
+SH_INLINE Vec3 v3_fresnel(Vec3 f0, sfloat cos_theta) {
+    sfloat m = 1.0f - sh_sat(cos_theta);
+    sfloat m2 = m * m;
+    sfloat m5 = m2 * m2 * m;
+    return v3(f0.x + (1.0f - f0.x) * m5, f0.y + (1.0f - f0.y) * m5, f0.z + (1.0f - f0.z) * m5);
+}
+
+/* The per-pixel part of the BRDF: n.v clamped to >= 1e-4 (grazing view: keeps V finite)
+ * and the view term sqrt((n.v)^2 (1 - alpha^2) + alpha^2) of V, shared by all lights. */
+typedef struct {
+    sfloat nv, lambda_v;
+} ViewTerms;
+
+SH_INLINE ViewTerms view_terms(Vec3 n, Vec3 v, sfloat alpha) {
+    sfloat a2 = alpha * alpha;
+    sfloat nv = sh_sat(v3_dot(n, v));
+    nv = sh_sel(nv > 1e-4f, nv, (sfloat)(1e-4f));
+    ViewTerms t = {nv, sh_sqrt(nv * nv * (1.0f - a2) + a2)};
+    return t;
+}
+
+/* f(v, l) * n.l for one light direction: the BRDF times the cosine; n, v, l unit, n.v >= 0
+ * (shade_point flips n), vt = view_terms(n, v, alpha). 0 where n.l <= 0. */
+SH_INLINE Vec3 v3_brdf_cos_vt(Vec3 n, Vec3 v, Vec3 l, Vec3 diffuse_albedo, Vec3 f0, sfloat alpha,
+                              ViewTerms vt) {
+    sfloat a2 = alpha * alpha;
+    sfloat n_dot_l = v3_dot(n, l);
+    sfloat nl = sh_sat(n_dot_l);
+    sfloat nv = vt.nv;
+    Vec3 h = v3_add(v, l); /* unnormalised half vector */
+    sfloat hh = v3_dot(h, h);
+    sfloat nh = v3_dot(n, h);
+    Vec3 nxh = v3_cross(n, h);
+    sfloat q = v3_dot(nxh, nxh) + nh * nh * a2; /* H.H * ((1 - c^2) + c^2 alpha^2) */
+    sfloat gv = nl * vt.lambda_v;
+    sfloat gl = nv * sh_sqrt(nl * nl * (1.0f - a2) + a2);
+    sfloat den = SHADING_PI * q * q * (gv + gl);
+    sfloat spec = 0.5f * a2 * hh * hh / sh_sel(den > 1e-30f, den, (sfloat)(1e-30f)); /* D * V */
+    sfloat v_dot_h = (1.0f + v3_dot(v, l)) * sh_rsqrt(sh_sel(hh > 1e-30f, hh, (sfloat)(1e-30f)));
+    Vec3 f = v3_fresnel(f0, v_dot_h);
+    Vec3 r = v3_scale(v3_add(v3_scale(diffuse_albedo, SHADING_INV_PI), v3_scale(f, spec)), nl);
+    return v3_select(n_dot_l > 0.0f, r, v3s(0.0f));
+}
+
+SH_INLINE Vec3 v3_brdf_cos(Vec3 n, Vec3 v, Vec3 l, Vec3 diffuse_albedo, Vec3 f0, sfloat alpha) {
+    return v3_brdf_cos_vt(n, v, l, diffuse_albedo, f0, alpha, view_terms(n, v, alpha));
+}
+
+/* ---- the light loop ----------------------------------------------------------------------- */
+/* Outgoing radiance towards the viewer of a surface point lit by `n_lights` packed lights
+ * (see the header; -DN_LIGHTS fixes the count at build time and n_lights is then ignored)
+ * and the ambient environment. view_dir points from the surface towards the viewer. */
+SH_INLINE Vec3 shade_point_v3(Vec3 position, Vec3 normal, Vec3 view_dir, Vec3 base_color,
+                              sfloat roughness, sfloat metalness, sfloat occlusion,
+                              __global const float *lights, int n_lights, Vec3 env,
+                              __global const BvhNode *nodes, __global const float4 *tris) {
+    Vec3 v = v3_normalize_or(view_dir, v3(0.0f, 1.0f, 0.0f));
+    Vec3 n = v3_normalize_or(normal, v3(0.0f, 1.0f, 0.0f));
+    n = v3_select(v3_dot(n, v) < 0.0f, v3_neg(n), n); /* two-sided */
+    Vec3 base = v3(sh_sat(base_color.x), sh_sat(base_color.y), sh_sat(base_color.z));
+    sfloat metal = sh_sat(metalness);
+    sfloat alpha = ggx_alpha(roughness);
+    Vec3 diffuse_albedo = v3_scale(base, 1.0f - metal);
+    Vec3 f0 = v3_add(v3s(0.04f), v3_scale(v3_sub(base, v3s(0.04f)), metal));
+
+    ViewTerms vt = view_terms(n, v, alpha);
+
+    Vec3 lo = v3_scale(v3_mul(env, diffuse_albedo), sh_sat(occlusion));
+#if HAS_SHADOWS
+    float pmax = fmax(fmax(fabs(position.x), fabs(position.y)), fabs(position.z));
+    float bias = SHADOW_BIAS * (1.0f + (pmax <= SHADING_MAX_FLOAT ? pmax : 0.0f));
+#endif
+#ifdef N_LIGHTS
+#pragma unroll
+    for (int k = 0; k < N_LIGHTS; ++k) {
+#else
+    for (int k = 0; k < n_lights; ++k) {
+#endif
+        __global const float *L = lights + LIGHT_FLOATS * k;
+        float is_dir = L[0]; /* 0 point, 1 directional */
+        float is_point = 1.0f - is_dir;
+        Vec3 to_light = v3_sub(v3_scale(v3_sub(v3(L[1], L[2], L[3]), position), is_point),
+                               v3_scale(v3(L[4], L[5], L[6]), is_dir));
+        sfloat d2 = v3_dot(to_light, to_light);
+        sint ok = (d2 > 1e-24f) & (d2 <= SHADING_MAX_FLOAT);
+        sfloat inv_d = sh_rsqrt(sh_sel(ok, d2, (sfloat)(1.0f)));
+        Vec3 l = v3_select(ok, v3_scale(to_light, inv_d), n);
+        sfloat falloff = sh_sel(ok, is_dir + is_point * inv_d * inv_d, (sfloat)(0.0f));
+        Vec3 e = v3_scale(v3(L[7], L[8], L[9]), falloff);
+        Vec3 contrib = v3_mul(v3_brdf_cos_vt(n, v, l, diffuse_albedo, f0, alpha, vt), e);
+#if HAS_SHADOWS
+        if (L[10] > 0.5f && v3_dot(n, l) > 0.0f) {
+            float dist = is_dir > 0.5f ? 1e30f : d2 * inv_d * 0.999f - bias;
+            float3 o = (float3)(position.x + n.x * bias, position.y + n.y * bias,
+                                position.z + n.z * bias);
+            Hit hit = bvh_trace(nodes, tris, o, (float3)(l.x, l.y, l.z), bias, dist, 1);
+            if (hit.tri >= 0) contrib = v3s(0.0f);
+        }
+#endif
+        lo = v3_add(lo, contrib);
+    }
+    return v3(sh_finite_pos(lo.x), sh_finite_pos(lo.y), sh_finite_pos(lo.z));
+}
+
+#if SHADE_LANES == 1
+/* ---- scalar float3 forms, for ray-tracing kernels and the tests ---------------------------- */
+SH_INLINE Vec3 v3_from(float3 a) { return v3(a.x, a.y, a.z); }
+SH_INLINE float3 v3_to(Vec3 a) { return (float3)(a.x, a.y, a.z); }
+SH_INLINE float sh_dot(float3 a, float3 b) { return a.x * b.x + a.y * b.y + a.z * b.z; }
 SH_INLINE float3 sh_normalize_or(float3 v, float3 fallback) {
     return v3_to(v3_normalize_or(v3_from(v), v3_from(fallback)));
-}
-
-/* ---- BRDF terms --------------------------------------------------------------------------- */
-SH_INLINE float ggx_alpha(float roughness) {
-    float r = roughness > SHADING_MIN_ROUGHNESS ? (roughness < 1.0f ? roughness : 1.0f)
-                                                : SHADING_MIN_ROUGHNESS;
-    return r * r;
 }
 
 /* GGX / Trowbridge-Reitz normal distribution, n_dot_h in [0, 1]. */
@@ -163,39 +303,8 @@ SH_INLINE float smith_ggx_correlated_v(float n_dot_v, float n_dot_l, float alpha
     return 0.5f / (s > 1e-8f ? s : 1e-8f);
 }
 
-/* Schlick, one channel and RGB (common.h's fresnel_schlick calls clamp out of line). */
-SH_INLINE float sh_schlick(float f0, float m5) { return f0 + (1.0f - f0) * m5; }
-SH_INLINE Vec3 v3_fresnel(Vec3 f0, float cos_theta) {
-    float m = 1.0f - sh_sat(cos_theta);
-    float m2 = m * m;
-    float m5 = m2 * m2 * m;
-    return v3(sh_schlick(f0.x, m5), sh_schlick(f0.y, m5), sh_schlick(f0.z, m5));
-}
 SH_INLINE float3 sh_fresnel(float3 f0, float cos_theta) {
     return v3_to(v3_fresnel(v3_from(f0), cos_theta));
-}
-
-/* f(v, l) * n.l for one light direction: the BRDF times the cosine; n, v, l unit, n.v > 0
- * (shade_point flips n). 0 where n.l <= 0. */
-SH_INLINE Vec3 v3_brdf_cos(Vec3 n, Vec3 v, Vec3 l, Vec3 diffuse_albedo, Vec3 f0, float alpha) {
-    float a2 = alpha * alpha;
-    float n_dot_l = v3_dot(n, l);
-    float nl = sh_sat(n_dot_l);
-    float nv = sh_sat(v3_dot(n, v));
-    nv = nv > 1e-4f ? nv : 1e-4f; /* grazing view: keeps V finite */
-    Vec3 h = v3_add(v, l);        /* unnormalised half vector */
-    float hh = v3_dot(h, h);
-    float nh = v3_dot(n, h);
-    Vec3 nxh = v3_cross(n, h);
-    float q = v3_dot(nxh, nxh) + nh * nh * a2; /* H.H * ((1 - c^2) + c^2 alpha^2) */
-    float gv = nl * sh_sqrt(nv * nv * (1.0f - a2) + a2);
-    float gl = nv * sh_sqrt(nl * nl * (1.0f - a2) + a2);
-    float den = SHADING_PI * q * q * (gv + gl);
-    float spec = 0.5f * a2 * hh * hh / (den > 1e-30f ? den : 1e-30f); /* D * V */
-    float v_dot_h = (1.0f + v3_dot(v, l)) * sh_rsqrt(hh > 1e-30f ? hh : 1e-30f);
-    Vec3 f = v3_fresnel(f0, v_dot_h);
-    Vec3 r = v3_scale(v3_add(v3_scale(diffuse_albedo, SHADING_INV_PI), v3_scale(f, spec)), nl);
-    return v3_select(n_dot_l > 0.0f, r, v3s(0.0f));
 }
 
 SH_INLINE float3 brdf_cos(float3 n, float3 v, float3 l, float3 diffuse_albedo, float3 f0, float alpha) {
@@ -203,67 +312,14 @@ SH_INLINE float3 brdf_cos(float3 n, float3 v, float3 l, float3 diffuse_albedo, f
                              v3_from(f0), alpha));
 }
 
-/* ---- the light loop ----------------------------------------------------------------------- */
-/* Outgoing radiance towards the viewer of a surface point lit by `n_lights` packed lights
- * (see the header; -DN_LIGHTS fixes the count at build time and n_lights is then ignored)
- * and the ambient environment. view_dir points from the surface towards the viewer. */
-SH_INLINE Vec3 shade_point_v3(Vec3 position, Vec3 normal, Vec3 view_dir, Vec3 base_color,
-                           float roughness, float metalness, float occlusion,
-                           __global const float *lights, int n_lights, Vec3 env,
-                           __global const BvhNode *nodes, __global const float4 *tris) {
-    Vec3 v = v3_normalize_or(view_dir, v3(0.0f, 1.0f, 0.0f));
-    Vec3 n = v3_normalize_or(normal, v3(0.0f, 1.0f, 0.0f));
-    n = v3_select(v3_dot(n, v) < 0.0f, v3_neg(n), n); /* two-sided */
-    Vec3 base = v3(sh_sat(base_color.x), sh_sat(base_color.y), sh_sat(base_color.z));
-    float metal = sh_sat(metalness);
-    float alpha = ggx_alpha(roughness);
-    Vec3 diffuse_albedo = v3_scale(base, 1.0f - metal);
-    Vec3 f0 = v3_add(v3s(0.04f), v3_scale(v3_sub(base, v3s(0.04f)), metal));
-
-    Vec3 lo = v3_scale(v3_mul(env, diffuse_albedo), sh_sat(occlusion));
-#if HAS_SHADOWS
-    float pmax = fmax(fmax(fabs(position.x), fabs(position.y)), fabs(position.z));
-    float bias = SHADOW_BIAS * (1.0f + (pmax <= SHADING_MAX_FLOAT ? pmax : 0.0f));
-#endif
-#ifdef N_LIGHTS
-#pragma unroll
-    for (int k = 0; k < N_LIGHTS; ++k) {
-#else
-    for (int k = 0; k < n_lights; ++k) {
-#endif
-        __global const float *L = lights + LIGHT_FLOATS * k;
-        float is_dir = L[0]; /* 0 point, 1 directional */
-        float is_point = 1.0f - is_dir;
-        Vec3 to_light = v3_sub(v3_scale(v3_sub(v3(L[1], L[2], L[3]), position), is_point),
-                               v3_scale(v3(L[4], L[5], L[6]), is_dir));
-        float d2 = v3_dot(to_light, to_light);
-        int ok = d2 > 1e-24f && d2 <= SHADING_MAX_FLOAT;
-        float inv_d = sh_rsqrt(ok ? d2 : 1.0f);
-        Vec3 l = v3_select(ok, v3_scale(to_light, inv_d), n);
-        float falloff = ok ? is_dir + is_point * inv_d * inv_d : 0.0f;
-        Vec3 e = v3_scale(v3(L[7], L[8], L[9]), falloff);
-        Vec3 contrib = v3_mul(v3_brdf_cos(n, v, l, diffuse_albedo, f0, alpha), e);
-#if HAS_SHADOWS
-        if (L[10] > 0.5f && v3_dot(n, l) > 0.0f) {
-            float dist = is_dir > 0.5f ? 1e30f : d2 * inv_d * 0.999f - bias;
-            float3 o = v3_to(v3_add(position, v3_scale(n, bias)));
-            Hit hit = bvh_trace(nodes, tris, o, v3_to(l), bias, dist, 1);
-            if (hit.tri >= 0) contrib = v3s(0.0f);
-        }
-#endif
-        lo = v3_add(lo, contrib);
-    }
-    return v3(sh_finite_pos(lo.x), sh_finite_pos(lo.y), sh_finite_pos(lo.z));
-}
-
-/* float3 form of shade_point_v3, for ray-tracing kernels. */
 SH_INLINE float3 shade_point(float3 position, float3 normal, float3 view_dir, float3 base_color,
-                          float roughness, float metalness, float occlusion,
-                          __global const float *lights, int n_lights, float3 env,
-                          __global const BvhNode *nodes, __global const float4 *tris) {
+                             float roughness, float metalness, float occlusion,
+                             __global const float *lights, int n_lights, float3 env,
+                             __global const BvhNode *nodes, __global const float4 *tris) {
     return v3_to(shade_point_v3(v3_from(position), v3_from(normal), v3_from(view_dir),
                                 v3_from(base_color), roughness, metalness, occlusion, lights,
                                 n_lights, v3_from(env), nodes, tris));
 }
+#endif
 
 #endif

@@ -389,12 +389,30 @@ def test_shadow_needs_scene(cl_env):
         run_lighting(cl_env, LightingPass((light(shadows=True),), ENV), g, cam, None)
 
 
-def test_defines_specialise_light_count_and_shadows():
+def test_defines_specialise_light_count_and_shadows(cl_env):
     p = LightingPass(LIGHTS, ENV)
-    assert p.defines({}) == {"N_LIGHTS": 3, "HAS_SHADOWS": 0}
+    assert p.defines({}) == {"N_LIGHTS": 3, "HAS_SHADOWS": 0, "SHADE_LANES": 1}
+    cpu = cl_env.queue.device  # PoCL: a CPU device shades 8 pixels a work-item
+    assert p.defines({}, cpu)["SHADE_LANES"] == 8
+    assert p.defines({"shade_lanes": 1}, cpu)["SHADE_LANES"] == 1
     s = LightingPass((light(shadows=True),), ENV)
-    assert s.defines({}) == {"N_LIGHTS": 1, "HAS_SHADOWS": 1}
-    assert s.defines({"shadows": False})["HAS_SHADOWS"] == 0
+    assert s.defines({}, cpu) == {"N_LIGHTS": 1, "HAS_SHADOWS": 1, "SHADE_LANES": 1}
+    assert s.defines({"shadows": False}, cpu)["HAS_SHADOWS"] == 0
+    with pytest.raises(ValueError):
+        p.defines({"shade_lanes": 4})
+
+
+@pytest.mark.parametrize("width", [8, 13, 37])
+def test_lanes_1_and_8_agree(cl_env, width):
+    """The float8 build (8 pixels a work-item, partial last block of a row) and the scalar
+    build run the same arithmetic: equal to float32 rounding (contraction may differ)."""
+    rng = np.random.default_rng(width)
+    cam = camera(width=width, height=5)
+    m = CameraMatrices.from_camera(cam)
+    g, _ = synthetic_gbuffer(rng, m.width, m.height, m)
+    one = run_lighting(cl_env, LightingPass(LIGHTS, ENV), g, cam, features={"shade_lanes": 1})
+    eight = run_lighting(cl_env, LightingPass(LIGHTS, ENV), g, cam, features={"shade_lanes": 8})
+    np.testing.assert_allclose(eight, one, rtol=1e-5, atol=1e-7)
 
 
 # --------------------------------------------------------------------------------------------

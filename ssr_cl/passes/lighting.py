@@ -19,11 +19,16 @@ column      meaning
 ==========  ===========================================================================
 
 The kernel is built with ``-DN_LIGHTS=<L>`` (the light loop then has a constant trip count and
-is unrolled, which keeps PoCL's vectoriser on) and ``-DHAS_SHADOWS=1`` only when a light casts
-shadows; ``features["shadows"] = False`` turns shadow rays off for a whole render.
+is unrolled) and ``-DHAS_SHADOWS=1`` only when a light casts shadows; ``features["shadows"] =
+False`` turns shadow rays off for a whole render. On CPU devices without shadows it is built
+with ``-DSHADE_LANES=8``: each work-item shades 8 pixels of a row with explicit float8 maths
+(see kernels/shading.h for why PoCL needs it); ``features["shade_lanes"]`` overrides (1 or 8).
 """
 
 from __future__ import annotations
+
+import dataclasses
+import math
 
 import numpy as np
 import pyopencl as cl
@@ -118,11 +123,19 @@ class LightingPass:
         self.env = environment_color(environment)
         self._buffers = LightBuffers(self.table)
 
-    def defines(self, features) -> dict:
-        return shadow_defines(self.table, features)
+    def defines(self, features, device: cl.Device | None = None) -> dict:
+        d = shadow_defines(self.table, features)
+        lanes = (features or {}).get("shade_lanes")
+        if lanes is None:
+            cpu = device is not None and bool(device.type & cl.device_type.CPU)
+            lanes = 8 if cpu else 1
+        d["SHADE_LANES"] = 1 if d["HAS_SHADOWS"] else int(lanes)
+        if d["SHADE_LANES"] not in (1, 8):
+            raise ValueError(f"shade_lanes {lanes}: choose 1 or 8")
+        return d
 
     def run(self, ctx: PassContext, images, wait_for=None) -> cl.Event:
-        defines = self.defines(ctx.features)
+        defines = self.defines(ctx.features, ctx.queue.device)
         kernel = ctx.programs.kernel(self.kernel_file, defines=defines)
         lights, dummy = self._buffers.get(ctx.context)
         args = [
@@ -133,4 +146,6 @@ class LightingPass:
             *(images[p.name] for p in self.inputs),
             images["direct"],
         ]
-        return launch(kernel, ctx, args, wait_for)
+        lanes = defines["SHADE_LANES"]
+        grid = dataclasses.replace(ctx, width=math.ceil(ctx.width / lanes)) if lanes > 1 else ctx
+        return launch(kernel, grid, args, wait_for)
