@@ -8,7 +8,10 @@ camera path with a progress bar, writing each file atomically as soon as it is d
 from __future__ import annotations
 
 import dataclasses
+import queue
 import sys
+import threading
+import time
 from pathlib import Path
 
 import numpy as np
@@ -51,6 +54,48 @@ def write_frame(path, frame, settings, roles, preview=None) -> None:
         write_preview(preview, frame.images["beauty"][:3])
 
 
+class FrameWriter:
+    """Writes frames on a background thread, in order, so that file I/O overlaps rendering.
+
+    At most ``depth`` frames wait in the queue (the renderer blocks beyond that); the first
+    error stops the writer and is raised again by ``submit`` or ``close``.
+    """
+
+    def __init__(self, settings, roles, trace=None, depth: int = 2):
+        self.settings, self.roles, self.trace = settings, roles, trace
+        self._queue: queue.Queue = queue.Queue(maxsize=depth)
+        self._error: BaseException | None = None
+        self._thread = threading.Thread(target=self._work, name="ssr-cl-writer", daemon=True)
+        self._thread.start()
+
+    def _work(self) -> None:
+        while (job := self._queue.get()) is not None:
+            if self._error is not None:
+                continue  # drain after a failure; nothing more is written
+            index, path, frame, preview = job
+            start = time.perf_counter_ns()
+            try:
+                write_frame(path, frame, self.settings, self.roles, preview)
+            except BaseException as error:  # re-raised on the rendering thread
+                self._error = error
+            if self.trace is not None:
+                self.trace.add_span("host", f"write {Path(path).name}", start, time.perf_counter_ns(),
+                                    frame=index)
+
+    def _check(self) -> None:
+        if self._error is not None:
+            raise self._error
+
+    def submit(self, index, path, frame, preview=None) -> None:
+        self._check()
+        self._queue.put((index, path, frame, preview))
+
+    def close(self) -> None:
+        self._queue.put(None)
+        self._thread.join()
+        self._check()
+
+
 def print_timings(frame, file=sys.stderr) -> None:
     parts = ", ".join(f"{k} {v:.2f} ms" for k, v in frame.timings_ms.items())
     print(f"times: {parts}", file=file)
@@ -69,19 +114,21 @@ def render_to_files(scene, settings, roles, output: Path, frames: int = 1, previ
             except OSError as error:
                 raise SsrError(f"cannot create the folder of {target}: {error.strerror}") from None
     renderer = make_renderer(scene, settings, roles)
+    writer = FrameWriter(settings, roles, renderer.trace)
     written = []
     progress = tqdm(total=frames, desc="frames", unit="frame", disable=frames == 1, file=sys.stderr)
     try:
         for index, frame in renderer.frames(frames):
             path = output if frames == 1 else Path(frame_path(output, index, frames))
             png = preview if frames == 1 or not preview else frame_path(preview, index, frames)
-            write_frame(path, frame, settings, roles, png)
+            writer.submit(index, path, frame, png)
             written.append(path)
             if verbose:
                 print_timings(frame)
             progress.update(1)
     finally:
         progress.close()
+        writer.close()
         if trace:
             renderer.write_trace(trace)
     return written

@@ -66,9 +66,10 @@ class Slot:
     readers: list[cl.Event] = field(default_factory=list)
 
     def wait_readers(self) -> None:
-        """Block until nothing still reads this slot (before it is overwritten)."""
-        if self.readers:
-            cl.wait_for_events(self.readers)
+        """Block until nothing still reads this slot (before it is overwritten). The readers
+        belong to both contexts, and one wait call takes events of one context only."""
+        for event in self.readers:
+            event.wait()
         self.readers = []
 
 

@@ -1,0 +1,132 @@
+"""The hybrid pipeline: two contexts, Shared Data copies, lag 0 and lag 1 semantics,
+the trace's overlap, bytes that cross, and the fallback when the second device fails."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from ssr_cl.devices import Roles
+from ssr_cl.exr import read_exr
+from ssr_cl.pipeline import Fault, HybridSchedule, SingleSchedule
+from ssr_cl.scene import load_scene
+from ssr_cl.settings import RenderSettings
+from ssr_cl.trace import busy_overlap
+
+SCENES = Path(__file__).resolve().parent.parent / "scenes"
+
+
+def _roles(device):
+    """Both roles on the test's device: the hybrid then opens a second context on it."""
+    return Roles(device.info, device.info, "test: two contexts on one device")
+
+
+def _frames(schedule, n):
+    return [frame for _, frame in schedule.frames(n)]
+
+
+@pytest.mark.parametrize("name", ["mirror_floor.toml", "glossy_corridor.toml"])
+def test_hybrid_lag0_equals_single(device, name):
+    scene = load_scene(SCENES / name).with_size(64, 40)
+    single = _frames(SingleSchedule(scene, RenderSettings(mode="single"), _roles(device)), 1)[0]
+    hybrid = _frames(HybridSchedule(scene, RenderSettings(mode="hybrid", lag=0), _roles(device)), 1)[0]
+    assert set(single.images) == set(hybrid.images)
+    for key in single.images:
+        # same kernels on the same packed inputs: equal up to float rounding of the copies (none)
+        np.testing.assert_allclose(hybrid.images[key], single.images[key], rtol=1e-6, atol=1e-6,
+                                   err_msg=key)
+    assert hybrid.images["ssr"][3].max() > 0.5  # the mirror floor reflects something
+
+
+def test_lag1_merges_previous_frames_reflection(device):
+    scene = load_scene(SCENES / "mirror_floor.toml").with_size(64, 40)
+    assert scene.camera_path, "mirror_floor has a camera path"
+    n = 4
+    single = _frames(SingleSchedule(scene, RenderSettings(mode="single"), _roles(device)), n)
+    hybrid = _frames(HybridSchedule(scene, RenderSettings(mode="hybrid", lag=1), _roles(device)), n)
+    assert not hybrid[0].images["ssr"].any(), "the first frame of a pipelined run has no reflection"
+    assert hybrid[0].extra["ssr_source_frame"] == -1
+    for k in range(1, n):
+        assert hybrid[k].extra["ssr_source_frame"] == k - 1
+        np.testing.assert_array_equal(hybrid[k].images["ssr"], single[k - 1].images["ssr"])
+        # the camera moves, so the reflection really is a different one from frame k's own
+        assert not np.array_equal(single[k].images["ssr"], single[k - 1].images["ssr"])
+        # everything else of frame k is frame k's own
+        np.testing.assert_array_equal(hybrid[k].images["depth"], single[k].images["depth"])
+
+
+def test_bytes_that_cross_match_the_packed_layout(device):
+    scene = load_scene(SCENES / "mirror_floor.toml").with_size(48, 30)
+    schedule = HybridSchedule(scene, RenderSettings(mode="hybrid"), _roles(device))
+    pixels = 48 * 30
+    # depth f32 + octahedral normal 2xf16 + roughness/metalness 2xf16 + colour 3xf16
+    assert schedule.bytes_per_frame == {"to_ssr": 18 * pixels, "to_main": 8 * pixels}
+    _frames(schedule, 3)
+    ups = [c for c in schedule.shared.copies if c.direction == "upload" and c.device == "ssr"]
+    assert sum(c.nbytes for c in ups) == 3 * 18 * pixels
+
+
+def test_no_reflective_surface_copies_nothing(device):
+    scene = load_scene(SCENES / "no_reflections.toml").with_size(32, 20)
+    warnings = []
+    schedule = HybridSchedule(scene, RenderSettings(mode="hybrid"), _roles(device), warn=warnings.append)
+    frames = _frames(schedule, 2)
+    assert schedule.bytes_per_frame == {"to_ssr": 0, "to_main": 0}
+    assert "ssr" not in frames[0].passes and warnings
+
+
+@pytest.mark.parametrize("fault", [Fault("build"), Fault("copy", 2)])
+def test_injected_fault_falls_back_and_keeps_every_frame(device, fault):
+    scene = load_scene(SCENES / "mirror_floor.toml").with_size(40, 24)
+    warnings = []
+    schedule = HybridSchedule(scene, RenderSettings(mode="hybrid", lag=1), _roles(device),
+                              fault=fault, warn=warnings.append)
+    frames = _frames(schedule, 4)
+    assert len(frames) == 4 and len(warnings) == 1
+    assert "single mode" in warnings[0]
+    single = _frames(SingleSchedule(scene, RenderSettings(), _roles(device)), 4)
+    first_fallback = 0 if fault.kind == "build" else fault.frame
+    for k in range(first_fallback, 4):  # from the fault on, frames are single-mode frames
+        np.testing.assert_array_equal(frames[k].images["beauty"], single[k].images["beauty"])
+
+
+def _cli(tmp_path, *args, env=None):
+    full_env = dict(os.environ, **(env or {}))
+    return subprocess.run([sys.executable, "-m", "ssr_cl", *args], capture_output=True, text=True,
+                          env=full_env, cwd=tmp_path, timeout=300)
+
+
+def test_cpu_split_pipelined_run_overlaps_devices_in_the_trace(tmp_path):
+    out = tmp_path / "seq.exr"
+    trace = tmp_path / "t.json"
+    r = _cli(tmp_path, "render", str(SCENES / "mirror_floor.toml"), "-o", str(out), "--mode", "hybrid",
+             "--frames", "6", "--width", "160", "--height", "90", "--cpu-split", "--trace", str(trace))
+    assert r.returncode == 0, r.stderr
+    assert len(list(tmp_path.glob("seq.*.exr"))) == 6
+    data = json.loads(trace.read_text())
+    names = {e["args"]["name"]: e["tid"] for e in data["traceEvents"] if e["name"] == "thread_name"}
+    slices = [e for e in data["traceEvents"] if e["ph"] == "X"]
+    ssr_busy = sum(s["dur"] for s in slices if s["tid"] == names["ssr device"])
+    overlap = busy_overlap(slices, names["main device"], names["ssr device"])
+    # basic + pthread run on separate cores: the SSR of frame N runs while the main device
+    # renders frame N+1, so a good share of the SSR time has the main device busy too
+    assert overlap > 0.2 * min(ssr_busy, sum(s["dur"] for s in slices if s["tid"] == names["main device"]))
+    _, header = read_exr(tmp_path / "seq.0003.exr")
+    assert header["mode"] == "hybrid"
+
+
+def test_cpu_split_fault_env_keeps_all_frames(tmp_path):
+    out = tmp_path / "f.exr"
+    r = _cli(tmp_path, "render", str(SCENES / "mirror_floor.toml"), "-o", str(out), "--mode", "hybrid",
+             "--frames", "4", "--width", "64", "--height", "36", "--cpu-split",
+             env={"SSR_CL_FAULT": "copy:1"})
+    assert r.returncode == 0, r.stderr
+    assert len(list(tmp_path.glob("f.*.exr"))) == 4
+    warning = [line for line in r.stderr.splitlines() if "warning" in line]
+    assert len(warning) == 1 and "single mode" in warning[0]
