@@ -1,15 +1,33 @@
-/* bvh.h: closest-hit and any-hit ray queries against the flattened BVH of ssr_cl.bvh.
+/* bvh.h: ray queries against the flattened BVH of ssr_cl.bvh.
+ *
+ * - bvh_trace: one ray, closest hit or any hit (shadow rays, the reference reflection, the
+ *   G-buffer on GPUs).
+ * - bvh_trace8_origin: a packet of 8 rays that share their origin (primary rays of a pinhole
+ *   camera), in float8 lanes: the G-buffer on CPUs. PoCL does not vectorise a loop across
+ *   work-items, so a BVH walk of one ray per work-item runs scalar; here one work-item walks
+ *   the tree once for 8 rays with one shared stack, entering a node when any lane's ray
+ *   reaches it, and every box and triangle test is one float8 expression (8 AVX lanes).
  *
  * Node layout (32 bytes, ssr_cl.bvh.NODE_DTYPE): count > 0 is a leaf holding triangles
  * [left_first, left_first + count) in BVH order; count == 0 is an inner node with children
  * left_first and left_first + 1. Triangles are three float4 corners each, in BVH order.
- * Every loop is bounded: the stack holds BVH_STACK_SIZE entries (the builder guarantees the
- * depth) and the walk visits each node at most once.
+ *
+ * Every loop is bounded: the walks take at most BVH_MAX_STEPS node steps (a walk enters each
+ * node at most once, so this only guards against a malformed tree), the stack holds
+ * BVH_STACK_SIZE entries (the builder guarantees depth <= 60; both walks push at most one
+ * entry a level), a leaf loop runs over its count.
+ *
+ * Plain arithmetic instead of builtins (fmin, fabs, cross, dot...) on the hot paths: PoCL 3.0
+ * from PyPI calls builtins out of line, which made the scalar walk ~3x slower there; the
+ * results are the same for the finite inputs these functions see.
  */
 #ifndef SSR_CL_BVH_H
 #define SSR_CL_BVH_H
 
 #define BVH_STACK_SIZE 64
+#ifndef BVH_MAX_STEPS
+#define BVH_MAX_STEPS (1 << 24)
+#endif
 
 typedef struct {
     float bmin[3];
@@ -24,12 +42,18 @@ typedef struct {
     int tri; /* BVH slot, -1 on a miss */
 } Hit;
 
+inline float bvh_min(float a, float b) { return a < b ? a : b; }
+inline float bvh_max(float a, float b) { return a > b ? a : b; }
+
 /* Reciprocal that stays finite: 1/0 would give inf and then 0*inf = NaN in the slab test. */
-inline float3 safe_inverse(float3 d) {
+inline float safe_recip(float d) {
     const float tiny = 1e-20f;
-    return (float3)(1.0f / (fabs(d.x) > tiny ? d.x : copysign(tiny, d.x)),
-                    1.0f / (fabs(d.y) > tiny ? d.y : copysign(tiny, d.y)),
-                    1.0f / (fabs(d.z) > tiny ? d.z : copysign(tiny, d.z)));
+    float a = d < 0.0f ? -d : d;
+    return 1.0f / (a > tiny ? d : (d < 0.0f ? -tiny : tiny));
+}
+
+inline float3 safe_inverse(float3 d) {
+    return (float3)(safe_recip(d.x), safe_recip(d.y), safe_recip(d.z));
 }
 
 /* Entry distance of the ray into the node's box, or INFINITY if it misses within (tmin, tmax). */
@@ -37,28 +61,32 @@ inline float node_entry(__global const BvhNode *node, float3 o, float3 inv_d, fl
     float tx0 = (node->bmin[0] - o.x) * inv_d.x, tx1 = (node->bmax[0] - o.x) * inv_d.x;
     float ty0 = (node->bmin[1] - o.y) * inv_d.y, ty1 = (node->bmax[1] - o.y) * inv_d.y;
     float tz0 = (node->bmin[2] - o.z) * inv_d.z, tz1 = (node->bmax[2] - o.z) * inv_d.z;
-    float t_near = fmax(fmax(fmin(tx0, tx1), fmin(ty0, ty1)), fmax(fmin(tz0, tz1), tmin));
-    float t_far = fmin(fmin(fmax(tx0, tx1), fmax(ty0, ty1)), fmin(fmax(tz0, tz1), tmax));
+    float t_near = bvh_max(bvh_max(bvh_min(tx0, tx1), bvh_min(ty0, ty1)),
+                           bvh_max(bvh_min(tz0, tz1), tmin));
+    float t_far = bvh_min(bvh_min(bvh_max(tx0, tx1), bvh_max(ty0, ty1)),
+                          bvh_min(bvh_max(tz0, tz1), tmax));
     return t_near <= t_far ? t_near : INFINITY;
 }
 
 /* Moller-Trumbore, two-sided. Updates `hit` when the triangle is hit nearer than hit->t. */
 inline void intersect_triangle(__global const float4 *tris, int slot, float3 o, float3 d,
                                float tmin, Hit *hit) {
-    float3 v0 = tris[3 * slot].xyz;
-    float3 e1 = tris[3 * slot + 1].xyz - v0;
-    float3 e2 = tris[3 * slot + 2].xyz - v0;
-    float3 p = cross(d, e2);
-    float det = dot(e1, p);
-    if (fabs(det) < 1e-30f) return;
+    float4 a = tris[3 * slot], b = tris[3 * slot + 1], c = tris[3 * slot + 2];
+    float e1x = b.x - a.x, e1y = b.y - a.y, e1z = b.z - a.z;
+    float e2x = c.x - a.x, e2y = c.y - a.y, e2z = c.z - a.z;
+    /* p = d x e2 */
+    float px = d.y * e2z - d.z * e2y, py = d.z * e2x - d.x * e2z, pz = d.x * e2y - d.y * e2x;
+    float det = e1x * px + e1y * py + e1z * pz;
+    if (!(det > 1e-30f || det < -1e-30f)) return;
     float inv_det = 1.0f / det;
-    float3 s = o - v0;
-    float u = dot(s, p) * inv_det;
+    float sx = o.x - a.x, sy = o.y - a.y, sz = o.z - a.z;
+    float u = (sx * px + sy * py + sz * pz) * inv_det;
     if (u < 0.0f || u > 1.0f) return;
-    float3 q = cross(s, e1);
-    float v = dot(d, q) * inv_det;
+    /* q = s x e1 */
+    float qx = sy * e1z - sz * e1y, qy = sz * e1x - sx * e1z, qz = sx * e1y - sy * e1x;
+    float v = (d.x * qx + d.y * qy + d.z * qz) * inv_det;
     if (v < 0.0f || u + v > 1.0f) return;
-    float t = dot(e2, q) * inv_det;
+    float t = (e2x * qx + e2y * qy + e2z * qz) * inv_det;
     if (t > tmin && t < hit->t) {
         hit->t = t;
         hit->u = u;
@@ -76,7 +104,7 @@ inline Hit bvh_trace(__global const BvhNode *nodes, __global const float4 *tris,
     int sp = 0;
     int node_index = 0;
     if (node_entry(&nodes[0], o, inv_d, tmin, hit.t) == INFINITY) return hit;
-    for (;;) {
+    for (int step = 0; step < BVH_MAX_STEPS; ++step) {
         __global const BvhNode *node = &nodes[node_index];
         if (node->count > 0) {
             for (int i = 0; i < node->count; ++i)
@@ -108,6 +136,131 @@ inline Hit bvh_trace(__global const BvhNode *nodes, __global const float4 *tris,
         if (node_index < 0) break;
     }
     return hit;
+}
+
+/* ---------------------------------------------------------------------------------------
+ * Packets of 8 rays with a common origin. */
+
+typedef struct {
+    float8 t;
+    float8 u, v;
+    int8 tri; /* BVH slot, -1 on a miss */
+} Hit8;
+
+/* Vector ternaries compile to blends; fmin/fmax would be calls under PoCL 3.0. */
+inline float8 bvh_min8(float8 a, float8 b) { return a < b ? a : b; }
+inline float8 bvh_max8(float8 a, float8 b) { return a > b ? a : b; }
+
+/* Whether any lane of a comparison result is set (any() is a call under PoCL 3.0). */
+inline int bvh_any8(int8 m) {
+    int4 a = m.lo | m.hi;
+    int2 b = a.lo | a.hi;
+    return (b.x | b.y) != 0;
+}
+
+inline float8 safe_recip8(float8 d) {
+    const float tiny = 1e-20f;
+    float8 a = d < 0.0f ? -d : d;
+    float8 s = d < 0.0f ? (float8)(-tiny) : (float8)(tiny);
+    return 1.0f / (a > tiny ? d : s);
+}
+
+/* Lanes whose ray enters the box (lo.xyz, hi.xyz) within (tmin, tmax). The origin is the
+ * same for every lane, so (bound - o) is one scalar a plane. */
+inline int8 box_lanes8(float4 lo, float4 hi, float3 o, float8 ix, float8 iy, float8 iz, float tmin,
+                       float8 tmax) {
+    float8 tx0 = (lo.x - o.x) * ix, tx1 = (hi.x - o.x) * ix;
+    float8 ty0 = (lo.y - o.y) * iy, ty1 = (hi.y - o.y) * iy;
+    float8 tz0 = (lo.z - o.z) * iz, tz1 = (hi.z - o.z) * iz;
+    float8 t_near = bvh_max8(bvh_max8(bvh_min8(tx0, tx1), bvh_min8(ty0, ty1)),
+                             bvh_max8(bvh_min8(tz0, tz1), (float8)(tmin)));
+    float8 t_far = bvh_min8(bvh_min8(bvh_max8(tx0, tx1), bvh_max8(ty0, ty1)),
+                            bvh_min8(bvh_max8(tz0, tz1), tmax));
+    return t_near <= t_far;
+}
+
+/* Moller-Trumbore for 8 rays from one origin o, two-sided. With s = o - v0 shared, the
+ * triple products become d . (e2 x e1), d . (e2 x s), d . (s x e1): three scalar vectors a
+ * triangle and three float8 dot products. Updates the lanes hit nearer than h->t. */
+inline void intersect_triangle8(__global const float4 *tris, int slot, float3 o, float8 dx,
+                                float8 dy, float8 dz, float tmin, Hit8 *h) {
+    float4 a = tris[3 * slot], b = tris[3 * slot + 1], c = tris[3 * slot + 2];
+    float e1x = b.x - a.x, e1y = b.y - a.y, e1z = b.z - a.z;
+    float e2x = c.x - a.x, e2y = c.y - a.y, e2z = c.z - a.z;
+    float sx = o.x - a.x, sy = o.y - a.y, sz = o.z - a.z;
+    float nx = e2y * e1z - e2z * e1y, ny = e2z * e1x - e2x * e1z, nz = e2x * e1y - e2y * e1x;
+    float ax = e2y * sz - e2z * sy, ay = e2z * sx - e2x * sz, az = e2x * sy - e2y * sx;
+    float qx = sy * e1z - sz * e1y, qy = sz * e1x - sx * e1z, qz = sx * e1y - sy * e1x;
+    float tq = e2x * qx + e2y * qy + e2z * qz;
+    float8 det = dx * nx + dy * ny + dz * nz;   /* = e1 . (d x e2) */
+    float8 un = dx * ax + dy * ay + dz * az;    /* = s . (d x e2) */
+    float8 vn = dx * qx + dy * qy + dz * qz;    /* = d . (s x e1) */
+    float8 inv = 1.0f / det;
+    float8 u = un * inv, v = vn * inv, t = tq * inv;
+    int8 ok = ((det > 1e-30f) | (det < -1e-30f)) & (u >= 0.0f) & (u <= 1.0f) & (v >= 0.0f) &
+              (u + v <= 1.0f) & (t > tmin) & (t < h->t);
+    h->t = ok ? t : h->t;
+    h->u = ok ? u : h->u;
+    h->v = ok ? v : h->v;
+    h->tri = ok ? (int8)(slot) : h->tri;
+}
+
+/* Nearest hits of 8 rays o + t d (d per lane in dx, dy, dz) in (tmin, tmax[lane]). A lane
+ * with tmax <= tmin takes no part (tiles that overhang the image). Inner nodes: both
+ * children are tested for the packet; when both are wanted the one nearer along the packet's
+ * mean direction is entered first and the other pushed; a popped node is tested again
+ * against the hits found since. */
+inline Hit8 bvh_trace8_origin(__global const BvhNode *nodes, __global const float4 *tris,
+                              float3 o, float8 dx, float8 dy, float8 dz, float tmin,
+                              float8 tmax) {
+    Hit8 h;
+    h.t = tmax;
+    h.u = (float8)(0.0f);
+    h.v = (float8)(0.0f);
+    h.tri = (int8)(-1);
+    float8 ix = safe_recip8(dx), iy = safe_recip8(dy), iz = safe_recip8(dz);
+    float mx = dx.s0 + dx.s7, my = dy.s0 + dy.s7, mz = dz.s0 + dz.s7; /* packet direction */
+    __global const float4 *nb = (__global const float4 *)nodes; /* bmin|left_first, bmax|count */
+    int stack[BVH_STACK_SIZE];
+    int sp = 0;
+    if (!bvh_any8(box_lanes8(nb[0], nb[1], o, ix, iy, iz, tmin, h.t))) return h;
+    int ni = 0;
+    for (int step = 0; step < BVH_MAX_STEPS; ++step) {
+        float4 lo = nb[2 * ni], hi = nb[2 * ni + 1];
+        int first = as_int(lo.w), count = as_int(hi.w);
+        if (count > 0) {
+            for (int k = 0; k < count; ++k)
+                intersect_triangle8(tris, first + k, o, dx, dy, dz, tmin, &h);
+        } else {
+            float4 alo = nb[2 * first], ahi = nb[2 * first + 1];
+            float4 blo = nb[2 * first + 2], bhi = nb[2 * first + 3];
+            int ha = bvh_any8(box_lanes8(alo, ahi, o, ix, iy, iz, tmin, h.t));
+            int hb = bvh_any8(box_lanes8(blo, bhi, o, ix, iy, iz, tmin, h.t));
+            if (ha && hb) {
+                float ca = (alo.x + ahi.x) * mx + (alo.y + ahi.y) * my + (alo.z + ahi.z) * mz;
+                float cb = (blo.x + bhi.x) * mx + (blo.y + bhi.y) * my + (blo.z + bhi.z) * mz;
+                int near_a = ca <= cb;
+                if (sp < BVH_STACK_SIZE) stack[sp++] = near_a ? first + 1 : first;
+                ni = near_a ? first : first + 1;
+                continue;
+            }
+            if (ha || hb) {
+                ni = ha ? first : first + 1;
+                continue;
+            }
+        }
+        /* pop until a node some lane can still reach nearer than its hit */
+        ni = -1;
+        while (sp > 0) {
+            int c = stack[--sp];
+            if (bvh_any8(box_lanes8(nb[2 * c], nb[2 * c + 1], o, ix, iy, iz, tmin, h.t))) {
+                ni = c;
+                break;
+            }
+        }
+        if (ni < 0) break;
+    }
+    return h;
 }
 
 #endif

@@ -1,10 +1,22 @@
-"""Geometry pass: primary rays through the BVH fill the G-buffer (kernels/gbuffer.cl)."""
+"""Geometry pass: primary rays through the BVH fill the G-buffer (kernels/gbuffer.cl).
+
+On CPU devices the kernel is built with ``-DGBUFFER_LANES=8``: one work-item traces a 4x2
+tile of pixels as a packet of 8 rays in float8 lanes (PoCL does not vectorise the BVH loop
+across work-items; see kernels/bvh.h), so the launch covers ``(ceil(W/4), ceil(H/2))``
+work-items. On GPUs (``-DGBUFFER_LANES=1``) one work-item traces one pixel over ``(W, H)``.
+``features["gbuffer_lanes"]`` (1 or 8) overrides the choice. ``launch_shape`` gives the
+global and local sizes of a frame.
+"""
 
 from __future__ import annotations
 
 import numpy as np
+import pyopencl as cl
 
-from ssr_cl.passes.base import PassContext, Port, launch
+from ssr_cl.passes.base import LOCAL_SIZE, PassContext, Port, global_size
+
+#: Pixels (x, y) one work-item traces, by GBUFFER_LANES.
+TILES = {1: (1, 1), 8: (4, 2)}
 
 
 class GBufferPass:
@@ -19,16 +31,35 @@ class GBufferPass:
         Port("material", 1, np.int32, "material index, -1 on a miss"),
         Port("prim", 1, np.int32, "original triangle index, -1 on a miss"),
     )
+    local_size = LOCAL_SIZE
 
-    def defines(self, features) -> dict:
-        return {}
+    def lanes(self, features=None, device: cl.Device | None = None) -> int:
+        """8 (4x2 packets) unless the device is a GPU or ``features["gbuffer_lanes"]`` says."""
+        lanes = (features or {}).get("gbuffer_lanes")
+        if lanes is None:
+            gpu = device is not None and bool(device.type & cl.device_type.GPU)
+            lanes = 1 if gpu else 8
+        if int(lanes) not in TILES:
+            raise ValueError(f"gbuffer_lanes {lanes}: choose 1 or 8")
+        return int(lanes)
+
+    def defines(self, features, device: cl.Device | None = None) -> dict:
+        return {"GBUFFER_LANES": self.lanes(features, device)}
+
+    def launch_shape(self, width: int, height: int, lanes: int = 8):
+        """(global size, local size) of the kernel for a ``width x height`` frame."""
+        tw, th = TILES[lanes]
+        return global_size(-(-width // tw), -(-height // th), self.local_size), self.local_size
 
     def run(self, ctx: PassContext, images, wait_for=None):
-        kernel = ctx.programs.kernel("gbuffer", defines=self.defines(ctx.features))
+        lanes = self.lanes(ctx.features, ctx.queue.device)
+        kernel = ctx.programs.kernel("gbuffer", defines=self.defines(ctx.features, ctx.queue.device))
         s = ctx.scene
-        args = [
+        kernel.set_args(
             ctx.camera, s.nodes, s.tris, s.tri_normals, s.tri_material, s.tri_prim, s.materials,
             np.int32(ctx.width), np.int32(ctx.height),
             *(images[p.name] for p in self.outputs),
-        ]
-        return launch(kernel, ctx, args, wait_for)
+        )
+        gsize, lsize = self.launch_shape(ctx.width, ctx.height, lanes)
+        return cl.enqueue_nd_range_kernel(ctx.queue, kernel, gsize, lsize,
+                                          wait_for=list(wait_for) if wait_for else None)

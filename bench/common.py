@@ -1,0 +1,262 @@
+"""Timing and reporting helpers shared by the benchmark suite.
+
+- ``profile_events(enqueue, warmup, repeats)``: run an OpenCL command ``warmup`` times
+  untimed, then ``repeats`` times, each timed by its own profiling event (device time, not
+  wall clock); returns a ``Timing`` (median, min, max, every sample, in milliseconds).
+- ``time_wall(fn, warmup, repeats)``: the same for host code, by ``time.perf_counter``.
+- ``device_info(device)`` / ``host_info()``: what ran it: device, platform, PoCL version and
+  build, ICD loader environment; CPU model, cores, load average, package versions.
+- ``print_table(rows, columns)`` and ``write_json(path, data)`` (atomic: temp file + rename).
+
+Every benchmark records which PoCL ran it (DESIGN.md: PyPI's PoCL 3.0 and Debian's 3.1
+differ by up to 10x on the same kernel).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import re
+import statistics
+import sys
+import tempfile
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Iterable, Sequence
+
+__all__ = [
+    "Timing",
+    "profile_events",
+    "time_wall",
+    "event_ms",
+    "device_info",
+    "host_info",
+    "pocl_version",
+    "print_table",
+    "write_json",
+    "open_device",
+]
+
+
+@dataclass
+class Timing:
+    """Samples in milliseconds; ``median`` is the figure a benchmark reports."""
+
+    samples_ms: list[float] = field(default_factory=list)
+    warmup: int = 0
+    source: str = "opencl-profiling"  # or "wall-clock"
+
+    @property
+    def median(self) -> float:
+        return statistics.median(self.samples_ms) if self.samples_ms else float("nan")
+
+    @property
+    def min(self) -> float:
+        return min(self.samples_ms) if self.samples_ms else float("nan")
+
+    @property
+    def max(self) -> float:
+        return max(self.samples_ms) if self.samples_ms else float("nan")
+
+    def as_dict(self) -> dict:
+        d = asdict(self)
+        d.update(median_ms=self.median, min_ms=self.min, max_ms=self.max, repeats=len(self.samples_ms))
+        return d
+
+
+def event_ms(event) -> float:
+    """Device time of a finished command (profiling end - start), in milliseconds."""
+    return (event.profile.end - event.profile.start) * 1e-6
+
+
+def profile_events(enqueue: Callable[[], Any], warmup: int = 2, repeats: int = 5) -> Timing:
+    """Median of ``repeats`` runs of ``enqueue()`` (which returns a ``cl.Event``) after
+    ``warmup`` untimed ones. Each run is waited for before the next is enqueued, so the
+    samples do not overlap; the queue must have profiling enabled."""
+    for _ in range(max(0, warmup)):
+        enqueue().wait()
+    samples = []
+    for _ in range(max(1, repeats)):
+        ev = enqueue()
+        ev.wait()
+        samples.append(event_ms(ev))
+    return Timing(samples, warmup, "opencl-profiling")
+
+
+def time_wall(fn: Callable[[], Any], warmup: int = 1, repeats: int = 5) -> tuple[Timing, Any]:
+    """Median wall-clock time of ``fn()``; returns the timing and the last result."""
+    result = None
+    for _ in range(max(0, warmup)):
+        result = fn()
+    samples = []
+    for _ in range(max(1, repeats)):
+        t0 = time.perf_counter()
+        result = fn()
+        samples.append((time.perf_counter() - t0) * 1e3)
+    return Timing(samples, warmup, "wall-clock"), result
+
+
+def pocl_version(platform_version: str) -> str | None:
+    """``"OpenCL 3.0 PoCL 3.1+debian  Linux, ..."`` -> ``"3.1+debian"``; None for no PoCL."""
+    m = re.search(r"PoCL\s+(\S+)", platform_version or "")
+    return m.group(1) if m else None
+
+
+def _pocl_origin(version: str | None) -> str | None:
+    if version is None:
+        return None
+    if "debian" in version or "ubuntu" in version:
+        return "distribution package (pocl-opencl-icd)"
+    return "PyPI (pocl-binary-distribution)"
+
+
+def device_info(device) -> dict:
+    """What ran a benchmark: an ``ssr_cl.devices.Device`` (or a bare ``cl.Device``)."""
+    cl_dev = getattr(getattr(device, "info", None), "cl_device", None) or device
+    plat = cl_dev.platform
+    pver = plat.version.strip()
+    pv = pocl_version(pver)
+    info = {
+        "index": getattr(getattr(device, "info", None), "index", None),
+        "name": cl_dev.name.strip(),
+        "type": _device_type(cl_dev),
+        "compute_units": int(cl_dev.max_compute_units),
+        "device_version": cl_dev.version.strip(),
+        "driver_version": cl_dev.driver_version.strip(),
+        "platform_name": plat.name.strip(),
+        "platform_version": pver,
+        "platform_vendor": plat.vendor.strip(),
+        "pocl_version": pv,
+        "pocl_origin": _pocl_origin(pv),
+        "preferred_vector_width_float": int(cl_dev.preferred_vector_width_float),
+        "native_vector_width_float": int(cl_dev.native_vector_width_float),
+    }
+    if pv is not None:
+        info["pocl_env"] = {k: v for k, v in os.environ.items() if k.startswith("POCL_")}
+    return info
+
+
+def _device_type(cl_dev) -> str:
+    import pyopencl as cl
+
+    t = int(cl_dev.type)
+    for name in ("GPU", "CPU", "ACCELERATOR"):
+        if t & getattr(cl.device_type, name):
+            return name.lower()
+    return "other"
+
+
+def _cpu_model() -> str:
+    try:
+        with open("/proc/cpuinfo", encoding="utf-8") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "?"
+
+
+def _version(mod: str) -> str | None:
+    try:
+        from importlib.metadata import version
+
+        return version(mod)
+    except Exception:
+        return None
+
+
+def host_info() -> dict:
+    """The machine and the packages: noisy shared hosts make the load average worth keeping."""
+    try:
+        load = list(os.getloadavg())
+    except OSError:
+        load = None
+    return {
+        "time": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+        "hostname": platform.node(),
+        "os": platform.platform(),
+        "cpu": _cpu_model(),
+        "cpu_count": os.cpu_count(),
+        "load_average": load,
+        "python": sys.version.split()[0],
+        "packages": {p: _version(p) for p in (
+            "numpy", "pyopencl", "pocl-binary-distribution", "trimesh", "embreex")},
+        "icd_env": {k: v for k, v in os.environ.items() if k.startswith("OCL_ICD")},
+    }
+
+
+def open_device(spec: str | None):
+    """An opened ``ssr_cl.devices.Device`` for a ``--device`` SPEC (``P:D``, a name substring,
+    ``cpu``...), or the first device listed when ``spec`` is None."""
+    from ssr_cl.devices import Device, list_devices, resolve_spec
+
+    infos = list_devices()
+    info = infos[0] if spec is None else resolve_spec(spec, infos, "--device")
+    return Device.open(info)
+
+
+def all_device_specs() -> list[str]:
+    """``P:D`` of every device listed (``--device all``)."""
+    from ssr_cl.devices import list_devices
+
+    return [d.index for d in list_devices()]
+
+
+def _fmt(v) -> str:
+    if isinstance(v, float):
+        if v != v:
+            return "-"
+        return f"{v:.3g}" if abs(v) < 1000 else f"{v:.0f}"
+    return "-" if v is None else str(v)
+
+
+def print_table(rows: Sequence[dict], columns: Iterable[str], file=None) -> None:
+    """A plain-text table of ``rows`` (dicts) with the given column keys."""
+    cols = list(columns)
+    cells = [[_fmt(r.get(c)) for c in cols] for r in rows]
+    widths = [max(len(c), *(len(row[i]) for row in cells)) if cells else len(c)
+              for i, c in enumerate(cols)]
+    out = file or sys.stdout
+    print("  ".join(c.ljust(w) for c, w in zip(cols, widths)), file=out)
+    print("  ".join("-" * w for w in widths), file=out)
+    for row in cells:
+        print("  ".join(v.ljust(w) for v, w in zip(row, widths)), file=out)
+
+
+def write_json(path: str | os.PathLike, data: Any) -> Path:
+    """Write ``data`` as indented JSON atomically (temporary file in the same folder, rename)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as f:
+            json.dump(data, f, indent=2, default=_json_default)
+            f.write("\n")
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except OSError:
+            pass
+        raise
+    return path
+
+
+def _json_default(o):
+    try:
+        import numpy as np
+
+        if isinstance(o, np.generic):
+            return o.item()
+        if isinstance(o, np.ndarray):
+            return o.tolist()
+    except ImportError:
+        pass
+    if isinstance(o, Path):
+        return str(o)
+    if isinstance(o, Timing):
+        return o.as_dict()
+    raise TypeError(f"not JSON serialisable: {type(o).__name__}")
