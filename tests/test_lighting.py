@@ -391,15 +391,32 @@ def test_shadow_needs_scene(cl_env):
 
 def test_defines_specialise_light_count_and_shadows(cl_env):
     p = LightingPass(LIGHTS, ENV)
-    assert p.defines({}) == {"N_LIGHTS": 3, "HAS_SHADOWS": 0, "SHADE_LANES": 1}
+    d = p.defines({})
+    assert {k: d[k] for k in ("N_LIGHTS", "HAS_SHADOWS", "SHADE_LANES")} == {
+        "N_LIGHTS": 3, "HAS_SHADOWS": 0, "SHADE_LANES": 1}
+    # the baked table: 36 exact hex floats
+    values = [float.fromhex(v.rstrip("f")) for v in d["LIGHT_TABLE"].split(",")]
+    np.testing.assert_array_equal(np.float32(values), pack_lights(LIGHTS).ravel())
+    assert "LIGHT_TABLE" not in p.defines({"bake_lights": False})
     cpu = cl_env.queue.device  # PoCL: a CPU device shades 8 pixels a work-item
     assert p.defines({}, cpu)["SHADE_LANES"] == 8
     assert p.defines({"shade_lanes": 1}, cpu)["SHADE_LANES"] == 1
     s = LightingPass((light(shadows=True),), ENV)
-    assert s.defines({}, cpu) == {"N_LIGHTS": 1, "HAS_SHADOWS": 1, "SHADE_LANES": 1}
+    d = s.defines({}, cpu)
+    assert (d["N_LIGHTS"], d["HAS_SHADOWS"], d["SHADE_LANES"]) == (1, 1, 1)
     assert s.defines({"shadows": False}, cpu)["HAS_SHADOWS"] == 0
     with pytest.raises(ValueError):
         p.defines({"shade_lanes": 4})
+
+
+def test_baked_and_buffer_lights_agree(cl_env):
+    rng = np.random.default_rng(4)
+    cam = camera(width=19, height=7)
+    m = CameraMatrices.from_camera(cam)
+    g, _ = synthetic_gbuffer(rng, m.width, m.height, m)
+    baked = run_lighting(cl_env, LightingPass(LIGHTS, ENV), g, cam)
+    buffer = run_lighting(cl_env, LightingPass(LIGHTS, ENV), g, cam, features={"bake_lights": False})
+    np.testing.assert_allclose(baked, buffer, rtol=1e-5, atol=1e-7)
 
 
 @pytest.mark.parametrize("width", [8, 13, 37])

@@ -19,7 +19,9 @@ column      meaning
 ==========  ===========================================================================
 
 The kernel is built with ``-DN_LIGHTS=<L>`` (the light loop then has a constant trip count and
-is unrolled) and ``-DHAS_SHADOWS=1`` only when a light casts shadows; ``features["shadows"] =
+is unrolled), ``-DLIGHT_TABLE=...`` (up to 16 lights: the table itself as exact hex-float
+constants, which fold into the unrolled loop; lights are fixed for a scene, so this builds
+once) and ``-DHAS_SHADOWS=1`` only when a light casts shadows; ``features["shadows"] =
 False`` turns shadow rays off for a whole render. On CPU devices without shadows it is built
 with ``-DSHADE_LANES=8``: each work-item shades 8 pixels of a row with explicit float8 maths
 (see kernels/shading.h for why PoCL needs it); ``features["shade_lanes"]`` overrides (1 or 8).
@@ -90,10 +92,26 @@ class LightBuffers:
         return entry[1], entry[2]
 
 
+MAX_BAKED_LIGHTS = 16
+
+
+def light_table_literal(table: np.ndarray) -> str:
+    """The packed table as exact C hex-float literals, comma-separated (for -DLIGHT_TABLE)."""
+    values = np.asarray(table, np.float32).ravel()
+    if not np.isfinite(values).all():
+        raise ValueError("light parameters must be finite")
+    return ",".join(float(v).hex() + "f" for v in values)
+
+
 def shadow_defines(table: np.ndarray, features) -> dict:
-    shadows = bool(len(table)) and bool(table[:, 10].any()) and bool(
-        (features or {}).get("shadows", True))
-    return {"N_LIGHTS": len(table), "HAS_SHADOWS": int(shadows)}
+    """N_LIGHTS, HAS_SHADOWS and, for up to MAX_BAKED_LIGHTS lights (unless
+    ``features["bake_lights"]`` is False), LIGHT_TABLE: the lights compiled in as constants."""
+    features = features or {}
+    shadows = bool(len(table)) and bool(table[:, 10].any()) and bool(features.get("shadows", True))
+    d = {"N_LIGHTS": len(table), "HAS_SHADOWS": int(shadows)}
+    if 0 < len(table) <= MAX_BAKED_LIGHTS and features.get("bake_lights", True):
+        d["LIGHT_TABLE"] = light_table_literal(table)
+    return d
 
 
 def scene_args(ctx: PassContext, has_shadows: bool, dummy: cl.Buffer) -> list:
