@@ -11,10 +11,17 @@ from ssr_cl import devices as devmod
 
 
 def _device_infos():
+    """The devices kernel tests run on: every PoCL device found (a machine may carry PyPI's
+    and Debian's builds), or those of ``SSR_CL_TEST_DEVICES`` (comma-separated SPECs) to test a
+    GPU. Simulators such as Oclgrind are left out unless named: they are for the memory check."""
     try:
-        return devmod.list_devices()
+        found = devmod.list_devices()
     except Exception:  # no OpenCL at all: device tests are skipped, the others run
         return []
+    specs = os.environ.get("SSR_CL_TEST_DEVICES", "").strip()
+    if specs:
+        return [devmod.resolve_spec(s.strip(), found, "SSR_CL_TEST_DEVICES") for s in specs.split(",")]
+    return [d for d in found if d.is_pocl]
 
 
 _INFOS = _device_infos() if os.environ.get("SSR_CL_TEST_NO_DEVICES") != "1" else []

@@ -289,7 +289,8 @@ def test_real_two_pthread_devices():
         import json, os
         from ssr_cl.devices import Device, list_devices, resolve_spec, choose_roles, configure_cpu_split, describe_devices
         from ssr_cl.errors import DeviceError
-        devs = [d for d in list_devices() if d.is_pocl]
+        pocl = [d for d in list_devices() if d.is_pocl]
+        devs = [d for d in pocl if d.platform_index == pocl[0].platform_index]
         res = {"names": [d.name for d in devs], "index": [d.index for d in devs]}
         try:
             resolve_spec("pthread", devs, "--main-device")
@@ -330,14 +331,15 @@ def test_real_cpu_split():
         import json, os
         from ssr_cl.devices import configure_cpu_split, list_devices, choose_roles
         configure_cpu_split()
-        devs = [d for d in list_devices() if d.is_pocl]
-        r = choose_roles(devs)
+        pocl = [d for d in list_devices() if d.is_pocl]
+        devs = [d for d in pocl if d.platform_index == pocl[0].platform_index]
+        r = choose_roles(list_devices())
         print(json.dumps({"drivers": sorted(d.pocl_driver for d in devs), "main": r.main.pocl_driver,
                           "ssr": r.ssr.pocl_driver, "env": os.environ["POCL_MAX_PTHREAD_COUNT"]}))
         """,
         {},
     )
     res = json.loads(out)
-    assert res["drivers"] == ["basic", "pthread"]
+    assert res["drivers"] == ["basic", "pthread"]  # per PoCL platform (a machine may have two)
     assert (res["main"], res["ssr"]) == ("basic", "pthread")
     assert res["env"] == "1"
