@@ -19,14 +19,31 @@
  * Writes: beauty (4 planes, f32): RGB and A (1 on geometry, 0 on the background).
  * Build options: -DHAS_SSR=0 merges without SSR (first frame of the pipelined hybrid, scenes
  *         without reflective surfaces): no ssr argument, reflection = env everywhere.
+ *         -DSHADE_LANES=1|8: pixels a work-item (8 on CPU devices, explicit float8, as in
+ *         lighting.cl; the host launches ceil(width / lanes) x height items).
  * Non-finite or negative inputs (SSR colour, direct) are replaced by 0 / the environment, so
- * the output is finite.
+ * the output is finite. Branch-free apart from the bounds guard and partial blocks.
  */
 #include "common.h"
 #include "shading.h"
 
 #ifndef HAS_SSR
 #define HAS_SSR 1
+#endif
+
+#if SHADE_LANES == 1
+#define LANE_OFFSETS 0.0f
+#define LOAD_HALF(buf, c) vload_half((c) * npix + i0, (buf))
+#else
+#define LANE_OFFSETS ((float8)(0.0f, 1.0f, 2.0f, 3.0f, 4.0f, 5.0f, 6.0f, 7.0f))
+inline float8 gather_half8(__global const half *p, int n) {
+    int m = n - 1;
+#define LANE(k) vload_half((k) < m ? (k) : m, p)
+    return (float8)(LANE(0), LANE(1), LANE(2), LANE(3), LANE(4), LANE(5), LANE(6), LANE(7));
+#undef LANE
+}
+#define LOAD_HALF(buf, c)                                                                        \
+    (full ? vload_half8(0, (buf) + (c) * npix + i0) : gather_half8((buf) + (c) * npix + i0, n))
 #endif
 
 __kernel void merge(__constant const Camera *cam,
@@ -42,50 +59,55 @@ __kernel void merge(__constant const Camera *cam,
                     __global const half *ssr,
 #endif
                     __global float *beauty) {
-    const int x = get_global_id(0), y = get_global_id(1);
-    if (x >= width || y >= height) return;
+    const int xb = get_global_id(0), y = get_global_id(1);
+    const int x0 = xb * SHADE_LANES;
+    if (x0 >= width || y >= height) return;
     const int npix = width * height;
-    const int i = y * width + x;
+    const int i0 = y * width + x0;
+#if SHADE_LANES != 1
+    const int n = width - x0 < SHADE_LANES ? width - x0 : SHADE_LANES;
+    const int full = n == SHADE_LANES;
+#endif
 
-    const float z = depth[i];
-    const int geometry = z > 0.0f && z <= SHADING_MAX_FLOAT;
+    const sfloat z = LOAD(depth, 0);
+    const sint geometry = (z > 0.0f) & (z <= SHADING_MAX_FLOAT);
     const Vec3 env = v3(env_r, env_g, env_b);
 
-    /* direction to the camera through the pixel centre, in scalar form (float3 maths stops
-     * PoCL's vectoriser): the view-space ray (ndc_x t a, ndc_y t, -1) rotated to world */
+    /* direction to the camera through the pixel centre: the view-space ray
+     * (ndc_x t a, ndc_y t, -1) rotated to world */
     __constant const float *m = cam->view_to_world;
-    float ndc_x = 2.0f * ((float)x + 0.5f) / cam->width - 1.0f;
+    sfloat ndc_x = 2.0f * ((float)x0 + 0.5f + LANE_OFFSETS) / cam->width - 1.0f;
     float ndc_y = 1.0f - 2.0f * ((float)y + 0.5f) / cam->height;
-    float dx = ndc_x * cam->tan_half_fov_y * cam->aspect, dy = ndc_y * cam->tan_half_fov_y;
-    Vec3 d = v3(m[0] * dx + m[1] * dy - m[2], m[4] * dx + m[5] * dy - m[6], m[8] * dx + m[9] * dy - m[10]);
+    sfloat dx = ndc_x * (cam->tan_half_fov_y * cam->aspect);
+    float dy = ndc_y * cam->tan_half_fov_y;
+    Vec3 d = v3(m[0] * dx + (m[1] * dy - m[2]), m[4] * dx + (m[5] * dy - m[6]),
+                m[8] * dx + (m[9] * dy - m[10]));
     Vec3 v = v3_normalize_or(v3_neg(d), v3(0.0f, 0.0f, 1.0f));
-    Vec3 n = v3_normalize_or(v3(PLANE(normal, 0, i, npix), PLANE(normal, 1, i, npix),
-                                PLANE(normal, 2, i, npix)), v);
-    float n_dot_v = v3_dot(n, v);
-    n_dot_v = n_dot_v < 0.0f ? -n_dot_v : n_dot_v; /* two-sided, as in shading.h */
+    Vec3 nrm = v3_normalize_or(v3(LOAD(normal, 0), LOAD(normal, 1), LOAD(normal, 2)), v);
+    sfloat n_dot_v = v3_dot(nrm, v);
+    n_dot_v = sh_sel(n_dot_v < 0.0f, -n_dot_v, n_dot_v); /* two-sided, as in shading.h */
 
-    Vec3 base = v3(sh_sat(PLANE(albedo, 0, i, npix)), sh_sat(PLANE(albedo, 1, i, npix)),
-                   sh_sat(PLANE(albedo, 2, i, npix)));
-    float occlusion = sh_sat(PLANE(orm, 0, i, npix));
-    float roughness = PLANE(orm, 1, i, npix);
-    float metal = sh_sat(PLANE(orm, 2, i, npix));
+    Vec3 base = v3(sh_sat(LOAD(albedo, 0)), sh_sat(LOAD(albedo, 1)), sh_sat(LOAD(albedo, 2)));
+    sfloat occlusion = sh_sat(LOAD(orm, 0));
+    sfloat roughness = LOAD(orm, 1);
+    sfloat metal = sh_sat(LOAD(orm, 2));
     Vec3 f0 = v3_add(v3s(0.04f), v3_scale(v3_sub(base, v3s(0.04f)), metal));
     Vec3 fresnel = v3_fresnel(f0, n_dot_v);
 
     Vec3 reflection = env;
 #if HAS_SSR
     /* conf = 0 where the pixel is too rough: reflection = env, without a branch */
-    float conf = roughness < roughness_cutoff ? sh_sat(vload_half(3 * npix + i, ssr)) : 0.0f;
-    Vec3 s = v3(sh_finite_pos(vload_half(i, ssr)), sh_finite_pos(vload_half(npix + i, ssr)),
-                sh_finite_pos(vload_half(2 * npix + i, ssr)));
+    sfloat conf = sh_sel(roughness < roughness_cutoff, sh_sat(LOAD_HALF(ssr, 3)), (sfloat)(0.0f));
+    Vec3 s = v3(sh_finite_pos(LOAD_HALF(ssr, 0)), sh_finite_pos(LOAD_HALF(ssr, 1)),
+                sh_finite_pos(LOAD_HALF(ssr, 2)));
     reflection = v3_add(v3_scale(s, conf), v3_scale(env, 1.0f - conf));
 #endif
-    Vec3 c = v3_add(v3(sh_finite_pos(PLANE(direct, 0, i, npix)),
-                       sh_finite_pos(PLANE(direct, 1, i, npix)),
-                       sh_finite_pos(PLANE(direct, 2, i, npix))),
+    Vec3 c = v3_add(v3(sh_finite_pos(LOAD(direct, 0)), sh_finite_pos(LOAD(direct, 1)),
+                       sh_finite_pos(LOAD(direct, 2))),
                     v3_scale(v3_mul(fresnel, reflection), occlusion));
-    PLANE(beauty, 0, i, npix) = geometry ? sh_finite_pos(c.x) : env.x;
-    PLANE(beauty, 1, i, npix) = geometry ? sh_finite_pos(c.y) : env.y;
-    PLANE(beauty, 2, i, npix) = geometry ? sh_finite_pos(c.z) : env.z;
-    PLANE(beauty, 3, i, npix) = geometry ? 1.0f : 0.0f;
+    c = v3_select(geometry, v3(sh_finite_pos(c.x), sh_finite_pos(c.y), sh_finite_pos(c.z)), env);
+    STORE(beauty, 0, c.x);
+    STORE(beauty, 1, c.y);
+    STORE(beauty, 2, c.z);
+    STORE(beauty, 3, sh_sel(geometry, (sfloat)(1.0f), (sfloat)(0.0f)));
 }

@@ -232,6 +232,41 @@ SH_INLINE Vec3 v3_brdf_cos(Vec3 n, Vec3 v, Vec3 l, Vec3 diffuse_albedo, Vec3 f0,
     return v3_brdf_cos_vt(n, v, l, diffuse_albedo, f0, alpha, view_terms(n, v, alpha));
 }
 
+/* ---- planar image access by blocks of SHADE_LANES pixels of a row --------------------------
+ * A kernel sets `npix`, `i0` (first pixel of the block), and with 8 lanes `n` (lanes inside the
+ * image) and `full` (n == 8); LOAD(buf, c) reads channel c of the block, STORE(buf, c, v)
+ * writes it. 8 lanes: scalar accesses that LLVM merges into one unaligned vector load / store
+ * (vload8, vstore8 and min are out-of-line calls in PoCL 3.0 from PyPI); the partial last
+ * block of a row repeats its last pixel in the spare lanes and stores only the first n. */
+#if SHADE_LANES == 1
+#define LOAD(buf, c) PLANE(buf, c, i0, npix)
+#define STORE(buf, c, v) (PLANE(buf, c, i0, npix) = (v))
+#else
+SH_INLINE float8 load8(__global const float *p) {
+    return (float8)(p[0], p[1], p[2], p[3], p[4], p[5], p[6], p[7]);
+}
+SH_INLINE void store8(__global float *p, float8 v) {
+    p[0] = v.s0; p[1] = v.s1; p[2] = v.s2; p[3] = v.s3;
+    p[4] = v.s4; p[5] = v.s5; p[6] = v.s6; p[7] = v.s7;
+}
+SH_INLINE float8 gather8(__global const float *p, int n) {
+    int m = n - 1;
+#define LANE(k) p[(k) < m ? (k) : m]
+    return (float8)(LANE(0), LANE(1), LANE(2), LANE(3), LANE(4), LANE(5), LANE(6), LANE(7));
+#undef LANE
+}
+SH_INLINE void scatter8(__global float *p, int n, float8 v) {
+    float t[8] = {v.s0, v.s1, v.s2, v.s3, v.s4, v.s5, v.s6, v.s7};
+    for (int k = 0; k < n; ++k) p[k] = t[k];
+}
+#define LOAD(buf, c) (full ? load8((buf) + (c) * npix + i0) : gather8((buf) + (c) * npix + i0, n))
+#define STORE(buf, c, v)                                                                         \
+    do {                                                                                         \
+        if (full) store8((buf) + (c) * npix + i0, (v));                                          \
+        else scatter8((buf) + (c) * npix + i0, n, (v));                                          \
+    } while (0)
+#endif
+
 /* ---- the light loop ----------------------------------------------------------------------- */
 /* Outgoing radiance towards the viewer of a surface point lit by `n_lights` packed lights
  * (see the header; -DN_LIGHTS fixes the count at build time and n_lights is then ignored)

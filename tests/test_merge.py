@@ -29,10 +29,11 @@ CAM = SimpleNamespace(position=(0.5, 1.5, 4.0), look_at=(0.0, 0.3, 0.0), up=(0.0
                       fov_y=50.0, near=0.05, far=100.0, width=35, height=21)
 
 
-def run_merge(cl_env, merge, arrays, settings=None):
+def run_merge(cl_env, merge, arrays, settings=None, features=None):
     m = CameraMatrices.from_camera(CAM)
     cam = cl.Buffer(cl_env.context, MF.READ_ONLY | MF.COPY_HOST_PTR, hostbuf=m.pack())
-    ctx = PassContext(cl_env.queue, cl_env.programs, m.width, m.height, cam, None, settings)
+    ctx = PassContext(cl_env.queue, cl_env.programs, m.width, m.height, cam, None, settings,
+                      features or {})
     images = allocate(cl_env.context, (*merge.inputs, *merge.outputs), m.width, m.height)
     for p in merge.inputs:
         cl.enqueue_copy(cl_env.queue, images[p.name], np.ascontiguousarray(arrays[p.name]))
@@ -89,16 +90,17 @@ def numpy_merge(a, m: CameraMatrices, env, cutoff, with_ssr):
     return np.concatenate([np.moveaxis(rgb, -1, 0), alpha[None]])
 
 
+@pytest.mark.parametrize("lanes", [1, 8])
 @pytest.mark.parametrize("with_ssr", [True, False])
-def test_merge_matches_numpy(cl_env, with_ssr):
+def test_merge_matches_numpy(cl_env, with_ssr, lanes):
     """float32 kernel vs float64 numpy on the same inputs (the SSR half values are converted
     exactly): rtol 1e-5 covers float32 rounding of a handful of operations."""
     rng = np.random.default_rng(11)
     a, bg = random_inputs(rng, CAM.width, CAM.height)
     merge = MergePass(ENV, with_ssr=with_ssr, roughness_cutoff=0.5)
     assert ("ssr" in [p.name for p in merge.inputs]) == with_ssr
-    assert merge.defines({}) == {"HAS_SSR": int(with_ssr)}
-    out, m = run_merge(cl_env, merge, a)
+    assert merge.defines({})["HAS_SSR"] == int(with_ssr)
+    out, m = run_merge(cl_env, merge, a, features={"shade_lanes": lanes})
     expect = numpy_merge(a, m, ENV.color, 0.5, with_ssr)
     np.testing.assert_allclose(out, expect, rtol=1e-5, atol=1e-6)
     np.testing.assert_array_equal(out[3][bg], 0.0)

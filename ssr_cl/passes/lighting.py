@@ -123,6 +123,22 @@ def scene_args(ctx: PassContext, has_shadows: bool, dummy: cl.Buffer) -> list:
     return [dummy, dummy]
 
 
+def choose_lanes(features, device: cl.Device | None) -> int:
+    """Pixels a work-item: 8 (explicit float8) on CPU devices, 1 elsewhere or without a device;
+    ``features["shade_lanes"]`` overrides."""
+    lanes = (features or {}).get("shade_lanes")
+    if lanes is None:
+        lanes = 8 if device is not None and bool(device.type & cl.device_type.CPU) else 1
+    if int(lanes) not in (1, 8):
+        raise ValueError(f"shade_lanes {lanes}: choose 1 or 8")
+    return int(lanes)
+
+
+def lane_grid(ctx: PassContext, lanes: int) -> PassContext:
+    """The context to launch with: ``ceil(width / lanes)`` work-items a row."""
+    return dataclasses.replace(ctx, width=math.ceil(ctx.width / lanes)) if lanes > 1 else ctx
+
+
 class LightingPass:
     name = "lighting"
     kernel_file = "lighting"
@@ -143,13 +159,7 @@ class LightingPass:
 
     def defines(self, features, device: cl.Device | None = None) -> dict:
         d = shadow_defines(self.table, features)
-        lanes = (features or {}).get("shade_lanes")
-        if lanes is None:
-            cpu = device is not None and bool(device.type & cl.device_type.CPU)
-            lanes = 8 if cpu else 1
-        d["SHADE_LANES"] = 1 if d["HAS_SHADOWS"] else int(lanes)
-        if d["SHADE_LANES"] not in (1, 8):
-            raise ValueError(f"shade_lanes {lanes}: choose 1 or 8")
+        d["SHADE_LANES"] = 1 if d["HAS_SHADOWS"] else choose_lanes(features, device)
         return d
 
     def run(self, ctx: PassContext, images, wait_for=None) -> cl.Event:
@@ -164,6 +174,4 @@ class LightingPass:
             *(images[p.name] for p in self.inputs),
             images["direct"],
         ]
-        lanes = defines["SHADE_LANES"]
-        grid = dataclasses.replace(ctx, width=math.ceil(ctx.width / lanes)) if lanes > 1 else ctx
-        return launch(kernel, grid, args, wait_for)
+        return launch(kernel, lane_grid(ctx, defines["SHADE_LANES"]), args, wait_for)

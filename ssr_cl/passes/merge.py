@@ -9,6 +9,7 @@ of float16: reflected radiance rgb + confidence, written by the SSR pass). Outpu
 everywhere; it serves the first frame of the pipelined hybrid and scenes without reflective
 surfaces. The roughness cut-off is the constructor's, else ``ctx.settings.roughness_cutoff``,
 else ``DEFAULT_ROUGHNESS_CUTOFF``; it is a kernel argument, so changing it rebuilds nothing.
+On CPU devices the kernel shades 8 pixels a work-item (``-DSHADE_LANES=8``, as the lighting pass).
 """
 
 from __future__ import annotations
@@ -17,7 +18,7 @@ import numpy as np
 import pyopencl as cl
 
 from ssr_cl.passes.base import PassContext, Port, launch
-from ssr_cl.passes.lighting import environment_color
+from ssr_cl.passes.lighting import choose_lanes, environment_color, lane_grid
 
 DEFAULT_ROUGHNESS_CUTOFF = 0.5
 
@@ -48,11 +49,12 @@ class MergePass:
         self.inputs = base + ((self.SSR_PORT,) if self.with_ssr else ())
         self.outputs = (Port("beauty", 4, np.float32, "final RGB, A = 1 on geometry"),)
 
-    def defines(self, features) -> dict:
-        return {"HAS_SSR": int(self.with_ssr)}
+    def defines(self, features, device: cl.Device | None = None) -> dict:
+        return {"HAS_SSR": int(self.with_ssr), "SHADE_LANES": choose_lanes(features, device)}
 
     def run(self, ctx: PassContext, images, wait_for=None) -> cl.Event:
-        kernel = ctx.programs.kernel(self.kernel_file, defines=self.defines(ctx.features))
+        defines = self.defines(ctx.features, ctx.queue.device)
+        kernel = ctx.programs.kernel(self.kernel_file, defines=defines)
         args = [
             ctx.camera, *(np.float32(c) for c in self.env),
             np.float32(roughness_cutoff(self.cutoff, ctx)),
@@ -60,4 +62,4 @@ class MergePass:
             *(images[p.name] for p in self.inputs),
             images["beauty"],
         ]
-        return launch(kernel, ctx, args, wait_for)
+        return launch(kernel, lane_grid(ctx, defines["SHADE_LANES"]), args, wait_for)
