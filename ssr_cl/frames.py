@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from ssr_cl.exr import channels_from_planes, frame_path, write_exr, write_preview
+from ssr_cl.exr import GROUPS, channels_from_planes, frame_path, write_exr, write_preview
 
 # render image name -> EXR channel group (exr.GROUPS)
 _GROUP_OF = {"material": "id"}
@@ -29,7 +29,8 @@ def frame_channels(frame) -> dict[str, np.ndarray]:
     h, w = images["depth"].shape
     if "ssr" not in images:
         images["ssr"] = np.zeros((4, h, w), np.float32)
-    planes = {_GROUP_OF.get(k, k): v.astype(np.float32) for k, v in images.items() if k != "prim"}
+    planes = {_GROUP_OF.get(k, k): v.astype(np.float32) for k, v in images.items()
+              if _GROUP_OF.get(k, k) in GROUPS}  # debug images (prim, ssr_status...) stay out
     return channels_from_planes(planes)
 
 

@@ -44,7 +44,7 @@ def build_passes(scene, settings: RenderSettings) -> dict[str, object]:
     }
     if reflects:
         passes["pack"] = PackPass()
-        passes["ssr"] = SsrPass(settings.ssr_method, settings.ssr)
+        passes["ssr"] = SsrPass(settings.ssr_method, settings.ssr, debug=settings.ssr_debug)
     if settings.reference:
         passes["reference"] = ReferencePass(scene.lights, scene.environment, settings.roughness_cutoff)
     return passes
@@ -62,6 +62,8 @@ def wanted_images(passes: Mapping[str, object], settings: RenderSettings) -> tup
     wanted = [w for w in OUTPUT_IMAGES if w in produced]
     if settings.reference:
         wanted.append("ref")
+    if settings.ssr_debug and "ssr" in passes:
+        wanted += [p.name for p in passes["ssr"].debug_outputs]
     return tuple(wanted)
 
 

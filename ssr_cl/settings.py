@@ -24,6 +24,7 @@ class RenderSettings:
     reference: bool = False
     lag: int | None = None  # hybrid: 0 synchronous, 1 pipelined (None: 0 for stills)
     half: bool = False
+    ssr_debug: bool = False  # SSR also writes ssr_status, ssr_hit_px, ssr_steps (tests, sweeps)
 
     def __post_init__(self):
         if self.mode not in MODES:
