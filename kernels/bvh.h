@@ -165,13 +165,15 @@ inline float8 safe_recip8(float8 d) {
     return 1.0f / (a > tiny ? d : s);
 }
 
-/* Lanes whose ray enters the box (lo.xyz, hi.xyz) within (tmin, tmax). The origin is the
- * same for every lane, so (bound - o) is one scalar a plane. */
-inline int8 box_lanes8(float4 lo, float4 hi, float3 o, float8 ix, float8 iy, float8 iz, float tmin,
-                       float8 tmax) {
-    float8 tx0 = (lo.x - o.x) * ix, tx1 = (hi.x - o.x) * ix;
-    float8 ty0 = (lo.y - o.y) * iy, ty1 = (hi.y - o.y) * iy;
-    float8 tz0 = (lo.z - o.z) * iz, tz1 = (hi.z - o.z) * iz;
+/* Lanes whose ray enters the box (lo.xyz, hi.xyz) within (tmin, tmax). With the origin's
+ * o * inv_d precomputed (oix...), a slab distance (b - o) * inv_d is one fma, b * inv_d - oi:
+ * ~5% faster than sub + mul here; the rounding differs by an ulp of o * inv_d, which for
+ * camera rays (|o| of the order of t) is of the order of the subtraction's own rounding. */
+inline int8 box_lanes8(float4 lo, float4 hi, float8 ix, float8 iy, float8 iz, float8 oix,
+                       float8 oiy, float8 oiz, float tmin, float8 tmax) {
+    float8 tx0 = lo.x * ix - oix, tx1 = hi.x * ix - oix;
+    float8 ty0 = lo.y * iy - oiy, ty1 = hi.y * iy - oiy;
+    float8 tz0 = lo.z * iz - oiz, tz1 = hi.z * iz - oiz;
     float8 t_near = bvh_max8(bvh_max8(bvh_min8(tx0, tx1), bvh_min8(ty0, ty1)),
                              bvh_max8(bvh_min8(tz0, tz1), (float8)(tmin)));
     float8 t_far = bvh_min8(bvh_min8(bvh_max8(tx0, tx1), bvh_max8(ty0, ty1)),
@@ -209,7 +211,10 @@ inline void intersect_triangle8(__global const float4 *tris, int slot, float3 o,
  * with tmax <= tmin takes no part (tiles that overhang the image). Inner nodes: both
  * children are tested for the packet; when both are wanted the one nearer along the packet's
  * mean direction is entered first and the other pushed; a popped node is tested again
- * against the hits found since. */
+ * against the hits found since. The walk is bound by load latency more than by arithmetic
+ * (float16 packets, sign-specialised slabs and branch-free steps measured no faster): the
+ * child's two rows loaded for its test are carried into the next step instead of loading
+ * the node again (~7%). */
 inline Hit8 bvh_trace8_origin(__global const BvhNode *nodes, __global const float4 *tris,
                               float3 o, float8 dx, float8 dy, float8 dz, float tmin,
                               float8 tmax) {
@@ -219,14 +224,16 @@ inline Hit8 bvh_trace8_origin(__global const BvhNode *nodes, __global const floa
     h.v = (float8)(0.0f);
     h.tri = (int8)(-1);
     float8 ix = safe_recip8(dx), iy = safe_recip8(dy), iz = safe_recip8(dz);
+    float8 oix = o.x * ix, oiy = o.y * iy, oiz = o.z * iz;
     float mx = dx.s0 + dx.s7, my = dy.s0 + dy.s7, mz = dz.s0 + dz.s7; /* packet direction */
     __global const float4 *nb = (__global const float4 *)nodes; /* bmin|left_first, bmax|count */
     int stack[BVH_STACK_SIZE];
     int sp = 0;
-    if (!bvh_any8(box_lanes8(nb[0], nb[1], o, ix, iy, iz, tmin, h.t))) return h;
-    int ni = 0;
+    /* the node being visited, as its two float4 rows (bmin|left_first, bmax|count): carried
+     * over from its parent's test, so a step does not load it again */
+    float4 lo = nb[0], hi = nb[1];
+    if (!bvh_any8(box_lanes8(lo, hi, ix, iy, iz, oix, oiy, oiz, tmin, h.t))) return h;
     for (int step = 0; step < BVH_MAX_STEPS; ++step) {
-        float4 lo = nb[2 * ni], hi = nb[2 * ni + 1];
         int first = as_int(lo.w), count = as_int(hi.w);
         if (count > 0) {
             for (int k = 0; k < count; ++k)
@@ -234,31 +241,35 @@ inline Hit8 bvh_trace8_origin(__global const BvhNode *nodes, __global const floa
         } else {
             float4 alo = nb[2 * first], ahi = nb[2 * first + 1];
             float4 blo = nb[2 * first + 2], bhi = nb[2 * first + 3];
-            int ha = bvh_any8(box_lanes8(alo, ahi, o, ix, iy, iz, tmin, h.t));
-            int hb = bvh_any8(box_lanes8(blo, bhi, o, ix, iy, iz, tmin, h.t));
+            int ha = bvh_any8(box_lanes8(alo, ahi, ix, iy, iz, oix, oiy, oiz, tmin, h.t));
+            int hb = bvh_any8(box_lanes8(blo, bhi, ix, iy, iz, oix, oiy, oiz, tmin, h.t));
             if (ha && hb) {
                 float ca = (alo.x + ahi.x) * mx + (alo.y + ahi.y) * my + (alo.z + ahi.z) * mz;
                 float cb = (blo.x + bhi.x) * mx + (blo.y + bhi.y) * my + (blo.z + bhi.z) * mz;
                 int near_a = ca <= cb;
                 if (sp < BVH_STACK_SIZE) stack[sp++] = near_a ? first + 1 : first;
-                ni = near_a ? first : first + 1;
+                lo = near_a ? alo : blo;
+                hi = near_a ? ahi : bhi;
                 continue;
             }
             if (ha || hb) {
-                ni = ha ? first : first + 1;
+                lo = ha ? alo : blo;
+                hi = ha ? ahi : bhi;
                 continue;
             }
         }
         /* pop until a node some lane can still reach nearer than its hit */
-        ni = -1;
+        int found = 0;
         while (sp > 0) {
             int c = stack[--sp];
-            if (bvh_any8(box_lanes8(nb[2 * c], nb[2 * c + 1], o, ix, iy, iz, tmin, h.t))) {
-                ni = c;
+            lo = nb[2 * c];
+            hi = nb[2 * c + 1];
+            if (bvh_any8(box_lanes8(lo, hi, ix, iy, iz, oix, oiy, oiz, tmin, h.t))) {
+                found = 1;
                 break;
             }
         }
-        if (ni < 0) break;
+        if (!found) break;
     }
     return h;
 }

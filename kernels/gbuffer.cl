@@ -123,6 +123,20 @@ __kernel void gbuffer(__constant const Camera *cam,
 
     const int full = x0 + 4 <= width && y0 + 2 <= height;
     int8 hit = h.tri >= 0;
+    if (full && !bvh_any8(hit)) { /* nothing hit in the tile (sky): constants */
+        const int i0 = y0 * width + x0;
+        const float8 zero = (float8)(0.0f);
+        store_tile(depth, i0, width, (float8)(INFINITY));
+        for (int c = 0; c < 3; ++c) {
+            store_tile(normal + c * npix, i0, width, zero);
+            store_tile(position + c * npix, i0, width, zero);
+            store_tile(albedo + c * npix, i0, width, zero);
+            store_tile(orm + c * npix, i0, width, zero);
+        }
+        store_tile_int(material, i0, width, (int8)(-1));
+        store_tile_int(prim, i0, width, (int8)(-1));
+        return;
+    }
     int8 s = hit ? h.tri : (int8)(0); /* a valid slot to gather from; masked below */
 
     /* gather the corner normals and materials of the 8 hits */
