@@ -1,0 +1,557 @@
+"""Error against run time: a sweep of the SSR parameters, one scene, one device.
+
+``run_sweep(scene, device, grid, methods) -> rows`` renders the scene's G-buffer, lighting,
+pack and ray-traced reference once (``SingleDeviceRenderer`` with ``reference=True``), then
+runs only the SSR pass for every point of the grid, for each method:
+
+- time: the production kernel (``SsrPass(method)``, no debug outputs), median of ``repeats``
+  runs after ``warmup``, from OpenCL profiling events;
+- one more run of the debug build (``SsrPass(debug=True)``) for ``ssr_status``,
+  ``ssr_hit_px`` and ``ssr_steps`` (not timed: the debug stores cost time of their own).
+
+What is compared: the *merged reflection*, what the merge pass adds to the lit image before
+the Fresnel weight, ``refl = conf * ssr.rgb + (1 - conf) * env`` (``conf = clamp(ssr.a)``),
+over the reflective pixels (geometry with roughness < the cut-off, the pixels the merge pass
+gives SSR to), against
+
+(a) the ray-traced reference ``ref.rgb`` (ReferencePass: the nearest hit of the mirror ray,
+    shaded; the environment on a miss): all that a perfect reflection shows, so the error
+    includes what screen space cannot see (off-screen and hidden surfaces);
+(b) the converged SSR of the same method (``CONVERGED``: linear step 0.005 m, dda stride 1 px;
+    no distance limit, 4096 steps), merged the same way: what screen space can show at best,
+    so this error is the tracer's own (step size, distance and step caps).
+
+Metrics from ``ssr_cl.metrics.compare`` (RMSE, PSNR, SSIM; FLIP when ``flip_evaluator``
+imports), one data range for every point (the range of ``ref.rgb`` over the mask). Rates over
+the reflective pixels: ``hit_rate`` (status 1), ``step_cap_rate`` (status 4: ``max_steps``
+ran out first), ``offscreen_rate`` (2), ``max_distance_rate`` (3); ``visible_rate`` is the
+fraction whose reference hit is visible on screen (``ref.A``), the ceiling of a perfect SSR.
+``false_hit_rate``: the fraction of SSR hits that are wrong, where the reference's hit is not
+visible on screen (``ref.A == 0``), or, when Embree (``embreex`` through trimesh) is installed
+to trace the mirror rays once on the host, where the SSR hit pixel lies more than
+``FALSE_HIT_PX`` pixels from the projection of the reference hit (``false_hit_test`` in the
+result says which test ran). ``hit_px_error`` is the median distance of the right hits.
+
+The DDA march has no step length (it steps ``stride`` pixels), so its grid's step axis is the
+stride. ``pareto_front(rows)`` marks, per method, the points no other point beats in both
+time and error; ``target_check(rows)`` finds, per method, the fastest point within 1% of the
+converged error against the reference at no more than a quarter of the converged time.
+
+``ssr-cl sweep SCENE`` (``add_sweep_parser`` / ``cmd_sweep``) writes the rows as JSON and CSV
+and plots error against time (``plot_sweep``).
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import json
+import math
+import statistics
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable, Iterable, Sequence
+
+import numpy as np
+
+INF = math.inf
+FALSE_HIT_PX = 3.0
+CONVERGED = {
+    "linear": {"step_length": 0.005, "stride": 1.0, "max_distance": INF, "max_steps": 4096},
+    "dda": {"step_length": 0.05, "stride": 1.0, "max_distance": INF, "max_steps": 4096},
+}
+
+
+@dataclass(frozen=True)
+class SweepGrid:
+    """The axes of the sweep. ``step_length`` is the linear march's axis, ``stride`` the
+    DDA's; ``max_distance`` and ``max_steps`` are shared. Timing: ``repeats`` after ``warmup``."""
+
+    step_length: tuple = (0.01, 0.02, 0.05, 0.1, 0.2, 0.4)
+    stride: tuple = (1.0, 2.0, 4.0, 8.0, 16.0)
+    max_distance: tuple = (2.0, 5.0, 10.0, INF)
+    max_steps: tuple = (32, 64, 128, 256, 512)
+    repeats: int = 3
+    warmup: int = 1
+
+    @classmethod
+    def quick(cls) -> "SweepGrid":
+        return cls(step_length=(0.05, 0.2), stride=(1.0, 4.0), max_distance=(3.0, INF),
+                   max_steps=(32, 256), repeats=2, warmup=1)
+
+    def points(self, method: str) -> list[dict]:
+        steps = self.step_length if method == "linear" else self.stride
+        key = "step_length" if method == "linear" else "stride"
+        return [{key: float(s), "max_distance": float(d), "max_steps": int(n)}
+                for s in steps for d in self.max_distance for n in self.max_steps]
+
+
+# --------------------------------------------------------------------------------------------
+# the reference hit, traced on the host (optional: Embree)
+
+
+def _reference_hits(scene, images, cam, mask) -> np.ndarray | None:
+    """Continuous pixel coordinates ``(2, H, W)`` of the mirror ray's nearest hit projected
+    to the screen (NaN where none or behind the camera), traced with Embree; None without it."""
+    try:
+        import trimesh
+        from trimesh.ray.ray_pyembree import RayMeshIntersector
+    except Exception:
+        return None
+    h, w = mask.shape
+    p = np.moveaxis(images["position"], 0, -1)[mask].astype(np.float64)
+    n = np.moveaxis(images["normal"], 0, -1)[mask].astype(np.float64)
+    v = cam.position[None, :] - p
+    v /= np.linalg.norm(v, axis=1, keepdims=True)
+    ndv = (n * v).sum(axis=1, keepdims=True)
+    n = np.where(ndv < 0, -n, n)  # two-sided, as reference.cl
+    ndv = np.abs(ndv)
+    r = -v + 2.0 * ndv * n
+    r /= np.linalg.norm(r, axis=1, keepdims=True)
+    origin = p + n * 1e-3 * (1.0 + np.abs(p).max(axis=1, keepdims=True))
+    tris = scene.triangles.astype(np.float64)
+    try:
+        mesh = trimesh.Trimesh(vertices=tris.reshape(-1, 3), faces=np.arange(len(tris) * 3).reshape(-1, 3),
+                               process=False)
+        loc, ray_idx, _ = RayMeshIntersector(mesh).intersects_location(origin, r, multiple_hits=False)
+    except Exception:
+        return None
+    out = np.full((2, h, w), np.nan)
+    if len(ray_idx):
+        hom = np.c_[loc, np.ones(len(loc))] @ cam.world_to_clip.T
+        with np.errstate(divide="ignore", invalid="ignore"):
+            ndc = hom[:, :2] / hom[:, 3:4]
+        front = hom[:, 3] > 0
+        px = np.full((len(loc), 2), np.nan)
+        px[front, 0] = (ndc[front, 0] + 1.0) * 0.5 * w
+        px[front, 1] = (1.0 - ndc[front, 1]) * 0.5 * h
+        ys, xs = np.nonzero(mask)
+        out[0, ys[ray_idx], xs[ray_idx]] = px[:, 0]
+        out[1, ys[ray_idx], xs[ray_idx]] = px[:, 1]
+    return out
+
+
+# --------------------------------------------------------------------------------------------
+# the sweep
+
+
+def _open(device):
+    from ssr_cl.devices import Device, DeviceInfo
+
+    return Device.open(device) if isinstance(device, DeviceInfo) else device
+
+
+def merged_reflection(ssr: np.ndarray, env) -> np.ndarray:
+    """``conf * ssr.rgb + (1 - conf) * env`` as the merge pass forms it (before Fresnel)."""
+    s = np.asarray(ssr, np.float64)
+    conf = np.clip(np.nan_to_num(s[3]), 0.0, 1.0)
+    rgb = np.maximum(np.nan_to_num(s[:3], nan=0.0, posinf=0.0, neginf=0.0), 0.0)
+    e = np.asarray(env, np.float64).reshape(3, 1, 1)
+    return conf * rgb + (1.0 - conf) * e
+
+
+class _SsrRunner:
+    """The SSR pass alone on a rendered frame's packed inputs, for any parameters."""
+
+    def __init__(self, stage, width, height):
+        from ssr_cl.passes.base import allocate
+        from ssr_cl.passes.ssr import SsrPass
+
+        self.stage, self.w, self.h = stage, width, height
+        self.ctx = dataclasses.replace(stage.ctx, settings=None)
+        dbg = SsrPass("linear", debug=True)
+        self.debug_images = {**stage.images, **allocate(stage.device.context, list(dbg.outputs), width, height)}
+        self.host = {p.name: p.empty(width, height) for p in dbg.outputs}
+
+    def build_seconds(self, method: str) -> dict:
+        from ssr_cl.passes.ssr import SsrPass
+
+        out = {}
+        for debug in (False, True):
+            before = dict(self.stage.programs.build_seconds)
+            t0 = time.perf_counter()
+            SsrPass(method, debug=debug).run(self.ctx, self.debug_images).wait()
+            new = {k: v for k, v in self.stage.programs.build_seconds.items() if k not in before}
+            out["debug" if debug else "production"] = sum(new.values()) if new else 0.0
+            out[("debug" if debug else "production") + "_first_run_s"] = time.perf_counter() - t0
+        return out
+
+    def time(self, method, params, warmup, repeats) -> list[float]:
+        from ssr_cl.passes.ssr import SsrPass
+        from ssr_cl.stage import event_ms
+
+        p = SsrPass(method, params)
+        for _ in range(warmup):
+            p.run(self.ctx, self.stage.images).wait()
+        samples = []
+        for _ in range(max(1, repeats)):
+            ev = p.run(self.ctx, self.stage.images)
+            ev.wait()
+            samples.append(event_ms(ev))
+        return samples
+
+    def outputs(self, method, params) -> dict[str, np.ndarray]:
+        import pyopencl as cl
+
+        from ssr_cl.passes.ssr import SsrPass
+
+        p = SsrPass(method, params, debug=True)
+        ev = p.run(self.ctx, self.debug_images)
+        reads = [cl.enqueue_copy(self.stage.queue, self.host[o.name], self.debug_images[o.name],
+                                 wait_for=[ev], is_blocking=False) for o in p.outputs]
+        cl.wait_for_events(reads)
+        return {k: v.copy() for k, v in self.host.items()}
+
+
+def _point_row(method, point, samples, out, env, mask, ref_rgb, ref_vis, ref_px, conv_refl, data_range):
+    from ssr_cl.metrics import compare, rmse
+
+    refl = merged_reflection(out["ssr"], env)
+    status = out["ssr_status"]
+    n = max(int(mask.sum()), 1)
+    hits = (status == 1) & mask
+    nh = int(hits.sum())
+    wrong = hits & ~ref_vis
+    err_px = None
+    if ref_px is not None:
+        d = np.hypot(out["ssr_hit_px"][0] - ref_px[0], out["ssr_hit_px"][1] - ref_px[1])
+        far = hits & ref_vis & ~(d <= FALSE_HIT_PX)  # NaN (no ref hit) counts as far
+        right = hits & ref_vis & (d <= FALSE_HIT_PX)
+        wrong = wrong | far
+        err_px = float(np.median(d[right])) if right.any() else None
+    med = statistics.median(samples)
+    steps = int(out["ssr_steps"][mask].sum())
+    row = {
+        "method": method,
+        "step_length": point.get("step_length") if method == "linear" else None,
+        "stride": point.get("stride") if method == "dda" else None,
+        "max_distance": point["max_distance"],
+        "max_steps": point["max_steps"],
+        "converged": bool(point.get("converged", False)),
+        "time_ms": med,
+        "time_min_ms": min(samples),
+        "samples_ms": samples,
+        "steps": steps,
+        "msteps_per_s": steps / (med * 1e3) if med > 0 else None,
+        "hit_rate": nh / n,
+        "false_hit_rate": int(wrong.sum()) / nh if nh else 0.0,
+        "step_cap_rate": int(((status == 4) & mask).sum()) / n,
+        "offscreen_rate": int(((status == 2) & mask).sum()) / n,
+        "max_distance_rate": int(((status == 3) & mask).sum()) / n,
+        "hit_px_error": err_px,
+        "ref": compare(refl, ref_rgb, mask, data_range),
+        "ref_visible_rmse": rmse(refl, ref_rgb, mask & ref_vis),
+    }
+    if conv_refl is not None:
+        row["conv"] = compare(refl, conv_refl, mask, data_range)
+    return row, refl
+
+
+def run_sweep(scene, device, grid: SweepGrid | None = None, methods: Sequence[str] = ("linear", "dda"),
+              base=None, progress: Callable[[str], None] | None = None) -> list[dict]:
+    """Rows of the sweep (module docstring), the converged point of each method first.
+
+    ``device``: an ``ssr_cl.devices.Device`` or ``DeviceInfo``; ``base``: the ``SsrParams``
+    the grid varies (other fields: thickness, fades, refinement...), default ``SsrParams()``.
+    Each row carries ``meta`` only on the first row: scene, size, device, masks, build times.
+    """
+    from ssr_cl.passes.ssr import SsrParams
+    from ssr_cl.render import SingleDeviceRenderer
+    from ssr_cl.settings import RenderSettings
+
+    grid = grid or SweepGrid()
+    base = base or SsrParams()
+    say = progress or (lambda s: None)
+    dev = _open(device)
+    settings = RenderSettings(reference=True, ssr=base)
+    t0 = time.perf_counter()
+    renderer = SingleDeviceRenderer(dev, scene, settings)
+    frame = renderer.render()
+    setup_s = time.perf_counter() - t0
+    w, h = renderer.width, renderer.height
+    images = frame.images
+    env = np.asarray(scene.environment.color, np.float64)
+    depth, orm = images["depth"], images["orm"]
+    geometry = np.isfinite(depth) & (depth > 0)
+    mask = geometry & (orm[1] < settings.roughness_cutoff)
+    ref_rgb = images["ref"][:3].astype(np.float64)
+    ref_vis = images["ref"][3] > 0.5
+    t0 = time.perf_counter()
+    ref_px = _reference_hits(scene, images, frame.camera, mask)
+    ref_hits_s = time.perf_counter() - t0
+    data_range = float(ref_rgb[:, mask].max() - ref_rgb[:, mask].min()) if mask.any() else 1.0
+    data_range = data_range if data_range > 0 else 1.0
+    runner = _SsrRunner(renderer.stage, w, h)
+
+    rows: list[dict] = []
+    builds = {}
+    for method in methods:
+        builds[method] = runner.build_seconds(method)
+        conv_point = dict(CONVERGED[method], converged=True)
+        params = base.replace(**{k: v for k, v in conv_point.items() if k != "converged"})
+        samples = runner.time(method, params, grid.warmup, grid.repeats)
+        out = runner.outputs(method, params)
+        row, conv_refl = _point_row(method, conv_point, samples, out, env, mask, ref_rgb, ref_vis,
+                                    ref_px, None, data_range)
+        row["conv"] = {"rmse": 0.0, "psnr": INF, "ssim": 1.0, "pixels": int(mask.sum())}
+        rows.append(row)
+        say(f"{method} converged: {row['time_ms']:.1f} ms, rmse vs ref {row['ref']['rmse']:.4f}")
+        points = grid.points(method)
+        for i, point in enumerate(points):
+            params = base.replace(**point)
+            samples = runner.time(method, params, grid.warmup, grid.repeats)
+            out = runner.outputs(method, params)
+            row, _ = _point_row(method, point, samples, out, env, mask, ref_rgb, ref_vis, ref_px,
+                                conv_refl, data_range)
+            rows.append(row)
+            if (i + 1) % 10 == 0 or i + 1 == len(points):
+                say(f"{method}: {i + 1}/{len(points)} points")
+    front = pareto_front(rows)
+    for i, row in enumerate(rows):
+        row["pareto"] = i in front
+    from ssr_cl.metrics import flip
+
+    rows[0]["meta"] = {
+        "scene": str(scene.source),
+        "width": w, "height": h,
+        "device": dev.info.label if hasattr(dev, "info") else str(dev),
+        "platform_version": dev.info.cl_device.platform.version.strip() if hasattr(dev, "info") else None,
+        "reflective_pixels": int(mask.sum()),
+        "visible_rate": float(ref_vis[mask].mean()) if mask.any() else 0.0,
+        "roughness_cutoff": settings.roughness_cutoff,
+        "data_range": data_range,
+        "false_hit_test": (f"ref.A == 0 or > {FALSE_HIT_PX:g} px from the Embree hit"
+                           if ref_px is not None else "ref.A == 0 (Embree not installed)"),
+        "flip": flip(np.zeros((3, 3, 3)), np.zeros((3, 3, 3))) is not None,
+        "base_params": base.as_dict(),
+        "setup_s": setup_s,
+        "reference_hits_s": ref_hits_s,
+        "build_s": builds,
+        "grid": dataclasses.asdict(grid),
+        "frame_timings_ms": dict(frame.timings_ms),
+    }
+    return rows
+
+
+# --------------------------------------------------------------------------------------------
+# analysis
+
+
+def pareto_front(rows: Sequence[dict], error: str = "rmse", against: str = "ref") -> set[int]:
+    """Indices of the rows, per method, that no other row of the method beats in both time
+    and error (lower is better for both)."""
+    front = set()
+    for method in {r["method"] for r in rows}:
+        idx = sorted((i for i, r in enumerate(rows) if r["method"] == method),
+                     key=lambda i: (rows[i]["time_ms"], rows[i][against][error]))
+        best = INF
+        for i in idx:
+            e = rows[i][against][error]
+            if e < best:
+                front.add(i)
+                best = e
+    return front
+
+
+def target_check(rows: Sequence[dict], tolerance: float = 0.01, time_fraction: float = 0.25) -> dict:
+    """Per method: the converged point, the fastest point whose RMSE against the ray-traced
+    reference is within ``tolerance`` of the converged one's, and whether that point takes at
+    most ``time_fraction`` of the converged time (the issue's target)."""
+    out = {}
+    for method in dict.fromkeys(r["method"] for r in rows):
+        mine = [r for r in rows if r["method"] == method]
+        conv = next((r for r in mine if r["converged"]), None)
+        if conv is None:
+            continue
+        limit = conv["ref"]["rmse"] * (1.0 + tolerance)
+        ok = [r for r in mine if not r["converged"] and r["ref"]["rmse"] <= limit]
+        best = min(ok, key=lambda r: r["time_ms"]) if ok else None
+        out[method] = {
+            "converged": _brief(conv),
+            "best_within_tolerance": _brief(best) if best else None,
+            "time_ratio": best["time_ms"] / conv["time_ms"] if best else None,
+            "met": bool(best and best["time_ms"] <= time_fraction * conv["time_ms"]),
+            "tolerance": tolerance,
+            "time_fraction": time_fraction,
+        }
+    return out
+
+
+def _brief(r: dict) -> dict:
+    keys = ("method", "step_length", "stride", "max_distance", "max_steps", "time_ms", "hit_rate",
+            "false_hit_rate", "step_cap_rate")
+    d = {k: r.get(k) for k in keys}
+    d.update(ref_rmse=r["ref"]["rmse"], ref_psnr=r["ref"]["psnr"], ref_ssim=r["ref"]["ssim"],
+             conv_rmse=r.get("conv", {}).get("rmse"))
+    return d
+
+
+def setting_label(r: dict) -> str:
+    step = f"step {r['step_length']:g} m" if r["method"] == "linear" else f"stride {r['stride']:g} px"
+    dist = "inf" if not math.isfinite(r["max_distance"]) else f"{r['max_distance']:g} m"
+    return f"{r['method']}: {step}, max dist {dist}, {r['max_steps']} steps"
+
+
+CSV_COLUMNS = ("method", "step_length", "stride", "max_distance", "max_steps", "converged", "pareto",
+               "time_ms", "time_min_ms", "msteps_per_s", "hit_rate", "false_hit_rate", "step_cap_rate",
+               "offscreen_rate", "max_distance_rate", "hit_px_error", "ref_rmse", "ref_psnr", "ref_ssim",
+               "ref_flip", "ref_visible_rmse", "conv_rmse", "conv_psnr", "conv_ssim", "conv_flip")
+
+
+def flat_row(r: dict) -> dict:
+    d = {k: r.get(k) for k in CSV_COLUMNS}
+    for against in ("ref", "conv"):
+        for m in ("rmse", "psnr", "ssim", "flip"):
+            d[f"{against}_{m}"] = r.get(against, {}).get(m)
+    return d
+
+
+def write_csv(rows: Sequence[dict], path) -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp")
+    with open(tmp, "w", newline="", encoding="utf-8") as f:
+        writer = csv.DictWriter(f, fieldnames=list(CSV_COLUMNS))
+        writer.writeheader()
+        for r in rows:
+            writer.writerow(flat_row(r))
+    tmp.replace(path)
+    return path
+
+
+def plot_sweep(rows: Sequence[dict], path, title: str | None = None) -> Path | None:
+    """Error (RMSE of the merged reflection) against SSR kernel time, against both references,
+    every point per method, the Pareto front drawn as a line and the converged point starred.
+    None when matplotlib is not installed."""
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except Exception:
+        return None
+    colours = {"linear": "tab:blue", "dda": "tab:orange"}
+    fig, axes = plt.subplots(1, 2, figsize=(12, 4.6))
+    for ax, against, label in ((axes[0], "ref", "RMSE vs ray-traced reference"),
+                               (axes[1], "conv", "RMSE vs converged SSR (tracer error)")):
+        front = pareto_front(rows, against=against)
+        for method in dict.fromkeys(r["method"] for r in rows):
+            c = colours.get(method, None)
+            idx = [i for i, r in enumerate(rows) if r["method"] == method and against in r
+                   and not (against == "conv" and r["converged"])]  # 0 on a log axis
+            t = [rows[i]["time_ms"] for i in idx]
+            e = [rows[i][against]["rmse"] for i in idx]
+            ax.scatter(t, e, s=12, alpha=0.35, color=c, label=f"{method} (all points)")
+            fi = sorted((i for i in idx if i in front), key=lambda i: rows[i]["time_ms"])
+            ax.plot([rows[i]["time_ms"] for i in fi], [rows[i][against]["rmse"] for i in fi], "-o",
+                    ms=4, color=c, label=f"{method} Pareto front")
+            conv = [rows[i] for i in idx if rows[i]["converged"]]
+            if conv and against == "ref":
+                ax.scatter([conv[0]["time_ms"]], [conv[0]["ref"]["rmse"]], marker="*", s=160, color=c,
+                           edgecolor="k", zorder=5, label=f"{method} converged")
+                ax.axhline(conv[0]["ref"]["rmse"] * 1.01, color=c, lw=0.8, ls=":")
+                ax.axvline(conv[0]["time_ms"] / 4, color=c, lw=0.8, ls="--")
+        ax.set_xscale("log")
+        ax.set_xlabel("SSR kernel time, ms (median, OpenCL profiling)")
+        ax.set_ylabel(label)
+        ax.set_yscale("log")
+        ax.grid(True, which="both", alpha=0.3)
+        ax.legend(fontsize=7)
+    if title:
+        fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+# --------------------------------------------------------------------------------------------
+# `ssr-cl sweep SCENE`
+
+
+def add_sweep_parser(subparsers, parents: Iterable = ()):
+    """Register ``sweep`` on the ``ssr-cl`` subparsers (``parents``: shared flag parsers such
+    as the one with ``--main-device`` and ``--cpu-split``)."""
+    p = subparsers.add_parser("sweep", parents=list(parents),
+                              help="SSR error against run time over a grid of parameters")
+    p.add_argument("scene", help="a scene .toml, or a mesh file")
+    p.add_argument("-o", "--output", default="out/sweep", help="output stem: STEM.json, STEM.csv, STEM.png")
+    p.add_argument("--width", type=int, help="image width (default 480, 160 with --quick)")
+    p.add_argument("--height", type=int, help="image height (default 270, 90 with --quick)")
+    p.add_argument("--methods", default="linear,dda", help="comma-separated: linear, dda")
+    p.add_argument("--quick", action="store_true", help="a small grid and image, for CI")
+    p.add_argument("--repeats", type=int, help="timed runs per point (default 3)")
+    p.add_argument("--device", metavar="SPEC", help="the device (else --main-device, else auto main)")
+    p.set_defaults(func=cmd_sweep)
+    return p
+
+
+def _pick_device(args):
+    from ssr_cl import devices
+
+    if getattr(args, "cpu_split", False):
+        devices.configure_cpu_split()
+    found = devices.list_devices()
+    spec = getattr(args, "device", None) or getattr(args, "main_device", None)
+    info = devices.resolve_spec(spec, found, "--device") if spec else devices.choose_roles(found).main
+    return devices.Device.open(info)
+
+
+def cmd_sweep(args) -> int:
+    from ssr_cl.errors import UsageError
+    from ssr_cl.passes.ssr import METHODS
+    from ssr_cl.scene import load_scene
+
+    methods = [m.strip() for m in args.methods.split(",") if m.strip()]
+    bad = [m for m in methods if m not in METHODS]
+    if bad or not methods:
+        raise UsageError(f"--methods {args.methods!r}: choose from {', '.join(METHODS)}")
+    w = args.width or (160 if args.quick else 480)
+    h = args.height or (90 if args.quick else 270)
+    if w < 8 or h < 8:
+        raise UsageError(f"--width/--height {w}x{h}: at least 8x8 pixels")
+    grid = SweepGrid.quick() if args.quick else SweepGrid()
+    if args.repeats:
+        grid = dataclasses.replace(grid, repeats=max(1, args.repeats))
+    scene = load_scene(args.scene).with_size(w, h)
+    device = _pick_device(args)
+    rows = run_sweep(scene, device, grid, methods, progress=lambda s: print(f"sweep: {s}", file=sys.stderr))
+    stem = Path(args.output)
+    stem.parent.mkdir(parents=True, exist_ok=True)
+    data = {"rows": rows, "targets": target_check(rows)}
+    tmp = stem.with_name(f".{stem.name}.json.tmp")
+    tmp.write_text(json.dumps(data, indent=1, default=_json_default), encoding="utf-8")
+    tmp.replace(stem.with_suffix(".json"))
+    write_csv(rows, stem.with_suffix(".csv"))
+    plot = plot_sweep(rows, stem.with_suffix(".png"), title=f"{scene.source} {w}x{h}")
+    print_summary(rows, data["targets"])
+    print(f"wrote {stem.with_suffix('.json')}, {stem.with_suffix('.csv')}" + (f", {plot}" if plot else ""))
+    return 0
+
+
+def print_summary(rows, targets, file=None) -> None:
+    out = file or sys.stdout
+    for method, t in targets.items():
+        c = t["converged"]
+        print(f"{method}: converged {c['time_ms']:.1f} ms, RMSE vs ref {c['ref_rmse']:.4f}", file=out)
+        b = t["best_within_tolerance"]
+        if b:
+            print(f"  fastest within {t['tolerance']:.0%} of it: {setting_label(b)}: {b['time_ms']:.2f} ms "
+                  f"({t['time_ratio']:.3f} of converged), RMSE {b['ref_rmse']:.4f}, "
+                  f"target <= {t['time_fraction']:g}x time {'met' if t['met'] else 'NOT met'}", file=out)
+        else:
+            print(f"  no point within {t['tolerance']:.0%} of the converged error", file=out)
+
+
+def _json_default(o):
+    if isinstance(o, np.generic):
+        return o.item()
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, Path):
+        return str(o)
+    raise TypeError(type(o).__name__)
