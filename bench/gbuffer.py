@@ -51,6 +51,9 @@ def _parse(argv):
     ap.add_argument("--repeats", type=int, default=None, help="timed runs (default 5, 3 with --quick)")
     ap.add_argument("--warmup", type=int, default=None, help="untimed runs (default 2, 1 with --quick)")
     ap.add_argument("--quick", action="store_true", help="small image and few runs, for CI")
+    ap.add_argument("--lanes", type=int, choices=(1, 8), default=None,
+                    help="force the G-buffer path: 8 = 4x2 float8 packets, 1 = a ray a work-item "
+                         "(default: the pass's choice, 8 on CPUs)")
     ap.add_argument("--no-embree", action="store_true", help="skip the Embree comparison")
     ap.add_argument("--cold", action="store_true",
                     help="POCL_KERNEL_CACHE=0: program build time without PoCL's on-disk cache")
@@ -75,7 +78,7 @@ def _load(path: str, width: int, height: int):
     return scene, bvh, bvh_s
 
 
-def bench_device(spec, scene, bvh, warmup: int, repeats: int) -> dict:
+def bench_device(spec, scene, bvh, warmup: int, repeats: int, lanes: int | None = None) -> dict:
     """Our G-buffer pass on one device: build, first launch, median kernel time."""
     import pyopencl as cl
 
@@ -90,8 +93,10 @@ def bench_device(spec, scene, bvh, warmup: int, repeats: int) -> dict:
     t0 = time.perf_counter()
     stage = DeviceStage(dev, scene, bvh, {"gbuffer": gpass}, ["gbuffer"], w, h, settings=None)
     upload_s = time.perf_counter() - t0
+    features = {} if lanes is None else {"gbuffer_lanes": lanes}
+    stage.ctx.features = features
     t0 = time.perf_counter()
-    stage.build_all()
+    stage.programs.program("gbuffer", gpass.defines(features, dev.info.cl_device))
     build_s = time.perf_counter() - t0
     options = [list(k[1]) for k in stage.programs.build_seconds]
     cam = CameraMatrices.from_camera(scene.camera)
@@ -109,7 +114,7 @@ def bench_device(spec, scene, bvh, warmup: int, repeats: int) -> dict:
 
     cl.wait_for_events(stage.read(["depth", "prim"]))
     prim = stage.host["prim"].copy()
-    lanes = gpass.lanes(None, dev.info.cl_device) if hasattr(gpass, "lanes") else 1
+    lanes = gpass.lanes(features, dev.info.cl_device)
     if hasattr(gpass, "launch_shape"):
         gsize, lsize = gpass.launch_shape(w, h, lanes)
     else:
@@ -192,7 +197,7 @@ def main(argv=None) -> int:
 
     runs = []
     for spec in specs:
-        r = bench_device(spec, scene, bvh, args.warmup, args.repeats)
+        r = bench_device(spec, scene, bvh, args.warmup, args.repeats, args.lanes)
         d = r["device"]
         print(f"  {d['index']} {d['name']} / {d['platform_version']}: "
               f"{r['kernel_ms']:.1f} ms, {r['mrays_per_s']:.1f} Mrays/s")
@@ -209,6 +214,7 @@ def main(argv=None) -> int:
         d = r["device"]
         row = {
             "device": f"{d['index']} {d['name']}",
+            "lanes": r["lanes"],
             "pocl": d["pocl_version"] or d["platform_version"],
             "prog_build_s": r["program_build_s"],
             "first_launch_s": r["first_launch_s"],
@@ -237,7 +243,7 @@ def main(argv=None) -> int:
     print(f"G-buffer {w}x{h}, {len(scene.triangles):,} triangles; median of {args.repeats} after "
           f"{args.warmup} warm-up (ours: OpenCL profiling events; Embree: wall clock; "
           f"prog_build_s for Embree = scene build)")
-    print_table(rows, ["device", "pocl", "prog_build_s", "first_launch_s", "kernel_ms", "min_ms",
+    print_table(rows, ["device", "lanes", "pocl", "prog_build_s", "first_launch_s", "kernel_ms", "min_ms",
                        "Mrays/s", "ours/embree", "same_tri"])
 
     if args.json:
