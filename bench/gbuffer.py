@@ -98,7 +98,9 @@ def bench_device(spec, scene, bvh, warmup: int, repeats: int, lanes: int | None 
     t0 = time.perf_counter()
     stage.programs.program("gbuffer", gpass.defines(features, dev.info.cl_device))
     build_s = time.perf_counter() - t0
-    options = [list(k[1]) for k in stage.programs.build_seconds]
+    from ssr_cl.programs import kernel_dir
+
+    options = [[*k[1], "-I", str(kernel_dir())] for k in stage.programs.build_seconds]
     cam = CameraMatrices.from_camera(scene.camera)
     stage.set_camera(cam).wait()
 
