@@ -35,6 +35,7 @@ from ssr_cl.bvh import build_bvh
 from ssr_cl.camera import CameraMatrices
 from ssr_cl.devices import Device
 from ssr_cl.errors import SsrError, UsageError
+from ssr_cl.features import build_options, scene_features
 from ssr_cl.graph import RunPass, compile_graph
 from ssr_cl.programs import ProgramCache
 from ssr_cl.render import SingleDeviceRenderer, build_passes, port_table, wanted_images
@@ -88,6 +89,7 @@ class SingleSchedule:
             self.frame_ms.append(frame.timings_ms["frame_wall"])
             for name, ev in frame.extra.pop("events", {}).items():
                 self.trace.add_event("main device", name, ev, frame=index)
+            frame.extra.update(self.renderer.describe())
             yield index, frame
 
     def write_trace(self, path) -> None:
@@ -107,7 +109,8 @@ class HybridSchedule:
         self.width, self.height = scene.camera.width, scene.camera.height
         self.bvh = bvh if bvh is not None else build_bvh(scene.triangles)
         self.main = Device.open(roles.main)
-        self.passes = build_passes(scene, settings)
+        self.features = scene_features(scene, settings.roughness_cutoff)
+        self.passes = build_passes(scene, settings, self.features)
         self.wanted = wanted_images(self.passes, settings)
         self.plan = compile_graph(port_table(self.passes), self.wanted, {"main": "main", "ssr": "ssr"})
         self.fallback: SingleDeviceRenderer | None = None
@@ -116,7 +119,7 @@ class HybridSchedule:
         self.frame_ms: list[float] = []
         names = {role: [p for p in self.plan.passes if self.plan.devices[p] == role] for role in ("main", "ssr")}
         self.main_stage = DeviceStage(self.main, scene, self.bvh, self.passes, names["main"],
-                                      self.width, self.height, settings)
+                                      self.width, self.height, settings, features=self.features.as_dict())
         self.main_stage.build_all()
         self.ssr_stage = None
         if not names["ssr"]:
@@ -133,7 +136,7 @@ class HybridSchedule:
             programs = ProgramCache(self.ssr_device.context, fail_builds=bool(fault and fault.kind == "build"))
             self.ssr_stage = DeviceStage(self.ssr_device, scene, self.bvh, self.passes, names["ssr"],
                                          self.width, self.height, settings, with_geometry=False,
-                                         programs=programs)
+                                         programs=programs, features=self.features.as_dict())
             self.ssr_stage.build_all()
             self.trace.add_device("ssr device", self.ssr_stage.queue)
             ports = self.main_stage.ports | self.ssr_stage.ports
@@ -165,12 +168,22 @@ class HybridSchedule:
                 else:
                     frame = self._hybrid_frame(k, camera, lag, pending)
                 self.frame_ms.append(frame.timings_ms["frame_wall"])
+                frame.extra.update(self.describe() if self.fallback is None else self.fallback.describe())
                 yield k, frame
         finally:
             self._drain(pending)
 
     def write_trace(self, path) -> None:
         self.trace.write(path)
+
+    def describe(self) -> dict:
+        options = build_options({p: self.passes[p] for p in self.plan.passes if p in self.main_stage.passes},
+                                self.features.as_dict(), self.main.queue.device)
+        if self.ssr_stage is not None:
+            options.update(build_options(self.ssr_stage.passes, self.features.as_dict(),
+                                         self.ssr_stage.queue.device))
+        return {"features": self.features.as_dict(),
+                "build_options": {k: " ".join(v) or "(none)" for k, v in options.items()}}
 
     # ------------------------------------------------------------------ one frame
 

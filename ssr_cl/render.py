@@ -9,10 +9,10 @@ from __future__ import annotations
 import time
 from typing import Mapping
 
-import numpy as np
 import pyopencl as cl
 
 from ssr_cl.bvh import build_bvh
+from ssr_cl.features import SceneFeatures, build_options, scene_features
 from ssr_cl.camera import CameraMatrices
 from ssr_cl.graph import Plan, RunPass, compile_graph
 from ssr_cl.passes.gbuffer import GBufferPass
@@ -28,15 +28,11 @@ from ssr_cl.stage import DeviceStage, Frame, event_ms
 OUTPUT_IMAGES = ("beauty", "depth", "normal", "position", "albedo", "orm", "material", "direct", "ssr")
 
 
-def scene_reflects(scene, settings: RenderSettings) -> bool:
-    """Whether any material is smooth enough for the SSR pass (``roughness < cut-off``)."""
-    used = np.unique(scene.material_ids)
-    return any(scene.materials[i].roughness < settings.roughness_cutoff for i in used)
-
-
-def build_passes(scene, settings: RenderSettings) -> dict[str, object]:
-    """The pass objects this scene needs, by name; the graph connects them by port names."""
-    reflects = scene_reflects(scene, settings)
+def build_passes(scene, settings: RenderSettings, features: SceneFeatures | None = None) -> dict[str, object]:
+    """The pass objects this scene needs, by name; the graph connects them by port names.
+    A scene with no surface smoother than the roughness cut-off gets no pack and no SSR pass."""
+    features = features or scene_features(scene, settings.roughness_cutoff)
+    reflects = features.reflective
     passes = {
         "gbuffer": GBufferPass(),
         "lighting": LightingPass(scene.lights, scene.environment),
@@ -75,12 +71,15 @@ class SingleDeviceRenderer:
         self.settings = settings
         self.width, self.height = scene.camera.width, scene.camera.height
         self.bvh = bvh if bvh is not None else build_bvh(scene.triangles)
-        self.passes = build_passes(scene, settings)
+        self.features = scene_features(scene, settings.roughness_cutoff)
+        self.passes = build_passes(scene, settings, self.features)
         self.wanted = wanted_images(self.passes, settings)
         self.plan: Plan = compile_graph(port_table(self.passes), self.wanted)
         self.stage = DeviceStage(device, scene, self.bvh, self.passes, self.plan.passes,
-                                 self.width, self.height, settings)
+                                 self.width, self.height, settings, features=self.features.as_dict())
         self.stage.build_all()
+        self.build_options = build_options({n: self.passes[n] for n in self.plan.passes},
+                                           self.features.as_dict(), device.queue.device)
 
     def render(self, camera=None) -> Frame:
         cam = CameraMatrices.from_camera(camera or self.scene.camera, self.width, self.height)
@@ -99,3 +98,8 @@ class SingleDeviceRenderer:
         images = {n: self.stage.host[n].copy() for n in self.wanted}
         events.pop("camera")
         return Frame(images, timings, self.plan.passes, cam, {"events": events})
+
+    def describe(self) -> dict:
+        """Features and build options, for the EXR header and ``-v``."""
+        return {"features": self.features.as_dict(),
+                "build_options": {k: " ".join(v) or "(none)" for k, v in self.build_options.items()}}

@@ -41,7 +41,7 @@ class DeviceStage:
 
     def __init__(self, device, scene, bvh, passes: Mapping[str, object], names: Sequence[str],
                  width: int, height: int, settings: RenderSettings, with_geometry: bool = True,
-                 programs: ProgramCache | None = None):
+                 programs: ProgramCache | None = None, features: Mapping[str, object] | None = None):
         self.device = device
         self.passes = {n: passes[n] for n in names}
         self.programs = programs or ProgramCache(device.context)
@@ -55,7 +55,7 @@ class DeviceStage:
         self.geometry = upload_scene(device.context, scene, bvh) if with_geometry else None
         self.camera = cl.Buffer(device.context, cl.mem_flags.READ_ONLY, CAMERA_DTYPE.itemsize)
         self.ctx = PassContext(device.queue, self.programs, width, height, self.camera,
-                               self.geometry, settings)
+                               self.geometry, settings, dict(features or {}))
         self.host = {k: p.empty(width, height) for k, p in self.ports.items()}
 
     @property
@@ -77,4 +77,5 @@ class DeviceStage:
     def build_all(self) -> None:
         """Build every program up front, so that build time never counts as frame time."""
         for obj in self.passes.values():
-            self.programs.program(getattr(obj, "kernel_file", obj.name), obj.defines(self.ctx.features))
+            defines = obj.defines(self.ctx.features, self.queue.device)
+            self.programs.program(getattr(obj, "kernel_file", obj.name), defines)

@@ -41,7 +41,7 @@ class PackPass:
         Port("ssr_color", 3, np.float16, "lit colour, clamped to the half range"),
     )
 
-    def defines(self, features) -> dict:
+    def defines(self, features, device=None) -> dict:
         return {}
 
     def run(self, ctx: PassContext, images, wait_for=None):

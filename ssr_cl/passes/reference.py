@@ -36,7 +36,7 @@ class ReferencePass:
         self.cutoff = roughness_cutoff
         self._buffers = LightBuffers(self.table)
 
-    def defines(self, features) -> dict:
+    def defines(self, features, device=None) -> dict:
         return shadow_defines(self.table, features)
 
     def run(self, ctx: PassContext, images, wait_for=None) -> cl.Event:

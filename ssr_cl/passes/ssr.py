@@ -182,7 +182,7 @@ class SsrPass:
     def kernel_name(self) -> str:
         return "ssr_linear8" if self.lanes == 8 else f"ssr_{self.method}"
 
-    def defines(self, features) -> dict:
+    def defines(self, features, device=None) -> dict:
         return {"SSR_WRITE_DEBUG": 1} if self.debug else {}
 
     def params_for(self, ctx: PassContext) -> SsrParams:
