@@ -66,12 +66,14 @@ def wanted_images(passes: Mapping[str, object], settings: RenderSettings) -> tup
 class SingleDeviceRenderer:
     """``--mode single``: the paper's render graph on one device."""
 
-    def __init__(self, device, scene, settings: RenderSettings, bvh=None):
+    def __init__(self, device, scene, settings: RenderSettings, bvh=None,
+                 features: SceneFeatures | None = None):
+        """``features`` overrides what the scene is found to use (tests of the pruning)."""
         self.scene = scene
         self.settings = settings
         self.width, self.height = scene.camera.width, scene.camera.height
         self.bvh = bvh if bvh is not None else build_bvh(scene.triangles)
-        self.features = scene_features(scene, settings.roughness_cutoff)
+        self.features = features or scene_features(scene, settings.roughness_cutoff)
         self.passes = build_passes(scene, settings, self.features)
         self.wanted = wanted_images(self.passes, settings)
         self.plan: Plan = compile_graph(port_table(self.passes), self.wanted)

@@ -1,5 +1,6 @@
 """Leave out what a scene does not need: features, pass lists and build options."""
 
+import dataclasses
 from pathlib import Path
 
 import numpy as np
@@ -9,7 +10,7 @@ from ssr_cl.devices import Roles
 from ssr_cl.features import build_options, scene_features
 from ssr_cl.graph import compile_graph
 from ssr_cl.pipeline import HybridSchedule, SingleSchedule
-from ssr_cl.render import build_passes, port_table, wanted_images
+from ssr_cl.render import SingleDeviceRenderer, build_passes, port_table, wanted_images
 from ssr_cl.scene import load_scene, scene_from_dict
 from ssr_cl.settings import RenderSettings
 
@@ -66,23 +67,9 @@ def test_pruned_image_equals_unpruned_where_nothing_reflects(device):
     scene = load_scene(SCENES / "no_reflections.toml").with_size(48, 27)
     roles = Roles(device.info, device.info, "test")
     pruned = next(SingleSchedule(scene, RenderSettings(), roles).frames(1))[1]
-    # force the SSR graph by lowering nothing but the pruning decision: build the full pass set
-    from ssr_cl import render
-
-    full = render.SingleDeviceRenderer.__new__(render.SingleDeviceRenderer)
-    passes = build_passes(scene, RenderSettings(), scene_features(scene, 0.6).__class__(
-        **{**scene_features(scene, 0.6).as_dict(), "reflective": True}))
-    assert "ssr" in passes
-    unpruned_schedule = SingleSchedule(scene, RenderSettings(), roles)
-    renderer = unpruned_schedule.renderer
-    renderer.passes = passes
-    renderer.wanted = wanted_images(passes, RenderSettings())
-    renderer.plan = compile_graph(port_table(passes), renderer.wanted)
-    from ssr_cl.stage import DeviceStage
-
-    renderer.stage = DeviceStage(renderer.stage.device, scene, renderer.bvh, passes, renderer.plan.passes,
-                                 renderer.width, renderer.height, RenderSettings())
-    unpruned = renderer.render(scene.camera)
+    found = scene_features(scene, 0.6)
+    forced = dataclasses.replace(found, reflective=True)  # as if pruning were off
+    unpruned = SingleDeviceRenderer(device, scene, RenderSettings(), features=forced).render()
     assert "ssr" in unpruned.passes and "ssr" not in pruned.passes
     assert not unpruned.images["ssr"].any()  # nothing smooth enough: SSR skipped every pixel
     np.testing.assert_array_equal(pruned.images["beauty"], unpruned.images["beauty"])
