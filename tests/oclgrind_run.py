@@ -1,0 +1,261 @@
+"""Every kernel of ssr-cl once on a tiny scene, for the memory check under Oclgrind.
+
+Run as ``oclgrind --data-races --uninitialized python tests/oclgrind_run.py`` (tests/test_oclgrind.py
+does, and parses what Oclgrind reports). Without Oclgrind it runs on the first OpenCL device
+found, which makes it a quick smoke test too.
+
+The scene (9x7 pixels: not a multiple of the 8-pixel lanes nor of the 4x2 G-buffer tiles, so
+every tail path runs) has a mirror floor, a glossy box, a rough sphere, a point light with
+shadows and a directional light. Kernels run, by variant of the build options:
+
+- gbuffer with GBUFFER_LANES 8 (CPU packets) and 1 (GPU path);
+- lighting with shadows (SHADE_LANES 1), without shadows in 8 and 1 lanes, lights baked into
+  the program and passed as a table;
+- pack, merge (SHADE_LANES 8 and 1), reference;
+- ssr: ssr_linear8, ssr_linear and ssr_dda, each with and without SSR_WRITE_DEBUG, on the packed
+  G-buffer of the frame and on one with NaN/Inf/garbage planted in it.
+
+Prints one line per kernel run and ``oclgrind_run: ok`` at the end; exit status 0.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+
+import numpy as np
+import pyopencl as cl
+
+from ssr_cl import devices
+from ssr_cl.camera import CameraMatrices
+from ssr_cl.devices import Device
+from ssr_cl.passes.base import PassContext, allocate
+from ssr_cl.passes.ssr import SsrParams, SsrPass
+from ssr_cl.programs import ProgramCache
+from ssr_cl.render import SingleDeviceRenderer
+from ssr_cl.scene import scene_from_dict
+from ssr_cl.settings import RenderSettings
+from ssr_cl.stage import DeviceStage
+
+WIDTH, HEIGHT = 9, 7
+
+SCENE = {
+    "camera": {"position": [0.0, 1.2, 3.0], "look_at": [0.0, 0.4, 0.0], "fov_y": 60.0,
+               "near": 0.05, "far": 50.0, "width": WIDTH, "height": HEIGHT},
+    "environment": {"color": [0.1, 0.2, 0.3]},
+    "lights": [
+        {"type": "point", "position": [1.0, 3.0, 2.0], "intensity": 20.0, "shadows": True},
+        {"type": "directional", "direction": [-0.3, -1.0, -0.2], "intensity": 1.0},
+    ],
+    "materials": [
+        {"name": "mirror", "base_color": [0.9, 0.9, 0.9], "roughness": 0.0, "metalness": 1.0},
+        {"name": "glossy", "base_color": [0.8, 0.2, 0.1], "roughness": 0.3},
+        {"name": "rough", "base_color": [0.2, 0.8, 0.2], "roughness": 0.9},
+    ],
+    "objects": [
+        {"mesh": "plane", "size": [6.0, 6.0], "material": "mirror"},
+        {"mesh": "box", "extents": [0.6, 0.6, 0.6], "translate": [-0.6, 0.3, 0.0], "material": "glossy"},
+        {"mesh": "sphere", "radius": 0.35, "subdivisions": 1, "translate": [0.6, 0.35, -0.3],
+         "material": "rough"},
+    ],
+}
+
+# (label, features of the render): the build-option variants of gbuffer, lighting and merge
+VARIANTS = (
+    ("defaults (gbuffer 8 lanes, shadows)", {}),
+    ("gbuffer 1 lane, no shadows, shade 1 lane, light table", {"gbuffer_lanes": 1, "shadows": False,
+                                                               "shade_lanes": 1, "bake_lights": False}),
+    ("no shadows, shade 8 lanes", {"gbuffer_lanes": 8, "shadows": False, "shade_lanes": 8}),
+)
+# image sizes: 1x1, a thin odd one, and two that are multiples of neither the lanes nor the tiles
+SIZES = ((9, 7), (1, 1), (3, 5), (17, 2))
+# SSR parameter sets run on every packed G-buffer (the defaults, then extremes)
+SSR_PARAMS = (
+    SsrParams(max_steps=64, jitter=0.5),
+    SsrParams(step_length=1e-6, max_distance=1e30, max_steps=32, thickness=0.0, refine_steps=16,
+              edge_fade=0.0, distance_fade=0.0),
+    SsrParams(step_length=100.0, max_distance=0.01, stride=1024.0, start_offset=0.0),
+)
+SSR_KERNELS = (("linear", 8), ("linear", 1), ("dda", 1))
+PASSES = ("gbuffer", "lighting", "pack", "ssr", "merge", "reference")
+UNINIT_TARGETS = ("gbuffer", "lighting", "pack", "merge", "reference", "ssr_linear8", "ssr_linear", "ssr_dda")
+
+# Written into every buffer before a kernel runs; any left afterwards is an element the kernel
+# did not write (a later pass would read it uninitialised). float32/int32: a NaN whose int
+# value no kernel writes; float16 planes: a half NaN.
+POISON32 = np.uint32(0x7FC0DEAD)
+POISON16 = np.uint16(0x7E01)
+
+
+def log(msg: str) -> None:
+    print(f"oclgrind_run: {msg}", flush=True)
+
+
+def fail(msg: str):
+    raise SystemExit(f"oclgrind_run: FAILED: {msg}")
+
+
+def poison(queue, images: dict, ports) -> None:
+    for port in ports:
+        pattern = POISON16 if np.dtype(port.dtype).itemsize == 2 else POISON32
+        buf = images[port.name]
+        cl.enqueue_fill_buffer(queue, buf, pattern, 0, buf.size)
+    queue.finish()
+
+
+def read_back(queue, images: dict, ports, width: int, height: int) -> dict[str, np.ndarray]:
+    out = {}
+    for port in ports:
+        out[port.name] = port.empty(width, height)
+        cl.enqueue_copy(queue, out[port.name], images[port.name])
+    queue.finish()
+    return out
+
+
+def check_written(what: str, arrays: dict[str, np.ndarray], ports) -> None:
+    """Every element written (no poison left); float outputs finite (depth may be +inf)."""
+    for port in ports:
+        a = arrays[port.name]
+        if np.dtype(port.dtype).kind == "i":
+            left = int(np.count_nonzero(a.view(np.uint32) == POISON32))
+        else:
+            left = int(np.count_nonzero(np.isnan(a)))
+            if port.name not in ("depth", "ssr_depth") and not np.all(np.isfinite(a)):
+                fail(f"{what}: {port.name} has non-finite values")
+        if left:
+            fail(f"{what}: {left} elements of {port.name} not written (or NaN)")
+
+
+def scene_of_size(width: int, height: int):
+    data = {**SCENE, "camera": {**SCENE["camera"], "width": width, "height": height}}
+    return scene_from_dict(data, f"oclgrind_run {width}x{height}")
+
+
+def render_variant(device, scene, features) -> tuple[SingleDeviceRenderer, dict[str, np.ndarray]]:
+    """One frame with every pass, each output poisoned first and checked written after."""
+    renderer = SingleDeviceRenderer(device, scene, RenderSettings(reference=True))
+    stage = renderer.stage
+    stage.ctx.features = dict(features)
+    w, h = renderer.width, renderer.height
+    ports = list(stage.ports.values())
+    poison(stage.queue, stage.images, ports)
+    renderer.render()
+    host = read_back(stage.queue, stage.images, ports, w, h)
+    check_written(f"{w}x{h} {features}", host, ports)
+    return renderer, host
+
+
+def planted(packed: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """The packed G-buffer with NaN, Inf, negative and out-of-range values planted in it."""
+    bad = {k: v.copy() for k, v in packed.items()}
+    d, n, m, c = bad["ssr_depth"], bad["ssr_normal"], bad["ssr_material"], bad["ssr_color"]
+    flat = [a.reshape(a.shape[0], -1) if a.ndim == 3 else a.reshape(1, -1)
+            for a in (d, n, m, c)]
+    fd, fn, fm, fc = flat
+    k = fd.shape[1]
+    for j, v in enumerate((np.nan, -np.inf, -1.0, 0.0, np.inf)):
+        fd[0, j % k] = v
+    fn[:, 1 % k] = np.float16(np.nan)
+    fn[:, 2 % k] = np.float16(np.inf)
+    fn[0, 3 % k] = np.float16(3.0)
+    fm[0, 4 % k] = np.float16(np.nan)
+    fm[0, 5 % k] = np.float16(-np.inf)
+    fc[:, 6 % k] = np.float16(np.inf)
+    fc[1, 7 % k] = np.float16(np.nan)
+    return bad
+
+
+def run_ssr(device, cam: CameraMatrices, packed, method: str, lanes: int, debug: bool,
+            params: SsrParams, programs=None) -> None:
+    p = SsrPass(method, params, debug=debug, lanes=lanes)
+    w, h = cam.width, cam.height
+    cbuf = cl.Buffer(device.context, cl.mem_flags.READ_ONLY | cl.mem_flags.COPY_HOST_PTR, hostbuf=cam.pack())
+    ctx = PassContext(device.queue, programs or ProgramCache(device.context), w, h, cbuf, None, None)
+    images = allocate(device.context, p.inputs + p.outputs, w, h)
+    for port in p.inputs:
+        cl.enqueue_copy(device.queue, images[port.name], np.ascontiguousarray(packed[port.name], port.dtype))
+    poison(device.queue, images, p.outputs)
+    p.run(ctx, images).wait()
+    out = read_back(device.queue, images, p.outputs, w, h)
+    check_written(f"ssr ({p.kernel_name}) {w}x{h}", out, p.outputs)
+    steps = out.get("ssr_steps")
+    if steps is not None and (steps.min() < 0 or steps.max() > params.max_steps):
+        fail(f"ssr ({p.kernel_name}) steps outside [0, {params.max_steps}]")
+
+
+def packed_of(host) -> dict[str, np.ndarray]:
+    return {p.name: host[p.name] for p in SsrPass.inputs}
+
+
+def run_all(device) -> None:
+    programs = ProgramCache(device.context)
+    for width, height in SIZES:
+        scene = scene_of_size(width, height)
+        cam = CameraMatrices.from_camera(scene.camera)
+        packed = None
+        for label, features in VARIANTS:
+            start = time.perf_counter()
+            _, host = render_variant(device, scene, features)
+            packed = packed or packed_of(host)
+            log(f"{width}x{height} {', '.join(PASSES)}: {label} ({time.perf_counter() - start:.1f} s)")
+        for name, data in (("frame", packed), ("planted NaN/Inf", planted(packed))):
+            start = time.perf_counter()
+            for params in SSR_PARAMS:
+                for method, lanes in SSR_KERNELS:
+                    for debug in (False, True):
+                        run_ssr(device, cam, data, method, lanes, debug, params, programs)
+            log(f"{width}x{height} ssr linear8, linear, dda x {len(SSR_PARAMS)} parameter sets, "
+                f"debug on and off, on the {name} G-buffer ({time.perf_counter() - start:.1f} s)")
+
+
+def run_uninitialized(info, target: str) -> None:
+    """Render once with Oclgrind's uninitialized-value plugin off, then run ``target`` alone in
+    a second context with it on (the plugin is chosen per context from the environment),
+    its inputs uploaded: every input is initialised, so any report is the kernel's own."""
+    os.environ.pop("OCLGRIND_UNINITIALIZED", None)
+    width, height = SIZES[0]
+    scene = scene_of_size(width, height)
+    cam = CameraMatrices.from_camera(scene.camera)
+    renderer, host = render_variant(Device.open(info), scene, {})
+    os.environ["OCLGRIND_UNINITIALIZED"] = "1"
+    device = Device.open(info)
+    log(f"{target} with the uninitialized-value plugin on")
+    if target.startswith("ssr_"):
+        method, lanes = {"ssr_linear8": ("linear", 8), "ssr_linear": ("linear", 1),
+                         "ssr_dda": ("dda", 1)}[target]
+        run_ssr(device, cam, packed_of(host), method, lanes, True, SSR_PARAMS[0])
+    else:
+        stage = DeviceStage(device, scene, renderer.bvh, renderer.passes, [target], width, height,
+                            renderer.settings)
+        stage.set_camera(cam).wait()
+        obj = renderer.passes[target]
+        for port in obj.inputs:
+            cl.enqueue_copy(stage.queue, stage.images[port.name], host[port.name])
+        poison(stage.queue, stage.images, obj.outputs)
+        stage.run(target).wait()
+        check_written(target, read_back(stage.queue, stage.images, obj.outputs, width, height), obj.outputs)
+    log(f"{target} done")
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--uninitialized", metavar="KERNEL", choices=UNINIT_TARGETS,
+                        help="run only this kernel, in a context with OCLGRIND_UNINITIALIZED=1")
+    args = parser.parse_args(argv)
+    found = devices.list_devices()
+    if not found:
+        fail("no OpenCL device")
+    info = next((d for d in found if "oclgrind" in d.platform_name.lower()), found[0])
+    log(f"device {info.label} ({info.platform_name})")
+    if args.uninitialized:
+        run_uninitialized(info, args.uninitialized)
+    else:
+        run_all(Device.open(info))
+    log("ok")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
