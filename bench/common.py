@@ -47,6 +47,10 @@ class Timing:
     samples_ms: list[float] = field(default_factory=list)
     warmup: int = 0
     source: str = "opencl-profiling"  # or "wall-clock"
+    #: CPU time (user + system) this process spent per timed run, all its threads together:
+    #: on a CPU device the core-milliseconds of a run, which neighbours on a shared machine
+    #: inflate far less than the elapsed time (they take cores away, not instructions).
+    process_cpu_ms: float | None = None
 
     @property
     def median(self) -> float:
@@ -78,11 +82,14 @@ def profile_events(enqueue: Callable[[], Any], warmup: int = 2, repeats: int = 5
     for _ in range(max(0, warmup)):
         enqueue().wait()
     samples = []
-    for _ in range(max(1, repeats)):
+    n = max(1, repeats)
+    cpu0 = _process_cpu_s()
+    for _ in range(n):
         ev = enqueue()
         ev.wait()
         samples.append(event_ms(ev))
-    return Timing(samples, warmup, "opencl-profiling")
+    cpu = (_process_cpu_s() - cpu0) * 1e3 / n
+    return Timing(samples, warmup, "opencl-profiling", cpu)
 
 
 def time_wall(fn: Callable[[], Any], warmup: int = 1, repeats: int = 5) -> tuple[Timing, Any]:
@@ -91,11 +98,21 @@ def time_wall(fn: Callable[[], Any], warmup: int = 1, repeats: int = 5) -> tuple
     for _ in range(max(0, warmup)):
         result = fn()
     samples = []
-    for _ in range(max(1, repeats)):
+    n = max(1, repeats)
+    cpu0 = _process_cpu_s()
+    for _ in range(n):
         t0 = time.perf_counter()
         result = fn()
         samples.append((time.perf_counter() - t0) * 1e3)
-    return Timing(samples, warmup, "wall-clock"), result
+    cpu = (_process_cpu_s() - cpu0) * 1e3 / n
+    return Timing(samples, warmup, "wall-clock", cpu), result
+
+
+def _process_cpu_s() -> float:
+    import resource
+
+    r = resource.getrusage(resource.RUSAGE_SELF)
+    return r.ru_utime + r.ru_stime
 
 
 def pocl_version(platform_version: str) -> str | None:

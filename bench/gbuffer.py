@@ -223,6 +223,7 @@ def main(argv=None) -> int:
             "kernel_ms": r["kernel_ms"],
             "min_ms": r["kernel"]["min_ms"],
             "Mrays/s": r["mrays_per_s"],
+            "cpu_ms": r["kernel"]["process_cpu_ms"],
         }
         if embree:
             r["ratio_vs_embree_trimesh"] = r["mrays_per_s"] / embree["trimesh_mrays_per_s"]
@@ -236,17 +237,19 @@ def main(argv=None) -> int:
         rows.append({"device": "Embree via trimesh", "pocl": "-",
                      "prog_build_s": embree["scene_build_s"], "first_launch_s": embree["first_call_s"],
                      "kernel_ms": embree["trimesh_ms"], "min_ms": embree["trimesh"]["min_ms"],
-                     "Mrays/s": embree["trimesh_mrays_per_s"], "ours/embree": 1.0})
+                     "Mrays/s": embree["trimesh_mrays_per_s"], "ours/embree": 1.0,
+                     "cpu_ms": embree["trimesh"]["process_cpu_ms"]})
         rows.append({"device": "Embree (embreex direct)", "pocl": "-",
                      "kernel_ms": embree["embreex_direct_ms"],
                      "min_ms": embree["embreex_direct"]["min_ms"],
-                     "Mrays/s": embree["embreex_direct_mrays_per_s"]})
+                     "Mrays/s": embree["embreex_direct_mrays_per_s"],
+                     "cpu_ms": embree["embreex_direct"]["process_cpu_ms"]})
     print()
     print(f"G-buffer {w}x{h}, {len(scene.triangles):,} triangles; median of {args.repeats} after "
           f"{args.warmup} warm-up (ours: OpenCL profiling events; Embree: wall clock; "
-          f"prog_build_s for Embree = scene build)")
+          f"prog_build_s for Embree = scene build; cpu_ms = process CPU time a run, all threads)")
     print_table(rows, ["device", "lanes", "pocl", "prog_build_s", "first_launch_s", "kernel_ms", "min_ms",
-                       "Mrays/s", "ours/embree", "same_tri"])
+                       "Mrays/s", "cpu_ms", "ours/embree", "same_tri"])
 
     if args.json:
         for r in runs:
