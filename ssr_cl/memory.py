@@ -1,0 +1,172 @@
+"""What a render will allocate, estimated before anything is, and the check that it fits.
+
+``estimate_bytes(scene, settings, width, height)`` adds up, from the passes' declared ports
+(``Port.nbytes``), what ``DeviceStage`` and ``SharedData`` will allocate for this scene at this
+size, per role:
+
+- device buffers: one per port used by the passes placed on the role's device (at least 4
+  bytes each, as ``passes.base.allocate``), the camera struct, and on the main device the
+  scene geometry of ``geometry.upload_scene`` (corners and corner normals as float4, material
+  and original index per triangle, 32 bytes a material, and at most ``2T - 1`` BVH nodes of
+  32 bytes: the node count is only known after the build, so this is its bound);
+- host memory: the stage's reused read-back array per port, the staging slots of a hybrid run
+  (2 slots of every crossing image), and up to 3 copies of the images a frame hands back (the
+  frame, and the 2 frames the background writer may hold).
+
+``check_fits(device_info, estimate, role=None)`` raises ``DeviceError`` ("needs X GiB on
+<device>, which has Y GiB (max allocation Z GiB)") when the device's global memory cannot hold
+the role's buffers, or one buffer is larger than its maximum allocation; on a device that
+shares memory with the host (CPUs, integrated GPUs) the host arrays count too. It then
+raises ``UsageError`` when a buffer has 2^31 elements or more, which the kernels' 32-bit
+indices cannot address. ``check_roles(roles, estimate)`` applies it to the devices of a
+schedule (both roles summed when they are one device). The schedules in ``ssr_cl.pipeline``
+call it first thing, before any OpenCL object is made.
+"""
+
+from __future__ import annotations
+
+from ssr_cl.camera import CAMERA_DTYPE
+from ssr_cl.errors import DeviceError, UsageError
+from ssr_cl.geometry import MATERIAL_FLOATS
+
+GIB = float(2**30)
+MAX_ELEMENTS = 2**31 - 1  # kernels index buffers with int
+STAGING_SLOTS = 2  # transfer.SharedData
+FRAME_COPIES = 3  # the frame handed back + frames.FrameWriter's queue depth of 2
+NODE_BYTES = 32  # bvh.NODE_DTYPE
+
+
+def geometry_bytes(n_triangles: int, n_materials: int) -> int:
+    """Upper bound of ``geometry.upload_scene``'s buffers for a scene of this size."""
+    t = int(n_triangles)
+    corners = 3 * t * 16  # float4 corners
+    normals = 3 * t * 16  # float4 corner normals
+    per_tri = 2 * t * 4  # tri_material, tri_prim (int32)
+    materials = int(n_materials) * MATERIAL_FLOATS * 4
+    nodes = max(2 * t - 1, 1) * NODE_BYTES
+    return corners + normals + per_tri + materials + nodes
+
+
+def _buffer_bytes(port, width: int, height: int) -> int:
+    return max(port.nbytes(width, height), 4)
+
+
+def _mode(settings) -> str:
+    return "hybrid" if getattr(settings, "mode", "single") == "hybrid" else "single"
+
+
+def estimate_bytes(scene, settings, width: int, height: int, mode: str | None = None) -> dict:
+    """Bytes a render of ``scene`` at ``width x height`` will allocate (see the module doc).
+
+    Returns ``{"mode", "width", "height", "images" (bytes per port), "geometry", "roles":
+    {role: {"device", "host", "largest", "largest_name", "passes"}}, "staging",
+    "device_bytes" (all roles summed: what one device holding both needs), "host_bytes",
+    "largest_buffer", "largest_name", "max_elements"}``.
+    """
+    from ssr_cl.graph import compile_graph
+    from ssr_cl.render import build_passes, port_table, wanted_images
+
+    mode = mode or _mode(settings)
+    width, height = int(width), int(height)
+    passes = build_passes(scene, settings)
+    wanted = wanted_images(passes, settings)
+    placement = {"main": "main", "ssr": "ssr"} if mode == "hybrid" else None
+    plan = compile_graph(port_table(passes), wanted, placement)
+    ports = {}
+    for obj in passes.values():
+        for p in (*obj.inputs, *obj.outputs):
+            ports.setdefault(p.name, p)
+    images = {name: _buffer_bytes(p, width, height) for name, p in ports.items()}
+    geometry = geometry_bytes(scene.n_triangles, len(scene.materials))
+    camera = CAMERA_DTYPE.itemsize
+
+    roles = {}
+    for role in ("main", "ssr") if mode == "hybrid" else ("main",):
+        names = [n for n in plan.passes if plan.devices.get(n, "main") == role]
+        if not names:
+            continue
+        used = sorted({p.name for n in names for p in (*passes[n].inputs, *passes[n].outputs)})
+        device = sum(images[n] for n in used) + camera + (geometry if role == "main" else 0)
+        sizes = {n: images[n] for n in used}
+        if role == "main":
+            sizes["triangle corners"] = 3 * scene.n_triangles * 16
+        largest_name = max(sizes, key=sizes.get)
+        largest = sizes[largest_name]
+        roles[role] = {"device": device, "host": sum(images[n] for n in used), "largest": largest,
+                       "largest_name": largest_name, "passes": names}
+
+    staging = 0
+    if mode == "hybrid":
+        staging = STAGING_SLOTS * sum(images[t.image] for t in plan.transfers)
+    frames = FRAME_COPIES * sum(images[w] for w in wanted)
+    host = sum(r["host"] for r in roles.values()) + staging + frames
+    largest_role = max(roles.values(), key=lambda r: r["largest"])
+    max_elements = max(p.channels * width * height for p in ports.values())
+    return {
+        "mode": mode, "width": width, "height": height, "images": images, "geometry": geometry,
+        "roles": roles, "staging": staging, "frames": frames,
+        "device_bytes": sum(r["device"] for r in roles.values()),
+        "host_bytes": host,
+        "largest_buffer": largest_role["largest"], "largest_name": largest_role["largest_name"],
+        "max_elements": max_elements,
+    }
+
+
+def _gib(n: float) -> str:
+    g = n / GIB
+    return f"{g:.3g}" if g < 10 else f"{g:.1f}"
+
+
+def check_fits(device_info, estimate: dict, role: str | None = None) -> None:
+    """Raise ``DeviceError`` when ``estimate`` (of ``role``, or of every role when None) does
+    not fit ``device_info`` (a ``devices.DeviceInfo``), ``UsageError`` when a buffer is beyond
+    the kernels' 32-bit indexing. Devices that report no memory size (fakes) pass the memory
+    test."""
+    roles = estimate["roles"]
+    chosen = [roles[role]] if role is not None and role in roles else list(roles.values())
+    need = sum(r["device"] for r in chosen)
+    largest = max((r["largest"] for r in chosen), default=0)
+    largest_name = max(chosen, key=lambda r: r["largest"])["largest_name"] if chosen else ""
+    shares_host = bool(getattr(device_info, "host_unified_memory", False))
+    if shares_host:
+        need += estimate["host_bytes"] if role in (None, "main") else sum(r["host"] for r in chosen)
+    total = int(getattr(device_info, "global_mem", 0) or 0)
+    max_alloc = int(getattr(device_info, "max_alloc", 0) or 0)
+    label = getattr(device_info, "label", str(device_info))
+    size = f"{estimate['width']}x{estimate['height']}"
+    too_much = total > 0 and need > total
+    too_big = max_alloc > 0 and largest > max_alloc
+    if too_much or too_big:
+        what = " (device buffers and host arrays, which share its memory)" if shares_host else ""
+        why = (f"; its largest buffer, {largest_name}, is {_gib(largest)} GiB" if too_big and not too_much
+               else "")
+        raise DeviceError(
+            f"a {size} {estimate['mode']} render needs {_gib(need)} GiB{what} on {label}, which has "
+            f"{_gib(total)} GiB (max allocation {_gib(max_alloc)} GiB){why}; render a smaller image"
+        )
+    if estimate["max_elements"] > MAX_ELEMENTS:
+        raise UsageError(
+            f"{size}: an image of {estimate['max_elements']} values is beyond the kernels' 32-bit "
+            f"indexing (at most {MAX_ELEMENTS}); render a smaller image"
+        )
+
+
+def check_roles(roles, estimate: dict) -> None:
+    """``check_fits`` on the devices of ``roles`` (a ``devices.Roles``): in a hybrid estimate on
+    two devices each checks its own role; on one device (two contexts) the roles add up."""
+    if len(estimate["roles"]) == 1 or roles.same_device:
+        check_fits(roles.main, estimate, None)
+        return
+    check_fits(roles.main, estimate, "main")
+    check_fits(roles.ssr, estimate, "ssr")
+
+
+def estimate_for_schedule(scene, settings, mode: str) -> dict:
+    """The estimate of ``scene`` at its camera size for a ``mode`` schedule."""
+    return estimate_bytes(scene, settings, scene.camera.width, scene.camera.height, mode=mode)
+
+
+def describe(estimate: dict) -> str:
+    """One line: device and host GiB by role (for ``-v``)."""
+    parts = [f"{role} device {_gib(r['device'])} GiB" for role, r in estimate["roles"].items()]
+    return ", ".join(parts) + f", host {_gib(estimate['host_bytes'])} GiB"
