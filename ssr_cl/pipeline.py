@@ -37,6 +37,7 @@ from ssr_cl.devices import Device
 from ssr_cl.errors import SsrError, UsageError
 from ssr_cl.features import build_options, scene_features
 from ssr_cl.graph import RunPass, compile_graph
+from ssr_cl.memory import check_roles, estimate_for_schedule
 from ssr_cl.programs import ProgramCache
 from ssr_cl.render import SingleDeviceRenderer, build_passes, port_table, wanted_images
 from ssr_cl.stage import DeviceStage, Frame, event_ms
@@ -76,6 +77,7 @@ class SingleSchedule:
     mode = "single"
 
     def __init__(self, scene, settings, roles, bvh=None):
+        check_roles(roles, estimate_for_schedule(scene, settings, "single"))  # before any allocation
         self.scene = scene
         self.device = Device.open(roles.main)
         self.renderer = SingleDeviceRenderer(self.device, scene, settings, bvh)
@@ -102,6 +104,7 @@ class HybridSchedule:
     mode = "hybrid"
 
     def __init__(self, scene, settings, roles, bvh=None, fault: Fault | None = None, warn=None):
+        check_roles(roles, estimate_for_schedule(scene, settings, "hybrid"))  # before any allocation
         self.scene = scene
         self.settings = settings
         self.fault = fault
