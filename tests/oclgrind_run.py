@@ -137,7 +137,7 @@ def render_variant(device, scene, features) -> tuple[SingleDeviceRenderer, dict[
     """One frame with every pass, each output poisoned first and checked written after."""
     renderer = SingleDeviceRenderer(device, scene, RenderSettings(reference=True))
     stage = renderer.stage
-    stage.ctx.features = dict(features)
+    stage.ctx.features = {**stage.ctx.features, **features}
     w, h = renderer.width, renderer.height
     ports = list(stage.ports.values())
     poison(stage.queue, stage.images, ports)
