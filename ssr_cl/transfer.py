@@ -104,28 +104,49 @@ class SharedData:
     def slot(self, frame: int) -> Slot:
         return self.slots[frame % len(self.slots)]
 
-    def download(self, stage, role: str, names: Iterable[str], frame: int, wait_for=None) -> list[cl.Event]:
-        """Device images -> the frame's slot, non-blocking; returns the copy events."""
-        slot = self.slot(frame)
+    def download(self, stage, role: str, names: Iterable[str], frame: int, wait_for=None,
+                 spans: Mapping[str, tuple[int, int]] | None = None) -> list[cl.Event]:
+        """Device images -> the frame's slot, non-blocking; returns the copy events.
+        ``spans`` limits an image to rows [a, b) (a list to its elements [a, b))."""
         events = []
         for name in names:
-            host = slot.arrays[name]
-            ev = cl.enqueue_copy(stage.queue, host, stage.images[name], is_blocking=False, wait_for=wait_for)
-            self.copies.append(Copy(name, "download", role, host.nbytes, ev, frame))
-            events.append(ev)
+            for offset, view in _pieces(self.slot(frame).arrays[name], (spans or {}).get(name)):
+                ev = cl.enqueue_copy(stage.queue, view, stage.images[name], src_offset=offset,
+                                     is_blocking=False, wait_for=wait_for)
+                self.copies.append(Copy(name, "download", role, view.nbytes, ev, frame))
+                events.append(ev)
         return events
 
-    def upload(self, stage, role: str, names: Iterable[str], frame: int, wait_for=None) -> list[cl.Event]:
+    def upload(self, stage, role: str, names: Iterable[str], frame: int, wait_for=None,
+               spans: Mapping[str, tuple[int, int]] | None = None) -> list[cl.Event]:
         """The frame's slot -> device images, non-blocking; the events become slot readers."""
         slot = self.slot(frame)
         events = []
         for name in names:
-            host = slot.arrays[name]
-            ev = cl.enqueue_copy(stage.queue, stage.images[name], host, is_blocking=False, wait_for=wait_for)
-            self.copies.append(Copy(name, "upload", role, host.nbytes, ev, frame))
-            events.append(ev)
+            for offset, view in _pieces(slot.arrays[name], (spans or {}).get(name)):
+                ev = cl.enqueue_copy(stage.queue, stage.images[name], view, dst_offset=offset,
+                                     is_blocking=False, wait_for=wait_for)
+                self.copies.append(Copy(name, "upload", role, view.nbytes, ev, frame))
+                events.append(ev)
         slot.readers.extend(events)
         return events
+
+
+def _pieces(host: np.ndarray, span: tuple[int, int] | None):
+    """(byte offset, contiguous host view) pieces of ``host`` to copy: all of it, or rows
+    [a, b) of each plane of a planar image, or elements [a, b) of a list. An empty span
+    copies nothing."""
+    if span is None:
+        return [(0, host)]
+    a, b = span
+    if b <= a:
+        return []
+    if host.ndim == 1:
+        return [(a * host.itemsize, host[a:b])]
+    planes = host if host.ndim == 3 else host[None]
+    plane_bytes = planes[0].nbytes
+    row_bytes = planes.shape[2] * host.itemsize
+    return [(c * plane_bytes + a * row_bytes, planes[c, a:b]) for c in range(planes.shape[0])]
 
 
 def bridge(events: Sequence[cl.Event], context: cl.Context) -> cl.UserEvent:

@@ -30,18 +30,28 @@ class Port:
     channels: int
     dtype: Any = np.float32
     description: str = ""
+    per_segment: bool = False  # a list with one entry per 8-pixel row segment, not an image
+    elements: int | None = None  # a small fixed-size record, not an image
+
+    def shape(self, width: int, height: int) -> tuple[int, ...]:
+        if self.elements is not None:
+            return (self.elements,)
+        if self.per_segment:
+            return (self.channels * height * (-(-width // 8)),)
+        return (height, width) if self.channels == 1 else (self.channels, height, width)
 
     def nbytes(self, width: int, height: int) -> int:
-        return self.channels * width * height * np.dtype(self.dtype).itemsize
+        return int(np.prod(self.shape(width, height))) * np.dtype(self.dtype).itemsize
 
     def empty(self, width: int, height: int) -> np.ndarray:
-        shape = (height, width) if self.channels == 1 else (self.channels, height, width)
-        return np.empty(shape, dtype=self.dtype)
+        return np.empty(self.shape(width, height), dtype=self.dtype)
 
 
 @dataclass
 class PassContext:
-    """Everything a pass needs on one device for one frame size."""
+    """Everything a pass needs on one device for one frame size. ``dispatch`` holds per-frame
+    launch values that a schedule sets between passes (the SSR segments the compaction
+    found), keyed by pass name."""
 
     queue: cl.CommandQueue
     programs: ProgramCache
@@ -51,6 +61,7 @@ class PassContext:
     scene: Any = None  # geometry.SceneBuffers, for passes that trace rays
     settings: Any = None  # RenderSettings
     features: Mapping[str, object] = field(default_factory=dict)
+    dispatch: dict = field(default_factory=dict)
 
     @property
     def context(self) -> cl.Context:
