@@ -77,6 +77,10 @@ def build_parser() -> argparse.ArgumentParser:
     ren.add_argument("--preview", metavar="PNG", help="also write a tone-mapped PNG of the beauty")
     ren.add_argument("--trace", metavar="JSON", help="write a Chrome/Perfetto trace of both devices")
     ren.add_argument("--half", action="store_true", help="store EXR channels as half floats (Z and id stay float)")
+
+    from ssr_cl.sweep import add_sweep_parser
+
+    add_sweep_parser(sub, parents=[common])
     return parser
 
 
@@ -139,7 +143,13 @@ def cmd_render(args) -> int:
     return 0
 
 
-COMMANDS = {"devices": cmd_devices, "render": cmd_render}
+def cmd_sweep(args) -> int:
+    from ssr_cl.sweep import cmd_sweep as run
+
+    return run(args)
+
+
+COMMANDS = {"devices": cmd_devices, "render": cmd_render, "sweep": cmd_sweep}
 
 
 def main(argv=None) -> int:
