@@ -1,0 +1,1 @@
+"""Package data: the default SSR cost model (ssr_cost_model.json, read by ssr_cl.adapt)."""
