@@ -22,6 +22,7 @@ single mode on the main device with a one-line warning, and every frame is still
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import statistics
 import sys
@@ -116,7 +117,10 @@ class HybridSchedule:
         self.passes = build_passes(scene, settings, self.features)
         self.wanted = wanted_images(self.passes, settings)
         self.plan = compile_graph(port_table(self.passes), self.wanted, {"main": "main", "ssr": "ssr"})
-        self.fallback: SingleDeviceRenderer | None = None
+        self.fallback: SingleDeviceRenderer | None = None  # single frames on the main device
+        self.failed = False  # the second device failed: every frame from now on is single
+        self.pending: dict[int, dict] = {}  # frame -> SSR-side events still running
+        self.finished: dict[int, dict] = {}  # frame -> SSR timings, reflection in its slot
         self.trace = Trace()
         self.trace.add_device("main device", self.main.queue)
         self.frame_ms: list[float] = []
@@ -160,21 +164,44 @@ class HybridSchedule:
     def frames(self, n: int, lag: int | None = None):
         """Render ``n`` frames along the camera path; yields (index, Frame) in order."""
         lag = self.settings.lag if lag is None else lag
-        lag = (0 if n == 1 else 1) if lag is None else lag
-        self.lag = lag
-        pending: dict[int, dict] = {}  # frame -> SSR-side events still running
+        self.lag = (0 if n == 1 else 1) if lag is None else lag
         try:
             for k in range(n):
-                camera = self.scene.camera_at(k, n)
-                if self.ssr_stage is None:  # no SSR pass, or fell back to single
-                    frame = self._render_main_only(camera, k)
-                else:
-                    frame = self._hybrid_frame(k, camera, lag, pending)
-                self.frame_ms.append(frame.timings_ms["frame_wall"])
-                frame.extra.update(self.describe() if self.fallback is None else self.fallback.describe())
-                yield k, frame
+                yield k, self.render_frame(k, self.scene.camera_at(k, n), self.lag)
         finally:
-            self._drain(pending)
+            self.drain()
+
+    def render_frame(self, k: int, camera, lag: int) -> Frame:
+        """Frame ``k``: hybrid, or single on the main device when there is no SSR pass or the
+        second device failed. Lag 1 needs frame k-1 to have been rendered by this method."""
+        if self.ssr_stage is None:
+            frame = self._render_main_only(camera, k)
+        else:
+            frame = self._hybrid_frame(k, camera, lag, self.pending)
+            if "fallback" not in frame.extra:
+                frame.extra.update(self.describe())
+        self.frame_ms.append(frame.timings_ms["frame_wall"])
+        return frame
+
+    def render_single(self, camera) -> Frame:
+        """A single-device frame on the main device (``--mode auto`` switches to these)."""
+        if self.fallback is None:
+            self.fallback = SingleDeviceRenderer(self.main, self.scene, self.settings, self.bvh)
+        frame = self.fallback.render(camera)
+        frame.extra.pop("events", None)
+        frame.extra.update(self.fallback.describe())
+        return frame
+
+    def drain(self) -> None:
+        self._drain(self.pending)
+
+    def set_ssr_params(self, params) -> None:
+        """SSR parameters for the frames enqueued from now on (``--adapt``)."""
+        for stage in (self.main_stage, self.ssr_stage):
+            if stage is not None:
+                stage.ctx.settings = dataclasses.replace(stage.ctx.settings, ssr=params)
+        if self.fallback is not None:
+            self.fallback.set_ssr_params(params)
 
     def write_trace(self, path) -> None:
         self.trace.write(path)
@@ -216,7 +243,7 @@ class HybridSchedule:
             waits = [fill]
         else:
             try:
-                self._finish_ssr(source, pending)
+                ssr_timings = self._result_of(source, pending)
             except (SsrError, cl.Error, RuntimeError) as error:
                 self._fall_back(f"the SSR device failed at frame {source} ({error})")
                 return self._render_main_only(camera, k)
@@ -234,11 +261,10 @@ class HybridSchedule:
         timings["download_to_shared"] = sum(event_ms(e) for e in downloads)
         if source >= 0:
             timings["upload_from_shared"] = sum(event_ms(e) for e in waits)
-        timings.update(pending.get(source, {}).get("timings", {}) if source >= 0 else {})
+        if source >= 0:
+            timings.update(ssr_timings)
         timings["readback"] = sum(event_ms(e) for e in reads)
         timings["frame_wall"] = wall
-        if source >= 0:
-            pending.pop(source, None)
         images = {n: main.host[n].copy() for n in self.wanted}
         extra = {"ssr_source_frame": source, "lag": lag, "bytes_to_ssr": shared.bytes_to_ssr_per_frame,
                  "bytes_to_main": shared.bytes_to_main_per_frame}
@@ -256,6 +282,20 @@ class HybridSchedule:
         results = shared.download(ssr, "ssr", self.to_main, k, [run])
         ssr.queue.flush()
         return {"gate": gate, "uploads": uploads, "run": run, "results": results, "downloads": downloads}
+
+    def _result_of(self, source: int, pending: dict) -> dict:
+        """Make sure frame ``source``'s reflection is in its slot; return its SSR timings.
+        A reflection already waited for (a lag-0 frame followed by a lag-1 frame) is still in
+        its slot: the slot is next overwritten by frame source + 2."""
+        if source in pending:
+            self._finish_ssr(source, pending)
+            self.finished[source] = pending.pop(source)["timings"]
+            for old in [f for f in self.finished if f < source - 1]:
+                del self.finished[old]
+            return self.finished[source]
+        if source in self.finished:
+            return self.finished[source]
+        raise SsrError(f"the reflection of frame {source} was never computed")
 
     def _finish_ssr(self, source: int, pending: dict) -> None:
         """Host wait for frame ``source``'s reflection to be in its slot; trace its events."""
@@ -282,24 +322,21 @@ class HybridSchedule:
     def _fall_back(self, reason: str) -> None:
         self.warn(f"{reason}; continuing in single mode on the main device")
         self.ssr_stage = None
-        self.fallback = SingleDeviceRenderer(self.main, self.scene, self.settings, self.bvh)
+        self.failed = True
 
     def _render_main_only(self, camera, k: int) -> Frame:
-        if self.fallback is None:
-            self.fallback = SingleDeviceRenderer(self.main, self.scene, self.settings, self.bvh)
-        frame = self.fallback.render(camera)
-        frame.extra.pop("events", None)
-        frame.extra.update({"fallback": "single"})
+        frame = self.render_single(camera)
+        if self.failed:
+            frame.extra["fallback"] = "single"
         return frame
 
     def _drain(self, pending: dict) -> None:
         """Let every queued SSR command finish (or fail) before buffers can be released."""
         for entry in pending.values():
-            gate = entry.get("gate")
             try:
-                if gate is not None and gate.command_execution_status > 0:
-                    # the producer never completed (e.g. an exception on the host): cut off
-                    gate.set_status(-1)
+                # the main device's copies complete the gate (or fail it, cutting off the SSR
+                # commands that wait on it), then the second device's commands can end
+                cl.wait_for_events(entry["downloads"])
                 cl.wait_for_events(entry["results"])
             except cl.Error:
                 pass

@@ -6,6 +6,7 @@ schedules in ``ssr_cl.pipeline`` drive two stages with the same passes.
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from typing import Mapping
 
@@ -100,6 +101,10 @@ class SingleDeviceRenderer:
         images = {n: self.stage.host[n].copy() for n in self.wanted}
         events.pop("camera")
         return Frame(images, timings, self.plan.passes, cam, {"events": events})
+
+    def set_ssr_params(self, params) -> None:
+        """SSR parameters for the next frames (``--adapt``); kernels take them as arguments."""
+        self.stage.ctx.settings = dataclasses.replace(self.stage.ctx.settings, ssr=params)
 
     def describe(self) -> dict:
         """Features and build options, for the EXR header and ``-v``."""
