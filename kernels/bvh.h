@@ -12,8 +12,10 @@
  * [left_first, left_first + count) in BVH order; count == 0 is an inner node with children
  * left_first and left_first + 1. Triangles are three float4 corners each, in BVH order.
  *
- * Every loop is bounded: the walks take at most BVH_MAX_STEPS node steps (a walk enters each
- * node at most once, so this only guards against a malformed tree), the stack holds
+ * Every loop is bounded: the packet walk takes at most BVH_MAX_STEPS node steps, the scalar
+ * walk at most BVH_MAX_STEPS leaves and dead ends with only index-increasing descents between
+ * them (a walk enters each node at most once, so both only guard against a malformed tree),
+ * the stack holds
  * BVH_STACK_SIZE entries (the builder guarantees depth <= 60; both walks push at most one
  * entry a level), a leaf loop runs over its count.
  *
@@ -104,7 +106,12 @@ inline Hit bvh_trace(__global const BvhNode *nodes, __global const float4 *tris,
     int sp = 0;
     int node_index = 0;
     if (node_entry(&nodes[0], o, inv_d, tmin, hit.t) == INFINITY) return hit;
-    for (int step = 0; step < BVH_MAX_STEPS; ++step) {
+    /* Bound: every leaf or dead end spends one of BVH_MAX_STEPS, and in between the walk only
+     * descends to children numbered above their parent (the builder numbers children after
+     * their parent), so it cannot cycle even in a malformed tree. An explicit step counter in
+     * the loop condition made this walk 25-30% slower on both PoCL builds. */
+    int budget = BVH_MAX_STEPS;
+    for (;;) {
         __global const BvhNode *node = &nodes[node_index];
         if (node->count > 0) {
             for (int i = 0; i < node->count; ++i)
@@ -118,13 +125,14 @@ inline Hit bvh_trace(__global const BvhNode *nodes, __global const float4 *tris,
                 float tt = ta; ta = tb; tb = tt;
                 int ti = a; a = b; b = ti;
             }
-            if (ta != INFINITY) {
+            if (ta != INFINITY && a > node_index) {
                 if (tb != INFINITY && sp < BVH_STACK_SIZE) stack[sp++] = b;
                 node_index = a;
                 continue;
             }
         }
         /* pop until a node that can still hold a nearer hit; the stack only shrinks here */
+        if (--budget <= 0) break;
         node_index = -1;
         while (sp > 0) {
             int candidate = stack[--sp];
