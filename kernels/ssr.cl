@@ -35,6 +35,7 @@
  * The numpy mirror of both marches is ssr_cl/ssr_reference.py: keep the two in step.
  */
 #include "common.h"
+#pragma OPENCL FP_CONTRACT OFF
 
 #ifndef SSR_WRITE_DEBUG
 #define SSR_WRITE_DEBUG 0
@@ -52,8 +53,17 @@
 #define SSR_MAX_REFINE 16
 #define SSR_HALF_MAX 65504.0f
 
+/* Everything is force-inlined: a call left in a loop or a lane loop stops vectorisation. */
+#if defined(__clang__) || defined(__GNUC__)
+#define SSR_INLINE inline __attribute__((always_inline))
+#define SSR_GENERIC inline __attribute__((always_inline, overloadable))
+#else
+#define SSR_INLINE inline
+#define SSR_GENERIC inline
+#endif
+
 /* A per-pixel value in [0, 1) for the jitter (integer hash, mirrored exactly in numpy). */
-inline float ssr_hash01(int x, int y) {
+SSR_INLINE float ssr_hash01(int x, int y) {
     uint h = ((uint)x * 0x8da6b343u) ^ ((uint)y * 0xd8163841u);
     h ^= h >> 16;
     h *= 0x7feb352du;
@@ -63,99 +73,208 @@ inline float ssr_hash01(int x, int y) {
     return (float)(h >> 8) * (1.0f / 16777216.0f);
 }
 
-inline float ssr_half_safe(float v) {
-    return isnan(v) ? 0.0f : fmin(fmax(v, -SSR_HALF_MAX), SSR_HALF_MAX);
-}
-
-inline int ssr_on_screen(float2 px, int width, int height) {
+SSR_INLINE int ssr_on_screen(float2 px, int width, int height) {
     return px.x >= 0.0f && px.x < (float)width && px.y >= 0.0f && px.y < (float)height;
 }
 
-inline float ssr_smoothstep01(float v) {
-    v = clamp(v, 0.0f, 1.0f);
+SSR_INLINE float ssr_smoothstep01(float v) {
+    v = v > 0.0f ? (v < 1.0f ? v : 1.0f) : 0.0f; /* NaN -> 0 */
     return v * v * (3.0f - 2.0f * v);
 }
 
-/* Per-pixel start: 0 when the pixel is skipped, else 1 with the view-space origin (pushed
- * start_offset along the normal) and the unit reflected direction. */
-inline int ssr_setup(__constant const Camera *cam, int x, int y, int i, int npix,
-                     __global const float *depth, __global const half *nrm,
-                     __global const half *mat, float roughness_cutoff, float start_offset,
-                     float3 *o, float3 *r) {
-    float d = depth[i];
-    if (!(d > 0.0f && d < INFINITY)) return 0; /* background, NaN */
-    float rough = vload_half(i, mat);
-    if (!(rough <= roughness_cutoff)) return 0; /* rough or NaN */
-    float2 e = (float2)(vload_half(i, nrm), vload_half(npix + i, nrm));
-    if (!(fabs(e.x) <= 1.0f && fabs(e.y) <= 1.0f)) return 0; /* not an octahedral code */
-    float3 n = mat4_dir(cam->world_to_view, oct_decode(e));
-    float3 p = reconstruct_view_pos(cam, x, y, d);
-    float3 v = p * rsqrt(dot(p, p)); /* |p| >= d > 0 */
-    float ndv = dot(n, v);
-    if (!(ndv < 0.0f)) return 0; /* the normal faces away from the viewer */
-    float3 rr = v - 2.0f * ndv * n;
-    *r = rr * rsqrt(dot(rr, rr));
-    *o = p + n * start_offset;
-    return 1;
+/* Projection constants: pixel x = qx / depth * SSR_SX + SSR_CX, y = SSR_CY - qy / depth *
+ * SSR_SY (view_to_pixel of common.h with its three divisions folded into constants). Every
+ * projection in this file uses them, evaluated by the same expressions, so that the march,
+ * the refinement and the vector and scalar kernels agree bit for bit. */
+#define SSR_SX(cam) (0.5f * (cam)->width / ((cam)->tan_half_fov_y * (cam)->aspect))
+#define SSR_CX(cam) (0.5f * (cam)->width)
+#define SSR_SY(cam) (0.5f * (cam)->height / (cam)->tan_half_fov_y)
+#define SSR_CY(cam) (0.5f * (cam)->height)
+
+SSR_INLINE float2 ssr_project(__constant const Camera *cam, float3 q) {
+    float inv = 1.0f / -q.z;
+    float px = q.x * inv * SSR_SX(cam) + SSR_CX(cam);
+    float py = SSR_CY(cam) - q.y * inv * SSR_SY(cam);
+    return (float2)(px, py);
 }
 
-/* The verdict on a candidate hit at continuous pixel hp (on screen). */
-inline int ssr_accept(__constant const Camera *cam, int width, int npix, float2 hp,
-                      __global const float *depth, __global const half *nrm, float3 r) {
+/* ---- one text for float and float8 ---------------------------------------------------------
+ * The per-pixel setup is written once (a macro stamped out for float / int / uint and for
+ * float8 / int8 / uint8, overloaded), so that ssr_linear8 and ssr_linear compute the same
+ * values with the same operations. Plain arithmetic and bit operations only: PoCL 3.0 from
+ * PyPI calls builtins (rsqrt, fabs, fmax, select, vload_half...) out of line, which costs
+ * more than the setup itself. Masks are comparison results (1 / 0 for scalars, -1 / 0 for
+ * vectors), combined with & | and tested with ?:, which work for both. */
+#define SSR_DEFINE_GENERIC(F, I, U, AS_F, AS_I, AS_U)                                          \
+    /* 1/sqrt(x), finite x > 0: bit-level estimate and two Newton steps (rel. error < 5e-6) */ \
+    SSR_GENERIC F ssr_rsqrt(F x) {                                                             \
+        F y = AS_F(0x5f375a86 - (AS_I(x) >> 1));                                               \
+        F hx = 0.5f * x;                                                                       \
+        y = y * (1.5f - hx * y * y);                                                           \
+        y = y * (1.5f - hx * y * y);                                                           \
+        return y;                                                                              \
+    }                                                                                          \
+    SSR_GENERIC F ssr_abs(F x) { return AS_F(AS_U(x) & 0x7fffffffu); }                         \
+    /* a half (its bits, in the low 16 bits) to float, exactly: normals, subnormals, Inf, NaN */ \
+    SSR_GENERIC F ssr_half_to_float(U h) {                                                     \
+        U em = h & 0x7fffu;                                                                    \
+        U o = (em << 13) + (U)((127 - 15) << 23);                                              \
+        U e = em & 0x7c00u;                                                                    \
+        o = e == 0x7c00u ? o + (U)((128 - 16) << 23) : o;                                      \
+        F sub = AS_F(o + (U)(1 << 23)) - AS_F((U)(113 << 23)); /* 2^-14 * m / 1024 */          \
+        F f = e == 0u ? sub : AS_F(o);                                                         \
+        return AS_F(AS_U(f) | ((h & 0x8000u) << 16));                                          \
+    }                                                                                          \
+    /* The start of the march at pixel centres (pxc, pyc) of depth d: a mask (true where the   \
+     * pixel marches: geometry, roughness <= cut-off, a valid octahedral code, the normal       \
+     * facing the viewer), the view-space origin o (pushed start_offset along the normal) and   \
+     * the unit reflected direction r; o = r = (0, 0, -1) where the mask is false. */          \
+    SSR_GENERIC I ssr_setup_lanes(__constant const Camera *cam, F pxc, float pyc, F d,         \
+                                  F rough, F ex, F ey, float roughness_cutoff,                 \
+                                  float start_offset, F *ox, F *oy, F *oz, F *rx, F *ry,       \
+                                  F *rz) {                                                     \
+        F ax = ssr_abs(ex), ay = ssr_abs(ey);                                                  \
+        I ok = (d > 0.0f) & (d < INFINITY) & (rough <= roughness_cutoff) & (ax <= 1.0f) &      \
+               (ay <= 1.0f);                                                                   \
+        /* oct_decode (common.h) */                                                            \
+        F nz = 1.0f - ax - ay;                                                                 \
+        F ft = nz < 0.0f ? -nz : 0.0f;                                                         \
+        F nx = ex >= 0.0f ? ex - ft : ex + ft;                                                 \
+        F ny = ey >= 0.0f ? ey - ft : ey + ft;                                                 \
+        F il = ssr_rsqrt(nx * nx + ny * ny + nz * nz); /* >= 1/3 for a valid code */           \
+        nx *= il;                                                                              \
+        ny *= il;                                                                              \
+        nz *= il;                                                                              \
+        __constant const float *m = cam->world_to_view;                                        \
+        F vnx = m[0] * nx + m[1] * ny + m[2] * nz;                                             \
+        F vny = m[4] * nx + m[5] * ny + m[6] * nz;                                             \
+        F vnz = m[8] * nx + m[9] * ny + m[10] * nz;                                            \
+        /* pixel_view_dir (z = -1) and its unit vector v; p = dir * d */                       \
+        const float ta = cam->tan_half_fov_y * cam->aspect, tt = cam->tan_half_fov_y;          \
+        F dx = (pxc * (2.0f / cam->width) - 1.0f) * ta;                                        \
+        float dy = (1.0f - pyc * (2.0f / cam->height)) * tt;                                   \
+        F iv = ssr_rsqrt(dx * dx + (dy * dy + 1.0f));                                          \
+        F vx = dx * iv, vy = dy * iv, vz = -iv;                                                \
+        F ndv = vnx * vx + vny * vy + vnz * vz;                                                \
+        ok &= ndv < 0.0f;                                                                      \
+        F rrx = vx - 2.0f * ndv * vnx, rry = vy - 2.0f * ndv * vny, rrz = vz - 2.0f * ndv * vnz; \
+        F ir = ssr_rsqrt(rrx * rrx + rry * rry + rrz * rrz);                                   \
+        *rx = ok ? rrx * ir : 0.0f;                                                            \
+        *ry = ok ? rry * ir : 0.0f;                                                            \
+        *rz = ok ? rrz * ir : -1.0f;                                                           \
+        *ox = ok ? dx * d + vnx * start_offset : 0.0f;                                         \
+        *oy = ok ? dy * d + vny * start_offset : 0.0f;                                         \
+        *oz = ok ? vnz * start_offset - d : -1.0f;                                             \
+        return ok;                                                                             \
+    }
+
+SSR_DEFINE_GENERIC(float, int, uint, as_float, as_int, as_uint)
+SSR_DEFINE_GENERIC(float8, int8, uint8, as_float8, as_int8, as_uint8)
+
+/* float in [0, 65504] (no NaN) to half bits, round to nearest even (vstore_half_rte), in
+ * integer arithmetic (F. Giesen's float_to_half_fast3_rtne). */
+SSR_INLINE ushort ssr_float_to_half(float v) {
+    uint f = as_uint(v);
+    if (f < (113u << 23)) /* below 2^-14: a subnormal half or zero, rounded by the FPU */
+        return (ushort)(as_uint(v + as_float(126u << 23)) - (126u << 23));
+    f += ((uint)(15 - 127) << 23) + 0xfffu + ((f >> 13) & 1u);
+    return (ushort)(f >> 13);
+}
+
+/* ssr_half_safe on half bits: Inf -> +-65504, NaN -> 0, else unchanged. */
+SSR_INLINE ushort ssr_half_bits_safe(ushort h) {
+    return (h & 0x7c00u) != 0x7c00u ? h : (h & 0x3ffu) ? (ushort)0 : (ushort)((h & 0x8000u) | 0x7bffu);
+}
+
+/* Per-pixel start of the scalar kernels: 0 when the pixel is skipped, else 1 with the
+ * view-space origin and the unit reflected direction (ssr_setup_lanes). */
+SSR_INLINE int ssr_setup(__constant const Camera *cam, int x, int y, int i, int npix,
+                         __global const float *depth, __global const ushort *nrm,
+                         __global const ushort *mat, float roughness_cutoff, float start_offset,
+                         float3 *o, float3 *r) {
+    float ox, oy, oz, rx, ry, rz;
+    int ok = ssr_setup_lanes(cam, (float)x + 0.5f, (float)y + 0.5f, depth[i],
+                             ssr_half_to_float((uint)mat[i]), ssr_half_to_float((uint)nrm[i]),
+                             ssr_half_to_float((uint)nrm[npix + i]), roughness_cutoff,
+                             start_offset, &ox, &oy, &oz, &rx, &ry, &rz);
+    *o = (float3)(ox, oy, oz);
+    *r = (float3)(rx, ry, rz);
+    return ok;
+}
+
+/* The verdict on a candidate hit at continuous pixel hp (on screen). The normal at the hit
+ * is not normalised: only the sign of dot(N_hit, R) is used. */
+SSR_INLINE int ssr_accept(__constant const Camera *cam, int width, int npix, float2 hp,
+                          __global const float *depth, __global const ushort *nrm, float3 r) {
     int j = (int)hp.y * width + (int)hp.x;
     float dh = depth[j];
     if (!(dh > 0.0f && dh < INFINITY)) return SSR_REJECTED; /* background */
-    float2 e = (float2)(vload_half(j, nrm), vload_half(npix + j, nrm));
-    if (!(fabs(e.x) <= 1.0f && fabs(e.y) <= 1.0f)) return SSR_REJECTED;
-    float3 n = mat4_dir(cam->world_to_view, oct_decode(e));
-    if (dot(n, r) > 0.0f) return SSR_BACKFACE;
+    float ex = ssr_half_to_float((uint)nrm[j]), ey = ssr_half_to_float((uint)nrm[npix + j]);
+    float ax = ssr_abs(ex), ay = ssr_abs(ey);
+    if (!(ax <= 1.0f && ay <= 1.0f)) return SSR_REJECTED;
+    float nz = 1.0f - ax - ay;
+    float ft = nz < 0.0f ? -nz : 0.0f;
+    float nx = ex >= 0.0f ? ex - ft : ex + ft;
+    float ny = ey >= 0.0f ? ey - ft : ey + ft;
+    __constant const float *m = cam->world_to_view;
+    float vnx = m[0] * nx + m[1] * ny + m[2] * nz;
+    float vny = m[4] * nx + m[5] * ny + m[6] * nz;
+    float vnz = m[8] * nx + m[9] * ny + m[10] * nz;
+    if (vnx * r.x + vny * r.y + vnz * r.z > 0.0f) return SSR_BACKFACE;
     return SSR_HIT;
 }
 
-inline float ssr_confidence(float2 hp, int width, int height, float t, float max_distance,
-                            float edge_fade, float distance_fade) {
+SSR_INLINE float ssr_confidence(float2 hp, int width, int height, float t, float max_distance,
+                                float edge_fade, float distance_fade) {
     float edge = 1.0f;
     if (edge_fade > 0.0f) {
         float u = hp.x / (float)width, v = hp.y / (float)height;
-        float m = fmin(fmin(u, 1.0f - u), fmin(v, 1.0f - v));
-        edge = ssr_smoothstep01(m / edge_fade);
+        float mu = u < 1.0f - u ? u : 1.0f - u, mv = v < 1.0f - v ? v : 1.0f - v;
+        edge = ssr_smoothstep01((mu < mv ? mu : mv) / edge_fade);
     }
     float dist = 1.0f;
     float rel = 1.0f - t / max_distance; /* max_distance may be +inf: rel = 1 */
     if (distance_fade > 0.0f) dist = ssr_smoothstep01(rel / distance_fade);
     else dist = rel >= 0.0f ? 1.0f : 0.0f;
     float c = edge * dist;
-    return c >= 0.0f ? fmin(c, 1.0f) : 0.0f; /* NaN -> 0 */
+    return c >= 0.0f ? (c < 1.0f ? c : 1.0f) : 0.0f; /* NaN -> 0 */
 }
 
 /* 1 when the point at view-space q (in the frustum) lies behind the buffer at its pixel,
  * 0 in front or in the starting pixel (x0, y0), which is never tested, -1 off screen. */
-inline int ssr_behind(__constant const Camera *cam, int width, int height,
-                      __global const float *depth, float3 q, int x0, int y0) {
-    float2 px = view_to_pixel(cam, q);
+SSR_INLINE int ssr_behind(__constant const Camera *cam, int width, int height,
+                          __global const float *depth, float3 q, int x0, int y0) {
+    float2 px = ssr_project(cam, q);
     if (!ssr_on_screen(px, width, height)) return -1;
     int ix = (int)px.x, iy = (int)px.y;
     if (ix == x0 && iy == y0) return 0;
     return -q.z >= depth[iy * width + ix] ? 1 : 0;
 }
 
+/* Sample s >= 1 of the linear march: t = min((s + jit) * step_length, max_distance), the
+ * expression of the float8 loop. */
+SSR_INLINE float ssr_linear_t(int s, float jit, float step_length, float max_distance) {
+    float t = ((float)s + jit) * step_length;
+    return t < max_distance ? t : max_distance;
+}
+
 /* Linear march, after a hit between t_prev and *t_hit: binary refinement when the two samples
  * straddle the buffer, then the verdict. Updates *hp and *t_hit; returns the status. */
-inline int ssr_linear_finish(__constant const Camera *cam, int width, int height, int npix,
-                             int x, int y, float3 o, float3 r, float t_prev, float *t_hit,
-                             float2 *hp, int refine_steps, __global const float *depth,
-                             __global const half *nrm) {
+SSR_INLINE int ssr_linear_finish(__constant const Camera *cam, int width, int height, int npix,
+                                 int x, int y, float3 o, float3 r, float t_prev, float *t_hit,
+                                 float2 *hp, int refine_steps, __global const float *depth,
+                                 __global const ushort *nrm) {
     float lo = t_prev, hi = *t_hit;
     int s_hi = ssr_behind(cam, width, height, depth, o + r * hi, x, y);
     int s_lo = ssr_behind(cam, width, height, depth, o + r * lo, x, y);
     if (s_lo >= 0 && s_hi >= 0 && s_lo != s_hi) {
-        int nref = clamp(refine_steps, 0, SSR_MAX_REFINE);
+        int nref = refine_steps < SSR_MAX_REFINE ? refine_steps : SSR_MAX_REFINE;
         for (int k = 0; k < nref; ++k) {
             float mid = 0.5f * (lo + hi);
             if (ssr_behind(cam, width, height, depth, o + r * mid, x, y) == s_hi) hi = mid;
             else lo = mid;
         }
-        float2 rp = view_to_pixel(cam, o + r * hi);
+        float2 rp = ssr_project(cam, o + r * hi);
         if (ssr_on_screen(rp, width, height) && ((int)rp.x != x || (int)rp.y != y)) {
             *hp = rp;
             *t_hit = hi;
@@ -180,25 +299,26 @@ inline int ssr_linear_finish(__constant const Camera *cam, int width, int height
 #define SSR_DEBUG_ARGS
 #endif
 
-/* Writes the outputs of pixel i; colour from the hit pixel when status is a hit. */
-inline void ssr_write(int i, int npix, int width, int status, float2 hp, float conf, int steps,
-                      __global const half *col, __global ushort *ssr
+/* Writes the outputs of pixel i; colour from the hit pixel when status is a hit (the half
+ * bits of the lit colour, Inf clamped to +-65504 and NaN to 0 as ssr_half_safe would). */
+SSR_INLINE void ssr_write(int i, int npix, int width, int status, float2 hp, float conf, int steps,
+                          __global const ushort *col, __global ushort *ssr
 #if SSR_WRITE_DEBUG
-                      , __global int *ssr_status, __global float *ssr_hit_px, __global int *ssr_steps
+                          , __global int *ssr_status, __global float *ssr_hit_px, __global int *ssr_steps
 #endif
 ) {
-    float3 c = (float3)(0.0f);
+    ushort cr = 0, cg = 0, cb = 0, cf = 0;
     if (status == SSR_HIT) {
         int j = (int)hp.y * width + (int)hp.x;
-        c = (float3)(vload_half(j, col), vload_half(npix + j, col), vload_half(2 * npix + j, col));
-    } else {
-        conf = 0.0f;
+        cr = ssr_half_bits_safe(col[j]);
+        cg = ssr_half_bits_safe(col[npix + j]);
+        cb = ssr_half_bits_safe(col[2 * npix + j]);
+        cf = ssr_float_to_half(conf);
     }
-    __global half *out = (__global half *)ssr;
-    vstore_half_rte(ssr_half_safe(c.x), i, out);
-    vstore_half_rte(ssr_half_safe(c.y), npix + i, out);
-    vstore_half_rte(ssr_half_safe(c.z), 2 * npix + i, out);
-    vstore_half_rte(conf, 3 * npix + i, out);
+    ssr[i] = cr;
+    ssr[npix + i] = cg;
+    ssr[2 * npix + i] = cb;
+    ssr[3 * npix + i] = cf;
 #if SSR_WRITE_DEBUG
     ssr_status[i] = status;
     int hit = status == SSR_HIT;
@@ -210,49 +330,55 @@ inline void ssr_write(int i, int npix, int width, int status, float2 hp, float c
 
 #if SSR_WRITE_DEBUG
 #define SSR_WRITE(status, hp, conf, steps) \
-    ssr_write(i, npix, width, status, hp, conf, steps, col, ssr, ssr_status, ssr_hit_px, ssr_steps)
+    ssr_write(i, npix, width, status, hp, conf, steps, ssr_color, ssr, ssr_status, ssr_hit_px, ssr_steps)
 #else
-#define SSR_WRITE(status, hp, conf, steps) ssr_write(i, npix, width, status, hp, conf, steps, col, ssr)
+#define SSR_WRITE(status, hp, conf, steps) ssr_write(i, npix, width, status, hp, conf, steps, ssr_color, ssr)
 #endif
+
+/* Steps of the linear march, n = min(ceil(max_distance / step_length), max_steps), in float
+ * (the ratio may be huge); *capped when max_steps (not max_distance) ends it. */
+SSR_INLINE int ssr_linear_count(float max_distance, float step_length, int max_steps, int *capped) {
+    const int cap = max_steps < SSR_MAX_STEPS ? max_steps : SSR_MAX_STEPS;
+    const float n_dist = ceil(max_distance / step_length);
+    *capped = !(n_dist <= (float)cap);
+    return *capped ? cap : (int)n_dist;
+}
 
 __kernel void ssr_linear(SSR_KERNEL_ARGS) {
     const int x = get_global_id(0), y = get_global_id(1);
     if (x >= width || y >= height) return;
     const int npix = width * height;
     const int i = y * width + x;
-    __global const half *nrm = (__global const half *)ssr_normal;
-    __global const half *mat = (__global const half *)ssr_material;
-    __global const half *col = (__global const half *)ssr_color;
     const float near = cam->near_plane, far = cam->far_plane;
 
     float3 o, r;
-    if (!ssr_setup(cam, x, y, i, npix, ssr_depth, nrm, mat, roughness_cutoff, start_offset, &o, &r)) {
+    if (!ssr_setup(cam, x, y, i, npix, ssr_depth, ssr_normal, ssr_material, roughness_cutoff,
+                   start_offset, &o, &r)) {
         SSR_WRITE(SSR_SKIPPED, (float2)(-1.0f), 0.0f, 0);
         return;
     }
 
-    /* n = min(ceil(max_distance / step_length), max_steps), in float: the ratio may be huge */
-    const int cap = min(max_steps, SSR_MAX_STEPS);
-    const float n_dist = ceil(max_distance / step_length);
-    const int capped = !(n_dist <= (float)cap);
-    const int n = capped ? cap : (int)n_dist;
+    int capped;
+    const int n = ssr_linear_count(max_distance, step_length, max_steps, &capped);
     const float jit = jitter * ssr_hash01(x, y);
+    const float sx = SSR_SX(cam), cx = SSR_CX(cam), sy = SSR_SY(cam), cy = SSR_CY(cam);
 
     int status = capped ? SSR_STEP_CAP : SSR_MAX_DISTANCE;
     int steps = n;
     float t_prev = 0.0f, d_prev = -o.z, t_hit = 0.0f;
     float2 hp = (float2)(-1.0f);
     for (int s = 1; s <= n; ++s) {
-        float t = fmin(((float)s + jit) * step_length, max_distance);
-        float3 q = o + r * t;
-        float dq = -q.z;
+        float t = ssr_linear_t(s, jit, step_length, max_distance);
+        float qx = o.x + r.x * t, qy = o.y + r.y * t, dq = -(o.z + r.z * t);
         if (!(dq >= near && dq <= far)) { status = SSR_OFFSCREEN; steps = s; break; }
-        float2 px = view_to_pixel(cam, q);
+        float inv = 1.0f / dq;
+        float2 px = (float2)(qx * inv * sx + cx, cy - qy * inv * sy); /* ssr_project */
         if (!ssr_on_screen(px, width, height)) { status = SSR_OFFSCREEN; steps = s; break; }
         int ix = (int)px.x, iy = (int)px.y;
         if (ix != x || iy != y) {
             float db = ssr_depth[iy * width + ix];
-            if (fmax(d_prev, dq) >= db && fmin(d_prev, dq) <= db + thickness) {
+            float zmax = d_prev > dq ? d_prev : dq, zmin = d_prev > dq ? dq : d_prev;
+            if (zmax >= db && zmin <= db + thickness) {
                 status = SSR_HIT; steps = s; t_hit = t; hp = px;
                 break;
             }
@@ -263,7 +389,7 @@ __kernel void ssr_linear(SSR_KERNEL_ARGS) {
 
     if (status == SSR_HIT)
         status = ssr_linear_finish(cam, width, height, npix, x, y, o, r, t_prev, &t_hit, &hp,
-                                   refine_steps, ssr_depth, nrm);
+                                   refine_steps, ssr_depth, ssr_normal);
     float conf = status == SSR_HIT
                      ? ssr_confidence(hp, width, height, t_hit, max_distance, edge_fade, distance_fade)
                      : 0.0f;
@@ -275,13 +401,11 @@ __kernel void ssr_dda(SSR_KERNEL_ARGS) {
     if (x >= width || y >= height) return;
     const int npix = width * height;
     const int i = y * width + x;
-    __global const half *nrm = (__global const half *)ssr_normal;
-    __global const half *mat = (__global const half *)ssr_material;
-    __global const half *col = (__global const half *)ssr_color;
     const float near = cam->near_plane, far = cam->far_plane;
 
     float3 o, r;
-    if (!ssr_setup(cam, x, y, i, npix, ssr_depth, nrm, mat, roughness_cutoff, start_offset, &o, &r)) {
+    if (!ssr_setup(cam, x, y, i, npix, ssr_depth, ssr_normal, ssr_material, roughness_cutoff,
+                   start_offset, &o, &r)) {
         SSR_WRITE(SSR_SKIPPED, (float2)(-1.0f), 0.0f, 0);
         return;
     }
@@ -309,7 +433,7 @@ __kernel void ssr_dda(SSR_KERNEL_ARGS) {
 
     float3 e = o + r * len3;
     float k0 = 1.0f / d0, k1 = 1.0f / fmax(-e.z, near);
-    float2 p0 = view_to_pixel(cam, o), p1 = view_to_pixel(cam, e);
+    float2 p0 = ssr_project(cam, o), p1 = ssr_project(cam, e);
     float2 delta = p1 - p0;
     if (dot(delta, delta) < 1e-4f) { /* degenerate screen ray: cover at least 0.01 px */
         p1 += (float2)(0.01f);
@@ -363,7 +487,7 @@ __kernel void ssr_dda(SSR_KERNEL_ARGS) {
         DDA_STATE(hi, s_hi);
         DDA_STATE(lo, s_lo);
         if (s_lo >= 0 && s_hi >= 0 && s_lo != s_hi) {
-            int nref = clamp(refine_steps, 0, SSR_MAX_REFINE);
+            int nref = refine_steps < SSR_MAX_REFINE ? refine_steps : SSR_MAX_REFINE;
             for (int k = 0; k < nref; ++k) {
                 float mid = 0.5f * (lo + hi);
                 int sm;
@@ -381,7 +505,7 @@ __kernel void ssr_dda(SSR_KERNEL_ARGS) {
         float kh = k0 + dk * u_hit;
         float3 ph = (q0 + dq * u_hit) / kh; /* perspective-correct view-space hit point */
         t_hit = length(ph - o);
-        status = ssr_accept(cam, width, npix, hp, ssr_depth, nrm, r);
+        status = ssr_accept(cam, width, npix, hp, ssr_depth, ssr_normal, r);
     }
     float conf = status == SSR_HIT
                      ? ssr_confidence(hp, width, height, t_hit, max_distance, edge_fade, distance_fade)
@@ -389,112 +513,203 @@ __kernel void ssr_dda(SSR_KERNEL_ARGS) {
     SSR_WRITE(status, hp, conf, steps);
 }
 
-/* ssr_linear8: ssr_linear with the march loop written over 8 pixels of a row per work-item
- * (float8 lanes), because PoCL does not vectorise a loop across work-items (DESIGN.md). The
- * per-pixel setup, the refinement and the verdict are the scalar code above, lane by lane;
- * the results are those of ssr_linear. Global size: (ceil(width / 8), height). */
+/* ssr_linear8: ssr_linear over 8 consecutive pixels of a row per work-item, in float8 lanes,
+ * because PoCL does not vectorise a loop across work-items (DESIGN.md); the results are those
+ * of ssr_linear bit for bit (same operations, lane by lane). Global size (ceil(width / 8),
+ * height); the last group of a row may have fewer than 8 pixels (its other lanes are off).
+ *
+ * Setup in float8 (ssr_setup_lanes: 8 pixels' loads, decode, reconstruct and reflect at once),
+ * a group whose 8 pixels are all skipped writes zeros and ends; the march keeps, per lane,
+ * only the status, the step it stopped at and the previous depth (the hit's t, its pixel and
+ * the previous sample are recomputed from the step afterwards, by the same expressions); the
+ * refinement, the verdict and the confidence run lane by lane for the (few) hits; the outputs
+ * are written 8 pixels at a time (half bits: the colour is a copy of the lit colour's bits). */
+#define SSR_LOAD8(p) ((p)[0], (p)[1], (p)[2], (p)[3], (p)[4], (p)[5], (p)[6], (p)[7])
+#define SSR_LOADN(p, m)                                                                       \
+    ((p)[0], (p)[1 < (m) ? 1 : (m)], (p)[2 < (m) ? 2 : (m)], (p)[3 < (m) ? 3 : (m)],          \
+     (p)[4 < (m) ? 4 : (m)], (p)[5 < (m) ? 5 : (m)], (p)[6 < (m) ? 6 : (m)], (p)[7 < (m) ? 7 : (m)])
+#define SSR_STORE8(p, v)                                                                      \
+    do {                                                                                      \
+        (p)[0] = (v).s0; (p)[1] = (v).s1; (p)[2] = (v).s2; (p)[3] = (v).s3;                   \
+        (p)[4] = (v).s4; (p)[5] = (v).s5; (p)[6] = (v).s6; (p)[7] = (v).s7;                   \
+    } while (0)
+
+typedef union {
+    int8 v;
+    int a[8];
+} SsrInt8;
+typedef union {
+    float8 v;
+    float a[8];
+} SsrFloat8;
+typedef union {
+    ushort8 v;
+    ushort a[8];
+} SsrHalf8;
+
+/* Stores vector v of 8 lanes at p (nl lanes valid: all 8 when full). */
+#define SSR_STORE_LANES(T, p, val)                                                            \
+    do {                                                                                      \
+        if (full) {                                                                           \
+            SSR_STORE8(p, val);                                                               \
+        } else {                                                                              \
+            T u_;                                                                             \
+            u_.v = (val);                                                                     \
+            for (int k_ = 0; k_ < nl; ++k_) (p)[k_] = u_.a[k_];                               \
+        }                                                                                     \
+    } while (0)
+
 __kernel void ssr_linear8(SSR_KERNEL_ARGS) {
     const int xg = get_global_id(0), y = get_global_id(1);
     const int x0 = xg * 8;
     if (x0 >= width || y >= height) return;
     const int npix = width * height;
-    __global const half *nrm = (__global const half *)ssr_normal;
-    __global const half *mat = (__global const half *)ssr_material;
-    __global const half *col = (__global const half *)ssr_color;
-    const float near = cam->near_plane, far = cam->far_plane;
+    const int i0 = y * width + x0;
+    const int nl = width - x0 < 8 ? width - x0 : 8; /* lanes in the image */
+    const int full = nl == 8;
+    const int8 lane = (int8)(0, 1, 2, 3, 4, 5, 6, 7);
 
-    float ox[8], oy[8], oz[8], rx[8], ry[8], rz[8], jt[8];
-    int act[8];
-    for (int k = 0; k < 8; ++k) {
-        float3 o = (float3)(0.0f, 0.0f, -1.0f), r = (float3)(0.0f, 0.0f, -1.0f);
-        int x = x0 + k;
-        act[k] = x < width ? -ssr_setup(cam, x, y, y * width + x, npix, ssr_depth, nrm, mat,
-                                        roughness_cutoff, start_offset, &o, &r)
-                           : 0;
-        if (!act[k]) { o = (float3)(0.0f, 0.0f, -1.0f); r = (float3)(0.0f, 0.0f, -1.0f); }
-        ox[k] = o.x; oy[k] = o.y; oz[k] = o.z;
-        rx[k] = r.x; ry[k] = r.y; rz[k] = r.z;
-        jt[k] = jitter * ssr_hash01(x, y);
+    /* ---- setup, 8 pixels at once */
+    float8 d;
+    uint8 hr, hx, hy;
+    if (full) {
+        d = (float8)SSR_LOAD8(ssr_depth + i0);
+        hr = convert_uint8((ushort8)SSR_LOAD8(ssr_material + i0));
+        hx = convert_uint8((ushort8)SSR_LOAD8(ssr_normal + i0));
+        hy = convert_uint8((ushort8)SSR_LOAD8(ssr_normal + npix + i0));
+    } else {
+        const int m = nl - 1;
+        d = (float8)SSR_LOADN(ssr_depth + i0, m);
+        d = lane < nl ? d : 0.0f; /* lanes past the row's end are skipped */
+        hr = convert_uint8((ushort8)SSR_LOADN(ssr_material + i0, m));
+        hx = convert_uint8((ushort8)SSR_LOADN(ssr_normal + i0, m));
+        hy = convert_uint8((ushort8)SSR_LOADN(ssr_normal + npix + i0, m));
     }
-    const float8 o_x = vload8(0, ox), o_y = vload8(0, oy), o_z = vload8(0, oz);
-    const float8 r_x = vload8(0, rx), r_y = vload8(0, ry), r_z = vload8(0, rz);
-    const float8 jit = vload8(0, jt);
-    const int8 xs = (int8)(x0) + (int8)(0, 1, 2, 3, 4, 5, 6, 7);
-    int8 active = vload8(0, act);
+    const float8 pxc = (float8)((float)x0) + (float8)(0.5f, 1.5f, 2.5f, 3.5f, 4.5f, 5.5f, 6.5f, 7.5f);
+    float8 o_x, o_y, o_z, r_x, r_y, r_z;
+    const int8 act = ssr_setup_lanes(cam, pxc, (float)y + 0.5f, d, ssr_half_to_float(hr),
+                                     ssr_half_to_float(hx), ssr_half_to_float(hy),
+                                     roughness_cutoff, start_offset, &o_x, &o_y, &o_z, &r_x,
+                                     &r_y, &r_z);
+    int4 a4 = act.lo | act.hi;
+    int2 a2 = a4.lo | a4.hi;
+    if (!(a2.x | a2.y)) { /* every pixel skipped */
+        const ushort8 z8 = (ushort8)(0);
+        SSR_STORE_LANES(SsrHalf8, ssr + i0, z8);
+        SSR_STORE_LANES(SsrHalf8, ssr + npix + i0, z8);
+        SSR_STORE_LANES(SsrHalf8, ssr + 2 * npix + i0, z8);
+        SSR_STORE_LANES(SsrHalf8, ssr + 3 * npix + i0, z8);
+#if SSR_WRITE_DEBUG
+        SSR_STORE_LANES(SsrInt8, ssr_status + i0, (int8)(SSR_SKIPPED));
+        SSR_STORE_LANES(SsrInt8, ssr_steps + i0, (int8)(0));
+        SSR_STORE_LANES(SsrFloat8, ssr_hit_px + i0, (float8)(-1.0f));
+        SSR_STORE_LANES(SsrFloat8, ssr_hit_px + npix + i0, (float8)(-1.0f));
+#endif
+        return;
+    }
 
-    const int cap = min(max_steps, SSR_MAX_STEPS);
-    const float n_dist = ceil(max_distance / step_length);
-    const int capped = !(n_dist <= (float)cap);
-    const int n = capped ? cap : (int)n_dist;
-    /* projection constants of view_to_pixel */
-    const float ta = cam->tan_half_fov_y * cam->aspect, tt = cam->tan_half_fov_y;
-    const float cw = cam->width, ch = cam->height;
+    int capped;
+    const int n = ssr_linear_count(max_distance, step_length, max_steps, &capped);
+    SsrFloat8 jt;
+    jt.v = (float8)(0.0f);
+    if (jitter != 0.0f)
+        for (int k = 0; k < 8; ++k) jt.a[k] = jitter * ssr_hash01(x0 + k, y);
+    const float8 jit = jt.v;
+    const float near = cam->near_plane, far = cam->far_plane;
+    const float sx = SSR_SX(cam), cx = SSR_CX(cam), sy = SSR_SY(cam), cy = SSR_CY(cam);
     const float fw = (float)width, fh = (float)height;
+    const int8 xs = (int8)(x0) + lane;
+    const float8 tmax = (float8)(max_distance);
 
+    /* ---- the march. Operators only: PoCL 3.0 from PyPI calls builtins (fmin, select, any,
+     * convert_int8...) out of line, which cost more than the rest of the step (DESIGN.md). */
+    int8 active = act;
     int8 status = (int8)(capped ? SSR_STEP_CAP : SSR_MAX_DISTANCE);
     int8 steps = (int8)(n);
-    float8 t_prev = (float8)(0.0f), d_prev = -o_z, t_hit = (float8)(0.0f);
-    float8 hpx = (float8)(-1.0f), hpy = (float8)(-1.0f);
-    /* Operators only in this loop: PoCL 3.0 from PyPI calls builtins (fmin, select, any,
-     * convert_int8...) out of line, which cost more than the rest of the step (DESIGN.md). */
-    const float8 xlo = convert_float8(xs), xhi = xlo + 1.0f;
-    const float ylo = (float)y, yhi = ylo + 1.0f;
-    const float8 tmax = (float8)(max_distance);
+    float8 d_prev = -o_z;
     for (int s = 1; s <= n; ++s) {
-        int4 a4 = active.lo | active.hi;
-        int2 a2 = a4.lo | a4.hi;
+        a4 = active.lo | active.hi;
+        a2 = a4.lo | a4.hi;
         if (!(a2.x | a2.y)) break;
-        float8 t = ((float8)((float)s) + jit) * step_length;
+        float8 t = ((float8)((float)s) + jit) * step_length; /* ssr_linear_t */
         t = t < tmax ? t : tmax;
         float8 qx = o_x + r_x * t, qy = o_y + r_y * t, dq = -(o_z + r_z * t);
         float8 inv = 1.0f / dq;
-        /* the operations of view_to_pixel, so that lanes match ssr_linear bit for bit */
-        float8 px = (qx * inv / ta + 1.0f) * 0.5f * cw, py = (1.0f - qy * inv / tt) * 0.5f * ch;
+        float8 px = qx * inv * sx + cx, py = cy - qy * inv * sy; /* ssr_project */
         int8 inside = (dq >= near) & (dq <= far) & (px >= 0.0f) & (px < fw) & (py >= 0.0f) & (py < fh);
         int8 leave = active & ~inside;
         status = leave ? (int8)(SSR_OFFSCREEN) : status;
         steps = leave ? (int8)(s) : steps;
         active &= inside;
-        /* gather the depth under each lane (lanes that are done read pixel 0) */
+        /* the depth under each lane (lanes that are done read pixel 0) */
         float8 gx = active ? px : 0.0f, gy = active ? py : 0.0f;
-        float8 db = (float8)(
-            ssr_depth[(int)gy.s0 * width + (int)gx.s0], ssr_depth[(int)gy.s1 * width + (int)gx.s1],
-            ssr_depth[(int)gy.s2 * width + (int)gx.s2], ssr_depth[(int)gy.s3 * width + (int)gx.s3],
-            ssr_depth[(int)gy.s4 * width + (int)gx.s4], ssr_depth[(int)gy.s5 * width + (int)gx.s5],
-            ssr_depth[(int)gy.s6 * width + (int)gx.s6], ssr_depth[(int)gy.s7 * width + (int)gx.s7]);
-        int8 in_origin = (px >= xlo) & (px < xhi) & (py >= ylo) & (py < yhi);
+        int8 ix = (int8)((int)gx.s0, (int)gx.s1, (int)gx.s2, (int)gx.s3, (int)gx.s4, (int)gx.s5,
+                         (int)gx.s6, (int)gx.s7);
+        int8 iy = (int8)((int)gy.s0, (int)gy.s1, (int)gy.s2, (int)gy.s3, (int)gy.s4, (int)gy.s5,
+                         (int)gy.s6, (int)gy.s7);
+        int8 j = iy * width + ix;
+        float8 db = (float8)(ssr_depth[j.s0], ssr_depth[j.s1], ssr_depth[j.s2], ssr_depth[j.s3],
+                             ssr_depth[j.s4], ssr_depth[j.s5], ssr_depth[j.s6], ssr_depth[j.s7]);
+        int8 in_origin = (ix == xs) & (iy == y);
         float8 zmax = d_prev > dq ? d_prev : dq, zmin = d_prev > dq ? dq : d_prev;
         int8 hit = active & ~in_origin & (zmax >= db) & (zmin <= db + thickness);
         status = hit ? (int8)(SSR_HIT) : status;
         steps = hit ? (int8)(s) : steps;
-        t_hit = hit ? t : t_hit;
-        hpx = hit ? px : hpx;
-        hpy = hit ? py : hpy;
         active &= ~hit;
-        t_prev = active ? t : t_prev;
-        d_prev = active ? dq : d_prev;
+        d_prev = dq;
     }
+    status = act ? status : (int8)(SSR_SKIPPED);
+    steps = act ? steps : (int8)(0);
 
-    int st[8], sp[8];
-    float tp[8], th[8], hx[8], hy[8];
-    vstore8(status, 0, st); vstore8(steps, 0, sp);
-    vstore8(t_prev, 0, tp); vstore8(t_hit, 0, th);
-    vstore8(hpx, 0, hx); vstore8(hpy, 0, hy);
-    for (int k = 0; k < 8; ++k) {
-        const int x = x0 + k;
-        if (x >= width) break;
-        const int i = y * width + x;
-        int stat = act[k] ? st[k] : SSR_SKIPPED;
-        int nsteps = act[k] ? sp[k] : 0;
-        float2 hp = (float2)(hx[k], hy[k]);
-        float thit = th[k];
-        float3 o = (float3)(ox[k], oy[k], oz[k]), r = (float3)(rx[k], ry[k], rz[k]);
-        if (stat == SSR_HIT)
-            stat = ssr_linear_finish(cam, width, height, npix, x, y, o, r, tp[k], &thit, &hp,
-                                     refine_steps, ssr_depth, nrm);
-        float conf = stat == SSR_HIT
-                         ? ssr_confidence(hp, width, height, thit, max_distance, edge_fade, distance_fade)
-                         : 0.0f;
-        SSR_WRITE(stat, hp, conf, nsteps);
+    /* ---- hits, lane by lane: refinement, verdict, confidence, colour */
+    SsrInt8 st, sp;
+    st.v = status;
+    sp.v = steps;
+    SsrHalf8 cr, cg, cb, cf;
+    cr.v = cg.v = cb.v = cf.v = (ushort8)(0);
+#if SSR_WRITE_DEBUG
+    SsrFloat8 hx8, hy8;
+    hx8.v = hy8.v = (float8)(-1.0f);
+#endif
+    int8 is_hit = status == (int8)(SSR_HIT);
+    a4 = is_hit.lo | is_hit.hi;
+    a2 = a4.lo | a4.hi;
+    if (a2.x | a2.y) {
+        SsrFloat8 uox, uoy, uoz, urx, ury, urz;
+        uox.v = o_x; uoy.v = o_y; uoz.v = o_z;
+        urx.v = r_x; ury.v = r_y; urz.v = r_z;
+        for (int k = 0; k < 8; ++k) {
+            if (st.a[k] != SSR_HIT) continue;
+            const int x = x0 + k, s = sp.a[k];
+            const float3 o = (float3)(uox.a[k], uoy.a[k], uoz.a[k]);
+            const float3 r = (float3)(urx.a[k], ury.a[k], urz.a[k]);
+            float t_hit = ssr_linear_t(s, jt.a[k], step_length, max_distance);
+            float t_prev = s > 1 ? ssr_linear_t(s - 1, jt.a[k], step_length, max_distance) : 0.0f;
+            float2 hp = ssr_project(cam, o + r * t_hit);
+            int stat = ssr_linear_finish(cam, width, height, npix, x, y, o, r, t_prev, &t_hit,
+                                         &hp, refine_steps, ssr_depth, ssr_normal);
+            st.a[k] = stat;
+            if (stat != SSR_HIT) continue;
+            float conf = ssr_confidence(hp, width, height, t_hit, max_distance, edge_fade, distance_fade);
+            int j = (int)hp.y * width + (int)hp.x;
+            cr.a[k] = ssr_half_bits_safe(ssr_color[j]);
+            cg.a[k] = ssr_half_bits_safe(ssr_color[npix + j]);
+            cb.a[k] = ssr_half_bits_safe(ssr_color[2 * npix + j]);
+            cf.a[k] = ssr_float_to_half(conf);
+#if SSR_WRITE_DEBUG
+            hx8.a[k] = hp.x;
+            hy8.a[k] = hp.y;
+#endif
+        }
     }
+    SSR_STORE_LANES(SsrHalf8, ssr + i0, cr.v);
+    SSR_STORE_LANES(SsrHalf8, ssr + npix + i0, cg.v);
+    SSR_STORE_LANES(SsrHalf8, ssr + 2 * npix + i0, cb.v);
+    SSR_STORE_LANES(SsrHalf8, ssr + 3 * npix + i0, cf.v);
+#if SSR_WRITE_DEBUG
+    SSR_STORE_LANES(SsrInt8, ssr_status + i0, st.v);
+    SSR_STORE_LANES(SsrInt8, ssr_steps + i0, sp.v);
+    SSR_STORE_LANES(SsrFloat8, ssr_hit_px + i0, hx8.v);
+    SSR_STORE_LANES(SsrFloat8, ssr_hit_px + npix + i0, hy8.v);
+#endif
 }
