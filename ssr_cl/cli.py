@@ -73,6 +73,8 @@ def build_parser() -> argparse.ArgumentParser:
     ren.add_argument("--ssr-method", default="linear", choices=("linear", "dda"))
     ren.add_argument("--reference", action="store_true", help="add the ray-traced reference reflection")
     ren.add_argument("--lag", type=int, choices=(0, 1), help="hybrid: 0 synchronous, 1 pipelined")
+    ren.add_argument("--adapt", action="store_true",
+                     help="tune step length / max distance / max steps each frame so the SSR device keeps up")
     ren.add_argument("--frames", type=_positive_int, default=1, help="render a sequence along the camera path")
     ren.add_argument("--preview", metavar="PNG", help="also write a tone-mapped PNG of the beauty")
     ren.add_argument("--trace", metavar="JSON", help="write a Chrome/Perfetto trace of both devices")
@@ -131,7 +133,7 @@ def cmd_render(args) -> int:
         raise UsageError(f"--preview {args.preview}: the preview must be a .png file")
     settings = RenderSettings(
         mode=args.mode, ssr_method=args.ssr_method, ssr=_ssr_params(args),
-        reference=args.reference, lag=args.lag, half=args.half,
+        reference=args.reference, lag=args.lag, half=args.half, adapt=args.adapt,
     )
     scene = load_scene(args.scene).with_size(args.width, args.height)
     devices, found, roles = _open_roles(args)

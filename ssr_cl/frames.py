@@ -34,9 +34,16 @@ def frame_channels(frame) -> dict[str, np.ndarray]:
     return channels_from_planes(planes)
 
 
+def _without_none(value):
+    """EXR attributes have no null: leave unmeasured values (None) out of the header."""
+    if isinstance(value, dict):
+        return {k: _without_none(v) for k, v in value.items() if v is not None}
+    return value
+
+
 def frame_header(frame, settings, roles) -> dict:
     cam = frame.camera
-    return {
+    return _without_none({
         "worldToCamera": cam.world_to_view,
         "worldToNDC": cam.world_to_clip,
         "ssr": {k: v for k, v in dataclasses.asdict(settings.ssr).items()},
@@ -46,7 +53,7 @@ def frame_header(frame, settings, roles) -> dict:
         "passes": ",".join(frame.passes),
         "time_ms": {k: float(v) for k, v in frame.timings_ms.items()},
         **frame.extra,
-    }
+    })
 
 
 def write_frame(path, frame, settings, roles, preview=None) -> None:

@@ -25,7 +25,6 @@ from __future__ import annotations
 import dataclasses
 import os
 import statistics
-import sys
 import time
 from dataclasses import dataclass
 
@@ -36,6 +35,7 @@ from ssr_cl.bvh import build_bvh
 from ssr_cl.camera import CameraMatrices
 from ssr_cl.devices import Device
 from ssr_cl.errors import SsrError, UsageError
+from ssr_cl import log
 from ssr_cl.features import build_options, scene_features
 from ssr_cl.graph import RunPass, compile_graph
 from ssr_cl.memory import check_roles, estimate_for_schedule
@@ -109,7 +109,7 @@ class HybridSchedule:
         self.scene = scene
         self.settings = settings
         self.fault = fault
-        self.warn = warn or (lambda msg: print(f"ssr-cl: warning: {msg}", file=sys.stderr))
+        self.warn = warn or log.warn
         self.width, self.height = scene.camera.width, scene.camera.height
         self.bvh = bvh if bvh is not None else build_bvh(scene.triangles)
         self.main = Device.open(roles.main)
@@ -219,7 +219,7 @@ class HybridSchedule:
 
     def _hybrid_frame(self, k: int, camera, lag: int, pending: dict) -> Frame:
         start = time.perf_counter()
-        main, ssr, shared = self.main_stage, self.ssr_stage, self.shared
+        main, shared = self.main_stage, self.shared
         cam = CameraMatrices.from_camera(camera, self.width, self.height)
         main_events = {"camera": main.set_camera(cam)}
         last = main_events["camera"]
@@ -347,8 +347,11 @@ class HybridSchedule:
 
 
 def make_renderer(scene, settings, roles, bvh=None):
+    """The schedule for ``settings.mode`` (and ``settings.adapt``)."""
+    if settings.mode == "auto" or settings.adapt:
+        from ssr_cl.balanced import BalancedSchedule
+
+        return BalancedSchedule(scene, settings, roles, bvh, fault=Fault.from_env())
     if settings.mode == "single":
         return SingleSchedule(scene, settings, roles, bvh)
-    if settings.mode == "hybrid":
-        return HybridSchedule(scene, settings, roles, bvh, fault=Fault.from_env())
-    raise UsageError(f"--mode {settings.mode} is not available yet")
+    return HybridSchedule(scene, settings, roles, bvh, fault=Fault.from_env())

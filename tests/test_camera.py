@@ -54,7 +54,7 @@ def test_camera_struct_matches_common_h(device):
     matched, _ = pyopencl.tools.match_dtype_to_c_struct(device.info.cl_device, "Camera", CAMERA_DTYPE)
     assert matched == CAMERA_DTYPE and CAMERA_DTYPE.itemsize == 304
     # the kernel reads fields at the offsets numpy writes them
-    prg = cl.Program(device.context, f'#include "common.h"\n'
+    prg = cl.Program(device.context, '#include "common.h"\n'
                      "__kernel void k(__constant Camera *c, __global float *o) {"
                      " o[0] = c->world_to_view[3]; o[1] = c->position[2]; o[2] = c->aspect;"
                      " o[3] = c->far_plane; o[4] = c->clip_to_view[15]; }").build(["-I", str(kernel_dir())])

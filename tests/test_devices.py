@@ -18,7 +18,6 @@ import pytest
 from ssr_cl.devices import (
     CpuSplitWarning,
     DeviceInfo,
-    Roles,
     choose_roles,
     configure_cpu_split,
     describe_devices,

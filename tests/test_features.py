@@ -4,7 +4,6 @@ import dataclasses
 from pathlib import Path
 
 import numpy as np
-import pytest
 
 from ssr_cl.devices import Roles
 from ssr_cl.features import build_options, scene_features

@@ -1,0 +1,106 @@
+"""Schedules that balance the two devices at run time (the paper's future work).
+
+- ``--adapt`` (with ``--mode hybrid`` or ``auto``): after every hybrid frame, the measured stage
+  times go to ``adapt.SsrController``, which picks the least-error SSR setting of its ladder
+  whose second-device stage fits under the main device's; the choice applies from the next
+  frame on, and every frame's setting and reason go to the EXR header and the trace.
+- ``--mode auto``: ``adapt.ModeChooser`` compares the measured single-device and pipelined
+  estimates and switches, with hysteresis, between single frames on the main device and
+  hybrid frames. Switching to hybrid starts with one synchronous (lag 0) frame, so no frame
+  goes without its reflection; switching away drains the second device first.
+
+Both wrap one ``HybridSchedule`` (whose main device also renders the single frames), so the
+resources are made once whatever the mode of a frame.
+"""
+
+from __future__ import annotations
+
+import time
+
+from ssr_cl.adapt import CostModel, ModeChooser, SsrController, StageTimes, reflective_pixels
+from ssr_cl.errors import UsageError
+from ssr_cl.log import say, warn
+from ssr_cl.pipeline import Fault, HybridSchedule
+
+
+class BalancedSchedule:
+    """``--mode auto`` and/or ``--adapt`` around a ``HybridSchedule``."""
+
+    def __init__(self, scene, settings, roles, bvh=None, fault: Fault | None = None,
+                 model: CostModel | None = None, log=None):
+        if settings.mode == "single":
+            raise UsageError("--adapt balances the two devices: use it with --mode hybrid or auto")
+        self.scene = scene
+        self.settings = settings
+        self.log = log or say
+        self.hybrid = HybridSchedule(scene, settings, roles, bvh, fault=fault, warn=log or warn)
+        self.trace = self.hybrid.trace
+        self.model = model or CostModel.default()
+        self.method = settings.ssr_method
+        self.controller = (SsrController.from_model(self.model, self.method, base=settings.ssr)
+                           if settings.adapt else None)
+        self.chooser = ModeChooser(self.model, self.method, start="hybrid" if settings.mode == "hybrid" else "single")
+        self.params = self.controller.params if self.controller else settings.ssr
+        self.hybrid.set_ssr_params(self.params)
+        self.frame_ms: list[float] = []
+        self.decisions: list[dict] = []
+
+    @property
+    def mode(self) -> str:
+        return self.settings.mode
+
+    def frames(self, n: int):
+        lag_steady = self.settings.lag if self.settings.lag is not None else (0 if n == 1 else 1)
+        params_of: dict[int, object] = {}  # frame -> the SSR setting its SSR ran with
+        last_mode = None
+        try:
+            for k in range(n):
+                camera = self.scene.camera_at(k, n)
+                probe = self.chooser.probe_due() if self.mode == "auto" else None
+                mode = "hybrid" if self.mode == "hybrid" else (probe or self.chooser.mode)
+                if mode == "hybrid" and self.hybrid.ssr_stage is None:
+                    mode = "single"  # no SSR pass, or the second device failed
+                params_of[k] = self.params
+                if mode == "hybrid":
+                    lag = lag_steady if (last_mode == "hybrid" and not probe) else 0
+                    frame = self.hybrid.render_frame(k, camera, lag)
+                else:
+                    if last_mode == "hybrid":
+                        self.hybrid.drain()
+                    frame = self.hybrid.render_single(camera)
+                    lag = 0
+                self.frame_ms.append(frame.timings_ms["frame_wall"])
+                pixels = reflective_pixels(frame.images["depth"], frame.images["orm"],
+                                           self.settings.roughness_cutoff)
+                times = StageTimes.from_timings(frame.timings_ms, mode, pixels=pixels)
+                record = {"mode": mode, "lag": lag, **{f"ssr_{k_}": getattr(self.params, k_) for k_ in
+                                                       ("step_length", "max_distance", "max_steps")}}
+                if self.controller is not None and mode == "hybrid" and "ssr" in frame.timings_ms:
+                    ran_with = params_of.get(k - lag, self.params)
+                    decision = self.controller.observe_times(times, params=ran_with)
+                    record["adapt"] = decision.as_dict()
+                    if decision.changed:
+                        self.log(f"adapt: frame {k}: {decision.reason}")
+                        self.params = decision.params
+                        self.hybrid.set_ssr_params(self.params)
+                if self.mode == "auto":
+                    choice = self.chooser.observe(times, params=params_of[k - lag] if mode == "hybrid" else self.params,
+                                                  probe=probe is not None)
+                    record["auto"] = {"mode": choice.mode, "reason": choice.reason}
+                    if choice.changed:
+                        self.log(f"mode: frame {k}: {choice.reason}")
+                self._mark(k, record)
+                frame.extra["balance"] = record
+                self.decisions.append(record)
+                last_mode = mode
+                yield k, frame
+        finally:
+            self.hybrid.drain()
+
+    def _mark(self, k: int, record: dict) -> None:
+        now = time.perf_counter_ns()
+        self.trace.add_span("balance", f"frame {k}: {record['mode']}", now, now + 1000, **{
+            key: value for key, value in record.items() if not isinstance(value, dict)})
+
+    def write_trace(self, path) -> None:
+        self.trace.write(path)
