@@ -63,10 +63,17 @@ class Trace:
                 "displayTimeUnit": "ms"}
 
     def write(self, path) -> None:
+        from ssr_cl.errors import SsrError
+
         tmp = f"{path}.tmp-{os.getpid()}"
-        with open(tmp, "w", encoding="utf-8") as f:
-            json.dump(self.to_json(), f)
-        os.replace(tmp, path)
+        try:
+            with open(tmp, "w", encoding="utf-8") as f:
+                json.dump(self.to_json(), f)
+            os.replace(tmp, path)
+        except OSError as error:  # an unwritable --trace path: one line, not a traceback
+            if os.path.exists(tmp):
+                os.unlink(tmp)
+            raise SsrError(f"cannot write the trace {path}: {error.strerror}") from None
 
 
 def busy_overlap(slices: list[dict], track_a: int, track_b: int) -> float:
