@@ -76,6 +76,8 @@ def build_parser() -> argparse.ArgumentParser:
     ren.add_argument("--adapt", action="store_true",
                      help="tune step length / max distance / max steps each frame so the SSR device keeps up")
     ren.add_argument("--frames", type=_positive_int, default=1, help="render a sequence along the camera path")
+    ren.add_argument("--resume", action="store_true",
+                     help="skip writing frames whose EXR is already complete (an interrupted sequence)")
     ren.add_argument("--preview", metavar="PNG", help="also write a tone-mapped PNG of the beauty")
     ren.add_argument("--trace", metavar="JSON", help="write a Chrome/Perfetto trace of both devices")
     ren.add_argument("--half", action="store_true", help="store EXR channels as half floats (Z and id stay float)")
@@ -141,7 +143,7 @@ def cmd_render(args) -> int:
         print(f"main device {roles.main.label}, ssr device {roles.ssr.label}: {roles.reason}",
               file=sys.stderr)
     render_to_files(scene, settings, roles, output, frames=args.frames, preview=args.preview,
-                    trace=args.trace, verbose=args.verbose)
+                    trace=args.trace, verbose=args.verbose, resume=args.resume)
     return 0
 
 

@@ -109,11 +109,44 @@ def print_timings(frame, file=sys.stderr) -> None:
     print(f"times: {parts}", file=file)
 
 
+def frame_complete(path, width: int, height: int) -> bool:
+    """Whether ``path`` is a finished EXR of this size: it exists and reads back in full."""
+    from ssr_cl.errors import SsrError
+    from ssr_cl.exr import read_exr
+
+    if not Path(path).is_file():
+        return False
+    try:
+        channels, _ = read_exr(path)
+    except SsrError:
+        return False
+    return "R" in channels and channels["R"].shape == (height, width)
+
+
 def render_to_files(scene, settings, roles, output: Path, frames: int = 1, preview=None,
-                    trace=None, verbose=False) -> list:
-    """Render ``frames`` frames of ``scene`` to ``output`` (numbered when ``frames > 1``)."""
+                    trace=None, verbose=False, resume=False) -> list:
+    """Render ``frames`` frames of ``scene`` to ``output`` (numbered when ``frames > 1``).
+
+    ``resume``: frames whose EXR is already complete (:func:`frame_complete`) are not written
+    again, and the run stops after the last missing one; when none is missing nothing is
+    rendered. Frames before a missing one are still rendered (not written): the schedules
+    render a sequence in order, and a lag-1 hybrid frame needs its predecessor's reflection.
+    Returns the paths written by this call.
+    """
     from ssr_cl.errors import SsrError
     from ssr_cl.pipeline import make_renderer
+
+    def path_of(index):
+        return output if frames == 1 else Path(frame_path(output, index, frames))
+
+    missing = list(range(frames))
+    if resume:
+        w, h = scene.camera.width, scene.camera.height
+        missing = [i for i in range(frames) if not frame_complete(path_of(i), w, h)]
+        if verbose:
+            print(f"resume: {frames - len(missing)} of {frames} frames already complete", file=sys.stderr)
+        if not missing:
+            return []
 
     for target in (output, preview, trace):
         if target:
@@ -126,14 +159,18 @@ def render_to_files(scene, settings, roles, output: Path, frames: int = 1, previ
     written = []
     progress = tqdm(total=frames, desc="frames", unit="frame", disable=frames == 1, file=sys.stderr)
     try:
+        wanted = set(missing)
         for index, frame in renderer.frames(frames):
-            path = output if frames == 1 else Path(frame_path(output, index, frames))
-            png = preview if frames == 1 or not preview else frame_path(preview, index, frames)
-            writer.submit(index, path, frame, png)
-            written.append(path)
+            if index in wanted:
+                path = path_of(index)
+                png = preview if frames == 1 or not preview else frame_path(preview, index, frames)
+                writer.submit(index, path, frame, png)
+                written.append(path)
             if verbose:
                 print_timings(frame)
             progress.update(1)
+            if index >= missing[-1]:
+                break  # the rest is complete already (resume)
     finally:
         progress.close()
         writer.close()
