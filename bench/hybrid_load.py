@@ -4,8 +4,9 @@
                                 [--setups split,pthread2] [--frames N] [--rounds R]
 
 Load knob: the scene's lights replicated K times with intensity / K and shadows on (the same
-image; K times the lighting pass's work, a shadow ray through the BVH per light and pixel),
-built with ``dataclasses.replace(scene, lights=...)``. The SSR pass stays the same.
+image up to a softer shadow edge; K times the lighting pass's work, a shadow ray through the
+BVH per light and pixel), built with ``dataclasses.replace(scene, lights=...)``; the replicas
+are moved apart a little (``loaded_scene``). The SSR pass stays the same.
 
 For every load, in the same process and interleaved (``--rounds`` times single then hybrid):
 - ``single``: ``SingleSchedule`` on the main device, every pass there;
@@ -117,11 +118,37 @@ def open_roles():
 # the load knob and one measurement
 
 
+LIGHT_RING_M = 0.05  # replicas of a point light sit on a ring of this radius around it
+LIGHT_RING_RAD = 0.002  # replicas of a directional light are tilted by this much
+
+
 def loaded_scene(scene, k: int):
-    """The scene with every light replicated ``k`` times at intensity / k, shadows on."""
-    lights = tuple(dataclasses.replace(light, intensity=light.intensity / k, shadows=True)
-                   for light in scene.lights for _ in range(k))
-    return dataclasses.replace(scene, lights=lights)
+    """The scene with every light replicated ``k`` times at intensity / k, shadows on.
+
+    The replicas are moved apart a little (point lights onto a 5 cm ring around the original,
+    directional ones tilted by 2 mrad): the lights are baked into the lighting program as
+    constants, and identical copies would let the compiler merge their shadow rays (measured:
+    16 identical lights cost what 1 did). The image is the same up to a slightly softer
+    shadow edge."""
+    import numpy as np
+
+    lights = []
+    for light in scene.lights:
+        for j in range(k):
+            a = 2.0 * math.pi * j / k
+            change = {"intensity": light.intensity / k, "shadows": True}
+            if j and light.type == "point":
+                p = np.asarray(light.position, float) + LIGHT_RING_M * np.array([math.cos(a), 0.0, math.sin(a)])
+                change["position"] = tuple(float(x) for x in p)
+            elif j and light.direction is not None:
+                d = np.asarray(light.direction, float)
+                side = np.cross(d, [0.0, 1.0, 0.0] if abs(d[1]) < 0.9 else [1.0, 0.0, 0.0])
+                side /= np.linalg.norm(side)
+                up = np.cross(side, d)
+                d = d + LIGHT_RING_RAD * (math.cos(a) * side + math.sin(a) * up)
+                change["direction"] = tuple(float(x) for x in d / np.linalg.norm(d))
+            lights.append(dataclasses.replace(light, **change))
+    return dataclasses.replace(scene, lights=tuple(lights))
 
 
 MAIN_KEYS = ("gbuffer", "lighting", "pack", "merge", "download_to_shared", "upload_from_shared", "readback")
