@@ -1,0 +1,349 @@
+"""docs/results.md and its plots, written from the suite's JSON (bench.run).
+
+    python -m bench.report SUITE.json [--out docs/]
+
+Plots (matplotlib, into ``OUT/images/``): ``sweep_<scene>.png`` (error against SSR time, the
+Pareto front per method), ``hybrid_load.png`` (frame time and speed-up against the load, with
+the ideal pipelined bound), ``lag.png`` (the error lag 1 adds, frame by frame). Without
+matplotlib the tables are still written.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def _f(v, digits=3) -> str:
+    if v is None:
+        return "-"
+    if isinstance(v, bool):
+        return "yes" if v else "no"
+    if isinstance(v, int):
+        return f"{v:,}"
+    if isinstance(v, float):
+        if math.isnan(v):
+            return "-"
+        if math.isinf(v):
+            return "inf"
+        if v != 0 and (abs(v) >= 1000 or abs(v) < 10 ** -(digits)):
+            return f"{v:.{digits}g}" if abs(v) < 1000 else f"{v:,.0f}"
+        return f"{v:.{digits}g}"
+    return str(v)
+
+
+def table(rows: list[dict], cols: list[tuple[str, str]]) -> str:
+    """Markdown table of ``rows`` with ``cols`` = [(key, heading)]."""
+    head = "| " + " | ".join(h for _, h in cols) + " |"
+    sep = "| " + " | ".join("---" for _ in cols) + " |"
+    body = ["| " + " | ".join(_f(r.get(k)) for k, _ in cols) + " |" for r in rows]
+    return "\n".join([head, sep, *body])
+
+
+def _plt():
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        return plt
+    except Exception:
+        return None
+
+
+# --------------------------------------------------------------------------------------------
+# plots
+
+
+def plot_hybrid(hybrid: dict, path: Path) -> Path | None:
+    plt = _plt()
+    setups = {k: v for k, v in hybrid.get("setups", {}).items() if "points" in v}
+    if plt is None or not setups:
+        return None
+    fig, axes = plt.subplots(2, len(setups), figsize=(6 * len(setups), 8), squeeze=False)
+    for col, (setup, r) in enumerate(setups.items()):
+        pts = sorted(r["points"], key=lambda p: p["load"])
+        k = [p["load"] for p in pts]
+        ax = axes[0][col]
+        ax.plot(k, [p["single_ms"] for p in pts], "-o", label="single (all passes on main)")
+        ax.plot(k, [p["hybrid_ms"] for p in pts], "-s", label="hybrid, lag 1 (measured)")
+        ax.plot(k, [p["ideal_ms"] for p in pts], "--", color="k", label="ideal: max(main stage, second stage + copies)")
+        ax.plot(k, [p["main_stage_ms"] for p in pts], ":", label="main stage")
+        ax.plot(k, [p["second_stage_ms"] for p in pts], ":", label="second stage + copies")
+        ax.set_xscale("log", base=2)
+        ax.set_yscale("log")
+        ax.set_xlabel("load K (lights with shadows, intensity / K)")
+        ax.set_ylabel("steady-state frame time, ms")
+        ax.set_title(f"{setup}: main {r['roles']['main']}, ssr {r['roles']['ssr']}", fontsize=9)
+        ax.grid(True, which="both", alpha=0.3)
+        ax.legend(fontsize=7)
+        ax = axes[1][col]
+        ax.plot(k, [p["speedup"] for p in pts], "-s", label="measured speed-up single / hybrid")
+        ax.plot(k, [p["ideal_speedup"] for p in pts], "--", color="k", label="ideal speed-up single / ideal")
+        ax.fill_between(k, [0.85 * p["ideal_speedup"] for p in pts], [p["ideal_speedup"] for p in pts],
+                        color="k", alpha=0.08, label="within 15% of ideal")
+        ax.axhline(1.0, color="r", lw=0.8)
+        x = r.get("crossover", {}).get("load")
+        if x:
+            ax.axvline(x, color="r", ls="--", lw=0.8, label=f"crossover K ~ {x:.2g}")
+        ax.set_xscale("log", base=2)
+        ax.set_xlabel("load K")
+        ax.set_ylabel("speed-up over single")
+        ax.grid(True, which="both", alpha=0.3)
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
+
+
+def plot_lag(lag: dict, path: Path) -> Path | None:
+    plt = _plt()
+    if plt is None or not lag.get("sequences"):
+        return None
+    fig, axes = plt.subplots(1, 2, figsize=(12, 4))
+    for s in lag["sequences"]:
+        pf = [c for c in s["per_frame"] if c["frame"] >= 1]
+        axes[0].plot([c["frame"] / max(s["frames"] - 1, 1) for c in pf], [c["rmse"] for c in pf], "-o", ms=3,
+                     label=f"{s['frames']} frames ({s['camera_step']['degrees_per_frame']:.1f} deg/frame)")
+    axes[0].set_xlabel("position along the camera path (0..1)")
+    axes[0].set_ylabel("RMSE of lag-1 beauty vs single (reflective pixels)")
+    axes[0].grid(True, alpha=0.3)
+    axes[0].legend(fontsize=8)
+    names = [f"{s['frames']} fr" for s in lag["sequences"]]
+    x = range(len(names))
+    w = 0.25
+    for i, (key, label) in enumerate((("single_ms", "single"), ("lag0_ms", "hybrid lag 0"), ("lag1_ms", "hybrid lag 1"))):
+        axes[1].bar([j + (i - 1) * w for j in x], [s[key] for s in lag["sequences"]], w, label=label)
+    axes[1].set_xticks(list(x), names)
+    axes[1].set_ylabel("steady-state frame time, ms")
+    axes[1].legend(fontsize=8)
+    axes[1].grid(True, axis="y", alpha=0.3)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
+
+
+# --------------------------------------------------------------------------------------------
+# markdown
+
+
+def _machine(data: dict) -> str:
+    h = data["host"]
+    lines = [f"- CPU: {h['cpu']}, {h['cpu_count']} logical cores (shared with other work: load average at "
+             f"the start {', '.join(f'{x:.2f}' for x in (h.get('load_average') or []))})",
+             f"- OS: {h['os']}; Python {h['python']}; "
+             + ", ".join(f"{k} {v}" for k, v in h["packages"].items() if v)]
+    for d in data.get("devices", []):
+        lines.append(f"- OpenCL device {d['index']}: {d['name']} ({d['type']}, {d['compute_units']} compute units), "
+                     f"platform `{d['platform_version']}`"
+                     + (f" (PoCL {d['pocl_version']}, {d['pocl_origin']})" if d.get("pocl_version") else ""))
+    lines.append(f"- Run at {h['time']} ({'quick' if data.get('quick') else 'full'} suite, "
+                 f"{data['wall_s']['total']:.0f} s in all: "
+                 + ", ".join(f"{k} {v:.0f} s" for k, v in data["wall_s"].items() if k != "total") + ")")
+    return "\n".join(lines)
+
+
+def _setting(r: dict) -> str:
+    from ssr_cl.sweep import setting_label
+
+    return setting_label(r)
+
+
+def _sweep_md(name: str, sc: dict, img: str | None) -> str:
+    rows = sc["rows"]
+    meta = rows[0]["meta"]
+    out = [f"### {name} ({meta['width']}x{meta['height']}, {meta['reflective_pixels']:,} reflective pixels, "
+           f"{meta['visible_rate']:.0%} of them with their reference hit visible on screen)", ""]
+    if img:
+        out += [f"![error against time, {name}]({img})", ""]
+    trows = []
+    for m, t in sc["targets"].items():
+        c, b = t["converged"], t["best_within_tolerance"]
+        trows.append({"method": m, "conv": _setting(c), "conv_ms": c["time_ms"], "conv_rmse": c["ref_rmse"],
+                      "best": _setting(b) if b else "none", "best_ms": b["time_ms"] if b else None,
+                      "best_rmse": b["ref_rmse"] if b else None, "ratio": t["time_ratio"], "met": t["met"]})
+    out += ["Target: a setting within 1% of the converged RMSE (against the ray-traced reference) at no more "
+            "than 1/4 of the converged time.", "",
+            table(trows, [("method", "method"), ("conv", "converged setting"), ("conv_ms", "ms"),
+                          ("conv_rmse", "RMSE"), ("best", "fastest setting within 1%"), ("best_ms", "ms"),
+                          ("best_rmse", "RMSE"), ("ratio", "time / converged"), ("met", "<= 1/4?")]), ""]
+    front = sorted((r for r in rows if r.get("pareto")), key=lambda r: (r["method"], r["time_ms"]))
+    frows = [{"setting": _setting(r), "ms": r["time_ms"], "rmse": r["ref"]["rmse"], "psnr": r["ref"]["psnr"],
+              "ssim": r["ref"]["ssim"], "conv_rmse": r.get("conv", {}).get("rmse"), "hit": r["hit_rate"],
+              "false": r["false_hit_rate"], "cap": r["step_cap_rate"], "msteps": r["msteps_per_s"]} for r in front]
+    out += [f"Pareto front (error against the ray-traced reference; {len(rows)} points in all, every one in the "
+            f"JSON and CSV):", "",
+            table(frows, [("setting", "setting"), ("ms", "SSR ms"), ("rmse", "RMSE ref"), ("psnr", "PSNR ref"),
+                          ("ssim", "SSIM ref"), ("conv_rmse", "RMSE conv"), ("hit", "hit rate"),
+                          ("false", "false hits"), ("cap", "step-cap rate"), ("msteps", "Msteps/s")]), ""]
+    return "\n".join(out)
+
+
+def write_report(data: dict, out_dir, json_path=None) -> Path:
+    """Write ``out_dir/results.md`` and ``out_dir/images/*.png`` from the suite's data."""
+    from ssr_cl.sweep import plot_sweep, write_csv
+
+    out = Path(out_dir)
+    images = out / "images"
+    images.mkdir(parents=True, exist_ok=True)
+    s = data["sections"]
+    quick = data.get("quick")
+    cmd = "python -m bench.run" + (" --quick" if quick else "") + f" --out {out_dir}"
+    md = ["# ssr-cl: benchmark results", "",
+          "Written by `bench/report.py` from the suite's JSON; do not edit by hand. Regenerate everything "
+          "(tables, plots, this page) with", "", "```sh", "pip install -e '.[bench]'", cmd, "```", "",
+          "(`--quick` for the CI size; `--json OUT` to keep the data, `--compare OLD.json` for ratios against an "
+          "earlier run; `python -m bench.report OUT.json --out docs/` rewrites the page from saved data.) "
+          "The machine is shared and noisy: figures are medians of several runs, and every comparison that "
+          "matters (single against hybrid, one SSR setting against another) is measured side by side in one run.",
+          "", "## The machine", "", _machine(data), ""]
+
+    if "hybrid" in s:
+        md += ["## Single against hybrid as the main device's load grows (the paper's experiment)", "",
+               "Load knob: the scene's light replicated K times at intensity / K with shadow rays (the same "
+               "image, K times the lighting pass's BVH work). Single: every pass on the main device. Hybrid: "
+               "SSR on the second device in its own OpenCL context, lag 1 (frame N merged with frame N-1's "
+               "reflection), copies through host staging. Ideal = max(main stage, second stage + its copies) "
+               "from the hybrid run's own profiling events; ideal speed-up = single / ideal. "
+               "`efficiency` = measured / ideal speed-up (target >= 0.85 on the split CPU).", ""]
+        img = plot_hybrid(s["hybrid"], images / "hybrid_load.png")
+        if img:
+            md += [f"![single against hybrid](images/{img.name})", ""]
+        for setup, r in s["hybrid"]["setups"].items():
+            if "error" in r:
+                md += [f"**{setup}**: failed: {r['error']}", ""]
+                continue
+            md += [f"**{setup}** (`{r['roles']['pocl_env']}`): main {r['roles']['main']}, SSR {r['roles']['ssr']}; "
+                   f"{r['scene'].split('/')[-1]} {r['width']}x{r['height']}, {r['frames']} frames x {r['rounds']} "
+                   f"rounds a load, first 2 frames of a run left out. **Crossover: {r['crossover']['text']}.**", "",
+                   table(r["points"], [("load", "K"), ("single_ms", "single ms"), ("hybrid_ms", "hybrid ms"),
+                                       ("main_stage_ms", "main stage"), ("second_stage_ms", "second stage"),
+                                       ("ideal_ms", "ideal ms"), ("speedup", "speed-up"),
+                                       ("ideal_speedup", "ideal speed-up"), ("efficiency", "efficiency"),
+                                       ("bottleneck", "bound by")]), ""]
+            eff = [p["efficiency"] for p in r["points"]]
+            md += [f"Efficiency over the loads: {min(eff):.2f} .. {max(eff):.2f}"
+                   + (" (within 15% of ideal at every load)" if min(eff) >= 0.85 else
+                      " (below 0.85 at some load)"), ""]
+    if "sweep" in s:
+        md += ["## SSR error against run time", "",
+               "For each grid point only the SSR pass runs, on one rendered frame (G-buffer, lighting and pack "
+               "once). Time: the production kernel, median of 3 after a warm-up (profiling events). Error: the "
+               "merged reflection `conf * ssr + (1 - conf) * env` (what the merge pass adds before its Fresnel "
+               "weight) over the reflective pixels (geometry with roughness below the cut-off), against (a) the "
+               "ray-traced reference `ref.rgb` (all a perfect reflection shows, off-screen content included) and "
+               "(b) the converged SSR of the same method (linear: step 0.005 m; DDA: stride 1 px; no distance "
+               "limit, 4096 steps): the tracer's own error. The DDA march has no step length; its step axis is "
+               "the stride in pixels. Hit rate, false-hit rate (an SSR hit where the reference's hit is not "
+               "visible on screen or projects more than 3 px away; Embree traces the mirror rays for the "
+               "latter), step-cap rate (rays stopped by max_steps). FLIP: "
+               + ("included." if s["sweep"]["scenes"] and next(iter(s["sweep"]["scenes"].values()))["rows"][0]["meta"]["flip"]
+                  else "not installed (`flip-evaluator`), left out."), "",
+               f"Device: {s['sweep']['device']['index']} {s['sweep']['device']['name']} "
+               f"(PoCL {s['sweep']['device']['pocl_version']}).", ""]
+        for name, sc in s["sweep"]["scenes"].items():
+            img = plot_sweep(sc["rows"], images / f"sweep_{name}.png",
+                             title=f"{name} {sc['rows'][0]['meta']['width']}x{sc['rows'][0]['meta']['height']}")
+            write_csv(sc["rows"], images.parent / f"sweep_{name}.csv") if not quick else None
+            md += [_sweep_md(name, sc, f"images/{img.name}" if img else None)]
+            if not quick:
+                md += [f"Every point: [`sweep_{name}.csv`](sweep_{name}.csv).", ""]
+    if "lag" in s and "sequences" in s["lag"]:
+        lag = s["lag"]
+        md += ["## The price of the lag", "",
+               f"{lag['scene'].split('/')[-1]}'s camera path at {lag['width']}x{lag['height']} on the split CPU "
+               f"(main {lag['roles']['main']}, SSR {lag['roles']['ssr']}). Error of the lag-1 beauty against "
+               "single mode's beauty of the same frame over the reflective pixels (median over frames 1..N-1; "
+               "frame 0 has no reflection at all). Time saved: steady-state frame time of the synchronous hybrid "
+               "(lag 0) and of single, minus lag 1's. `lag 0 = single`: the largest absolute difference of lag "
+               "0's beauty from single's (the contract: equal to floating-point tolerance).", ""]
+        img = plot_lag(lag, images / "lag.png")
+        if img:
+            md += [f"![price of the lag](images/{img.name})", ""]
+        rows = [{**q, "mpf": q["camera_step"]["metres_per_frame"], "dpf": q["camera_step"]["degrees_per_frame"],
+                 "first": (q.get("first_frame") or {}).get("rmse")} for q in lag["sequences"]]
+        md += [table(rows, [("frames", "frames"), ("mpf", "m / frame"), ("dpf", "deg / frame"),
+                            ("lag_rmse", "lag RMSE"), ("lag_psnr", "PSNR dB"), ("lag_ssim", "SSIM"),
+                            ("lag_rmse_max", "worst RMSE"), ("first", "frame 0 RMSE (no SSR)"),
+                            ("single_ms", "single ms"), ("lag0_ms", "lag 0 ms"), ("lag1_ms", "lag 1 ms"),
+                            ("saved_vs_lag0_ms", "saved vs lag 0"), ("saved_vs_single_ms", "saved vs single"),
+                            ("lag0_max_abs_diff", "lag 0 = single")]), ""]
+    if "kernels" in s:
+        md += ["## Every kernel and every copy", "",
+               "Each pass alone on the frame's buffers, median of N after warm-up from profiling events. GB/s "
+               "counts each port's bytes once (a lower bound of the traffic); `of stream` sets it beside the "
+               "device's measured stream-copy bandwidth. Build time is apart (PoCL's on-disk cache may make it "
+               "small); `first launch` includes PoCL's work-group compile. Copies: a lag-0 hybrid frame with both "
+               "roles on the same device in two contexts (the Shared Data path).", ""]
+        for d in s["kernels"]["devices"]:
+            dev = d["device"]
+            md += [f"**{dev['index']} {dev['name']}** (PoCL {dev['pocl_version']}), {d['scene'].split('/')[-1]} "
+                   f"{d['width']}x{d['height']}; single-device frame {d['frame']['wall_ms']:.1f} ms wall, passes "
+                   f"{d['frame']['sum_of_passes_ms']:.1f} ms; builds {sum(b['build_s'] for b in d['builds']):.2f} s "
+                   f"for {len(d['builds'])} programs.", "",
+                   table(d["passes"], [("pass", "pass"), ("kernel", "kernel"), ("ms", "ms"), ("min_ms", "min ms"),
+                                       ("mpix_s", "Mpix/s"), ("mrays_s", "Mrays/s"), ("msteps_s", "Msteps/s"),
+                                       ("gb_s", "GB/s"), ("fraction_of_stream", "of stream"),
+                                       ("first_launch_s", "first launch s")]), "",
+                   table(d["copies"]["copies"], [("copy", "copy"), ("what", "what"), ("bytes", "bytes"),
+                                                 ("ms", "ms"), ("gb_s", "GB/s"), ("fraction_of_stream", "of stream")]),
+                   "", f"Bytes a pixel: {d['copies']['bytes_per_pixel']}.", ""]
+    if "limits" in s:
+        from bench.limits import rows_of
+
+        md += ["## Limits", "",
+               "Copies between a reused host array and a device buffer (the Shared Data path), device to device, "
+               "and the suite's own kernels (`kernels/bench_limits.cl`): stream copy (read + write), stream read, "
+               "gathers with random indices and within +-64 of the work-item (a march's access).", ""]
+        for d in s["limits"]["devices"]:
+            md += [f"**{d['device']['index']} {d['device']['name']}** ({d['buffer_mib']} MiB buffers)", "",
+                   table(rows_of(d), [("limit", "limit"), ("ms", "ms"), ("MB", "MB"), ("GB/s", "GB/s")]), ""]
+    if "peers" in s:
+        p = s["peers"]
+        e = p.get("embree") or {}
+        rows = [{"who": f"ours: {r['device']['index']} {r['device']['name']}", "ms": r["kernel_ms"],
+                 "mr": r["mrays_per_s"], "ratio": r.get("ratio_vs_embree_trimesh"),
+                 "same": r.get("same_triangle_fraction"), "build": r["program_build_s"]} for r in p["runs"]]
+        if "trimesh_ms" in e:
+            rows += [{"who": "Embree via trimesh", "ms": e["trimesh_ms"], "mr": e["trimesh_mrays_per_s"], "ratio": 1.0,
+                      "build": e["scene_build_s"]},
+                     {"who": "Embree (embreex direct)", "ms": e["embreex_direct_ms"], "mr": e["embreex_direct_mrays_per_s"]}]
+        md += ["## Peers: the G-buffer against Embree", "",
+               f"Primary rays of {p['scene'].split('/')[-1]} ({p['triangles']:,} triangles) at {p['width']}x{p['height']}; "
+               f"host BVH build {p['bvh_build_s']:.2f} s. Ours writes the whole G-buffer; Embree returns the "
+               "triangle index only (bench/README.md).", "",
+               table(rows, [("who", "who"), ("ms", "ms"), ("mr", "Mrays/s"), ("ratio", "vs Embree (trimesh)"),
+                            ("same", "same triangle"), ("build", "build s")]), ""]
+        if "error" in e:
+            md += [e["error"], ""]
+    md += ["## Data", "", f"The JSON this page came from: `{json_path or 'see --json'}` (not committed: "
+           "regenerate with the command above)." if json_path else "", ""]
+    path = out / "results.md"
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text("\n".join(md) + "\n", encoding="utf-8")
+    tmp.replace(path)
+    return path
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m bench.report", description=__doc__.splitlines()[0])
+    ap.add_argument("json", help="the suite's JSON (python -m bench.run --json OUT)")
+    ap.add_argument("--out", default=str(ROOT / "docs"))
+    a = ap.parse_args(argv)
+    data = json.loads(Path(a.json).read_text(encoding="utf-8"))
+    print(f"wrote {write_report(data, a.out, json_path=a.json)}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
