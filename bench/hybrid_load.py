@@ -12,8 +12,8 @@ For every load, in the same process and interleaved (``--rounds`` times single t
 - ``single``: ``SingleSchedule`` on the main device, every pass there;
 - ``hybrid``: ``HybridSchedule`` with lag 1 (pipelined as in the paper: frame N merged with the
   reflection of frame N-1), SSR on the second device;
-steady-state frame time = median wall time a frame (first 2 frames of each run left out),
-along the scene's camera path.
+steady-state frame time = median of the wall time from one frame's arrival to the next
+(``frame_periods``; first 2 frames of each run left out), along the scene's camera path.
 
 Ideal pipelined bound, from the hybrid run's own stage times (medians of the profiling
 events): ``max(main stage, second stage)`` with main stage = gbuffer + lighting + pack + merge +
@@ -161,6 +161,25 @@ def _med(frames, key):
     return statistics.median(vals) if vals else 0.0
 
 
+def frame_periods(frames, timings: list | None = None, walls: list | None = None) -> list[float]:
+    """Steady-state frame times of a run: the wall time from one frame's arrival to the next
+    (ms), from frame ``WARMUP_FRAMES`` on. A schedule's own ``frame_wall`` leaves out the host
+    work after the frame's last read (copying its images out, the trace), during which a
+    pipelined second device keeps running; the period between arrivals is the throughput."""
+    periods = []
+    last = time.perf_counter()
+    for i, f in frames:
+        now = time.perf_counter()
+        if i >= WARMUP_FRAMES:
+            periods.append((now - last) * 1e3)
+            if timings is not None:
+                timings.append(f.timings_ms)
+            if walls is not None:
+                walls.append(f.timings_ms["frame_wall"])
+        last = now
+    return periods
+
+
 def measure_load(scene, settings, roles, k: int, frames: int, rounds: int, bvh=None) -> dict:
     """Single and hybrid (lag 1) at load ``k``, interleaved ``rounds`` times."""
     from ssr_cl.pipeline import HybridSchedule, SingleSchedule
@@ -171,16 +190,10 @@ def measure_load(scene, settings, roles, k: int, frames: int, rounds: int, bvh=N
     hybrid = HybridSchedule(sc, dataclasses.replace(settings, mode="hybrid", lag=1), roles, bvh,
                             warn=lambda m: print(f"hybrid_load: {m}", file=sys.stderr))
     setup_s = time.perf_counter() - t0
-    s_ms, h_ms, s_t, h_t = [], [], [], []
+    s_ms, h_ms, s_t, h_t, s_wall, h_wall = [], [], [], [], [], []
     for _ in range(rounds):
-        for i, f in single.frames(frames):
-            if i >= WARMUP_FRAMES:
-                s_ms.append(f.timings_ms["frame_wall"])
-                s_t.append(f.timings_ms)
-        for i, f in hybrid.frames(frames, lag=1):
-            if i >= WARMUP_FRAMES:
-                h_ms.append(f.timings_ms["frame_wall"])
-                h_t.append(f.timings_ms)
+        s_ms += frame_periods(single.frames(frames), s_t, s_wall)
+        h_ms += frame_periods(hybrid.frames(frames, lag=1), h_t, h_wall)
     fell_back = hybrid.ssr_stage is None
     single_ms = statistics.median(s_ms)
     hybrid_ms = statistics.median(h_ms)
@@ -195,7 +208,9 @@ def measure_load(scene, settings, roles, k: int, frames: int, rounds: int, bvh=N
         "single_min_ms": min(s_ms),
         "single_samples_ms": s_ms,
         "single_passes_ms": {key: _med(s_t, key) for key in SINGLE_PASS_KEYS},
+        "single_frame_wall_ms": statistics.median(s_wall),
         "hybrid_ms": hybrid_ms,
+        "hybrid_frame_wall_ms": statistics.median(h_wall),
         "hybrid_min_ms": min(h_ms),
         "hybrid_samples_ms": h_ms,
         "hybrid_stage_ms": {key: _med(h_t, key) for key in (*MAIN_KEYS, *SECOND_KEYS)},
@@ -211,11 +226,20 @@ def measure_load(scene, settings, roles, k: int, frames: int, rounds: int, bvh=N
     }
 
 
-def crossover(points: list[dict]) -> dict:
-    """Where the measured speed-up crosses 1 along the load axis (log-interpolated)."""
+NOISE_BAND = 0.03  # speed-ups within 3% of 1 are a tie on this machine
+
+
+def crossover(points: list[dict], band: float = NOISE_BAND) -> dict:
+    """Where the measured speed-up crosses 1 along the load axis (log-interpolated); a tie
+    when every speed-up lies within ``band`` of 1."""
     pts = sorted(points, key=lambda p: p["load"])
     if not pts:
         return {"load": None, "text": "no loads measured"}
+    if all(abs(p["speedup"] - 1.0) <= band for p in pts):
+        lo, hi = min(p["speedup"] for p in pts), max(p["speedup"] for p in pts)
+        return {"load": None, "tie": True,
+                "text": f"no crossover: hybrid and single tie within {band:.0%} at every load "
+                        f"(speed-up {lo:.2f}..{hi:.2f}, K = {pts[0]['load']}..{pts[-1]['load']})"}
     for a, b in zip(pts, pts[1:]):
         if (a["speedup"] - 1.0) * (b["speedup"] - 1.0) <= 0 and a["speedup"] != b["speedup"]:
             la, lb = math.log(a["load"]), math.log(b["load"])

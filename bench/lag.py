@@ -16,7 +16,8 @@ Error of lag 1's beauty against single's beauty of the same frame, over the refl
 (geometry, roughness < cut-off) of that frame: RMSE, PSNR, SSIM (``ssr_cl.metrics.compare``,
 data range of single's image over the mask), per frame and the median over frames 1..N-1.
 ``camera_step``: how far the camera moves a frame (metres, and degrees of view direction).
-Time: steady-state frame time (median, first 2 frames out) of each run; pipelining saves
+Time: steady-state frame time (median period between frame arrivals, first 2 frames out,
+``bench.hybrid_load.frame_periods``) of each run; pipelining saves
 ``lag0_ms - lag1_ms`` against the synchronous hybrid and ``single_ms - lag1_ms`` against single.
 """
 
@@ -31,7 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
-from bench.hybrid_load import ROOT, run_worker, setup_environment, watchdog, open_roles
+from bench.hybrid_load import ROOT, frame_periods, open_roles, run_worker, setup_environment, watchdog
 
 DEFAULT_SCENE = ROOT / "scenes" / "mirror_floor.toml"
 
@@ -51,10 +52,17 @@ def _camera_step(scene, n: int) -> dict:
             "degrees_per_frame": statistics.median(ang) if ang else 0.0}
 
 
-def _steady(ms: list[float]) -> float:
-    from ssr_cl.pipeline import steady_state_ms
+def _collect(frames, out: list):
+    """Pass frames through, keeping (index, beauty, source frame) for after the timed run."""
+    for k, f in frames:
+        out.append((k, _Lite(f.images["beauty"][:3].copy(), f.extra.get("ssr_source_frame"))))
+        yield k, f
 
-    return steady_state_ms(ms)
+
+class _Lite:
+    def __init__(self, beauty, source):
+        self.images = {"beauty": beauty}
+        self.extra = {"ssr_source_frame": source}
 
 
 def measure_sequence(scene, settings, roles, n: int, bvh=None) -> dict:
@@ -67,21 +75,24 @@ def measure_sequence(scene, settings, roles, n: int, bvh=None) -> dict:
     hyb_settings = dataclasses.replace(settings, mode="hybrid")
     warn = lambda m: print(f"lag: {m}", file=sys.stderr)  # noqa: E731
     cutoff = settings.roughness_cutoff
-    ref, masks, single_ms = [], [], []
-    for k, f in single.frames(n):
-        img = f.images
-        ref.append(img["beauty"][:3].copy())
-        masks.append(np.isfinite(img["depth"]) & (img["depth"] > 0) & (img["orm"][1] < cutoff))
-        single_ms.append(f.timings_ms["frame_wall"])
+    ref, masks = [], []
+
+    def keep(frames):
+        for k, f in frames:
+            img = f.images
+            ref.append(img["beauty"][:3].copy())
+            masks.append(np.isfinite(img["depth"]) & (img["depth"] > 0) & (img["orm"][1] < cutoff))
+            yield k, f
+
+    single_ms = frame_periods(keep(single.frames(n)))
     lag0 = HybridSchedule(scene, hyb_settings, roles, bvh, warn=warn)
-    lag0_ms, lag0_diff = [], 0.0
-    for k, f in lag0.frames(n, lag=0):
-        lag0_ms.append(f.timings_ms["frame_wall"])
-        lag0_diff = max(lag0_diff, float(np.abs(f.images["beauty"][:3] - ref[k]).max()))
+    lag0_frames = []
+    lag0_ms = frame_periods(_collect(lag0.frames(n, lag=0), lag0_frames))
+    lag0_diff = max(float(np.abs(f.images["beauty"] - ref[k]).max()) for k, f in lag0_frames)
     lag1 = HybridSchedule(scene, hyb_settings, roles, bvh, warn=warn)
-    lag1_ms, per_frame = [], []
-    for k, f in lag1.frames(n, lag=1):
-        lag1_ms.append(f.timings_ms["frame_wall"])
+    per_frame, lag1_frames = [], []
+    lag1_ms = frame_periods(_collect(lag1.frames(n, lag=1), lag1_frames))
+    for k, f in lag1_frames:
         m = masks[k]
         dr = float(ref[k][:, m].max() - ref[k][:, m].min()) if m.any() else 1.0
         c = compare(f.images["beauty"][:3], ref[k], m, dr or 1.0)
@@ -95,7 +106,7 @@ def measure_sequence(scene, settings, roles, n: int, bvh=None) -> dict:
         vals = [c[key] for c in body if math.isfinite(c[key])]
         return statistics.median(vals) if vals else None
 
-    s, l0, l1 = _steady(single_ms), _steady(lag0_ms), _steady(lag1_ms)
+    s, l0, l1 = (statistics.median(x) for x in (single_ms, lag0_ms, lag1_ms))
     return {
         "frames": n,
         "camera_step": _camera_step(scene, n),

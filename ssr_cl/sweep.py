@@ -22,7 +22,11 @@ gives SSR to), against
     so this error is the tracer's own (step size, distance and step caps).
 
 Metrics from ``ssr_cl.metrics.compare`` (RMSE, PSNR, SSIM; FLIP when ``flip_evaluator``
-imports), one data range for every point (the range of ``ref.rgb`` over the mask). Rates over
+imports) on the tone-mapped reflection, ``tonemap(x) = x / (1 + x)`` per channel (data range
+1): in linear radiance a few specular highlights seen in a mirror (the reference shades the
+hit as seen along the reflected ray, SSR reuses the colour the camera saw there) dominate the
+RMSE and no SSR setting moves them (glossy_corridor: 22.7 linear RMSE at every setting);
+display-referred values weigh every pixel alike. ``ref_linear_rmse`` keeps the linear RMSE. Rates over
 the reflective pixels: ``hit_rate`` (status 1), ``step_cap_rate`` (status 4: ``max_steps``
 ran out first), ``offscreen_rate`` (2), ``max_distance_rate`` (3); ``visible_rate`` is the
 fraction whose reference hit is visible on screen (``ref.A``), the ceiling of a perfect SSR.
@@ -143,6 +147,12 @@ def _open(device):
     return Device.open(device) if isinstance(device, DeviceInfo) else device
 
 
+def tonemap(x: np.ndarray) -> np.ndarray:
+    """Reinhard's ``x / (1 + x)`` per channel (negative values clamped to 0)."""
+    x = np.maximum(np.asarray(x, np.float64), 0.0)
+    return x / (1.0 + x)
+
+
 def merged_reflection(ssr: np.ndarray, env) -> np.ndarray:
     """``conf * ssr.rgb + (1 - conf) * env`` as the merge pass forms it (before Fresnel)."""
     s = np.asarray(ssr, np.float64)
@@ -205,10 +215,12 @@ class _SsrRunner:
         return {k: v.copy() for k, v in self.host.items()}
 
 
-def _point_row(method, point, samples, out, env, mask, ref_rgb, ref_vis, ref_px, conv_refl, data_range):
+def _point_row(method, point, samples, out, env, mask, ref_rgb, ref_vis, ref_px, conv_refl, ref_linear):
+    """One row; ``ref_rgb`` and ``conv_refl`` are tone-mapped, ``refl`` comes back tone-mapped."""
     from ssr_cl.metrics import compare, rmse
 
-    refl = merged_reflection(out["ssr"], env)
+    linear = merged_reflection(out["ssr"], env)
+    refl = tonemap(linear)
     status = out["ssr_status"]
     n = max(int(mask.sum()), 1)
     hits = (status == 1) & mask
@@ -241,11 +253,12 @@ def _point_row(method, point, samples, out, env, mask, ref_rgb, ref_vis, ref_px,
         "offscreen_rate": int(((status == 2) & mask).sum()) / n,
         "max_distance_rate": int(((status == 3) & mask).sum()) / n,
         "hit_px_error": err_px,
-        "ref": compare(refl, ref_rgb, mask, data_range),
+        "ref": compare(refl, ref_rgb, mask, 1.0),
         "ref_visible_rmse": rmse(refl, ref_rgb, mask & ref_vis),
+        "ref_linear_rmse": rmse(linear, ref_linear, mask),
     }
     if conv_refl is not None:
-        row["conv"] = compare(refl, conv_refl, mask, data_range)
+        row["conv"] = compare(refl, conv_refl, mask, 1.0)
     return row, refl
 
 
@@ -276,13 +289,12 @@ def run_sweep(scene, device, grid: SweepGrid | None = None, methods: Sequence[st
     depth, orm = images["depth"], images["orm"]
     geometry = np.isfinite(depth) & (depth > 0)
     mask = geometry & (orm[1] < settings.roughness_cutoff)
-    ref_rgb = images["ref"][:3].astype(np.float64)
+    ref_linear = images["ref"][:3].astype(np.float64)
+    ref_rgb = tonemap(ref_linear)
     ref_vis = images["ref"][3] > 0.5
     t0 = time.perf_counter()
     ref_px = _reference_hits(scene, images, frame.camera, mask)
     ref_hits_s = time.perf_counter() - t0
-    data_range = float(ref_rgb[:, mask].max() - ref_rgb[:, mask].min()) if mask.any() else 1.0
-    data_range = data_range if data_range > 0 else 1.0
     runner = _SsrRunner(renderer.stage, w, h)
 
     rows: list[dict] = []
@@ -294,7 +306,7 @@ def run_sweep(scene, device, grid: SweepGrid | None = None, methods: Sequence[st
         samples = runner.time(method, params, grid.warmup, grid.repeats)
         out = runner.outputs(method, params)
         row, conv_refl = _point_row(method, conv_point, samples, out, env, mask, ref_rgb, ref_vis,
-                                    ref_px, None, data_range)
+                                    ref_px, None, ref_linear)
         row["conv"] = {"rmse": 0.0, "psnr": INF, "ssim": 1.0, "pixels": int(mask.sum())}
         rows.append(row)
         say(f"{method} converged: {row['time_ms']:.1f} ms, rmse vs ref {row['ref']['rmse']:.4f}")
@@ -304,7 +316,7 @@ def run_sweep(scene, device, grid: SweepGrid | None = None, methods: Sequence[st
             samples = runner.time(method, params, grid.warmup, grid.repeats)
             out = runner.outputs(method, params)
             row, _ = _point_row(method, point, samples, out, env, mask, ref_rgb, ref_vis, ref_px,
-                                conv_refl, data_range)
+                                conv_refl, ref_linear)
             rows.append(row)
             if (i + 1) % 10 == 0 or i + 1 == len(points):
                 say(f"{method}: {i + 1}/{len(points)} points")
@@ -321,7 +333,7 @@ def run_sweep(scene, device, grid: SweepGrid | None = None, methods: Sequence[st
         "reflective_pixels": int(mask.sum()),
         "visible_rate": float(ref_vis[mask].mean()) if mask.any() else 0.0,
         "roughness_cutoff": settings.roughness_cutoff,
-        "data_range": data_range,
+        "metric_space": "tonemap x/(1+x), data range 1",
         "false_hit_test": (f"ref.A == 0 or > {FALSE_HIT_PX:g} px from the Embree hit"
                            if ref_px is not None else "ref.A == 0 (Embree not installed)"),
         "flip": flip(np.zeros((3, 3, 3)), np.zeros((3, 3, 3))) is not None,
@@ -397,7 +409,7 @@ def setting_label(r: dict) -> str:
 CSV_COLUMNS = ("method", "step_length", "stride", "max_distance", "max_steps", "converged", "pareto",
                "time_ms", "time_min_ms", "msteps_per_s", "hit_rate", "false_hit_rate", "step_cap_rate",
                "offscreen_rate", "max_distance_rate", "hit_px_error", "ref_rmse", "ref_psnr", "ref_ssim",
-               "ref_flip", "ref_visible_rmse", "conv_rmse", "conv_psnr", "conv_ssim", "conv_flip")
+               "ref_flip", "ref_visible_rmse", "ref_linear_rmse", "conv_rmse", "conv_psnr", "conv_ssim", "conv_flip")
 
 
 def flat_row(r: dict) -> dict:
@@ -434,8 +446,8 @@ def plot_sweep(rows: Sequence[dict], path, title: str | None = None) -> Path | N
         return None
     colours = {"linear": "tab:blue", "dda": "tab:orange"}
     fig, axes = plt.subplots(1, 2, figsize=(12, 4.6))
-    for ax, against, label in ((axes[0], "ref", "RMSE vs ray-traced reference"),
-                               (axes[1], "conv", "RMSE vs converged SSR (tracer error)")):
+    for ax, against, label in ((axes[0], "ref", "RMSE vs ray-traced reference (tone-mapped)"),
+                               (axes[1], "conv", "RMSE vs converged SSR (tracer error, tone-mapped)")):
         front = pareto_front(rows, against=against)
         for method in dict.fromkeys(r["method"] for r in rows):
             c = colours.get(method, None)
