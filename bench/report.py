@@ -189,6 +189,38 @@ def _sweep_md(name: str, sc: dict, img: str | None) -> str:
     return "\n".join(out)
 
 
+def _headlines(s: dict) -> list[str]:
+    """The figures the closing note quotes, in one list at the top of the page."""
+    out = ["## Headline figures", ""]
+    for setup, r in s.get("hybrid", {}).get("setups", {}).items():
+        if "points" not in r:
+            continue
+        pts = sorted(r["points"], key=lambda p: p["load"])
+        lo, hi = pts[0], pts[-1]
+        eff = [p["efficiency"] for p in pts]
+        out.append(f"- Hybrid vs single, **{setup}**: {r['crossover']['text']}. K = {lo['load']}: single "
+                   f"{lo['single_ms']:.1f} ms, hybrid {lo['hybrid_ms']:.1f} ms (speed-up {lo['speedup']:.2f}, ideal "
+                   f"{lo['ideal_speedup']:.2f}); K = {hi['load']}: single {hi['single_ms']:.1f} ms, hybrid "
+                   f"{hi['hybrid_ms']:.1f} ms (speed-up {hi['speedup']:.2f}, ideal {hi['ideal_speedup']:.2f}); "
+                   f"measured / ideal speed-up {min(eff):.2f}..{max(eff):.2f}.")
+    for name, sc in s.get("sweep", {}).get("scenes", {}).items():
+        for m, t in sc["targets"].items():
+            b = t["best_within_tolerance"]
+            if b:
+                out.append(f"- Sweep **{name}**, {m}: fastest setting within 1% of the converged error: "
+                           f"{_setting(b)}, {b['time_ms']:.2f} ms = {t['time_ratio']:.3f} of the converged "
+                           f"{t['converged']['time_ms']:.1f} ms (RMSE {b['ref_rmse']:.4f} vs {t['converged']['ref_rmse']:.4f}); "
+                           f"1/4-time target {'met' if t['met'] else 'not met'}.")
+            else:
+                out.append(f"- Sweep **{name}**, {m}: no setting within 1% of the converged error.")
+    for q in s.get("lag", {}).get("sequences", []):
+        out.append(f"- Lag 1, {q['frames']} frames ({q['camera_step']['degrees_per_frame']:.1f} deg/frame): RMSE "
+                   f"{q['lag_rmse']:.4f} (PSNR {q['lag_psnr']:.1f} dB) against single on the reflective pixels, for "
+                   f"{q['saved_vs_lag0_ms']:.1f} ms a frame saved against lag 0 ({q['lag0_ms']:.1f} -> "
+                   f"{q['lag1_ms']:.1f} ms; single {q['single_ms']:.1f} ms).")
+    return out + [""] if len(out) > 2 else []
+
+
 def write_report(data: dict, out_dir, json_path=None) -> Path:
     """Write ``out_dir/results.md`` and ``out_dir/images/*.png`` from the suite's data."""
     from ssr_cl.sweep import plot_sweep, write_csv
@@ -207,6 +239,7 @@ def write_report(data: dict, out_dir, json_path=None) -> Path:
           "The machine is shared and noisy: figures are medians of several runs, and every comparison that "
           "matters (single against hybrid, one SSR setting against another) is measured side by side in one run.",
           "", "## The machine", "", _machine(data), ""]
+    md += _headlines(s)
 
     if "hybrid" in s:
         md += ["## Single against hybrid as the main device's load grows (the paper's experiment)", "",

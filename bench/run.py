@@ -65,7 +65,7 @@ def config(quick: bool) -> dict:
         "sweep": {"scenes": ["scenes/mirror_floor.toml", "scenes/glossy_corridor.toml"], "width": 480,
                   "height": 270, "grid": "full"},
         "hybrid": {"scene": "scenes/mirror_floor.toml", "width": 640, "height": 360, "loads": [1, 2, 4, 8, 16, 32],
-                   "frames": 8, "rounds": 2, "setups": ["split", "pthread2"]},
+                   "frames": 10, "rounds": 3, "setups": ["split", "pthread2"]},
         "lag": {"scene": "scenes/mirror_floor.toml", "width": 640, "height": 360, "sequences": [10, 30]},
     }
 
