@@ -281,7 +281,11 @@ class HybridSchedule:
         run = ssr.run("ssr", uploads)
         results = shared.download(ssr, "ssr", self.to_main, k, [run])
         ssr.queue.flush()
-        return {"gate": gate, "uploads": uploads, "run": run, "results": results, "downloads": downloads}
+        # camera_ev is kept: pyopencl's event of a host copy waits for it in its destructor while
+        # holding the GIL; dropped here it could wait on an earlier frame's gate, which only a
+        # Python callback (needing the GIL) completes: a deadlock (seen in the full test run)
+        return {"gate": gate, "camera": camera_ev, "uploads": uploads, "run": run, "results": results,
+                "downloads": downloads}
 
     def _result_of(self, source: int, pending: dict) -> dict:
         """Make sure frame ``source``'s reflection is in its slot; return its SSR timings.
