@@ -17,7 +17,7 @@ Error of lag 1's beauty against single's beauty of the same frame, over the refl
 data range of single's image over the mask), per frame and the median over frames 1..N-1.
 ``camera_step``: how far the camera moves a frame (metres, and degrees of view direction).
 Time: steady-state frame time (median period between frame arrivals, first 2 frames out,
-``bench.hybrid_load.frame_periods``) of each run; pipelining saves
+``bench.hybrid_load.frame_periods``) over ``rounds`` interleaved runs of each; pipelining saves
 ``lag0_ms - lag1_ms`` against the synchronous hybrid and ``single_ms - lag1_ms`` against single.
 """
 
@@ -65,7 +65,7 @@ class _Lite:
         self.extra = {"ssr_source_frame": source}
 
 
-def measure_sequence(scene, settings, roles, n: int, bvh=None) -> dict:
+def measure_sequence(scene, settings, roles, n: int, bvh=None, rounds: int = 2) -> dict:
     import dataclasses
 
     from ssr_cl.metrics import compare
@@ -92,6 +92,10 @@ def measure_sequence(scene, settings, roles, n: int, bvh=None) -> dict:
     lag1 = HybridSchedule(scene, hyb_settings, roles, bvh, warn=warn)
     per_frame, lag1_frames = [], []
     lag1_ms = frame_periods(_collect(lag1.frames(n, lag=1), lag1_frames))
+    for _ in range(rounds - 1):  # timing only: more runs of each, interleaved, against neighbours' noise
+        single_ms += frame_periods(single.frames(n))
+        lag0_ms += frame_periods(lag0.frames(n, lag=0))
+        lag1_ms += frame_periods(lag1.frames(n, lag=1))
     for k, f in lag1_frames:
         m = masks[k]
         dr = float(ref[k][:, m].max() - ref[k][:, m].min()) if m.any() else 1.0
@@ -109,6 +113,7 @@ def measure_sequence(scene, settings, roles, n: int, bvh=None) -> dict:
     s, l0, l1 = (statistics.median(x) for x in (single_ms, lag0_ms, lag1_ms))
     return {
         "frames": n,
+        "rounds": rounds,
         "camera_step": _camera_step(scene, n),
         "single_ms": s, "lag0_ms": l0, "lag1_ms": l1,
         "saved_vs_lag0_ms": l0 - l1, "saved_vs_single_ms": s - l1,

@@ -203,6 +203,16 @@ def _headlines(s: dict) -> list[str]:
                    f"{lo['ideal_speedup']:.2f}); K = {hi['load']}: single {hi['single_ms']:.1f} ms, hybrid "
                    f"{hi['hybrid_ms']:.1f} ms (speed-up {hi['speedup']:.2f}, ideal {hi['ideal_speedup']:.2f}); "
                    f"measured / ideal speed-up {min(eff):.2f}..{max(eff):.2f}.")
+    setups = s.get("hybrid", {}).get("setups", {})
+    if "points" in setups.get("split", {}) and "points" in setups.get("pthread2", {}):
+        one = {p["load"]: p["single_ms"] for p in setups["pthread2"]["points"]}
+        pairs = [(p["load"], one[p["load"]] / p["hybrid_ms"]) for p in setups["split"]["points"] if p["load"] in one]
+        if pairs:
+            out.append("- Against the best single device of this machine (one PoCL device with both cores: "
+                       "pthread2's single column, another process, run after), the split hybrid's speed-up is "
+                       + ", ".join(f"{v:.2f} at K = {k}" for k, v in pairs)
+                       + ": the split's single baseline has one core, the hybrid two; splitting the cores "
+                         "between passes pays only where the SSR stage and the main stage are of a size.")
     for name, sc in s.get("sweep", {}).get("scenes", {}).items():
         for m, t in sc["targets"].items():
             b = t["best_within_tolerance"]

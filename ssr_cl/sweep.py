@@ -76,7 +76,7 @@ class SweepGrid:
     step_length: tuple = (0.01, 0.02, 0.05, 0.1, 0.2, 0.4)
     stride: tuple = (1.0, 2.0, 4.0, 8.0, 16.0)
     max_distance: tuple = (2.0, 5.0, 10.0, INF)
-    max_steps: tuple = (32, 64, 128, 256, 512)
+    max_steps: tuple = (32, 64, 128, 256, 512, 1024)
     repeats: int = 3
     warmup: int = 1
 
