@@ -623,10 +623,12 @@ __kernel void ssr_linear8(SSR_KERNEL_ARGS) {
 
     /* ---- the march. Operators only: PoCL 3.0 from PyPI calls builtins (fmin, select, any,
      * convert_int8...) out of line, which cost more than the rest of the step (DESIGN.md). */
-    int8 active = act;
-    int8 status = (int8)(capped ? SSR_STEP_CAP : SSR_MAX_DISTANCE);
+    /* Per lane, only what the verdicts need: active (still marching), the step it stopped at
+     * and whether that was a hit; a lane that stopped without a hit left the frustum. */
+    int8 active = act, hits = (int8)(0);
     int8 steps = (int8)(n);
     float8 d_prev = -o_z;
+    const int8 own = (int8)(i0) + lane; /* the starting pixel: never tested */
     for (int s = 1; s <= n; ++s) {
         a4 = active.lo | active.hi;
         a2 = a4.lo | a4.hi;
@@ -638,10 +640,9 @@ __kernel void ssr_linear8(SSR_KERNEL_ARGS) {
         float8 px = qx * inv * sx + cx, py = cy - qy * inv * sy; /* ssr_project */
         int8 inside = (dq >= near) & (dq <= far) & (px >= 0.0f) & (px < fw) & (py >= 0.0f) & (py < fh);
         int8 leave = active & ~inside;
-        status = leave ? (int8)(SSR_OFFSCREEN) : status;
-        steps = leave ? (int8)(s) : steps;
         active &= inside;
-        /* the depth under each lane (lanes that are done read pixel 0) */
+        /* the depth under each lane (lanes that are done read pixel 0). Measured: clamping the
+         * pixel instead, so that the load need not wait for the inside test, was slower */
         float8 gx = active ? px : 0.0f, gy = active ? py : 0.0f;
         int8 ix = (int8)((int)gx.s0, (int)gx.s1, (int)gx.s2, (int)gx.s3, (int)gx.s4, (int)gx.s5,
                          (int)gx.s6, (int)gx.s7);
@@ -650,14 +651,17 @@ __kernel void ssr_linear8(SSR_KERNEL_ARGS) {
         int8 j = iy * width + ix;
         float8 db = (float8)(ssr_depth[j.s0], ssr_depth[j.s1], ssr_depth[j.s2], ssr_depth[j.s3],
                              ssr_depth[j.s4], ssr_depth[j.s5], ssr_depth[j.s6], ssr_depth[j.s7]);
-        int8 in_origin = (ix == xs) & (iy == y);
         float8 zmax = d_prev > dq ? d_prev : dq, zmin = d_prev > dq ? dq : d_prev;
-        int8 hit = active & ~in_origin & (zmax >= db) & (zmin <= db + thickness);
-        status = hit ? (int8)(SSR_HIT) : status;
-        steps = hit ? (int8)(s) : steps;
+        int8 hit = active & (j != own) /* not the starting pixel */ & (zmax >= db) & (zmin <= db + thickness);
+        int8 stop = leave | hit;
+        steps = stop ? (int8)(s) : steps;
+        hits |= hit;
         active &= ~hit;
         d_prev = dq;
     }
+    int8 status = (int8)(capped ? SSR_STEP_CAP : SSR_MAX_DISTANCE);
+    status = act & ~active ? (int8)(SSR_OFFSCREEN) : status; /* stopped, not by the end */
+    status = hits ? (int8)(SSR_HIT) : status;
     status = act ? status : (int8)(SSR_SKIPPED);
     steps = act ? steps : (int8)(0);
 
