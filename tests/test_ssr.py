@@ -216,6 +216,58 @@ def test_vector_linear_matches_scalar(cl_env, params):
     assert (vec["ssr_status"] == STATUS_HIT).sum() > 100
 
 
+def test_vector_linear_matches_scalar_on_garbage(cl_env):
+    """The float8 setup (half bits decoded in integer arithmetic, Newton rsqrt) and the half
+    writes (colour bits copied, Inf -> 65504, NaN -> 0; confidence rounded to nearest even)
+    agree with the scalar kernel on random bits too: NaN, Inf, subnormals in every plane."""
+    cam = make_camera(width=37, height=23)
+    packed = pack_reference(**trace_gbuffer(cam, mirror_room()))
+    rng = np.random.default_rng(99)
+    H, W = cam.height, cam.width
+    noisy = {k: v.copy() for k, v in packed.items()}
+    for name in ("ssr_normal", "ssr_material", "ssr_color"):
+        planes = noisy[name]
+        mask = rng.random(planes.shape) < 0.2
+        bits = rng.integers(0, 2**16, planes.shape, dtype=np.uint16).view(np.float16)
+        planes[mask] = bits[mask]
+    noisy["ssr_color"][:, ::3] = np.array([np.inf, -np.inf, np.nan], np.float16)[:, None, None]
+    bad = rng.random((H, W)) < 0.1
+    noisy["ssr_depth"][bad] = rng.choice([np.nan, np.inf, -1.0, 0.0, 1e-40], bad.sum())
+    for params in (SsrParams(), SsrParams(jitter=1.0, thickness=0.0, refine_steps=16)):
+        vec = run_ssr(cl_env, cam, noisy, "linear", params, lanes=8)
+        one = run_ssr(cl_env, cam, noisy, "linear", params, lanes=1)
+        for name in vec:
+            assert np.array_equal(vec[name].view(np.uint8), one[name].view(np.uint8)), name
+        check_outputs_sane(vec, W, H)
+        assert (vec["ssr_status"] == STATUS_HIT).sum() > 50
+
+
+def test_bench_ssr_quick(tmp_path):
+    """python -m bench.ssr runs (tiny image) and records what ran it and the gather baseline."""
+    import json
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parent.parent
+    env = dict(os.environ)
+    env["PYTHONPATH"] = os.pathsep.join(filter(None, [str(root), env.get("PYTHONPATH")]))
+    out = tmp_path / "ssr.json"
+    r = subprocess.run([sys.executable, "-m", "bench.ssr", "--quick", "--width", "64", "--height",
+                        "36", "--repeats", "1", "--warmup", "0", "--device", "0:0", "--variant",
+                        "linear8", "--json", str(out)], cwd=root, env=env, capture_output=True,
+                       text=True, timeout=300)
+    assert r.returncode == 0, r.stderr[-2000:]
+    data = json.loads(out.read_text())
+    (run,) = data["runs"]
+    assert run["device"]["platform_version"]
+    v = run["variants"]
+    assert set(v) == {"linear8", "gather_probe"}
+    assert v["linear8"]["marched_steps"] > 0 and v["linear8"]["gsteps_per_s"] > 0
+    assert v["gather_probe"]["marched_steps"] == 64 * 64 * 36
+
+
 @pytest.mark.parametrize("method", METHODS)
 def test_analytic_mirror(cl_env, method):
     """A mirror floor under a wall: the hit pixel is the projection of the point where the
