@@ -288,10 +288,33 @@ SSR_INLINE int ssr_linear_finish(__constant const Camera *cam, int width, int he
         const float step_length, const float max_distance, const int max_steps,               \
         const float thickness, const float roughness_cutoff, const float edge_fade,           \
         const float distance_fade, const float stride, const float jitter,                    \
-        const int refine_steps, const float start_offset,                                     \
+        const int refine_steps, const float start_offset, const int n_segments,               \
         __global const float *ssr_depth, __global const ushort *ssr_normal,                   \
         __global const ushort *ssr_material, __global const ushort *ssr_color,                \
-        __global ushort *ssr SSR_DEBUG_ARGS
+        __global const int *ssr_segments, __global ushort *ssr SSR_DEBUG_ARGS
+
+/* Which pixels a work-item marches. Without -DSSR_COMPACT=1: the 2D grid over the image
+ * (pixel x, y; ssr_linear8: 8 pixels from x = 8 * id0). With it: a 1D grid over the
+ * n_segments reflective 8-pixel row segments that compact.cl listed in ssr_segments (8
+ * work-items a segment for the one-pixel kernels, one for ssr_linear8); the pixels of other
+ * segments are never visited, and the host has zero-filled their outputs. */
+#ifndef SSR_COMPACT
+#define SSR_COMPACT 0
+#endif
+#if SSR_COMPACT
+#define SSR_SEGMENT_ORIGIN(item, x0, y)                                                      \
+    if ((item) >= n_segments) return;                                                        \
+    const int seg_ = ssr_segments[item], spr_ = (width + 7) / 8;                             \
+    const int y = seg_ / spr_, x0 = (seg_ - y * spr_) * 8
+#define SSR_PIXEL_OF_ITEM(x, y)                                                              \
+    const int item_ = get_global_id(0);                                                      \
+    SSR_SEGMENT_ORIGIN(item_ / 8, sx_, y);                                                   \
+    const int x = sx_ + item_ % 8
+#define SSR_SEGMENT_OF_ITEM(x0, y) SSR_SEGMENT_ORIGIN((int)get_global_id(0), x0, y)
+#else
+#define SSR_PIXEL_OF_ITEM(x, y) const int x = get_global_id(0), y = get_global_id(1)
+#define SSR_SEGMENT_OF_ITEM(x0, y) const int x0 = 8 * (int)get_global_id(0), y = get_global_id(1)
+#endif
 
 #if SSR_WRITE_DEBUG
 #define SSR_DEBUG_ARGS , __global int *ssr_status, __global float *ssr_hit_px, __global int *ssr_steps
@@ -345,7 +368,7 @@ SSR_INLINE int ssr_linear_count(float max_distance, float step_length, int max_s
 }
 
 __kernel void ssr_linear(SSR_KERNEL_ARGS) {
-    const int x = get_global_id(0), y = get_global_id(1);
+    SSR_PIXEL_OF_ITEM(x, y);
     if (x >= width || y >= height) return;
     const int npix = width * height;
     const int i = y * width + x;
@@ -397,7 +420,7 @@ __kernel void ssr_linear(SSR_KERNEL_ARGS) {
 }
 
 __kernel void ssr_dda(SSR_KERNEL_ARGS) {
-    const int x = get_global_id(0), y = get_global_id(1);
+    SSR_PIXEL_OF_ITEM(x, y);
     if (x >= width || y >= height) return;
     const int npix = width * height;
     const int i = y * width + x;
@@ -560,8 +583,7 @@ typedef union {
     } while (0)
 
 __kernel void ssr_linear8(SSR_KERNEL_ARGS) {
-    const int xg = get_global_id(0), y = get_global_id(1);
-    const int x0 = xg * 8;
+    SSR_SEGMENT_OF_ITEM(x0, y);
     if (x0 >= width || y >= height) return;
     const int npix = width * height;
     const int i0 = y * width + x0;

@@ -26,12 +26,13 @@ class Node:
     role: str = "main"
 
 
-# The paper's render graph: Geometry, Lighting, (pack for Shared Data), SSR, Merging; plus the
-# ray-traced reference that measures the error. The SSR pass is the only one on the SSR device.
+# The paper's render graph: Geometry, Lighting, (pack and compact for Shared Data), SSR, Merging;
+# plus the ray-traced reference that measures the error. SSR is the only pass on the SSR device.
 DEFAULT_GRAPH: tuple[Node, ...] = (
     Node("gbuffer"),
     Node("lighting"),
     Node("pack"),
+    Node("compact"),
     Node("ssr", role="ssr"),
     Node("merge"),
     Node("reference"),

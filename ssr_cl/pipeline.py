@@ -39,8 +39,9 @@ from ssr_cl import log
 from ssr_cl.features import build_options, scene_features
 from ssr_cl.graph import RunPass, compile_graph
 from ssr_cl.memory import check_roles, estimate_for_schedule
+from ssr_cl.passes.compact import Region
 from ssr_cl.programs import ProgramCache
-from ssr_cl.render import SingleDeviceRenderer, build_passes, port_table, wanted_images
+from ssr_cl.render import SingleDeviceRenderer, build_passes, port_table, read_region, wanted_images
 from ssr_cl.stage import DeviceStage, Frame, event_ms
 from ssr_cl.trace import Trace
 from ssr_cl.transfer import SharedData, bridge
@@ -120,7 +121,7 @@ class HybridSchedule:
         self.fallback: SingleDeviceRenderer | None = None  # single frames on the main device
         self.failed = False  # the second device failed: every frame from now on is single
         self.pending: dict[int, dict] = {}  # frame -> SSR-side events still running
-        self.finished: dict[int, dict] = {}  # frame -> SSR timings, reflection in its slot
+        self.finished: dict[int, dict] = {}  # frame -> SSR timings and spans, reflection in its slot
         self.trace = Trace()
         self.trace.add_device("main device", self.main.queue)
         self.frame_ms: list[float] = []
@@ -225,13 +226,16 @@ class HybridSchedule:
         last = main_events["camera"]
         for name in self.pre:
             last = main_events[name] = main.run(name, [last])
+        # what the SSR of this frame needs: its segments and the rows its rays can read
+        region = read_region(main, [last]) if "compact" in self.pre else Region.whole(self.width, self.height)
+        spans = self._spans(region)
         # Shared Data: the slot of frame k must no longer be read (frame k-2's copies)
         slot = shared.slot(k)
         slot.wait_readers()
-        downloads = shared.download(main, "main", self.to_ssr, k, [last])
+        downloads = shared.download(main, "main", self.to_ssr, k, [last], spans)
         main.queue.flush()
         try:
-            pending[k] = self._enqueue_ssr(k, cam, downloads)
+            pending[k] = self._enqueue_ssr(k, cam, downloads, region, spans)
         except (SsrError, cl.Error) as error:
             self._fall_back(f"the SSR device failed at frame {k} ({error})")
             return self._render_main_only(camera, k)
@@ -243,11 +247,15 @@ class HybridSchedule:
             waits = [fill]
         else:
             try:
-                ssr_timings = self._result_of(source, pending)
+                result = self._result_of(source, pending)
             except (SsrError, cl.Error, RuntimeError) as error:
                 self._fall_back(f"the SSR device failed at frame {source} ({error})")
                 return self._render_main_only(camera, k)
-            waits = shared.upload(main, "main", self.to_main, source)
+            # rows outside the source frame's reflective rows hold no reflection
+            fill = cl.enqueue_fill_buffer(main.queue, main.images["ssr"], np.float16(0), 0,
+                                          main.ports["ssr"].nbytes(self.width, self.height))
+            waits = [fill, *shared.upload(main, "main", self.to_main, source, [fill],
+                                          result["spans"])]
         last = waits[-1]
         for name in self.post:
             last = main_events[name] = main.run(name, [last])
@@ -260,43 +268,61 @@ class HybridSchedule:
         timings = {name: event_ms(ev) for name, ev in main_events.items() if name != "camera"}
         timings["download_to_shared"] = sum(event_ms(e) for e in downloads)
         if source >= 0:
-            timings["upload_from_shared"] = sum(event_ms(e) for e in waits)
+            timings["upload_from_shared"] = sum(event_ms(e) for e in waits[1:])
         if source >= 0:
-            timings.update(ssr_timings)
+            timings.update(result["timings"])
         timings["readback"] = sum(event_ms(e) for e in reads)
         timings["frame_wall"] = wall
         images = {n: main.host[n].copy() for n in self.wanted}
-        extra = {"ssr_source_frame": source, "lag": lag, "bytes_to_ssr": shared.bytes_to_ssr_per_frame,
-                 "bytes_to_main": shared.bytes_to_main_per_frame}
+        moved = {d: sum(c.nbytes for c in shared.copies if c.frame == k and c.direction == "download"
+                        and c.device == d) for d in ("main", "ssr")}
+        extra = {"ssr_source_frame": source, "lag": lag, "ssr_region": region.as_header(),
+                 "bytes_to_ssr": moved["main"], "bytes_to_main": moved["ssr"]}
         return Frame(images, timings, self.plan.passes, cam, extra)
 
-    def _enqueue_ssr(self, k: int, cam: CameraMatrices, downloads) -> dict:
+    def _spans(self, region) -> dict:
+        """Rows of each crossing image that this frame's SSR reads or writes: depth and colour
+        where the rays can reach, normal and material where a pixel reflects, the segment
+        list up to its count, and the reflection back where a pixel reflects."""
+        spans = {}
+        for name in (*self.to_ssr, *self.to_main):
+            if name == "ssr_segments":
+                spans[name] = (0, region.segments)
+            elif name in ("ssr_depth", "ssr_color"):
+                spans[name] = region.reach_rows
+            else:  # ssr_normal, ssr_material, ssr
+                spans[name] = region.rows
+        return spans
+
+    def _enqueue_ssr(self, k: int, cam: CameraMatrices, downloads, region, spans) -> dict:
         """Queue frame k's SSR on the second device, gated on the packed download."""
         if self.fault and self.fault.kind == "copy" and self.fault.frame == k:
             raise InjectedFault(f"injected copy failure at frame {k}")
         ssr, shared = self.ssr_stage, self.shared
+        ssr.ctx.dispatch["ssr"] = {"segments": region.segments}
         gate = bridge(downloads, ssr.device.context)
         camera_ev = ssr.set_camera(cam)
-        uploads = shared.upload(ssr, "ssr", self.to_ssr, k, [gate, camera_ev])
-        run = ssr.run("ssr", uploads)
-        results = shared.download(ssr, "ssr", self.to_main, k, [run])
+        uploads = shared.upload(ssr, "ssr", self.to_ssr, k, [gate, camera_ev], spans)
+        run = ssr.run("ssr", [gate, camera_ev, *uploads])
+        results = shared.download(ssr, "ssr", self.to_main, k, [run], spans)
         ssr.queue.flush()
         # camera_ev is kept: pyopencl's event of a host copy waits for it in its destructor while
         # holding the GIL; dropped here it could wait on an earlier frame's gate, which only a
         # Python callback (needing the GIL) completes: a deadlock (seen in the full test run)
         return {"gate": gate, "camera": camera_ev, "uploads": uploads, "run": run, "results": results,
-                "downloads": downloads}
+                "downloads": downloads, "spans": spans}
 
     def _result_of(self, source: int, pending: dict) -> dict:
-        """Make sure frame ``source``'s reflection is in its slot; return its SSR timings.
+        """Make sure frame ``source``'s reflection is in its slot; return its SSR timings and
+        the spans it was copied with.
         A reflection already waited for (a lag-0 frame followed by a lag-1 frame) is still in
         its slot: the slot is next overwritten by frame source + 2."""
         if source in pending:
             self._finish_ssr(source, pending)
-            self.finished[source] = pending.pop(source)["timings"]
+            entry = pending.pop(source)
+            self.finished[source] = {"timings": entry["timings"], "spans": entry["spans"]}
             for old in [f for f in self.finished if f < source - 1]:
                 del self.finished[old]
-            return self.finished[source]
         if source in self.finished:
             return self.finished[source]
         raise SsrError(f"the reflection of frame {source} was never computed")

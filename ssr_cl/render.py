@@ -16,6 +16,7 @@ from ssr_cl.bvh import build_bvh
 from ssr_cl.features import SceneFeatures, build_options, scene_features
 from ssr_cl.camera import CameraMatrices
 from ssr_cl.graph import Plan, RunPass, compile_graph
+from ssr_cl.passes.compact import CompactPass, Region
 from ssr_cl.passes.gbuffer import GBufferPass
 from ssr_cl.passes.lighting import LightingPass
 from ssr_cl.passes.merge import MergePass
@@ -31,7 +32,8 @@ OUTPUT_IMAGES = ("beauty", "depth", "normal", "position", "albedo", "orm", "mate
 
 def build_passes(scene, settings: RenderSettings, features: SceneFeatures | None = None) -> dict[str, object]:
     """The pass objects this scene needs, by name; the graph connects them by port names.
-    A scene with no surface smoother than the roughness cut-off gets no pack and no SSR pass."""
+    A scene with no surface smoother than the roughness cut-off gets no pack, compact or SSR pass;
+    otherwise the SSR pass marches only the segments the compact pass lists."""
     features = features or scene_features(scene, settings.roughness_cutoff)
     reflects = features.reflective
     passes = {
@@ -41,7 +43,10 @@ def build_passes(scene, settings: RenderSettings, features: SceneFeatures | None
     }
     if reflects:
         passes["pack"] = PackPass()
-        passes["ssr"] = SsrPass(settings.ssr_method, settings.ssr, debug=settings.ssr_debug)
+        if settings.compact:
+            passes["compact"] = CompactPass(settings.ssr_method, settings.ssr, scene.camera.far)
+        passes["ssr"] = SsrPass(settings.ssr_method, settings.ssr, debug=settings.ssr_debug,
+                                compact=settings.compact)
     if settings.reference:
         passes["reference"] = ReferencePass(scene.lights, scene.environment, settings.roughness_cutoff)
     return passes
@@ -62,6 +67,13 @@ def wanted_images(passes: Mapping[str, object], settings: RenderSettings) -> tup
     if settings.ssr_debug and "ssr" in passes:
         wanted += [p.name for p in passes["ssr"].debug_outputs]
     return tuple(wanted)
+
+
+def read_region(stage: DeviceStage, wait_for) -> Region:
+    """What the compact pass found (a small blocking read), handed to the SSR pass's launch."""
+    region = CompactPass.read_region(stage.queue, stage.images, stage.host["ssr_region"], wait_for)
+    stage.ctx.dispatch["ssr"] = {"segments": region.segments}
+    return region
 
 
 class SingleDeviceRenderer:
@@ -89,9 +101,12 @@ class SingleDeviceRenderer:
         start = time.perf_counter()
         events: dict[str, cl.Event] = {"camera": self.stage.set_camera(cam)}
         last = events["camera"]
+        region = None
         for step in self.plan.steps:
             assert isinstance(step, RunPass)  # one device: no transfers
             last = events[step.pass_name] = self.stage.run(step.pass_name, [last])
+            if step.pass_name == "compact":
+                region = read_region(self.stage, [last])
         reads = self.stage.read(self.wanted, [last])
         cl.wait_for_events(reads)
         wall = (time.perf_counter() - start) * 1e3
@@ -100,7 +115,10 @@ class SingleDeviceRenderer:
         timings["frame_wall"] = wall
         images = {n: self.stage.host[n].copy() for n in self.wanted}
         events.pop("camera")
-        return Frame(images, timings, self.plan.passes, cam, {"events": events})
+        extra = {"events": events}
+        if region is not None:
+            extra["ssr_region"] = region.as_header()
+        return Frame(images, timings, self.plan.passes, cam, extra)
 
     def set_ssr_params(self, params) -> None:
         """SSR parameters for the next frames (``--adapt``); kernels take them as arguments."""

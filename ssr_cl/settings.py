@@ -24,6 +24,7 @@ class RenderSettings:
     reference: bool = False
     lag: int | None = None  # hybrid: 0 synchronous, 1 pipelined (None: 0 for stills)
     half: bool = False
+    compact: bool = True  # SSR marches (and a hybrid frame copies) only what reflective pixels need
     adapt: bool = False  # tune SSR parameters at run time to balance the devices (--adapt)
     ssr_debug: bool = False  # SSR also writes ssr_status, ssr_hit_px, ssr_steps (tests, sweeps)
 

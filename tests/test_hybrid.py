@@ -62,14 +62,24 @@ def test_lag1_merges_previous_frames_reflection(device):
 
 
 def test_bytes_that_cross_match_the_packed_layout(device):
-    scene = load_scene(SCENES / "mirror_floor.toml").with_size(48, 30)
+    w, h = 48, 30
+    scene = load_scene(SCENES / "mirror_floor.toml").with_size(w, h)
     schedule = HybridSchedule(scene, RenderSettings(mode="hybrid"), _roles(device))
-    pixels = 48 * 30
-    # depth f32 + octahedral normal 2xf16 + roughness/metalness 2xf16 + colour 3xf16
-    assert schedule.bytes_per_frame == {"to_ssr": 18 * pixels, "to_main": 8 * pixels}
-    _frames(schedule, 3)
+    pixels, segments = w * h, h * -(-w // 8)
+    # at most: depth f32 + octahedral normal 2xf16 + roughness/metalness 2xf16 + colour 3xf16,
+    # and one int per 8-pixel segment: 18.5 bytes a pixel out; rgb + confidence in f16 back
+    assert schedule.bytes_per_frame == {"to_ssr": 18 * pixels + 4 * segments, "to_main": 8 * pixels}
+    frames = _frames(schedule, 3)
+    for frame in frames:
+        r = frame.extra["ssr_region"]
+        reach = r["reach_rows"][1] - r["reach_rows"][0]
+        rows = r["rows"][1] - r["rows"][0]
+        # only the rows the rays can read (depth, colour) and the reflective rows (normal, material)
+        assert frame.extra["bytes_to_ssr"] == (4 + 6) * w * reach + (4 + 4) * w * rows + 4 * r["segments"]
+        assert frame.extra["bytes_to_main"] == 8 * w * rows
+        assert 0 < r["segments"] <= segments and rows <= reach <= h
     ups = [c for c in schedule.shared.copies if c.direction == "upload" and c.device == "ssr"]
-    assert sum(c.nbytes for c in ups) == 3 * 18 * pixels
+    assert sum(c.nbytes for c in ups) == sum(f.extra["bytes_to_ssr"] for f in frames)
 
 
 def test_no_reflective_surface_copies_nothing(device):

@@ -36,8 +36,12 @@ class Region:
         return cls(int(a[0]), (int(a[1]), int(a[2]) + 1), (int(a[3]), int(a[4]) + 1))
 
     @classmethod
-    def full(cls, width: int, height: int) -> "Region":
+    def whole(cls, width: int, height: int) -> "Region":
+        """Every segment and every row (no compaction)."""
         return cls(height * -(-width // 8), (0, height), (0, height))
+
+    def as_header(self) -> dict:
+        return {"segments": self.segments, "rows": list(self.rows), "reach_rows": list(self.reach_rows)}
 
 
 def march_reach(params, method: str, far: float) -> float:

@@ -164,8 +164,14 @@ class SsrPass:
         Port("ssr_steps", 1, np.int32, "steps taken"),
     )
 
+    segments_port = Port("ssr_segments", 1, np.int32, "reflective 8-pixel row segments (compact pass)",
+                         per_segment=True)
+    # what the outputs hold where no ray was marched: no reflection, status skipped, no hit
+    FILL = {"ssr": np.uint16(0), "ssr_status": np.int32(0), "ssr_hit_px": np.float32(-1.0),
+            "ssr_steps": np.int32(0)}
+
     def __init__(self, method: str = "linear", params: SsrParams | None = None, debug: bool = False,
-                 lanes: int = 8):
+                 lanes: int = 8, compact: bool = False):
         if method not in METHODS:
             raise UsageError(f"unknown SSR method {method!r} (choose linear or dda)")
         if lanes not in (1, 8):
@@ -176,14 +182,20 @@ class SsrPass:
         self.method = method
         self.params = params if params is not None else SsrParams()
         self.debug = bool(debug)
+        self.compact = bool(compact)
+        self.inputs = type(self).inputs + ((self.segments_port,) if self.compact else ())
         self.outputs = self.main_outputs + (self.debug_outputs if self.debug else ())
+        self._no_segments: dict = {}  # context -> a 4-byte stand-in for ssr_segments
 
     @property
     def kernel_name(self) -> str:
         return "ssr_linear8" if self.lanes == 8 else f"ssr_{self.method}"
 
     def defines(self, features, device=None) -> dict:
-        return {"SSR_WRITE_DEBUG": 1} if self.debug else {}
+        d = {"SSR_WRITE_DEBUG": 1} if self.debug else {}
+        if self.compact:
+            d["SSR_COMPACT"] = 1
+        return d
 
     def params_for(self, ctx: PassContext) -> SsrParams:
         """``ctx.settings.ssr`` if the settings carry one, else the constructor's params."""
@@ -197,16 +209,37 @@ class SsrPass:
         raise UsageError(f"settings.ssr must be an SsrParams, got {type(chosen).__name__}")
 
     def run(self, ctx: PassContext, images, wait_for=None):
+        """March every pixel, or with ``compact`` the ``ctx.dispatch["ssr"]["segments"]``
+        segments listed by the compact pass (outputs elsewhere are filled with ``FILL``)."""
         kernel = ctx.programs.kernel("ssr", self.kernel_name, defines=self.defines(ctx.features))
+        waits = list(wait_for) if wait_for else None
+        n_segments = int(ctx.dispatch.get("ssr", {}).get("segments", 0)) if self.compact else 0
         args = [
             ctx.camera, np.int32(ctx.width), np.int32(ctx.height),
-            *self.params_for(ctx).kernel_args(),
-            *(images[p.name] for p in self.inputs),
+            *self.params_for(ctx).kernel_args(), np.int32(n_segments),
+            *(images[p.name] for p in type(self).inputs),
+            images["ssr_segments"] if self.compact else self._stand_in(ctx.context),
             *(images[p.name] for p in self.outputs),
         ]
+        if self.compact:
+            fills = [cl.enqueue_fill_buffer(ctx.queue, images[p.name], self.FILL[p.name], 0,
+                                            p.nbytes(ctx.width, ctx.height), wait_for=waits)
+                     for p in self.outputs]
+            if n_segments == 0:  # nothing reflects in this frame: no march at all
+                return cl.enqueue_marker(ctx.queue, wait_for=fills)
+            items = n_segments * (8 // self.lanes)
+            group = LOCAL_SIZE[0] * LOCAL_SIZE[1]
+            kernel.set_args(*args)
+            return cl.enqueue_nd_range_kernel(ctx.queue, kernel, (-(-items // group) * group, 1),
+                                              (group, 1), wait_for=fills)
         if self.lanes == 1:
             return launch(kernel, ctx, args, wait_for)
         kernel.set_args(*args)  # one work-item per 8 pixels of a row
         return cl.enqueue_nd_range_kernel(
             ctx.queue, kernel, global_size(-(-ctx.width // self.lanes), ctx.height), LOCAL_SIZE,
-            wait_for=list(wait_for) if wait_for else None)
+            wait_for=waits)
+
+    def _stand_in(self, context: cl.Context) -> cl.Buffer:
+        if context not in self._no_segments:
+            self._no_segments[context] = cl.Buffer(context, cl.mem_flags.READ_ONLY, 4)
+        return self._no_segments[context]
