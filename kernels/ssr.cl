@@ -419,6 +419,9 @@ __kernel void ssr_linear(SSR_KERNEL_ARGS) {
     SSR_WRITE(status, hp, conf, steps);
 }
 
+/* ssr_dda is a scalar loop that LLVM does not vectorise: contracted a*b+c (FMA) is worth
+ * ~10% there, and it needs no bit-identity with another kernel. */
+#pragma OPENCL FP_CONTRACT ON
 __kernel void ssr_dda(SSR_KERNEL_ARGS) {
     SSR_PIXEL_OF_ITEM(x, y);
     if (x >= width || y >= height) return;
@@ -535,6 +538,8 @@ __kernel void ssr_dda(SSR_KERNEL_ARGS) {
                      : 0.0f;
     SSR_WRITE(status, hp, conf, steps);
 }
+
+#pragma OPENCL FP_CONTRACT OFF
 
 /* ssr_linear8: ssr_linear over 8 consecutive pixels of a row per work-item, in float8 lanes,
  * because PoCL does not vectorise a loop across work-items (DESIGN.md); the results are those
