@@ -8,32 +8,8 @@ import pytest
 from ssr_cl.devices import Roles
 from ssr_cl.passes.ssr import STATUS_HIT, SsrParams
 from ssr_cl.pipeline import HybridSchedule, SingleSchedule
-from ssr_cl.scene import scene_from_dict
 from ssr_cl.settings import RenderSettings
-
-
-def growing_mirror(side: float, w=64, h=48):
-    """A rough floor seen from above at an angle, a mirror square of side ``side`` on it, and
-    two boxes for it to reflect. side 0 gives no mirror at all."""
-    objects = [
-        {"mesh": "plane", "size": [12.0, 12.0], "material": "rough"},
-        {"mesh": "box", "extents": [0.6, 1.2, 0.6], "translate": [-1.0, 0.6, -1.2], "material": "red"},
-        {"mesh": "box", "extents": [0.5, 0.8, 0.5], "translate": [1.1, 0.4, -0.8], "material": "red"},
-    ]
-    if side > 0:
-        objects.append({"mesh": "plane", "size": [side, side], "translate": [0.0, 0.002, 0.0],
-                        "material": "mirror"})
-    return scene_from_dict({
-        "camera": {"position": [0.0, 3.5, 3.5], "look_at": [0.0, 0.0, -0.3], "width": w, "height": h,
-                   "fov_y": 60.0},
-        "lights": [{"type": "point", "position": [1.0, 4.0, 2.0], "intensity": 30.0}],
-        "materials": [
-            {"name": "rough", "base_color": [0.5, 0.5, 0.5], "roughness": 0.9},
-            {"name": "mirror", "base_color": [0.9, 0.9, 0.9], "roughness": 0.0, "metalness": 1.0},
-            {"name": "red", "base_color": [0.8, 0.1, 0.1], "roughness": 0.8},
-        ],
-        "objects": objects,
-    })
+from ssr_cl.testscenes import growing_mirror
 
 
 def _roles(device):
