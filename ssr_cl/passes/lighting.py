@@ -157,6 +157,13 @@ class LightingPass:
         self.env = environment_color(environment)
         self._buffers = LightBuffers(self.table)
 
+    def set_lights(self, lights) -> None:
+        """Replace the lights (a load ramp, a moving light): the table is repacked, so the
+        defines change and each context's ``ProgramCache`` builds the new variant once."""
+        self.lights = tuple(lights)
+        self.table = pack_lights(self.lights)
+        self._buffers = LightBuffers(self.table)
+
     def defines(self, features, device: cl.Device | None = None) -> dict:
         d = shadow_defines(self.table, features)
         d["SHADE_LANES"] = 1 if d["HAS_SHADOWS"] else choose_lanes(features, device)
