@@ -124,6 +124,13 @@ class SingleDeviceRenderer:
         """SSR parameters for the next frames (``--adapt``); kernels take them as arguments."""
         self.stage.ctx.settings = dataclasses.replace(self.stage.ctx.settings, ssr=params)
 
+    def set_lights(self, lights) -> None:
+        """Lights for the next frames (``bench.ramp``'s load); the lighting program of the new
+        table is built on first use, once per table."""
+        self.passes["lighting"].set_lights(lights)
+        self.build_options["lighting"] = build_options({"lighting": self.passes["lighting"]},
+                                                       self.features.as_dict(), self.stage.queue.device)["lighting"]
+
     def describe(self) -> dict:
         """Features and build options, for the EXR header and ``-v``."""
         return {"features": self.features.as_dict(),
