@@ -204,6 +204,14 @@ class HybridSchedule:
         if self.fallback is not None:
             self.fallback.set_ssr_params(params)
 
+    def set_lights(self, lights) -> None:
+        """Lights for the frames enqueued from now on, on the hybrid's main stage and its
+        single-frame renderer (made later from ``self.scene``, hence the scene is updated)."""
+        self.scene = dataclasses.replace(self.scene, lights=tuple(lights))
+        self.passes["lighting"].set_lights(lights)
+        if self.fallback is not None:
+            self.fallback.set_lights(lights)
+
     def write_trace(self, path) -> None:
         self.trace.write(path)
 
