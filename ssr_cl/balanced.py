@@ -97,6 +97,10 @@ class BalancedSchedule:
         finally:
             self.hybrid.drain()
 
+    def set_lights(self, lights) -> None:
+        """Lights for the next frames, forwarded to the hybrid (both of its main-device paths)."""
+        self.hybrid.set_lights(lights)
+
     def _mark(self, k: int, record: dict) -> None:
         now = time.perf_counter_ns()
         self.trace.add_span("balance", f"frame {k}: {record['mode']}", now, now + 1000, **{
