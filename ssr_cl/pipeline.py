@@ -289,16 +289,17 @@ class HybridSchedule:
         return Frame(images, timings, self.plan.passes, cam, extra)
 
     def _spans(self, region) -> dict:
-        """Rows of each crossing image that this frame's SSR reads or writes: depth and colour
-        where the rays can reach, normal and material where a pixel reflects, the segment
-        list up to its count, and the reflection back where a pixel reflects."""
+        """Rows of each crossing image that this frame's SSR reads or writes: depth, colour and
+        normal where the rays can reach (a hit is tested against its pixel's normal), material
+        where a pixel reflects, the segment list up to its count, and the reflection back where
+        a pixel reflects."""
         spans = {}
         for name in (*self.to_ssr, *self.to_main):
             if name == "ssr_segments":
                 spans[name] = (0, region.segments)
-            elif name in ("ssr_depth", "ssr_color"):
+            elif name in ("ssr_depth", "ssr_color", "ssr_normal"):
                 spans[name] = region.reach_rows
-            else:  # ssr_normal, ssr_material, ssr
+            else:  # ssr_material, ssr
                 spans[name] = region.rows
         return spans
 

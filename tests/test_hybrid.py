@@ -74,8 +74,9 @@ def test_bytes_that_cross_match_the_packed_layout(device):
         r = frame.extra["ssr_region"]
         reach = r["reach_rows"][1] - r["reach_rows"][0]
         rows = r["rows"][1] - r["rows"][0]
-        # only the rows the rays can read (depth, colour) and the reflective rows (normal, material)
-        assert frame.extra["bytes_to_ssr"] == (4 + 6) * w * reach + (4 + 4) * w * rows + 4 * r["segments"]
+        # only the rows the rays can read (depth, colour, and normal: the hit test reads the hit
+        # pixel's) and the reflective rows (material)
+        assert frame.extra["bytes_to_ssr"] == (4 + 6 + 4) * w * reach + 4 * w * rows + 4 * r["segments"]
         assert frame.extra["bytes_to_main"] == 8 * w * rows
         assert 0 < r["segments"] <= segments and rows <= reach <= h
     ups = [c for c in schedule.shared.copies if c.direction == "upload" and c.device == "ssr"]
