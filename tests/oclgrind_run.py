@@ -11,7 +11,8 @@ shadows and a directional light. Kernels run, by variant of the build options:
 - gbuffer with GBUFFER_LANES 8 (CPU packets) and 1 (GPU path);
 - lighting with shadows (SHADE_LANES 1), without shadows in 8 and 1 lanes, lights baked into
   the program and passed as a table;
-- pack, merge (SHADE_LANES 8 and 1), reference;
+- pack, compact (the reflective segments; SSR then marches only those), merge (SHADE_LANES 8
+  and 1), reference;
 - ssr: ssr_linear8, ssr_linear and ssr_dda, each with and without SSR_WRITE_DEBUG, on the packed
   G-buffer of the frame and on one with NaN/Inf/garbage planted in it.
 
@@ -79,8 +80,9 @@ SSR_PARAMS = (
     SsrParams(step_length=100.0, max_distance=0.01, stride=1024.0, start_offset=0.0),
 )
 SSR_KERNELS = (("linear", 8), ("linear", 1), ("dda", 1))
-PASSES = ("gbuffer", "lighting", "pack", "ssr", "merge", "reference")
-UNINIT_TARGETS = ("gbuffer", "lighting", "pack", "merge", "reference", "ssr_linear8", "ssr_linear", "ssr_dda")
+PASSES = ("gbuffer", "lighting", "pack", "compact", "ssr", "merge", "reference")
+UNINIT_TARGETS = ("gbuffer", "lighting", "pack", "compact", "merge", "reference", "ssr_linear8", "ssr_linear",
+                  "ssr_dda")
 
 # Written into every buffer before a kernel runs; any left afterwards is an element the kernel
 # did not write (a later pass would read it uninitialised). float32/int32: a NaN whose int
@@ -118,6 +120,9 @@ def check_written(what: str, arrays: dict[str, np.ndarray], ports) -> None:
     """Every element written (no poison left); float outputs finite (depth may be +inf)."""
     for port in ports:
         a = arrays[port.name]
+        if port.name == "ssr_segments":  # a list: only its first `count` entries are written
+            region = arrays.get("ssr_region")
+            a = a.ravel()[: int(region[0]) if region is not None else 0]
         if np.dtype(port.dtype).kind == "i":
             left = int(np.count_nonzero(a.view(np.uint32) == POISON32))
         else:

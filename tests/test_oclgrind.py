@@ -4,7 +4,7 @@
 sees one platform, "Oclgrind", that simulates each kernel and reports on stderr every invalid
 (out-of-bounds) read or write and, with ``--data-races``, every race. tests/oclgrind_run.py
 renders a tiny scene at 9x7, 1x1, 3x5 and 17x2 through gbuffer (8 and 1 lanes), lighting
-(shadows, 8 and 1 lanes, baked and tabled lights), pack, merge, reference and the three SSR
+(shadows, 8 and 1 lanes, baked and tabled lights), pack, compact, merge, reference and the three SSR
 kernels (3 parameter sets including the extremes, debug outputs on and off, on the frame's
 packed G-buffer and on one with NaN/Inf planted in it); it also poisons every buffer before
 each kernel and fails when any element is left unwritten, so no pass ever reads an
@@ -45,8 +45,8 @@ REPORT = re.compile(
     re.IGNORECASE,
 )
 
-UNINIT_TARGETS = ("gbuffer", "lighting", "pack", "merge", "reference", "ssr_linear8", "ssr_linear",
-                  "ssr_dda")
+UNINIT_TARGETS = ("gbuffer", "lighting", "pack", "compact", "merge", "reference", "ssr_linear8",
+                  "ssr_linear", "ssr_dda")
 
 pytestmark = pytest.mark.skipif(
     OCLGRIND is None and os.environ.get("SSR_CL_REQUIRE_OCLGRIND") != "1",
