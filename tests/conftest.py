@@ -4,10 +4,13 @@
 from __future__ import annotations
 
 import os
+from types import SimpleNamespace
 
+import pyopencl as cl
 import pytest
 
 from ssr_cl import devices as devmod
+from ssr_cl.programs import ProgramCache
 
 
 def _device_infos():
@@ -33,3 +36,14 @@ def device(request):
     if request.param is None:
         pytest.skip("no OpenCL device")
     return devmod.Device.open(request.param)
+
+
+@pytest.fixture(scope="module", params=_INFOS or [None], ids=[i.label for i in _INFOS] or ["no-device"])
+def cl_env(request):
+    """A context, a profiling queue and a program cache on each test device, shared by the
+    tests of one module (kernel unit tests that feed passes from numpy arrays)."""
+    if request.param is None:
+        pytest.skip("no OpenCL device")
+    context = cl.Context([request.param.cl_device])
+    queue = cl.CommandQueue(context, properties=cl.command_queue_properties.PROFILING_ENABLE)
+    return SimpleNamespace(device=request.param, context=context, queue=queue, programs=ProgramCache(context))

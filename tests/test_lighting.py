@@ -17,7 +17,7 @@ from ssr_cl.camera import CameraMatrices
 from ssr_cl.geometry import upload_scene
 from ssr_cl.passes.base import PassContext, allocate
 from ssr_cl.passes.lighting import LIGHT_FLOATS, LightingPass, pack_lights
-from ssr_cl.programs import ProgramCache, kernel_dir
+from ssr_cl.programs import kernel_dir
 
 MF = cl.mem_flags
 
@@ -25,14 +25,6 @@ MF = cl.mem_flags
 # --------------------------------------------------------------------------------------------
 # helpers (each test module keeps its own: the files of this suite are independent)
 # --------------------------------------------------------------------------------------------
-@pytest.fixture(scope="module")
-def cl_env():
-    device = cl.get_platforms()[0].get_devices()[0]
-    context = cl.Context([device])
-    queue = cl.CommandQueue(context, properties=cl.command_queue_properties.PROFILING_ENABLE)
-    return SimpleNamespace(context=context, queue=queue, programs=ProgramCache(context))
-
-
 def light(type="point", position=(0, 0, 0), direction=(0, -1, 0), color=(1, 1, 1), intensity=1.0,
           shadows=False):
     return SimpleNamespace(type=type, position=position, direction=direction, color=color,

@@ -11,18 +11,9 @@ import pytest
 from ssr_cl.camera import CameraMatrices
 from ssr_cl.passes.base import PassContext, allocate
 from ssr_cl.passes.merge import DEFAULT_ROUGHNESS_CUTOFF, MergePass
-from ssr_cl.programs import ProgramCache
 
 MF = cl.mem_flags
 ENV = SimpleNamespace(color=(0.2, 0.3, 0.4))
-
-
-@pytest.fixture(scope="module")
-def cl_env():
-    device = cl.get_platforms()[0].get_devices()[0]
-    context = cl.Context([device])
-    queue = cl.CommandQueue(context)
-    return SimpleNamespace(context=context, queue=queue, programs=ProgramCache(context))
 
 
 CAM = SimpleNamespace(position=(0.5, 1.5, 4.0), look_at=(0.0, 0.3, 0.0), up=(0.0, 1.0, 0.0),

@@ -3,7 +3,6 @@ SSR inputs, against the numpy mirror ``pack_reference`` and for the octahedral r
 
 from __future__ import annotations
 
-from types import SimpleNamespace
 
 import numpy as np
 import pyopencl as cl
@@ -19,17 +18,8 @@ from ssr_cl.passes.pack import (
     oct_encode_half,
     pack_reference,
 )
-from ssr_cl.programs import ProgramCache
 
 MF = cl.mem_flags
-
-
-@pytest.fixture(scope="module")
-def cl_env():
-    device = cl.get_platforms()[0].get_devices()[0]
-    context = cl.Context([device])
-    queue = cl.CommandQueue(context, properties=cl.command_queue_properties.PROFILING_ENABLE)
-    return SimpleNamespace(context=context, queue=queue, programs=ProgramCache(context))
 
 
 def run_pack(env, inputs, width, height):

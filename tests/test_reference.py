@@ -3,7 +3,6 @@ checked against a float64 numpy trace (ssr_cl.bvh.intersect_brute) and the numpy
 
 from __future__ import annotations
 
-from types import SimpleNamespace
 
 import numpy as np
 import pyopencl as cl
@@ -16,19 +15,10 @@ from ssr_cl.geometry import upload_scene
 from ssr_cl.passes.base import PassContext, allocate
 from ssr_cl.passes.gbuffer import GBufferPass
 from ssr_cl.passes.reference import ReferencePass
-from ssr_cl.programs import ProgramCache
 from ssr_cl.scene import scene_from_dict
 
 MF = cl.mem_flags
 W, H = 64, 48
-
-
-@pytest.fixture(scope="module")
-def cl_env():
-    device = cl.get_platforms()[0].get_devices()[0]
-    context = cl.Context([device])
-    queue = cl.CommandQueue(context)
-    return SimpleNamespace(context=context, queue=queue, programs=ProgramCache(context))
 
 
 def mirror_scene(shadows=False):

@@ -32,7 +32,6 @@ from ssr_cl.passes.ssr import (
     SsrParams,
     SsrPass,
 )
-from ssr_cl.programs import ProgramCache
 
 MF = cl.mem_flags
 METHODS = ("linear", "dda")
@@ -41,14 +40,6 @@ METHODS = ("linear", "dda")
 # --------------------------------------------------------------------------------------------
 # helpers (each test module keeps its own)
 # --------------------------------------------------------------------------------------------
-@pytest.fixture(scope="module")
-def cl_env():
-    device = cl.get_platforms()[0].get_devices()[0]
-    context = cl.Context([device])
-    queue = cl.CommandQueue(context, properties=cl.command_queue_properties.PROFILING_ENABLE)
-    return SimpleNamespace(context=context, queue=queue, programs=ProgramCache(context))
-
-
 def make_camera(position=(0.0, 1.0, 3.0), look_at=(0.0, 0.6, 0.0), fov_y=50.0, width=32,
                 height=24, near=0.05, far=50.0) -> CameraMatrices:
     cam = SimpleNamespace(position=position, look_at=look_at, up=(0.0, 1.0, 0.0), fov_y=fov_y,
