@@ -1,8 +1,11 @@
 """Regenerate the pictures of the README: ``python docs/make_images.py``.
 
-Renders scenes/mirror_floor.toml at 640x360 in single mode with the ray-traced reference and
-writes docs/images/mirror_floor.png: beauty, direct lighting, the SSR reflection (radiance times
-confidence) and the reference reflection, tone-mapped side by side.
+- docs/images/mirror_floor.png: scenes/mirror_floor.toml at 640x360 in single mode with the
+  ray-traced reference: beauty, direct lighting, the SSR reflection (radiance times
+  confidence) and the reference reflection, tone-mapped side by side;
+- docs/images/trace.png: the time line of a pipelined hybrid run (``--mode hybrid --frames 8
+  --cpu-split``, run in a subprocess so that the split applies), drawn from its
+  Chrome/Perfetto trace: both devices, the copies and the writer thread.
 """
 
 from pathlib import Path
@@ -45,5 +48,43 @@ def main() -> None:
     print(f"wrote {out}")
 
 
+def trace_image() -> None:
+    import json
+    import subprocess
+    import sys
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as tmp:
+        trace = Path(tmp) / "t.json"
+        subprocess.run([sys.executable, "-m", "ssr_cl", "render", str(ROOT / "scenes" / "mirror_floor.toml"),
+                        "-o", str(Path(tmp) / "f.exr"), "--mode", "hybrid", "--frames", "8", "--width", "320",
+                        "--height", "180", "--cpu-split", "--trace", str(trace)], check=True)
+        data = json.loads(trace.read_text())
+    names = {e["tid"]: e["args"]["name"] for e in data["traceEvents"] if e["name"] == "thread_name"}
+    slices = [e for e in data["traceEvents"] if e["ph"] == "X" and names.get(e["tid"]) != "balance"]
+    t0 = min(s["ts"] for s in slices)
+    tracks = [n for n in ("main device", "copies", "ssr device", "host") if n in names.values()]
+    colours = {"gbuffer": "#4c72b0", "lighting": "#dd8452", "pack": "#55a868", "compact": "#8172b3",
+               "merge": "#c44e52", "ssr": "#937860"}
+    fig, ax = plt.subplots(figsize=(12.8, 3.2), dpi=100)
+    for row, track in enumerate(tracks):
+        for s in (s for s in slices if names[s["tid"]] == track):
+            name = s["name"].split()[0]
+            ax.broken_barh([((s["ts"] - t0) / 1e3, s["dur"] / 1e3)], (row - 0.4, 0.8),
+                           facecolors=colours.get(name, "#999999"), edgecolor="white", linewidth=0.3)
+            if track in ("main device", "ssr device") and s["dur"] > 4e3:
+                ax.text((s["ts"] - t0 + s["dur"] / 2) / 1e3, row, f"{name} {s['args'].get('frame', '')}",
+                        ha="center", va="center", fontsize=7, color="white")
+    ax.set_yticks(range(len(tracks)), tracks)
+    ax.invert_yaxis()
+    ax.set_xlabel("ms")
+    ax.set_title("pipelined hybrid (lag 1) on the split CPU: the SSR of frame N runs while the main device renders N+1")
+    fig.tight_layout()
+    out = ROOT / "docs" / "images" / "trace.png"
+    fig.savefig(out)
+    print(f"wrote {out}")
+
+
 if __name__ == "__main__":
     main()
+    trace_image()
