@@ -139,6 +139,12 @@ def compile_graph(
         steps.append(RunPass(p, dst))
         for image in ports[p][1]:
             resident[image] = {dst}
+    main = placement.get("main", "main")
+    for w in wanted:  # what the caller reads back comes home to the main device
+        if main not in resident[w]:
+            steps.append(Transfer(w, device_of[producers[w]], main))
+            resident[w].add(main)
+
     culled = tuple(n.pass_name for n in nodes if n.pass_name not in needed)
     return Plan(tuple(steps), producers, {p: device_of[p] for p in order}, culled)
 

@@ -40,6 +40,7 @@ from ssr_cl.features import build_options, scene_features
 from ssr_cl.graph import RunPass, compile_graph
 from ssr_cl.memory import check_roles, estimate_for_schedule
 from ssr_cl.passes.compact import Region
+from ssr_cl.passes.ssr import SsrPass
 from ssr_cl.programs import ProgramCache
 from ssr_cl.render import SingleDeviceRenderer, build_passes, port_table, read_region, wanted_images
 from ssr_cl.stage import DeviceStage, Frame, event_ms
@@ -126,8 +127,11 @@ class HybridSchedule:
         self.trace.add_device("main device", self.main.queue)
         self.frame_ms: list[float] = []
         names = {role: [p for p in self.plan.passes if self.plan.devices[p] == role] for role in ("main", "ssr")}
+        self.to_ssr = [t.image for t in self.plan.transfers if t.dst == "ssr"]
+        self.to_main = [t.image for t in self.plan.transfers if t.dst == "main"]
         self.main_stage = DeviceStage(self.main, scene, self.bvh, self.passes, names["main"],
-                                      self.width, self.height, settings, features=self.features.as_dict())
+                                      self.width, self.height, settings, features=self.features.as_dict(),
+                                      receives=self.to_main)
         self.main_stage.build_all()
         self.ssr_stage = None
         if not names["ssr"]:
@@ -137,8 +141,6 @@ class HybridSchedule:
         first_copy = next(i for i, s in enumerate(self.plan.steps) if not isinstance(s, RunPass))
         self.pre = [s.pass_name for s in self.plan.steps[:first_copy] if isinstance(s, RunPass)]
         self.post = [p for p in names["main"] if p not in self.pre]
-        self.to_ssr = [t.image for t in self.plan.transfers if t.dst == "ssr"]
-        self.to_main = [t.image for t in self.plan.transfers if t.dst == "main"]
         try:
             self.ssr_device = Device.open(roles.ssr)
             programs = ProgramCache(self.ssr_device.context, fail_builds=bool(fault and fault.kind == "build"))
@@ -250,9 +252,9 @@ class HybridSchedule:
         # merge with the reflection of frame k - lag (none before the first)
         source = k - lag
         if source < 0:
-            fill = cl.enqueue_fill_buffer(main.queue, main.images["ssr"], np.float16(0), 0,
-                                          main.ports["ssr"].nbytes(self.width, self.height))
-            waits = [fill]
+            waits = [cl.enqueue_fill_buffer(main.queue, main.images[n], SsrPass.FILL[n], 0,
+                                            main.ports[n].nbytes(self.width, self.height))
+                     for n in self.to_main]
         else:
             try:
                 result = self._result_of(source, pending)
@@ -260,10 +262,11 @@ class HybridSchedule:
                 self._fall_back(f"the SSR device failed at frame {source} ({error})")
                 return self._render_main_only(camera, k)
             # rows outside the source frame's reflective rows hold no reflection
-            fill = cl.enqueue_fill_buffer(main.queue, main.images["ssr"], np.float16(0), 0,
-                                          main.ports["ssr"].nbytes(self.width, self.height))
-            waits = [fill, *shared.upload(main, "main", self.to_main, source, [fill],
-                                          result["spans"])]
+            fills = [cl.enqueue_fill_buffer(main.queue, main.images[n], SsrPass.FILL[n], 0,
+                                            main.ports[n].nbytes(self.width, self.height))
+                     for n in self.to_main]
+            waits = [*fills, *shared.upload(main, "main", self.to_main, source, fills,
+                                            result["spans"])]
         last = waits[-1]
         for name in self.post:
             last = main_events[name] = main.run(name, [last])
@@ -276,7 +279,7 @@ class HybridSchedule:
         timings = {name: event_ms(ev) for name, ev in main_events.items() if name != "camera"}
         timings["download_to_shared"] = sum(event_ms(e) for e in downloads)
         if source >= 0:
-            timings["upload_from_shared"] = sum(event_ms(e) for e in waits[1:])
+            timings["upload_from_shared"] = sum(event_ms(e) for e in waits[len(self.to_main):])
         if source >= 0:
             timings.update(result["timings"])
         timings["readback"] = sum(event_ms(e) for e in reads)

@@ -41,7 +41,10 @@ class DeviceStage:
 
     def __init__(self, device, scene, bvh, passes: Mapping[str, object], names: Sequence[str],
                  width: int, height: int, settings: RenderSettings, with_geometry: bool = True,
-                 programs: ProgramCache | None = None, features: Mapping[str, object] | None = None):
+                 programs: ProgramCache | None = None, features: Mapping[str, object] | None = None,
+                 receives: Sequence[str] = ()):
+        """``names``: the passes placed on this device; ``receives``: images that no pass here
+        uses but that are copied here from the other device (results read back)."""
         self.device = device
         self.passes = {n: passes[n] for n in names}
         self.programs = programs or ProgramCache(device.context)
@@ -49,7 +52,7 @@ class DeviceStage:
         for obj in passes.values():  # every image a pass here reads or writes
             for p in (*obj.inputs, *obj.outputs):
                 ports.setdefault(p.name, p)
-        used = {p.name for n in names for p in (*passes[n].inputs, *passes[n].outputs)}
+        used = {p.name for n in names for p in (*passes[n].inputs, *passes[n].outputs)} | set(receives)
         self.ports = {k: v for k, v in ports.items() if k in used}
         self.images = allocate(device.context, list(self.ports.values()), width, height)
         self.geometry = upload_scene(device.context, scene, bvh) if with_geometry else None

@@ -66,3 +66,9 @@ def test_errors():
     cyc = {"a": (("y",), ("x",)), "b": (("x",), ("y",))}
     with pytest.raises(GraphError, match="cycle"):
         compile_graph(cyc, ["x"], graph=(Node("a"), Node("b")))
+
+
+def test_wanted_images_made_on_the_other_device_come_back():
+    ports = dict(PORTS, ssr=(PORTS["ssr"][0], ("ssr", "ssr_status")))
+    plan = compile_graph(ports, ["beauty", "ssr_status"], {"main": "main", "ssr": "igpu"})
+    assert plan.steps[-1] == Transfer("ssr_status", "igpu", "main")

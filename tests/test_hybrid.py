@@ -141,3 +141,15 @@ def test_cpu_split_fault_env_keeps_all_frames(tmp_path):
     assert len(list(tmp_path.glob("f.*.exr"))) == 4
     warning = [line for line in r.stderr.splitlines() if "warning" in line]
     assert len(warning) == 1 and "single mode" in warning[0]
+
+
+def test_debug_outputs_come_home_in_hybrid_mode(device):
+    """Images read back that only the SSR device makes (the debug planes) cross back too."""
+    scene = load_scene(SCENES / "mirror_floor.toml").with_size(48, 27)
+    single = _frames(SingleSchedule(scene, RenderSettings(ssr_debug=True), _roles(device)), 3)
+    hybrid = _frames(HybridSchedule(scene, RenderSettings(mode="hybrid", lag=1, ssr_debug=True),
+                                    _roles(device)), 3)
+    assert (hybrid[0].images["ssr_status"] == 0).all()  # first pipelined frame: nothing marched
+    for k in (1, 2):
+        for key in ("ssr_status", "ssr_hit_px", "ssr_steps"):
+            np.testing.assert_array_equal(hybrid[k].images[key], single[k - 1].images[key], err_msg=key)
