@@ -26,7 +26,6 @@ from pathlib import Path
 import numpy as np
 
 from bench.common import (
-    Timing,
     all_device_specs,
     device_info,
     host_info,
@@ -157,7 +156,7 @@ def bench_embree(scene, warmup: int, repeats: int) -> dict:
     _ = intersector._scene  # the embreex scene is built lazily on first use: time it apart
     scene_s = time.perf_counter() - t0
     t0 = time.perf_counter()
-    first = intersector.intersects_first(origins, dirs)
+    intersector.intersects_first(origins, dirs)  # the first call, timed apart
     first_s = time.perf_counter() - t0
     timing, prim = time_wall(lambda: intersector.intersects_first(origins, dirs),
                              warmup=max(0, warmup - 1), repeats=repeats)

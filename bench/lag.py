@@ -28,7 +28,6 @@ import json
 import math
 import statistics
 import sys
-from pathlib import Path
 
 import numpy as np
 
@@ -38,7 +37,6 @@ DEFAULT_SCENE = ROOT / "scenes" / "mirror_floor.toml"
 
 
 def _camera_step(scene, n: int) -> dict:
-    from ssr_cl.camera import CameraMatrices
 
     pos, fwd = [], []
     for k in range(n):

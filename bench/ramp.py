@@ -504,7 +504,7 @@ def write_page(data, summary, host, command, path, image_rel="images/ramp.png", 
     steps = summary["steps"]
     cols = [c for c in STEP_COLUMNS if any(c in r for r in steps)]
     lines = ["# Load ramp: single, hybrid, hybrid + adapt and auto side by side", "",
-             f"Written by `python -m bench.ramp` (`bench/ramp.py`); regenerate with", "", "```sh",
+             "Written by `python -m bench.ramp` (`bench/ramp.py`); regenerate with", "", "```sh",
              command, "```", "",
              "One camera-path sequence whose main-device load ramps up and down: frame k is lit by the "
              "scene's light replicated K(k) times at intensity / K with shadow rays (K times the lighting "

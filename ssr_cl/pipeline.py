@@ -28,7 +28,6 @@ import statistics
 import time
 from dataclasses import dataclass
 
-import numpy as np
 import pyopencl as cl
 
 from ssr_cl.bvh import build_bvh
