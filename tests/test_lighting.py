@@ -390,8 +390,10 @@ def test_defines_specialise_light_count_and_shadows(cl_env):
     values = [float.fromhex(v.rstrip("f")) for v in d["LIGHT_TABLE"].split(",")]
     np.testing.assert_array_equal(np.float32(values), pack_lights(LIGHTS).ravel())
     assert "LIGHT_TABLE" not in p.defines({"bake_lights": False})
-    cpu = cl_env.queue.device  # PoCL: a CPU device shades 8 pixels a work-item
-    assert p.defines({}, cpu)["SHADE_LANES"] == 8
+    cpu = cl_env.queue.device
+    # a CPU device shades 8 pixels a work-item (PoCL vectorises no loop), a GPU one
+    expected_lanes = 8 if cpu.type & cl.device_type.CPU else 1
+    assert p.defines({}, cpu)["SHADE_LANES"] == expected_lanes
     assert p.defines({"shade_lanes": 1}, cpu)["SHADE_LANES"] == 1
     s = LightingPass((light(shadows=True),), ENV)
     d = s.defines({}, cpu)
