@@ -4,7 +4,7 @@
                            [--frames 30] [--main SPEC] [--ssr SPEC] [--cpu-split] [--json OUT]
 
 Each schedule renders the scene's camera path; the first frames (warm-up: kernel JIT, page
-faults) are left out and the median of the rest is reported, with the stage times that the
+faults) are left out and the median period between frames of the rest is reported, with the stage times that the
 pipelined bound is made of: main stage (passes + its copies) and SSR stage (upload + SSR +
 download). ``ideal`` is max(main stage, SSR stage); the hybrid's lag-1 frame time is compared
 with it. The schedules run one after another in one process, so their ratio is measured side
@@ -32,10 +32,17 @@ def _median(frames, key):
 
 
 def run_schedule(make, n):
+    """Frame time is the period between frames arriving (a pipelined schedule returns a frame
+    while the second device still works on the next reflection, so a frame's own wall time
+    would leave that out)."""
     schedule = make()
-    frames = [f for _, f in schedule.frames(n)]
-    body = frames[WARMUP:] if len(frames) > WARMUP else frames
-    out = {"frame_ms": statistics.median(f.timings_ms["frame_wall"] for f in body)}
+    frames, arrivals = [], [time.perf_counter()]
+    for _, frame in schedule.frames(n):
+        frames.append(frame)
+        arrivals.append(time.perf_counter())
+    periods = [(b - a) * 1e3 for a, b in zip(arrivals, arrivals[1:])]
+    body = periods[WARMUP:] if len(periods) > WARMUP else periods
+    out = {"frame_ms": statistics.median(body)}
     for key in set(MAIN_KEYS) | set(SSR_KEYS):
         value = _median(frames, key)
         if value is not None:
