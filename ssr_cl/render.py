@@ -46,7 +46,7 @@ def build_passes(scene, settings: RenderSettings, features: SceneFeatures | None
         if settings.compact:
             passes["compact"] = CompactPass(settings.ssr_method, settings.ssr, scene.camera.far)
         passes["ssr"] = SsrPass(settings.ssr_method, settings.ssr, debug=settings.ssr_debug,
-                                compact=settings.compact)
+                                compact=settings.compact, lanes="auto")
     if settings.reference:
         passes["reference"] = ReferencePass(scene.lights, scene.environment, settings.roughness_cutoff)
     return passes

@@ -173,12 +173,13 @@ class SsrPass:
             "ssr_steps": np.int32(0)}
 
     def __init__(self, method: str = "linear", params: SsrParams | None = None, debug: bool = False,
-                 lanes: int = 8, compact: bool = False):
+                 lanes: int | str = 8, compact: bool = False):
         if method not in METHODS:
             raise UsageError(f"unknown SSR method {method!r} (choose linear or dda)")
-        if lanes not in (1, 8):
-            raise UsageError(f"SsrPass lanes must be 1 or 8, got {lanes!r}")
-        self.lanes = lanes if method == "linear" else 1
+        if lanes not in (1, 8, "auto"):
+            raise UsageError(f"SsrPass lanes must be 1, 8 or 'auto', got {lanes!r}")
+        self.auto_lanes = lanes == "auto"  # 8 on CPU devices, 1 on GPUs (measured: see lanes_for)
+        self.lanes = (8 if self.auto_lanes else lanes) if method == "linear" else 1
         if params is not None and not isinstance(params, SsrParams):
             raise UsageError(f"SsrPass params must be an SsrParams, got {type(params).__name__}")
         self.method = method
@@ -191,7 +192,18 @@ class SsrPass:
 
     @property
     def kernel_name(self) -> str:
-        return "ssr_linear8" if self.lanes == 8 else f"ssr_{self.method}"
+        return self.kernel_name_for(None)
+
+    def lanes_for(self, device) -> int:
+        """Pixels a work-item on ``device``. With ``lanes="auto"``: 8 on CPU devices, where
+        PoCL vectorises no loop, 1 on GPUs, which run one pixel a thread best (H100, 640x360:
+        ssr_linear 0.098 ms against ssr_linear8 0.172 ms)."""
+        if self.auto_lanes and device is not None and not device.type & cl.device_type.CPU:
+            return 1
+        return self.lanes
+
+    def kernel_name_for(self, device) -> str:
+        return "ssr_linear8" if self.lanes_for(device) == 8 else f"ssr_{self.method}"
 
     def defines(self, features, device=None) -> dict:
         d = {"SSR_WRITE_DEBUG": 1} if self.debug else {}
@@ -213,7 +225,9 @@ class SsrPass:
     def run(self, ctx: PassContext, images, wait_for=None):
         """March every pixel, or with ``compact`` the ``ctx.dispatch["ssr"]["segments"]``
         segments listed by the compact pass (outputs elsewhere are filled with ``FILL``)."""
-        kernel = ctx.programs.kernel("ssr", self.kernel_name, defines=self.defines(ctx.features))
+        lanes = self.lanes_for(ctx.queue.device)
+        kernel = ctx.programs.kernel("ssr", self.kernel_name_for(ctx.queue.device),
+                                     defines=self.defines(ctx.features))
         waits = list(wait_for) if wait_for else None
         n_segments = int(ctx.dispatch.get("ssr", {}).get("segments", 0)) if self.compact else 0
         args = [
@@ -229,16 +243,16 @@ class SsrPass:
                      for p in self.outputs]
             if n_segments == 0:  # nothing reflects in this frame: no march at all
                 return cl.enqueue_marker(ctx.queue, wait_for=fills)
-            items = n_segments * (8 // self.lanes)
+            items = n_segments * (8 // lanes)
             group = LOCAL_SIZE[0] * LOCAL_SIZE[1]
             kernel.set_args(*args)
             return cl.enqueue_nd_range_kernel(ctx.queue, kernel, (-(-items // group) * group, 1),
                                               (group, 1), wait_for=fills)
-        if self.lanes == 1:
+        if lanes == 1:
             return launch(kernel, ctx, args, wait_for)
         kernel.set_args(*args)  # one work-item per 8 pixels of a row
         return cl.enqueue_nd_range_kernel(
-            ctx.queue, kernel, global_size(-(-ctx.width // self.lanes), ctx.height), LOCAL_SIZE,
+            ctx.queue, kernel, global_size(-(-ctx.width // lanes), ctx.height), LOCAL_SIZE,
             wait_for=waits)
 
     def _stand_in(self, context: cl.Context) -> cl.Buffer:
