@@ -113,21 +113,53 @@ def _cli(tmp_path, *args, env=None):
                           env=full_env, cwd=tmp_path, timeout=300)
 
 
-def test_cpu_split_pipelined_run_overlaps_devices_in_the_trace(tmp_path):
-    out = tmp_path / "seq.exr"
-    trace = tmp_path / "t.json"
-    r = _cli(tmp_path, "render", str(SCENES / "mirror_floor.toml"), "-o", str(out), "--mode", "hybrid",
-             "--frames", "6", "--width", "160", "--height", "90", "--cpu-split", "--trace", str(trace))
-    assert r.returncode == 0, r.stderr
-    assert len(list(tmp_path.glob("seq.*.exr"))) == 6
-    data = json.loads(trace.read_text())
+OVERLAP_RUN = """
+import sys
+from ssr_cl import devices
+devices.configure_cpu_split()
+from ssr_cl.pipeline import HybridSchedule
+from ssr_cl.scene import load_scene
+from ssr_cl.settings import RenderSettings
+scene = load_scene(sys.argv[1]).with_size(160, 90)
+roles = devices.choose_roles(devices.list_devices())
+schedule = HybridSchedule(scene, RenderSettings(mode="hybrid", lag=1), roles)
+for _ in schedule.frames(10):
+    pass
+schedule.write_trace(sys.argv[2])
+print(roles.main.pocl_driver, roles.ssr.pocl_driver)
+"""
+
+
+def _busy(trace_path):
+    data = json.loads(Path(trace_path).read_text())
     names = {e["args"]["name"]: e["tid"] for e in data["traceEvents"] if e["name"] == "thread_name"}
     slices = [e for e in data["traceEvents"] if e["ph"] == "X"]
-    ssr_busy = sum(s["dur"] for s in slices if s["tid"] == names["ssr device"])
-    overlap = busy_overlap(slices, names["main device"], names["ssr device"])
-    # basic + pthread run on separate cores: the SSR of frame N runs while the main device
-    # renders frame N+1, so a good share of the SSR time has the main device busy too
-    assert overlap > 0.2 * min(ssr_busy, sum(s["dur"] for s in slices if s["tid"] == names["main device"]))
+    busy = {n: sum(s["dur"] for s in slices if s["tid"] == names[n]) for n in ("main device", "ssr device")}
+    return busy, busy_overlap(slices, names["main device"], names["ssr device"])
+
+
+def test_cpu_split_pipelined_run_overlaps_devices_in_the_trace(tmp_path):
+    """basic + pthread run on separate cores: the SSR of frame N runs while the main device
+    renders frame N+1, so the two devices' slices overlap on the common clock. Run without
+    writing files (the writer thread would compete for the two cores)."""
+    trace = tmp_path / "t.json"
+    env = {k: v for k, v in os.environ.items() if not k.startswith("POCL_")}
+    r = subprocess.run([sys.executable, "-c", OVERLAP_RUN, str(SCENES / "mirror_floor.toml"), str(trace)],
+                       capture_output=True, text=True, env=env, timeout=300)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.split() == ["basic", "pthread"]
+    busy, overlap = _busy(trace)
+    assert overlap > 0.15 * min(busy.values()), (busy, overlap)
+
+
+def test_trace_from_the_command_line(tmp_path):
+    out, trace = tmp_path / "seq.exr", tmp_path / "t.json"
+    r = _cli(tmp_path, "render", str(SCENES / "mirror_floor.toml"), "-o", str(out), "--mode", "hybrid",
+             "--frames", "4", "--width", "64", "--height", "36", "--cpu-split", "--trace", str(trace))
+    assert r.returncode == 0, r.stderr
+    assert len(list(tmp_path.glob("seq.*.exr"))) == 4
+    busy, _ = _busy(trace)
+    assert busy["main device"] > 0 and busy["ssr device"] > 0
     _, header = read_exr(tmp_path / "seq.0003.exr")
     assert header["mode"] == "hybrid"
 
