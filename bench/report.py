@@ -369,6 +369,13 @@ def write_report(data: dict, out_dir, json_path=None) -> Path:
                             ("same", "same triangle"), ("build", "build s")]), ""]
         if "error" in e:
             md += [e["error"], ""]
+    md += ["## Elsewhere", "",
+           "- The load ramp of `--adapt` and `--mode auto` (single, hybrid, hybrid + adapt and auto side by side "
+           "on one sequence whose load ramps up and down): [ramp.md](ramp.md), `python -m bench.ramp --cpu-split`.",
+           "- SSR time and bytes copied against the reflective fraction of the screen (0 to 100 %): "
+           "`python -m bench.reflective`.",
+           "- The same passes and the single/hybrid comparison on an NVIDIA H100 beside PoCL: [gpu.md](gpu.md).", "",
+           "![frame time and error along the load ramp](images/ramp.png)", ""]
     md += ["## Data", "", f"The JSON this page came from: `{json_path or 'see --json'}` (not committed: "
            "regenerate with the command above)." if json_path else "", ""]
     path = out / "results.md"
