@@ -17,6 +17,16 @@
 #include "common.h"
 #include "bvh.h"
 
+/* The arguments of both variants of the kernel (passes/gbuffer.py sets them in this order). */
+#define GBUFFER_KERNEL_ARGS                                                                \
+    __constant const Camera *cam, __global const BvhNode *nodes, __global const float4 *tris, \
+        __global const float4 *tri_normals, __global const int *tri_material,              \
+        __global const int *tri_prim, __global const float *materials, const int width,    \
+        const int height, __global float *depth, __global float *normal,                   \
+        __global float *position, __global float *albedo, __global float *orm,             \
+        __global int *material, __global int *prim
+
+
 #ifndef GBUFFER_LANES
 #define GBUFFER_LANES 8
 #endif
@@ -85,21 +95,7 @@ inline void store_tile_int(__global int *buf, int i0, int width, int8 v) {
     vstore4(v.hi, 0, buf + i0 + width);
 }
 
-__kernel void gbuffer(__constant const Camera *cam,
-                      __global const BvhNode *nodes,
-                      __global const float4 *tris,
-                      __global const float4 *tri_normals,
-                      __global const int *tri_material,
-                      __global const int *tri_prim,
-                      __global const float *materials,
-                      const int width, const int height,
-                      __global float *depth,
-                      __global float *normal,
-                      __global float *position,
-                      __global float *albedo,
-                      __global float *orm,
-                      __global int *material,
-                      __global int *prim) {
+__kernel void gbuffer(GBUFFER_KERNEL_ARGS) {
     const int x0 = 4 * (int)get_global_id(0), y0 = 2 * (int)get_global_id(1);
     if (x0 >= width || y0 >= height) return;
     const int npix = width * height;
@@ -206,21 +202,7 @@ __kernel void gbuffer(__constant const Camera *cam,
 
 #else /* GBUFFER_LANES == 1 */
 
-__kernel void gbuffer(__constant const Camera *cam,
-                      __global const BvhNode *nodes,
-                      __global const float4 *tris,
-                      __global const float4 *tri_normals,
-                      __global const int *tri_material,
-                      __global const int *tri_prim,
-                      __global const float *materials,
-                      const int width, const int height,
-                      __global float *depth,
-                      __global float *normal,
-                      __global float *position,
-                      __global float *albedo,
-                      __global float *orm,
-                      __global int *material,
-                      __global int *prim) {
+__kernel void gbuffer(GBUFFER_KERNEL_ARGS) {
     const int x = get_global_id(0), y = get_global_id(1);
     if (x >= width || y >= height) return;
     /* The view-space direction has z = -1, so t is view-axis depth and the near and far

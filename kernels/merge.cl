@@ -59,15 +59,7 @@ __kernel void merge(__constant const Camera *cam,
                     __global const half *ssr,
 #endif
                     __global float *beauty) {
-    const int xb = get_global_id(0), y = get_global_id(1);
-    const int x0 = xb * SHADE_LANES;
-    if (x0 >= width || y >= height) return;
-    const int npix = width * height;
-    const int i0 = y * width + x0;
-#if SHADE_LANES != 1
-    const int n = width - x0 < SHADE_LANES ? width - x0 : SHADE_LANES;
-    const int full = n == SHADE_LANES;
-#endif
+    SHADE_BLOCK_BEGIN;
 
     const sfloat z = LOAD(depth, 0);
     const sint geometry = (z > 0.0f) & (z <= SHADING_MAX_FLOAT);

@@ -233,11 +233,26 @@ SH_INLINE Vec3 v3_brdf_cos(Vec3 n, Vec3 v, Vec3 l, Vec3 diffuse_albedo, Vec3 f0,
 }
 
 /* ---- planar image access by blocks of SHADE_LANES pixels of a row --------------------------
- * A kernel sets `npix`, `i0` (first pixel of the block), and with 8 lanes `n` (lanes inside the
- * image) and `full` (n == 8); LOAD(buf, c) reads channel c of the block, STORE(buf, c, v)
- * writes it. 8 lanes: scalar accesses that LLVM merges into one unaligned vector load / store
+ * A kernel starts with SHADE_BLOCK_BEGIN: its bounds guard, and `y`, `x0`, `npix`, `i0` (first
+ * pixel of the block), and with 8 lanes `n` (lanes inside the image) and `full` (n == 8);
+ * LOAD(buf, c) reads channel c of the block, STORE(buf, c, v) writes it. 8 lanes: scalar accesses that LLVM merges into one unaligned vector load / store
  * (vload8, vstore8 and min are out-of-line calls in PoCL 3.0 from PyPI); the partial last
  * block of a row repeats its last pixel in the spare lanes and stores only the first n. */
+#if SHADE_LANES == 1
+#define SHADE_BLOCK_REST
+#else
+#define SHADE_BLOCK_REST                                                                    \
+    const int n = width - x0 < SHADE_LANES ? width - x0 : SHADE_LANES;                      \
+    const int full = n == SHADE_LANES
+#endif
+#define SHADE_BLOCK_BEGIN                                                                   \
+    const int xb = get_global_id(0), y = get_global_id(1);                                  \
+    const int x0 = xb * SHADE_LANES;                                                        \
+    if (x0 >= width || y >= height) return;                                                 \
+    const int npix = width * height;                                                        \
+    const int i0 = y * width + x0;                                                          \
+    SHADE_BLOCK_REST
+
 #if SHADE_LANES == 1
 #define LOAD(buf, c) PLANE(buf, c, i0, npix)
 #define STORE(buf, c, v) (PLANE(buf, c, i0, npix) = (v))
