@@ -284,10 +284,9 @@ class HybridSchedule:
         timings["readback"] = sum(event_ms(e) for e in reads)
         timings["frame_wall"] = wall
         images = {n: main.host[n].copy() for n in self.wanted}
-        moved = {d: sum(c.nbytes for c in shared.copies if c.frame == k and c.direction == "download"
-                        and c.device == d) for d in ("main", "ssr")}
         extra = {"ssr_source_frame": source, "lag": lag, "ssr_region": region.as_header(),
-                 "bytes_to_ssr": moved["main"], "bytes_to_main": moved["ssr"]}
+                 "bytes_to_ssr": shared.bytes_moved(k, "download", "main"),
+                 "bytes_to_main": shared.bytes_moved(k, "download", "ssr")}
         return Frame(images, timings, self.plan.passes, cam, extra)
 
     def _spans(self, region) -> dict:

@@ -29,18 +29,6 @@ from ssr_cl.passes.base import Port
 COMPLETE = cl.command_execution_status.COMPLETE
 
 
-@dataclass
-class Copy:
-    """One timed crossing: an image between a device and a staging slot."""
-
-    image: str
-    direction: str  # "download" (device -> host) or "upload" (host -> device)
-    device: str  # role of the device that ran it
-    nbytes: int
-    event: cl.Event
-    frame: int
-
-
 def pinned_array(context: cl.Context, queue: cl.CommandQueue, port: Port, width: int, height: int):
     """A host array backed by a mapped ``ALLOC_HOST_PTR`` buffer of ``context`` (page-locked
     on GPU platforms), or a plain touched numpy array where mapping is not available.
@@ -91,7 +79,9 @@ class SharedData:
                 arrays[port.name], buf = pinned_array(ssr_stage.device.context, ssr_stage.queue, port, width, height)
                 self._keep_alive.append(buf)
             self.slots.append(Slot(index, arrays))
-        self.copies: list[Copy] = []
+        # bytes copied, by (frame, "download" | "upload", role of the device): the recent
+        # frames only, so that a long sequence keeps no growing record
+        self.moved: dict[tuple[int, str, str], int] = {}
 
     @property
     def bytes_to_ssr_per_frame(self) -> int:
@@ -104,6 +94,18 @@ class SharedData:
     def slot(self, frame: int) -> Slot:
         return self.slots[frame % len(self.slots)]
 
+    KEEP_FRAMES = 8
+
+    def _count(self, frame: int, direction: str, role: str, nbytes: int) -> None:
+        key = (frame, direction, role)
+        self.moved[key] = self.moved.get(key, 0) + nbytes
+        for old in [k for k in self.moved if k[0] < frame - self.KEEP_FRAMES]:
+            del self.moved[old]
+
+    def bytes_moved(self, frame: int, direction: str, role: str) -> int:
+        """Bytes of ``frame`` copied in ``direction`` by the device of ``role`` (recent frames)."""
+        return self.moved.get((frame, direction, role), 0)
+
     def download(self, stage, role: str, names: Iterable[str], frame: int, wait_for=None,
                  spans: Mapping[str, tuple[int, int]] | None = None) -> list[cl.Event]:
         """Device images -> the frame's slot, non-blocking; returns the copy events.
@@ -113,7 +115,7 @@ class SharedData:
             for offset, view in _pieces(self.slot(frame).arrays[name], (spans or {}).get(name)):
                 ev = cl.enqueue_copy(stage.queue, view, stage.images[name], src_offset=offset,
                                      is_blocking=False, wait_for=wait_for)
-                self.copies.append(Copy(name, "download", role, view.nbytes, ev, frame))
+                self._count(frame, "download", role, view.nbytes)
                 events.append(ev)
         return events
 
@@ -126,7 +128,7 @@ class SharedData:
             for offset, view in _pieces(slot.arrays[name], (spans or {}).get(name)):
                 ev = cl.enqueue_copy(stage.queue, stage.images[name], view, dst_offset=offset,
                                      is_blocking=False, wait_for=wait_for)
-                self.copies.append(Copy(name, "upload", role, view.nbytes, ev, frame))
+                self._count(frame, "upload", role, view.nbytes)
                 events.append(ev)
         slot.readers.extend(events)
         return events
@@ -178,10 +180,3 @@ def _set_once(user: cl.UserEvent, status: int) -> None:
         user.set_status(status)
     except cl.Error:  # already set (a failure after the completion, or twice)
         pass
-
-
-def bytes_by_direction(copies: Sequence[Copy], frames: Mapping[int, object] | None = None) -> dict[str, int]:
-    out: dict[str, int] = {}
-    for c in copies:
-        out[c.direction] = out.get(c.direction, 0) + c.nbytes
-    return out

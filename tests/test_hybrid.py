@@ -79,8 +79,9 @@ def test_bytes_that_cross_match_the_packed_layout(device):
         assert frame.extra["bytes_to_ssr"] == (4 + 6 + 4) * w * reach + 4 * w * rows + 4 * r["segments"]
         assert frame.extra["bytes_to_main"] == 8 * w * rows
         assert 0 < r["segments"] <= segments and rows <= reach <= h
-    ups = [c for c in schedule.shared.copies if c.direction == "upload" and c.device == "ssr"]
-    assert sum(c.nbytes for c in ups) == sum(f.extra["bytes_to_ssr"] for f in frames)
+    # what the SSR device uploaded is what the main device put into Shared Data, frame by frame
+    for k, frame in enumerate(frames):
+        assert schedule.shared.bytes_moved(k, "upload", "ssr") == frame.extra["bytes_to_ssr"]
 
 
 def test_no_reflective_surface_copies_nothing(device):
