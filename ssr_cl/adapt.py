@@ -1,5 +1,4 @@
-"""Run-time balancing: the SSR cost model, the SSR-parameter controller (``--adapt``) and the
-single/hybrid chooser (``--mode auto``).
+"""Run-time balancing: the SSR cost model and the SSR-parameter controller (``--adapt``).
 
 Pure logic on numbers: no OpenCL here. The pipeline measures, these classes decide.
 
@@ -32,23 +31,8 @@ Pure logic on numbers: no OpenCL here. The pipeline measures, these classes deci
   timings (a shared CPU device: +-20 % a frame) do not move the setting on their own. Each rung remembers its own observed/predicted ratio, so a
   rung once found too expensive is not tried again on the strength of the global scale alone.
 
-* :class:`ModeChooser` estimates both modes from averaged stage and copy times::
-
-      single = T_main + T_ssr_on_main
-      hybrid = max(T_main + T_dl + T_ul_back, T_ul + T_ssr_second + T_dl_back) + bridge   (lag 1)
-      hybrid = T_main + T_dl + bridge + T_ul + T_ssr_second + T_dl_back + T_ul_back      (lag 0)
-
-  and switches when the other mode is better by ``margin`` for ``confirm`` frames in a row,
-  then holds for ``dwell`` frames. Only the mode that runs is measured, so SSR time on the
-  idle device comes from a *speed rate* in ms per unit of modelled work
-  (``CostModel.base_ms``: it normalises away SSR parameters and pixel count): each device's
-  rate is learnt whenever SSR runs on it, and copy times whenever hybrid runs (they scale with
-  bytes, fixed for a resolution). ``probe_due()`` asks the pipeline for a short probe in the
-  other mode when that mode was never measured or its numbers are older than ``probe_every``
-  frames; the probe's times are passed with ``probe=True`` (they update rates and copies, not
-  the running mode's own history). Main-device pass time is measured in both modes; that is
-  where load changes show, so re-deciding needs no probe. When frame wall times are given, each
-  mode also learns its host overhead (wall - estimate) while it runs.
+* :class:`ssr_cl.mode_choice.ModeChooser` (``--mode auto``) uses the cost model, the averages
+  and the stage times of this module to pick single or hybrid frames.
 
 The pipeline calls, per frame (see the method docstrings)::
 
@@ -118,21 +102,34 @@ class MovingAverage:
     def clear(self) -> None:
         self.values.clear()
 
-    def follow_shift(self, recent: int = 5, threshold: float = 0.15) -> bool:
+    def follow_shift(self, recent: int = 5, threshold: float = 0.15, min_samples: int | None = None,
+                     keep: str = "recent") -> bool:
         """A level shift: when the mean of the last ``recent`` samples is off the window's mean
-        by more than ``threshold`` (relative), keep only those samples, so that a load step is
-        followed in ``recent`` frames rather than ``window``. Returns whether it cut."""
+        by more than ``threshold`` (relative), keep only the last ``recent`` samples
+        (``keep="recent"``) or the trailing samples nearer the newest one than the old mean
+        (``keep="level"``: those of the new level, so that a step caught half-way is not cut
+        twice), so that a load step is followed in a few frames rather than ``window``. Judged
+        from ``min_samples`` samples on (default ``2 * recent``). Returns whether it cut."""
         n = len(self.values)
-        if n < 2 * recent:
+        if n < (2 * recent if min_samples is None else max(recent + 1, min_samples)):
             return False
         mean = self.mean
-        last = list(self.values)[-recent:]
-        now = sum(last) / recent
+        values = list(self.values)
+        now = sum(values[-recent:]) / recent
         if mean and abs(now - mean) > threshold * abs(mean):
+            kept = recent
+            if keep == "level":
+                newest, kept = values[-1], 1
+                while kept < n and abs(values[-kept - 1] - newest) < abs(values[-kept - 1] - mean):
+                    kept += 1
             self.values.clear()
-            self.values.extend(last)
+            self.values.extend(values[-kept:])
             return True
         return False
+
+    @property
+    def median(self) -> float | None:
+        return float(np.median(self.values)) if self.values else None
 
     def recent_median(self, n: int = 5) -> float | None:
         last = list(self.values)[-n:]
@@ -679,210 +676,3 @@ def _nearest_rung(model: CostModel, method: str, ladder: Sequence[SsrParams], ba
     costs = [model.base_ms(p, 250_000, method) for p in ladder]
     fitting = [i for i, c in enumerate(costs) if c <= cost]
     return fitting[-1] if fitting else 0
-
-
-# ---------------------------------------------------------------------------------- mode
-
-
-@dataclass(frozen=True)
-class ModeDecision:
-    mode: str  # for the next frame
-    changed: bool
-    reason: str
-    single_ms: float | None = None  # estimates
-    hybrid_ms: float | None = None
-    probe: str | None = None  # a mode to probe next frame (see ModeChooser.probe_due)
-
-    def as_dict(self) -> dict:
-        return {"mode": self.mode, "changed": self.changed, "reason": self.reason,
-                "single_ms": self.single_ms, "hybrid_ms": self.hybrid_ms, "probe": self.probe}
-
-
-@dataclass
-class _Rate:
-    """ms per unit of modelled SSR work on one device (EWMA), and when it was last measured."""
-
-    value: float | None = None
-    frame: int | None = None
-
-    def add(self, v: float, frame: int, alpha: float) -> None:
-        self.value = v if self.value is None else self.value + alpha * (v - self.value)
-        self.frame = frame
-
-
-class ModeChooser:
-    """``--mode auto``: single or hybrid from measured stage and copy times.
-
-    model        a :class:`CostModel` (only ``base_ms`` is used: a work unit for SSR rates);
-                 default: the shipped model
-    start        the first mode
-    margin       the other mode must be estimated faster by this fraction (plus twice the
-                 main average's relative standard error) ...
-    confirm      ... for this many frames in a row before switching
-    dwell        frames after a switch before another (a switch drains and refills the pipeline)
-    warmup       frames after a switch (or at the start) whose times are not used
-    probe_every  re-measure the other mode after this many frames (0: never re-probe; the first
-                 probe still happens when the other mode was never measured)
-    probe_frames frames a probe lasts; the first is discarded as warm-up when it is > 1
-    lag          the hybrid schedule's lag (1 pipelined, 0 synchronous)
-    """
-
-    def __init__(self, model: CostModel | None = None, method: str = "linear", *, start: str = "single",
-                 margin: float = 0.05, confirm: int = 10, dwell: int = 30, window: int = 20, warmup: int = 2,
-                 probe_every: int = 300, probe_frames: int = 2, lag: int = 1, alpha: float = 0.2):
-        if start not in ("single", "hybrid"):
-            raise UsageError(f"ModeChooser start must be single or hybrid, got {start!r}")
-        if lag not in (0, 1):
-            raise UsageError(f"ModeChooser lag must be 0 or 1, got {lag!r}")
-        _check_method(method)
-        self.model = model if model is not None else CostModel.default()
-        self.method = method
-        self.mode = start
-        self.margin, self.confirm, self.dwell, self.warmup = margin, confirm, dwell, warmup
-        self.probe_every, self.probe_frames, self.lag, self.alpha = probe_every, probe_frames, lag, alpha
-        self.main = MovingAverage(window)
-        self.copies = {k: MovingAverage(window) for k in ("download", "upload", "download2", "upload2", "bridge")}
-        self.pixels = MovingAverage(window)
-        self.rate = {"single": _Rate(), "hybrid": _Rate()}  # SSR on the main / on the second device
-        self.overhead = {"single": MovingAverage(window), "hybrid": MovingAverage(window)}
-        self.copies_frame: int | None = None
-        self.last_probe: dict[str, int] = {}  # mode -> frame a probe of it last began
-        self.frame = 0
-        self.since_switch = 0
-        self.streak = 0
-        self.switches = 0
-        self._probe_left = 0
-        self._probe_seen = 0
-        self.last_params: SsrParams | None = None
-        self.history: list[ModeDecision] = []
-
-    # ------------------------------------------------------------------ probes
-
-    def probe_due(self) -> str | None:
-        """The mode the pipeline should run the next frame in as a probe, or None.
-
-        Due when the other mode's SSR rate (or, for hybrid, its copies) was never measured, or
-        is older than ``probe_every`` frames; not during warm-up or dwell after a switch."""
-        if self._probe_left > 0:
-            return self._other()
-        if self.frame < self.warmup or self.since_switch < self.warmup:
-            return None
-        other = self._other()
-        last = self.rate[other].frame
-        if other == "hybrid" and last is not None:
-            last = min(last, self.copies_frame) if self.copies_frame is not None else None
-        tried = self.last_probe.get(other)  # a probe that measured nothing (no SSR pass) counts
-        if tried is not None and (last is None or tried > last):
-            last = tried if self.probe_every > 0 else self.frame
-        stale = last is None or (self.probe_every > 0 and self.frame - last >= self.probe_every)
-        if stale:
-            self._probe_left = self.probe_frames
-            self._probe_seen = 0
-            self.last_probe[other] = self.frame
-            return other
-        return None
-
-    def _other(self) -> str:
-        return "hybrid" if self.mode == "single" else "single"
-
-    # ------------------------------------------------------------------ per frame
-
-    def observe(self, times: StageTimes, params: SsrParams | None = None, probe: bool = False) -> ModeDecision:
-        """One frame's times; returns the mode for the next frame.
-
-        times   :class:`StageTimes` of the frame, with ``mode`` the mode it really ran in
-                (a hybrid frame that fell back to single is a single frame)
-        params  the SSR settings in use (work units for the rates; default SsrParams())
-        probe   the frame was a probe asked for by :meth:`probe_due`
-        """
-        self.frame += 1
-        params = params if params is not None else (self.last_params or SsrParams())
-        self.last_params = params
-        if probe:
-            self._probe_left = max(0, self._probe_left - 1)
-            self._probe_seen += 1
-            if self._probe_seen > 1 or self.probe_frames <= 1:
-                self._learn(times, params, running=False)
-            return self._result(False, f"probe of {times.mode}")
-        self.since_switch += 1
-        if self.since_switch <= self.warmup:
-            return self._result(False, f"warm-up {self.since_switch}/{self.warmup} after start or switch")
-        self._learn(times, params, running=True)
-        single, hybrid = self.estimates(params)
-        if single is None or hybrid is None:
-            return self._result(False, f"measuring ({'single' if single is None else 'hybrid'} unknown)")
-        current, other = (single, hybrid) if self.mode == "single" else (hybrid, single)
-        other_name = self._other()
-        margin = self.margin + 2.0 * self.main.rel_sem  # noise alone does not switch
-        better = other < current * (1 - margin)
-        self.streak = self.streak + 1 if better else 0
-        gain = 1 - other / current if current > 0 else 0.0
-        if better and self.streak >= self.confirm and self.since_switch >= self.dwell:
-            old = self.mode
-            self.mode = other_name
-            self.since_switch = 0
-            self.streak = 0
-            self.switches += 1
-            return self._result(True, f"{other_name} {other:.1f} ms beats {old} {current:.1f} ms by {gain:.0%} "
-                                      f"for {self.confirm} frames: switch to {other_name}")
-        if better:
-            wait = "dwell" if self.streak >= self.confirm else f"{self.streak}/{self.confirm} frames"
-            return self._result(False, f"{other_name} {other:.1f} ms better than {self.mode} {current:.1f} ms "
-                                       f"by {gain:.0%} ({wait})")
-        return self._result(False, f"stay {self.mode}: single {single:.1f} ms, hybrid {hybrid:.1f} ms")
-
-    def estimates(self, params: SsrParams | None = None) -> tuple[float | None, float | None]:
-        """(single, hybrid) frame-time estimates, ms, from the averages and rates."""
-        params = params if params is not None else (self.last_params or SsrParams())
-        main = self.main.mean
-        if main is None:
-            return None, None
-        work = self.model.base_ms(params, self.pixels.mean or 0.0, self.method)
-        single = hybrid = None
-        if self.rate["single"].value is not None:
-            single = main + self.rate["single"].value * work + self._overhead("single")
-        c = {k: (v.mean or 0.0) for k, v in self.copies.items()}
-        if self.rate["hybrid"].value is not None and self.copies_frame is not None:
-            second = c["upload"] + self.rate["hybrid"].value * work + c["download2"]
-            main_side = main + c["download"] + c["upload2"]
-            if self.lag == 1:
-                hybrid = max(main_side, second) + c["bridge"]
-            else:
-                hybrid = main_side + c["bridge"] + second
-            hybrid += self._overhead("hybrid")
-        return single, hybrid
-
-    def _overhead(self, mode: str) -> float:
-        """Host overhead learnt while ``mode`` ran; the other mode's until it has run."""
-        own = self.overhead[mode].mean
-        if own is None:
-            own = self.overhead["hybrid" if mode == "single" else "single"].mean
-        return own or 0.0
-
-    def _learn(self, t: StageTimes, params: SsrParams, running: bool) -> None:
-        if running:
-            self.main.add(t.main_ms)
-            self.main.follow_shift()
-        self.pixels.add(t.pixels)
-        if t.ssr_ms is not None and math.isfinite(t.ssr_ms):
-            work = self.model.base_ms(params, t.pixels if t.pixels is not None else (self.pixels.mean or 0.0),
-                                      self.method)
-            if work > 0:
-                self.rate[t.mode].add(t.ssr_ms / work, self.frame, self.alpha)
-        if t.mode == "hybrid" and (t.upload_ms is not None or t.download_ms is not None):
-            for key, v in (("download", t.download_ms), ("upload", t.upload_ms), ("download2", t.download2_ms),
-                           ("upload2", t.upload2_ms), ("bridge", t.bridge_ms or 0.0)):
-                self.copies[key].add(v)
-            self.copies_frame = self.frame
-        if running and t.frame_ms is not None and t.ssr_ms is not None:
-            single, hybrid = self.estimates(params)
-            est = single if t.mode == "single" else hybrid
-            if est is not None:
-                bare = est - self._overhead(t.mode)
-                self.overhead[t.mode].add(t.frame_ms - bare)
-
-    def _result(self, changed: bool, reason: str) -> ModeDecision:
-        single, hybrid = self.estimates()
-        d = ModeDecision(self.mode, changed, reason, single, hybrid, None)
-        self.history.append(d)
-        return d

@@ -4,7 +4,7 @@
   times go to ``adapt.SsrController``, which picks the least-error SSR setting of its ladder
   whose second-device stage fits under the main device's; the choice applies from the next
   frame on, and every frame's setting and reason go to the EXR header and the trace.
-- ``--mode auto``: ``adapt.ModeChooser`` compares the measured single-device and pipelined
+- ``--mode auto``: ``mode_choice.ModeChooser`` compares the measured single-device and pipelined
   estimates and switches, with hysteresis, between single frames on the main device and
   hybrid frames. Switching to hybrid starts with one synchronous (lag 0) frame, so no frame
   goes without its reflection; switching away drains the second device first.
@@ -17,7 +17,8 @@ from __future__ import annotations
 
 import time
 
-from ssr_cl.adapt import CostModel, ModeChooser, SsrController, StageTimes, reflective_pixels
+from ssr_cl.adapt import CostModel, SsrController, StageTimes, reflective_pixels
+from ssr_cl.mode_choice import ModeChooser
 from ssr_cl.errors import UsageError
 from ssr_cl.log import say, warn
 from ssr_cl.pipeline import Fault, HybridSchedule
@@ -62,7 +63,7 @@ class BalancedSchedule:
                     mode = "single"  # no SSR pass, or the second device failed
                 params_of[k] = self.params
                 if mode == "hybrid":
-                    lag = lag_steady if (last_mode == "hybrid" and not probe) else 0
+                    lag = lag_steady if last_mode == "hybrid" else 0  # a probe pipelines too
                     frame = self.hybrid.render_frame(k, camera, lag)
                 else:
                     if last_mode == "hybrid":

@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ssr_cl.adapt import ModeDecision
+from ssr_cl.mode_choice import ModeDecision
 from ssr_cl.balanced import BalancedSchedule
 from ssr_cl.devices import Roles
 from ssr_cl.errors import UsageError
@@ -27,7 +27,7 @@ def _roles(device):
 
 
 class ScriptedChooser:
-    """Stands in for adapt.ModeChooser: the modes of a script, one a frame."""
+    """Stands in for mode_choice.ModeChooser: the modes of a script, one a frame."""
 
     def __init__(self, script):
         self.script = list(script)
