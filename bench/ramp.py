@@ -344,6 +344,17 @@ def summarize(data: dict, baseline: dict | None = None) -> dict:
     return summary
 
 
+def median_ratio_ci(a, b, n: int = 2000, seed: int = 0) -> tuple[float, float]:
+    """95 % bootstrap interval of median(a) / median(b), frames resampled with replacement."""
+    import numpy as np
+
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    rng = np.random.default_rng(seed)
+    ratios = (np.median(rng.choice(a, (n, a.size)), axis=1) / np.median(rng.choice(b, (n, b.size)), axis=1))
+    low, high = np.percentile(ratios, [2.5, 97.5])
+    return float(low), float(high)
+
+
 def check_targets(rows: list[dict], runs: dict) -> dict:
     out = {}
     if all(k in runs for k in ("single", "hybrid", "auto")):
@@ -361,10 +372,19 @@ def check_targets(rows: list[dict], runs: dict) -> dict:
         out["auto_within_5pct"] = {"pass": all(p["pass"] for p in per), "steps": per,
                                    "text": "auto within 5% of the better of single and hybrid at every load step"}
     if all(k in runs for k in ("hybrid", "adapt")):
-        per = [{"step": r["step"], "load": r["load"], "adapt_over_hybrid": r["adapt_ms"] / r["hybrid_ms"],
-                "pass": r["adapt_ms"] <= r["hybrid_ms"]} for r in rows]
+        per = []
+        for r in rows:
+            a, b = (int(x) for x in r["frames"].split("-"))
+            low, high = median_ratio_ci([p for rr in runs["adapt"] for p in rr["periods_ms"][a:b + 1]],
+                                        [p for rr in runs["hybrid"] for p in rr["periods_ms"][a:b + 1]])
+            per.append({"step": r["step"], "load": r["load"], "adapt_over_hybrid": r["adapt_ms"] / r["hybrid_ms"],
+                        "ci95": [low, high], "pass": r["adapt_ms"] <= r["hybrid_ms"], "pass_noise": low <= 1.0})
         out["adapt_not_slower"] = {"pass": all(p["pass"] for p in per), "steps": per,
                                    "text": "hybrid+adapt never slower than plain hybrid (step medians)"}
+        out["adapt_not_slower_beyond_noise"] = {
+            "pass": all(p["pass_noise"] for p in per), "steps": per,
+            "text": "hybrid+adapt not slower than plain hybrid beyond the noise (the 95% bootstrap interval "
+                    "of the step-median ratio reaches 1)"}
         per = []
         for r in rows:
             if r.get("hybrid_err") is None or r.get("adapt_err") is None:
@@ -542,6 +562,7 @@ def write_page(data, summary, host, command, path, image_rel="images/ramp.png", 
     for key, t in summary["targets"].items():
         detail = ", ".join(
             f"K={p['load']}: {_fmt(next(v for k, v in p.items() if k.endswith(('over_best', 'over_hybrid'))))}"
+            + (f" [{_fmt(p['ci95'][0])}, {_fmt(p['ci95'][1])}]" if key.endswith("beyond_noise") else "")
             for p in t["steps"])
         lines.append(f"- **{'PASS' if t['pass'] else 'FAIL'}**: {t['text']} ({detail})")
     tot = summary["totals"]

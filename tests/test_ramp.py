@@ -48,9 +48,13 @@ def test_summary_targets_plot_and_page(tiny):
         for name in ramp.SCHEDULES:
             assert r[f"{name}_ms"] > 0
         assert r["auto_mode"] in ("single", "hybrid") and r["adapt_setting"]
-    assert set(summary["targets"]) == {"auto_within_5pct", "adapt_not_slower", "adapt_error"}
+    assert set(summary["targets"]) == {"auto_within_5pct", "adapt_not_slower", "adapt_not_slower_beyond_noise",
+                                       "adapt_error"}
     for t in summary["targets"].values():
         assert isinstance(t["pass"], bool) and len(t["steps"]) == 3
+    for step in summary["targets"]["adapt_not_slower"]["steps"]:
+        low, high = step["ci95"]
+        assert low <= high and step["pass_noise"] == (low <= 1.0)
     json.dumps(summary)  # JSON-worthy
     png = ramp.plot(data, summary, tmp / "images" / "ramp.png")
     assert png.stat().st_size > 1000
@@ -58,3 +62,14 @@ def test_summary_targets_plot_and_page(tiny):
     text = page.read_text()
     assert "| step | load |" in text and "images/ramp.png" in text
     assert text.count("PASS") + text.count("FAIL") >= 3
+
+
+def test_median_ratio_interval_covers_the_true_ratio():
+    import numpy as np
+
+    rng = np.random.default_rng(3)
+    a, b = 110 * (1 + 0.05 * rng.standard_normal(54)), 100 * (1 + 0.05 * rng.standard_normal(54))
+    low, high = ramp.median_ratio_ci(a, b)
+    assert low < 1.1 < high and low > 1.0  # 10 % slower with 5 % noise and 54 frames: resolved
+    low, high = ramp.median_ratio_ci(b, b)
+    assert low <= 1.0 <= high
