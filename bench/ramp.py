@@ -519,10 +519,28 @@ def _fmt(v, digits=3):
     return str(v)
 
 
+def step_table(summary, columns=STEP_COLUMNS) -> list[str]:
+    """The per-step table (Markdown lines), of the columns present."""
+    steps = summary["steps"]
+    cols = [c for c in columns if any(c in r for r in steps)]
+    lines = ["| " + " | ".join(cols) + " |", "| " + " | ".join("---" for _ in cols) + " |"]
+    return lines + ["| " + " | ".join(_fmt(r.get(c)) for c in cols) + " |" for r in steps]
+
+
+def target_lines(summary) -> list[str]:
+    """One Markdown bullet a target: PASS/FAIL and the ratio at every step."""
+    lines = []
+    for key, t in summary["targets"].items():
+        detail = ", ".join(
+            f"K={p['load']}: {_fmt(next(v for k, v in p.items() if k.endswith(('over_best', 'over_hybrid'))))}"
+            + (f" [{_fmt(p['ci95'][0])}, {_fmt(p['ci95'][1])}]" if key.endswith("beyond_noise") else "")
+            for p in t["steps"])
+        lines.append(f"- **{'PASS' if t['pass'] else 'FAIL'}**: {t['text']} ({detail})")
+    return lines
+
+
 def write_page(data, summary, host, command, path, image_rel="images/ramp.png", baseline=None,
                wall_s=None) -> Path:
-    steps = summary["steps"]
-    cols = [c for c in STEP_COLUMNS if any(c in r for r in steps)]
     lines = ["# Load ramp: single, hybrid, hybrid + adapt and auto side by side", "",
              "Written by `python -m bench.ramp` (`bench/ramp.py`); regenerate with", "", "```sh",
              command, "```", "",
@@ -555,16 +573,9 @@ def write_page(data, summary, host, command, path, image_rel="images/ramp.png", 
               "auto ran most in the step (`auto_hybrid_frames`: how many of its frames were hybrid); "
               "`adapt_setting`: adapt's most used SSR setting (step length / max distance / max steps); "
               "`*_err`: median reflective-pixel RMSE against single's frame.", "",
-              "| " + " | ".join(cols) + " |", "| " + " | ".join("---" for _ in cols) + " |"]
-    for r in steps:
-        lines.append("| " + " | ".join(_fmt(r.get(c)) for c in cols) + " |")
-    lines += ["", f"![frame time and error along the ramp]({image_rel})", "", "## Targets", ""]
-    for key, t in summary["targets"].items():
-        detail = ", ".join(
-            f"K={p['load']}: {_fmt(next(v for k, v in p.items() if k.endswith(('over_best', 'over_hybrid'))))}"
-            + (f" [{_fmt(p['ci95'][0])}, {_fmt(p['ci95'][1])}]" if key.endswith("beyond_noise") else "")
-            for p in t["steps"])
-        lines.append(f"- **{'PASS' if t['pass'] else 'FAIL'}**: {t['text']} ({detail})")
+              *step_table(summary)]
+    lines += ["", f"![frame time and error along the ramp]({image_rel})", "", "## Targets", "",
+              *target_lines(summary)]
     tot = summary["totals"]
     lines += ["", "## Whole sequence", "", "| schedule | median ms | seconds for the sequence | mean reflective RMSE |",
               "| --- | --- | --- | --- |"]

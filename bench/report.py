@@ -369,13 +369,11 @@ def write_report(data: dict, out_dir, json_path=None) -> Path:
                             ("same", "same triangle"), ("build", "build s")]), ""]
         if "error" in e:
             md += [e["error"], ""]
+    md += ramp_section(out)
     md += ["## Elsewhere", "",
-           "- The load ramp of `--adapt` and `--mode auto` (single, hybrid, hybrid + adapt and auto side by side "
-           "on one sequence whose load ramps up and down): [ramp.md](ramp.md), `python -m bench.ramp --cpu-split`.",
            "- SSR time and bytes copied against the reflective fraction of the screen (0 to 100 %): "
            "`python -m bench.reflective`.",
-           "- The same passes and the single/hybrid comparison on an NVIDIA H100 beside PoCL: [gpu.md](gpu.md).", "",
-           "![frame time and error along the load ramp](images/ramp.png)", ""]
+           "- The same passes and the single/hybrid comparison on an NVIDIA H100 beside PoCL: [gpu.md](gpu.md).", ""]
     md += ["## Data", "", f"The JSON this page came from: `{json_path or 'see --json'}` (not committed: "
            "regenerate with the command above)." if json_path else "", ""]
     path = out / "results.md"
@@ -383,6 +381,32 @@ def write_report(data: dict, out_dir, json_path=None) -> Path:
     tmp.write_text("\n".join(md) + "\n", encoding="utf-8")
     tmp.replace(path)
     return path
+
+
+RAMP_COLUMNS = ("step", "load", "single_ms", "single_pthread_ms", "hybrid_ms", "adapt_ms", "auto_ms", "auto_mode",
+                "hybrid_err", "adapt_err", "auto_err")
+
+
+def ramp_section(out: Path) -> list[str]:
+    """The load ramp (issue 8) from ``ramp.json`` beside the page, if it is there: its step
+    table, targets and plot (the whole page: ramp.md)."""
+    from bench import ramp
+
+    path = Path(out) / "ramp.json"
+    if not path.is_file():
+        return []
+    saved = json.loads(path.read_text(encoding="utf-8"))
+    summary = saved.get("summary") or ramp.summarize(saved, saved.get("single_pthread"))
+    host = saved.get("host", {})
+    return ["## Load ramp: single, hybrid, hybrid + adapt and auto", "",
+            f"`{saved.get('command', 'python -m bench.ramp --cpu-split')}` at {host.get('time', '?')} "
+            f"(load average {', '.join(f'{x:.2f}' for x in host.get('load_average') or [])}): one sequence whose "
+            f"main-device load K ramps {', '.join(map(str, saved['levels']))} ({saved['hold']} frames a step, "
+            f"{saved['rounds']} rounds, {saved['width']}x{saved['height']}); median frame time (ms) a step and "
+            "median reflective-pixel RMSE against single's frame. Method, events and notes: "
+            "[ramp.md](ramp.md).", "",
+            *ramp.step_table(summary, RAMP_COLUMNS), "", *ramp.target_lines(summary), "",
+            "![frame time and error along the load ramp](images/ramp.png)", ""]
 
 
 def main(argv=None) -> int:

@@ -168,14 +168,17 @@ class ModeChooser:
 
         Due when the other mode's SSR rate (or, for hybrid, its copies) was never measured, is
         older than ``probe_every`` frames, or older than the last load change (``settle``
-        frames after it); never during the warm-up after a switch, nor before the running mode
-        has 3 frames measured at its current load (the reference rho is measured against)."""
+        frames after it); never during the warm-up after a switch. A probe also waits for 3
+        frames of the running mode at its current load (the reference rho is measured against),
+        the first only for 1: until the other mode is measured there is nothing to decide on."""
         if self._probe_left > 0:
             return self._other()
-        if self.frame < self.warmup or self.since_switch < self.warmup or len(self.main_here) < 3:
-            return None  # the running mode is measured first: the reference for rho
+        if self.frame < self.warmup or self.since_switch < self.warmup:
+            return None
         other = self._other()
         last = self.rate[other].frame
+        if len(self.main_here) < (1 if last is None else 3):
+            return None  # the running mode's reference for rho first
         if other == "hybrid" and last is not None:
             last = min(last, self.copies_frame) if self.copies_frame is not None else None
         tried = self.last_probe.get(other)  # a probe that measured nothing (no SSR pass) counts
@@ -318,7 +321,7 @@ class ModeChooser:
         """A probe frame: rates and copies; rho from a single probe beside hybrid, or from the
         last (pipelined) frame of a hybrid probe beside single, against the running mode's main
         passes at the same load."""
-        if t.main_ms > 0 and len(self.main_here) >= 3:
+        if t.main_ms > 0 and self.main_here:
             reference = float(np.median(self.main_here))
             sample = None
             if t.mode == "single" and self.mode == "hybrid":

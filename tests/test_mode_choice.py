@@ -116,9 +116,8 @@ def test_mode_chooser_picks_hybrid_at_heavy_load_within_a_few_frames(model):
     chooser = ModeChooser(model, start="single")
     modes, _, _ = run_modes(chooser, sim, lambda k: heavy, 200)
     assert modes[-1] == "hybrid" and chooser.switches == 1
-    # 2 warm-up, 3 measured (rho's reference), a 3-frame probe, then a 25 % gain needs only
-    # 2 frames: not the full confirm
-    assert modes.index("hybrid") <= 2 + 3 + 2
+    # 2 warm-up frames, 1 measured, a 3-frame probe, then a 25 % gain needs 2-3 frames
+    assert modes.index("hybrid") <= 2 + 1 + chooser.confirm + 2
     switch = next(h for h in chooser.history if h.changed)
     assert "switch to hybrid" in switch.reason
 
@@ -181,7 +180,7 @@ def test_mode_chooser_does_not_flap_at_the_break_even_load(model, noise, seed, r
     # either mode is as good here: a switch now and then is harmless, oscillating is not
     switched = [k for k, h in enumerate(chooser.history) if h.changed]
     assert len(switched) <= 3
-    assert all(b - a >= 40 for a, b in zip(switched, switched[1:])), switched
+    assert all(b - a >= 3 * chooser.dwell for a, b in zip(switched, switched[1:])), switched
 
 
 def test_interference_is_learnt_from_a_single_probe_and_auto_returns_to_single(model):
