@@ -307,6 +307,15 @@ def _median(values):
     return statistics.median(values) if values else None
 
 
+def step_ms(rounds: list[list[float]]) -> float | None:
+    """A schedule's frame time at a step: the median over rounds of each round's median. The
+    schedules take turns a step at a time, so a burst of other work on the shared machine lands
+    in one schedule's turn; with 3 or more rounds one such turn is outvoted (pooling the frames
+    would let it shift the median)."""
+    medians = [m for m in (_median(r) for r in rounds) if m is not None]
+    return statistics.median(medians) if medians else None
+
+
 def summarize(data: dict, baseline: dict | None = None) -> dict:
     ks = data["loads"]
     steps = steps_of(ks)
@@ -317,12 +326,12 @@ def summarize(data: dict, baseline: dict | None = None) -> dict:
         a, b = st["start"], st["stop"]
         row = {"step": st["step"], "load": st["load"], "frames": f"{a}-{b - 1}"}
         for name, rs in runs.items():
-            row[f"{name}_ms"] = _median([p for r in rs for p in r["periods_ms"][a:b]])
+            row[f"{name}_ms"] = step_ms([r["periods_ms"][a:b] for r in rs])
             if name != "single" and rs and "error_reflective" in rs[0]:
                 row[f"{name}_err"] = _median([e for r in rs for e in r["error_reflective"][a:b]])
                 row[f"{name}_err_all"] = _median([e for r in rs for e in r["error_all"][a:b]])
         if base_runs:
-            row["single_pthread_ms"] = _median([p for r in base_runs for p in r["periods_ms"][a:b]])
+            row["single_pthread_ms"] = step_ms([r["periods_ms"][a:b] for r in base_runs])
             row["single_best_ms"] = min(row["single_ms"], row["single_pthread_ms"])
         if "adapt" in runs and runs["adapt"] and "error_reflective_vs_hybrid" in runs["adapt"][0]:
             row["adapt_err_vs_hybrid"] = _median([e for r in runs["adapt"]
@@ -569,7 +578,8 @@ def write_page(data, summary, host, command, path, image_rel="images/ramp.png", 
               f"K = {', '.join(map(str, data['levels']))}, {data['hold']} frames each, {data['rounds']} round(s)"
               + (f"; {wall_s:.0f} s in all" if wall_s else ""), "",
               "## Per load step", "",
-              "Median frame time (ms) of every frame of the step (all rounds pooled); `auto_mode`: the mode "
+              "Frame time (ms): the median over rounds of each round's median frame time of the step (a "
+              "burst of other work during one schedule's turn is outvoted); `auto_mode`: the mode "
               "auto ran most in the step (`auto_hybrid_frames`: how many of its frames were hybrid); "
               "`adapt_setting`: adapt's most used SSR setting (step length / max distance / max steps); "
               "`*_err`: median reflective-pixel RMSE against single's frame.", "",
@@ -608,7 +618,7 @@ def _parse(argv):
     ap.add_argument("--height", type=int)
     ap.add_argument("--levels", help="comma-separated K of the steps (default 1,4,16,4,1)")
     ap.add_argument("--hold", type=int, help="frames a step (default 18; --quick 3)")
-    ap.add_argument("--rounds", type=int, help="runs of every schedule, order reversed each round (default 2; --quick 1)")
+    ap.add_argument("--rounds", type=int, help="runs of every schedule, the order rotating (default 5; --quick 1)")
     ap.add_argument("--cpu-split", action="store_true", help="PoCL basic + pthread, one core each")
     ap.add_argument("--no-baseline", action="store_true",
                     help="with --cpu-split: skip single on the 2-thread pthread device (subprocess)")
@@ -625,7 +635,7 @@ def _parse(argv):
     a.height = a.height or (90 if q else 360)
     a.levels = [int(x) for x in (a.levels or "1,4,16,4,1").split(",")]
     a.hold = a.hold or (3 if q else 18)
-    a.rounds = a.rounds or (1 if q else 2)
+    a.rounds = a.rounds or (1 if q else 5)
     return a
 
 

@@ -40,7 +40,11 @@ class BalancedSchedule:
         self.method = settings.ssr_method
         self.controller = (SsrController.from_model(self.model, self.method, base=settings.ssr)
                            if settings.adapt else None)
-        self.chooser = ModeChooser(self.model, self.method, start="hybrid" if settings.mode == "hybrid" else "single")
+        # auto starts in hybrid when there is a second stage: its frames measure the copies and
+        # the second device's SSR, and a 2-frame single probe the rest (a hybrid probe from single
+        # is 3 frames); the first load step is then not spent mostly learning
+        start = "hybrid" if (settings.mode == "hybrid" or self.hybrid.ssr_stage is not None) else "single"
+        self.chooser = ModeChooser(self.model, self.method, start=start)
         self.params = self.controller.params if self.controller else settings.ssr
         self.hybrid.set_ssr_params(self.params)
         self.frame_ms: list[float] = []
