@@ -34,9 +34,14 @@ Pure logic on numbers: no OpenCL here. The pipeline measures, these classes deci
 * :class:`ssr_cl.mode_choice.ModeChooser` (``--mode auto``) uses the cost model, the averages
   and the stage times of this module to pick single or hybrid frames.
 
+``march_pixels``: ``BalancedSchedule`` passes 8 x the segments the compaction listed (the lanes
+the march runs on, read back anyway), or :func:`reflective_pixels` where there is no
+compaction; the model was fitted on reflective pixels, and the online scale absorbs the ratio
+of the two (the segments' fill, ~0.9 on the bundled scenes).
+
 The pipeline calls, per frame (see the method docstrings)::
 
-    times = StageTimes.from_timings(frame.timings_ms, mode, pixels=reflective_pixels(...))
+    times = StageTimes.from_timings(frame.timings_ms, mode, pixels=march_pixels)  # of the timed SSR
     decision = controller.observe_times(times, params=params_ssr_ran_with)  # next frame's params
     choice = chooser.observe(times, params=params, probe=is_probe)         # next frame's mode
 """
@@ -142,7 +147,8 @@ class MovingAverage:
         mean = self.mean
         if n < 2 or not mean:
             return 0.0
-        return float(np.std(self.values, ddof=1) / math.sqrt(n) / abs(mean))
+        var = sum((v - mean) ** 2 for v in self.values) / (n - 1)  # plain Python: on the frame's path
+        return math.sqrt(var / n) / abs(mean)
 
     def __len__(self) -> int:
         return len(self.values)

@@ -57,6 +57,7 @@ class BalancedSchedule:
     def frames(self, n: int):
         lag_steady = self.settings.lag if self.settings.lag is not None else (0 if n == 1 else 1)
         params_of: dict[int, object] = {}  # frame -> the SSR setting its SSR ran with
+        pixels_of: dict[int, int] = {}  # frame -> pixels its SSR marches
         last_mode = None
         try:
             for k in range(n):
@@ -75,8 +76,8 @@ class BalancedSchedule:
                     frame = self.hybrid.render_single(camera)
                     lag = 0
                 self.frame_ms.append(frame.timings_ms["frame_wall"])
-                pixels = reflective_pixels(frame.images["depth"], frame.images["orm"],
-                                           self.settings.roughness_cutoff)
+                pixels_of[k] = self._march_pixels(frame)
+                pixels = pixels_of.get(k - lag, pixels_of[k])  # of the frame whose SSR was timed
                 times = StageTimes.from_timings(frame.timings_ms, mode, pixels=pixels)
                 record = {"mode": mode, "lag": lag, **{f"ssr_{k_}": getattr(self.params, k_) for k_ in
                                                        ("step_length", "max_distance", "max_steps")}}
@@ -101,6 +102,15 @@ class BalancedSchedule:
                 yield k, frame
         finally:
             self.hybrid.drain()
+
+    def _march_pixels(self, frame) -> int:
+        """Pixels the frame's SSR marches: 8 a segment the compaction listed (already read back
+        to size the dispatch: no host work here, which would add to a main-bound frame), else
+        the reflective pixels counted on the host."""
+        region = frame.extra.get("ssr_region")
+        if region is not None:
+            return 8 * int(region["segments"])
+        return reflective_pixels(frame.images["depth"], frame.images["orm"], self.settings.roughness_cutoff)
 
     def set_lights(self, lights) -> None:
         """Lights for the next frames, forwarded to the hybrid (both of its main-device paths)."""
