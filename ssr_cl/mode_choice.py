@@ -24,13 +24,15 @@ device. Only the running mode is measured, so what the other one would take come
 * **host overhead** per mode: the median of wall time less the formula applied to the same
   frame's own stage times, learnt while that mode runs.
 
-``probe_due()`` asks the pipeline for a short probe of the other mode (``probe_frames``, the
-first a warm-up; a hybrid probe one frame more, pipelined from its second frame on, so that
-its last frame's main passes run beside the previous frame's SSR and measure rho) when that mode was never measured, when its numbers are older than
-``probe_every`` frames, or when the load changed since (the main average shifted by > 15 %:
-``MovingAverage.follow_shift``): so auto re-decides on fresh numbers after a load step; and
-again 10 frames after the last probe while the other mode looks better by more than the margin
-but not by more than the margin plus the noise (more samples narrow the noise).
+``probe_due()`` asks the pipeline for a short probe of the other mode when that mode was never
+measured, when its numbers are older than ``probe_every`` frames, or when the load changed
+since (the main average shifted by > 15 %: ``MovingAverage.follow_shift``), so that auto
+re-decides on fresh numbers after a load step; and again 10 frames after the last probe while
+the other mode looks better by more than the margin
+but not by more than the margin plus the noise (more samples narrow the noise). A single probe
+is ``probe_frames`` frames (1 by default; the drain before it is not timed); a hybrid one 2
+frames more: the first synchronous, the next pipelined, so that the last one's main passes run
+beside the previous frame's SSR and measure rho (rates and copies come from the pipelined ones).
 
 Switching wants the other mode estimated faster by ``margin`` plus the estimates' own noise
 (twice the main average's relative standard error, and twice rho's when rho is used) for
@@ -93,15 +95,15 @@ class ModeChooser:
     warmup       frames after a switch (or at the start) whose times are not used
     probe_every  re-measure the other mode after this many frames (0: only when it was never
                  measured or the load changed)
-    probe_frames frames a single probe lasts, a hybrid one a frame more; the first is discarded
-                 as warm-up when it is > 1
+    probe_frames frames a single probe lasts (the first discarded as warm-up when > 1); a
+                 hybrid probe lasts 2 frames more
     settle       frames after a load change before its probe (the averages follow first)
     lag          the hybrid schedule's lag (1 pipelined, 0 synchronous)
     """
 
     def __init__(self, model: CostModel | None = None, method: str = "linear", *, start: str = "single",
                  margin: float = 0.03, confirm: int = 3, dwell: int = 8, window: int = 20, warmup: int = 2,
-                 probe_every: int = 100, probe_frames: int = 2, settle: int = 2, lag: int = 1,
+                 probe_every: int = 100, probe_frames: int = 1, settle: int = 2, lag: int = 1,
                  alpha: float = 0.2):
         if start not in ("single", "hybrid"):
             raise UsageError(f"ModeChooser start must be single or hybrid, got {start!r}")
@@ -191,7 +193,7 @@ class ModeChooser:
         if not stale and changed is not None and last < changed and self.frame - changed >= self.settle:
             stale = True
         if stale:
-            self._probe_left = self.probe_frames + (other == "hybrid")
+            self._probe_left = self.probe_frames + (2 if other == "hybrid" else 0)
             self._probe_seen = 0
             self.last_probe[other] = self.frame
             return other
@@ -216,7 +218,8 @@ class ModeChooser:
         if probe:
             self._probe_left = max(0, self._probe_left - 1)
             self._probe_seen += 1
-            if self._probe_seen > 1 or self.probe_frames <= 1:
+            warm = 1 if (times.mode == "hybrid" or self.probe_frames > 1) else 0
+            if self._probe_seen > warm:
                 self._learn_probe(times, params)
             self._after_probe = self._probe_left == 0 and self.mode == "hybrid"
             return self._result(False, f"probe of {times.mode}")

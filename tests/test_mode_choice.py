@@ -103,7 +103,7 @@ def test_mode_chooser_picks_single_at_light_load(model):
     chooser = ModeChooser(model, start="single")
     modes, probes, _ = run_modes(chooser, sim, lambda k: 10.0, 200)
     assert set(modes) == {"single"} and chooser.switches == 0
-    assert 1 <= probes <= (chooser.probe_frames + 1) * (1 + 200 // chooser.probe_every)
+    assert 1 <= probes <= (chooser.probe_frames + 2) * (1 + 200 // chooser.probe_every)
     single, hybrid = chooser.estimates()
     assert single == pytest.approx(sim.true_ms("single", 10.0) + sim.host_ms, rel=0.1)
     assert hybrid == pytest.approx(sim.true_ms("hybrid", 10.0) + sim.host_ms, rel=0.1)
@@ -217,7 +217,7 @@ def test_mode_chooser_without_reflections_stays_single_and_probes_rarely(model):
     chooser = ModeChooser(model, start="single")
     modes, probes, _ = run_modes(chooser, sim, lambda k: 30.0, 400)
     assert set(modes) == {"single"}
-    assert probes <= (chooser.probe_frames + 1) * (1 + 400 // chooser.probe_every)
+    assert probes <= (chooser.probe_frames + 2) * (1 + 400 // chooser.probe_every)
 
 
 def test_mode_chooser_from_hybrid_learns_single_by_probe(model):
