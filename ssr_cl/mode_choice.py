@@ -17,10 +17,11 @@ device. Only the running mode is measured, so what the other one would take come
   whenever SSR runs on that device;
 * **copy times**, learnt whenever hybrid runs (they scale with bytes, fixed for a resolution);
 * **interference** ``rho``: how much slower the main passes run while the second device works
-  beside them. On two GPUs it is ~1; on two CPU devices sharing cores with other work it was
-  measured up to ~1.5 here, and ignoring it kept auto in hybrid after the load fell (issue 8's
-  first ramp). It is learnt from single probes taken while hybrid runs: the probe's main time
-  against the hybrid main times just before it;
+  beside them. On a GPU beside a CPU it should be ~1; on the split CPU with other tenants on
+  the same two cores the first ramp run measured the lighting pass at 37-43 ms in hybrid
+  against 17-19 ms in single (K = 1), and ignoring it kept auto in hybrid after the load fell.
+  It is learnt against the running mode's main times at the same load: from a single probe
+  taken while hybrid runs, and from the last (pipelined) frame of a hybrid probe;
 * **host overhead** per mode: the median of wall time less the formula applied to the same
   frame's own stage times, learnt while that mode runs.
 
@@ -28,16 +29,18 @@ device. Only the running mode is measured, so what the other one would take come
 measured, when its numbers are older than ``probe_every`` frames, or when the load changed
 since (the main average shifted by > 15 %: ``MovingAverage.follow_shift``), so that auto
 re-decides on fresh numbers after a load step; and again 10 frames after the last probe while
-the other mode looks better by more than the margin
-but not by more than the margin plus the noise (more samples narrow the noise). A single probe
-is ``probe_frames`` frames (1 by default; the drain before it is not timed); a hybrid one 2
-frames more: the first synchronous, the next pipelined, so that the last one's main passes run
-beside the previous frame's SSR and measure rho (rates and copies come from the pipelined ones).
+the other mode looks better by more than the margin but not by more than the margin plus the
+noise (more samples narrow the noise). A single probe is ``probe_frames`` frames (1 by
+default; the drain before it is not timed); a hybrid one 2 frames more: the first
+synchronous, the next pipelined, so that the last one's main passes run beside the previous
+frame's SSR and measure rho (rates and copies come from the pipelined ones).
 
-Switching wants the other mode estimated faster by ``margin`` plus the estimates' own noise
-(twice the main average's relative standard error, and twice rho's when rho is used) for
-``confirm`` frames in a row, or 2 for a gain over 1.5x that margin; after a switch the mode is held for ``dwell`` frames (a switch drains or refills
-the pipeline). Nothing holds the first switch: the start is not a switch.
+Switching wants the other mode estimated faster by ``margin`` (3 %) plus the estimates' own
+noise (``noise_margin``: twice the relative standard errors of the main average and of rho,
+each weighted by its share of the estimate it enters) for ``confirm`` frames in a row, or 2
+for a gain over 1.5x that margin; after a switch the mode is held for ``dwell`` frames (a
+switch drains or refills the pipeline). Nothing holds the first switch: the start is not a
+switch.
 """
 
 from __future__ import annotations
