@@ -541,8 +541,8 @@ def target_lines(summary) -> list[str]:
     lines = []
     for key, t in summary["targets"].items():
         detail = ", ".join(
-            f"K={p['load']}: {_fmt(next(v for k, v in p.items() if k.endswith(('over_best', 'over_hybrid'))))}"
-            + (f" [{_fmt(p['ci95'][0])}, {_fmt(p['ci95'][1])}]" if key.endswith("beyond_noise") else "")
+            f"K={p['load']}: {_fmt(next(v for k, v in p.items() if k.endswith(('over_best', 'over_hybrid'))), 4)}"
+            + (f" [{_fmt(p['ci95'][0], 4)}, {_fmt(p['ci95'][1], 4)}]" if key.endswith("beyond_noise") else "")
             for p in t["steps"])
         lines.append(f"- **{'PASS' if t['pass'] else 'FAIL'}**: {t['text']} ({detail})")
     return lines
