@@ -73,7 +73,7 @@ MAIN_PASS_KEYS = ("gbuffer", "lighting", "pack", "merge", "reference", "readback
 
 def effective_steps(params: SsrParams, method: str = "linear") -> float:
     """Nominal march steps per ray: the kernel's own ``n`` for linear, ``max_steps`` for dda."""
-    _check_method(method)
+    check_method(method)
     if method == "dda":
         return float(params.max_steps)
     ratio = params.max_distance / params.step_length  # may be inf (max_distance = inf)
@@ -87,7 +87,7 @@ def reflective_pixels(depth: np.ndarray, orm: np.ndarray, roughness_cutoff: floa
     return int(np.count_nonzero(np.isfinite(depth) & (orm[1] < roughness_cutoff)))
 
 
-def _check_method(method: str) -> None:
+def check_method(method: str) -> None:
     if method not in METHODS:
         raise UsageError(f"unknown SSR method {method!r} (choose {' or '.join(METHODS)})")
 
@@ -115,6 +115,8 @@ class MovingAverage:
         (``keep="level"``: those of the new level, so that a step caught half-way is not cut
         twice), so that a load step is followed in a few frames rather than ``window``. Judged
         from ``min_samples`` samples on (default ``2 * recent``). Returns whether it cut."""
+        if keep not in ("recent", "level"):
+            raise UsageError(f"follow_shift keeps 'recent' or 'level' samples, not {keep!r}")
         n = len(self.values)
         if n < (2 * recent if min_samples is None else max(recent + 1, min_samples)):
             return False
@@ -181,7 +183,7 @@ class CostModel:
                  source: Mapping | None = None, fit_stats: Mapping | None = None,
                  rows: Sequence[Mapping] | None = None, window: int = 20):
         for m in (*time, *error):
-            _check_method(m)
+            check_method(m)
         self.time = dict(time)
         self.error = {m: np.asarray(t, dtype=np.float64).reshape(-1, 4) for m, t in error.items()}
         self.source = dict(source or {})
@@ -217,7 +219,7 @@ class CostModel:
         self._ratio.clear()
 
     def _coeffs(self, method: str) -> TimeCoeffs:
-        _check_method(method)
+        check_method(method)
         if method not in self.time:
             raise UsageError(f"the SSR cost model has no time coefficients for method {method!r}")
         return self.time[method]
@@ -226,7 +228,7 @@ class CostModel:
 
     def predict_error(self, params: SsrParams, method: str = "linear") -> float:
         """RMSE against a converged march, interpolated from the sweep's table."""
-        _check_method(method)
+        check_method(method)
         if method not in self._grids:
             raise UsageError(f"the SSR cost model has no error table for method {method!r}")
         return self._grids[method](params)
@@ -249,7 +251,7 @@ class CostModel:
             missing = [f for f in ROW_FIELDS if f not in r]
             if missing:
                 raise UsageError(f"sweep row {i} lacks field {missing[0]!r} (needs {', '.join(ROW_FIELDS)})")
-            _check_method(r["method"])
+            check_method(r["method"])
             by_method.setdefault(r["method"], []).append(r)
         time, error, stats = {}, {}, {}
         for method, rs in by_method.items():
@@ -527,7 +529,7 @@ class SsrController:
                  start: int | None = None, margin: float = 0.05, band_over: float = 0.01,
                  band_under: float = 0.10, dwell: int = 20, window: int = 20, min_samples: int = 5,
                  panic: float = 0.25, budget_ms: float | None = None):
-        _check_method(method)
+        check_method(method)
         if not ladder:
             raise UsageError("the SSR controller needs a ladder of at least one setting")
         if not (0 <= margin < 1 and 0 <= band_over < 1 and 0 <= band_under < 1):

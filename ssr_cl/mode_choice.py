@@ -51,7 +51,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ssr_cl.adapt import CostModel, MovingAverage, StageTimes, _check_method
+from ssr_cl.adapt import CostModel, MovingAverage, StageTimes, check_method
 from ssr_cl.errors import UsageError
 from ssr_cl.passes.ssr import SsrParams
 
@@ -104,6 +104,9 @@ class ModeChooser:
     lag          the hybrid schedule's lag (1 pipelined, 0 synchronous)
     """
 
+    Z = 2.0  # standard errors in the noise margin
+    UNSURE_EVERY = 10  # frames between probes while the gain is within the noise
+
     def __init__(self, model: CostModel | None = None, method: str = "linear", *, start: str = "single",
                  margin: float = 0.03, confirm: int = 3, dwell: int = 8, window: int = 20, warmup: int = 2,
                  probe_every: int = 100, probe_frames: int = 1, settle: int = 2, lag: int = 1,
@@ -115,7 +118,7 @@ class ModeChooser:
         if confirm < 1 or dwell < 0 or warmup < 0 or probe_every < 0 or probe_frames < 1 or settle < 0:
             raise UsageError("ModeChooser: confirm and probe_frames must be >= 1; dwell, warmup, "
                              "probe_every and settle >= 0")
-        _check_method(method)
+        check_method(method)
         self.model = model if model is not None else CostModel.default()
         self.method = method
         self.mode = start
@@ -141,8 +144,6 @@ class ModeChooser:
         self._probe_seen = 0
         self._after_probe = False
         self._unsure = False
-        self.unsure_every = 10
-        self.z = 2.0  # standard errors in the noise margin
         self.last_params: SsrParams | None = None
         self.history: list[ModeDecision] = []
 
@@ -190,7 +191,7 @@ class ModeChooser:
         if tried is not None and (last is None or tried > last):
             last = tried
         stale = last is None or (self.probe_every > 0 and self.frame - last >= self.probe_every)
-        if self._unsure and (tried is None or self.frame - tried >= self.unsure_every):
+        if self._unsure and (tried is None or self.frame - tried >= self.UNSURE_EVERY):
             stale = True  # the other mode looks better, but within the noise: measure again
         changed = self.load_changed_at
         if not stale and changed is not None and last < changed and self.frame - changed >= self.settle:
@@ -264,12 +265,12 @@ class ModeChooser:
         single, hybrid = self.estimates(params)
         main = self.main.mean
         if not (main and single and hybrid):
-            return self.z * self.main.rel_sem
+            return self.Z * self.main.rel_sem
         current, other = (single, hybrid) if self.mode == "single" else (hybrid, single)
         other_main = main * self.rho if self.mode == "single" else main / self.rho
         main_share = min(1.0, main / current)
         rho_share = min(1.0, other_main / other) if self.rho_samples else 0.0
-        return self.z * math.hypot(main_share * self.main.rel_sem, rho_share * self.rho_rel_sem)
+        return self.Z * math.hypot(main_share * self.main.rel_sem, rho_share * self.rho_rel_sem)
 
     def needed_frames(self, gain: float, margin: float) -> int:
         """Frames in a row the other mode must be better: ``confirm``, or 2 when the gain is
@@ -293,11 +294,7 @@ class ModeChooser:
         if self.rate["hybrid"].value is not None and self.copies_frame is not None:
             second = c["upload"] + self.rate["hybrid"].value * work + c["download2"]
             main_side = main_hybrid + c["download"] + c["upload2"]
-            if self.lag == 1:
-                hybrid = max(main_side, second) + c["bridge"]
-            else:
-                hybrid = main_side + c["bridge"] + second
-            hybrid += self._overhead("hybrid")
+            hybrid = self._hybrid_formula(main_side, second, c["bridge"]) + self._overhead("hybrid")
         return single, hybrid
 
     # ------------------------------------------------------------------ learning
@@ -362,7 +359,10 @@ class ModeChooser:
             return None
         main_side = t.main_stage_ms
         second = (t.upload_ms or 0.0) + t.ssr_ms + (t.download2_ms or 0.0)
-        bridge = t.bridge_ms or 0.0
+        return self._hybrid_formula(main_side, second, t.bridge_ms or 0.0)
+
+    def _hybrid_formula(self, main_side: float, second: float, bridge: float) -> float:
+        """A hybrid frame from its two sides: overlapped (lag 1) or one after the other."""
         return (max(main_side, second) if self.lag == 1 else main_side + second) + bridge
 
     def _learn_rates(self, t: StageTimes, params: SsrParams) -> None:
