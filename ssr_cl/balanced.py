@@ -59,6 +59,10 @@ class BalancedSchedule:
         params_of: dict[int, object] = {}  # frame -> the SSR setting its SSR ran with
         pixels_of: dict[int, int] = {}  # frame -> pixels its SSR marches
         last_mode = None
+        told = False  # auto has said what it chose, and why
+        if self.mode == "auto":
+            self.log(f"mode: auto starts in {self.chooser.mode}; it probes the other mode and switches "
+                     "when that is estimated faster")
         try:
             for k in range(n):
                 camera = self.scene.camera_at(k, n)
@@ -93,8 +97,9 @@ class BalancedSchedule:
                     choice = self.chooser.observe(times, params=params_of[k - lag] if mode == "hybrid" else self.params,
                                                   probe=probe is not None)
                     record["auto"] = {"mode": choice.mode, "reason": choice.reason}
-                    if choice.changed:
-                        self.log(f"mode: frame {k}: {choice.reason}")
+                    if choice.changed or (choice.compared and not told):
+                        self.log(f"mode: frame {k}: {choice.reason}")  # every switch, and the first verdict
+                        told = True
                 self._mark(k, record)
                 frame.extra["balance"] = record
                 self.decisions.append(record)

@@ -66,10 +66,12 @@ class ModeDecision:
     single_ms: float | None = None  # estimates
     hybrid_ms: float | None = None
     probe: str | None = None  # a mode to probe next frame (see ModeChooser.probe_due)
+    compared: bool = False  # the decision compared both estimates (not warm-up, probe, refill)
 
     def as_dict(self) -> dict:
         return {"mode": self.mode, "changed": self.changed, "reason": self.reason,
-                "single_ms": self.single_ms, "hybrid_ms": self.hybrid_ms, "probe": self.probe}
+                "single_ms": self.single_ms, "hybrid_ms": self.hybrid_ms, "probe": self.probe,
+                "compared": self.compared}
 
 
 @dataclass
@@ -250,13 +252,13 @@ class ModeChooser:
             old = self.mode
             self._switch(other_name)
             return self._result(True, f"{other_name} {other:.1f} ms beats {old} {current:.1f} ms by {gain:.0%} "
-                                      f"for {needed} frames: switch to {other_name}")
+                                      f"for {needed} frames: switch to {other_name}", compared=True)
         if better:
             wait = "dwell" if self.streak >= needed else f"{self.streak}/{needed} frames"
             return self._result(False, f"{other_name} {other:.1f} ms better than {self.mode} {current:.1f} ms "
-                                       f"by {gain:.0%} ({wait})")
+                                       f"by {gain:.0%} ({wait})", compared=True)
         return self._result(False, f"stay {self.mode}: single {single:.1f} ms, hybrid {hybrid:.1f} ms "
-                                   f"(a switch needs {margin:.0%})")
+                                   f"(a switch needs {margin:.0%})", compared=True)
 
     def noise_margin(self, params: SsrParams | None = None) -> float:
         """``z`` relative standard errors of the comparison: the main average's, weighted by
@@ -378,8 +380,8 @@ class ModeChooser:
                 self.copies[key].add(v)
             self.copies_frame = self.frame
 
-    def _result(self, changed: bool, reason: str) -> ModeDecision:
+    def _result(self, changed: bool, reason: str, compared: bool = False) -> ModeDecision:
         single, hybrid = self.estimates()
-        d = ModeDecision(self.mode, changed, reason, single, hybrid, None)
+        d = ModeDecision(self.mode, changed, reason, single, hybrid, None, compared)
         self.history.append(d)
         return d

@@ -83,3 +83,16 @@ def test_adapt_needs_two_devices(device):
     scene = load_scene(SCENES / "mirror_floor.toml").with_size(16, 9)
     with pytest.raises(UsageError, match="--mode hybrid or auto"):
         BalancedSchedule(scene, RenderSettings(mode="single", adapt=True), _roles(device))
+
+
+def test_auto_says_how_it_starts_and_its_first_verdict(device):
+    scene = load_scene(SCENES / "mirror_floor.toml").with_size(48, 27)
+    logs = []
+    schedule = BalancedSchedule(scene, RenderSettings(mode="auto"), _roles(device), log=logs.append)
+    for _ in schedule.frames(10):
+        pass
+    assert logs[0].startswith("mode: auto starts in hybrid")
+    verdicts = [m for m in logs[1:] if m.startswith("mode: frame ")]
+    assert verdicts, logs
+    assert any(word in verdicts[0] for word in ("stay", "switch to", "better than")), verdicts[0]
+    assert "single" in verdicts[0] and "hybrid" in verdicts[0] and " ms" in verdicts[0]
