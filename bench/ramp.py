@@ -324,7 +324,7 @@ def summarize(data: dict, baseline: dict | None = None) -> dict:
     rows = []
     for st in steps:
         a, b = st["start"], st["stop"]
-        row = {"step": st["step"], "load": st["load"], "frames": f"{a}-{b - 1}"}
+        row = {"step": st["step"], "load": st["load"], "frames": f"{a}-{b - 1}", "start": a, "stop": b}
         for name, rs in runs.items():
             row[f"{name}_ms"] = step_ms([r["periods_ms"][a:b] for r in rs])
             if name != "single" and rs and "error_reflective" in rs[0]:
@@ -383,9 +383,9 @@ def check_targets(rows: list[dict], runs: dict) -> dict:
     if all(k in runs for k in ("hybrid", "adapt")):
         per = []
         for r in rows:
-            a, b = (int(x) for x in r["frames"].split("-"))
-            low, high = median_ratio_ci([p for rr in runs["adapt"] for p in rr["periods_ms"][a:b + 1]],
-                                        [p for rr in runs["hybrid"] for p in rr["periods_ms"][a:b + 1]])
+            a, b = r["start"], r["stop"]
+            low, high = median_ratio_ci([p for rr in runs["adapt"] for p in rr["periods_ms"][a:b]],
+                                        [p for rr in runs["hybrid"] for p in rr["periods_ms"][a:b]])
             per.append({"step": r["step"], "load": r["load"], "adapt_over_hybrid": r["adapt_ms"] / r["hybrid_ms"],
                         "ci95": [low, high], "pass": r["adapt_ms"] <= r["hybrid_ms"], "pass_noise": low <= 1.0})
         out["adapt_not_slower"] = {"pass": all(p["pass"] for p in per), "steps": per,

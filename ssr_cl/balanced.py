@@ -41,7 +41,7 @@ class BalancedSchedule:
         self.controller = (SsrController.from_model(self.model, self.method, base=settings.ssr)
                            if settings.adapt else None)
         # auto starts in hybrid when there is a second stage: its frames measure the copies and
-        # the second device's SSR, and a 2-frame single probe the rest (a hybrid probe from single
+        # the second device's SSR, and a 1-frame single probe the rest (a hybrid probe from single
         # is 3 frames); the first load step is then not spent mostly learning
         start = "hybrid" if (settings.mode == "hybrid" or self.hybrid.ssr_stage is not None) else "single"
         self.chooser = ModeChooser(self.model, self.method, start=start)
@@ -60,6 +60,7 @@ class BalancedSchedule:
         pixels_of: dict[int, int] = {}  # frame -> pixels its SSR marches
         last_mode = None
         told = False  # auto has said what it chose, and why
+        self.chooser.lag = lag_steady  # its hybrid estimate overlaps the two sides only in lag 1
         if self.mode == "auto":
             self.log(f"mode: auto starts in {self.chooser.mode}; it probes the other mode and switches "
                      "when that is estimated faster")
@@ -103,6 +104,8 @@ class BalancedSchedule:
                 self._mark(k, record)
                 frame.extra["balance"] = record
                 self.decisions.append(record)
+                params_of.pop(k - 1, None)  # only frame k's entry is read again (at lag 1)
+                pixels_of.pop(k - 1, None)
                 last_mode = mode
                 yield k, frame
         finally:
