@@ -272,7 +272,7 @@ def worker(args) -> int:
     watchdog(args.worker_timeout)
     setup_environment(args.worker)
     from ssr_cl.bvh import build_bvh
-    from ssr_cl.passes.ssr import SsrParams
+    from ssr_cl.ssr_params import SsrParams
     from ssr_cl.scene import load_scene
     from ssr_cl.settings import RenderSettings
 

@@ -60,7 +60,8 @@ from typing import Iterable, Mapping, Sequence
 import numpy as np
 
 from ssr_cl.errors import UsageError
-from ssr_cl.passes.ssr import METHODS, SsrParams
+from ssr_cl.ssr_methods import METHODS, method as ssr_method
+from ssr_cl.ssr_params import SsrParams
 
 MODEL_FORMAT = "ssr-cl cost model"
 MODEL_VERSION = 1
@@ -73,11 +74,7 @@ MAIN_PASS_KEYS = ("gbuffer", "lighting", "pack", "merge", "reference", "readback
 
 def effective_steps(params: SsrParams, method: str = "linear") -> float:
     """Nominal march steps per ray: the kernel's own ``n`` for linear, ``max_steps`` for dda."""
-    check_method(method)
-    if method == "dda":
-        return float(params.max_steps)
-    ratio = params.max_distance / params.step_length  # may be inf (max_distance = inf)
-    return float(params.max_steps if ratio >= params.max_steps else min(math.ceil(ratio), params.max_steps))
+    return ssr_method(method).steps(params)
 
 
 def reflective_pixels(depth: np.ndarray, orm: np.ndarray, roughness_cutoff: float) -> int:
@@ -88,8 +85,7 @@ def reflective_pixels(depth: np.ndarray, orm: np.ndarray, roughness_cutoff: floa
 
 
 def check_method(method: str) -> None:
-    if method not in METHODS:
-        raise UsageError(f"unknown SSR method {method!r} (choose {' or '.join(METHODS)})")
+    ssr_method(method)
 
 
 class MovingAverage:

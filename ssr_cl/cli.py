@@ -14,6 +14,7 @@ from pathlib import Path
 
 from ssr_cl import __version__
 from ssr_cl.errors import SsrError, UsageError
+from ssr_cl.ssr_methods import METHODS
 
 PROG = "ssr-cl"
 
@@ -70,7 +71,7 @@ def build_parser() -> argparse.ArgumentParser:
     ren.add_argument("--max-distance", type=_finite_float, help="MaxDistance, metres")
     ren.add_argument("--max-steps", type=_positive_int, help="hard cap on march steps")
     ren.add_argument("--thickness", type=_finite_float, help="depth-buffer thickness, metres")
-    ren.add_argument("--ssr-method", default="linear", choices=("linear", "dda"))
+    ren.add_argument("--ssr-method", default="linear", choices=METHODS)
     ren.add_argument("--reference", action="store_true", help="add the ray-traced reference reflection")
     ren.add_argument("--lag", type=int, choices=(0, 1), help="hybrid: 0 synchronous, 1 pipelined")
     ren.add_argument("--adapt", action="store_true",
@@ -89,7 +90,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _ssr_params(args):
-    from ssr_cl.passes.ssr import SsrParams
+    from ssr_cl.ssr_params import SsrParams
 
     overrides = {
         "step_length": args.step_length,

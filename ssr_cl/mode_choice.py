@@ -53,7 +53,7 @@ import numpy as np
 
 from ssr_cl.adapt import CostModel, MovingAverage, StageTimes, check_method
 from ssr_cl.errors import UsageError
-from ssr_cl.passes.ssr import SsrParams
+from ssr_cl.ssr_params import SsrParams
 
 RHO_BOUNDS = (0.5, 3.0)  # a ratio outside these is a measuring accident, not interference
 

@@ -1,26 +1,23 @@
 """Render settings: one frozen dataclass, defaults in one place, built from the command line
-or by library users. SSR parameters live in ``ssr_cl.passes.ssr.SsrParams``."""
+or by library users. SSR parameters live in ``ssr_cl.ssr_params.SsrParams``, the methods in
+``ssr_cl.ssr_methods``. No OpenCL here."""
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
 
 from ssr_cl.errors import UsageError
+from ssr_cl.ssr_methods import METHODS
+from ssr_cl.ssr_params import SsrParams
 
 MODES = ("single", "hybrid", "auto")
-
-
-def _default_ssr():
-    from ssr_cl.passes.ssr import SsrParams
-
-    return SsrParams()
 
 
 @dataclass(frozen=True)
 class RenderSettings:
     mode: str = "single"
     ssr_method: str = "linear"
-    ssr: object = field(default_factory=_default_ssr)  # SsrParams
+    ssr: SsrParams = field(default_factory=SsrParams)
     reference: bool = False
     lag: int | None = None  # hybrid: 0 synchronous, 1 pipelined (None: 0 for stills)
     half: bool = False
@@ -31,8 +28,8 @@ class RenderSettings:
     def __post_init__(self):
         if self.mode not in MODES:
             raise UsageError(f"--mode {self.mode!r}: choose one of {', '.join(MODES)}")
-        if self.ssr_method not in ("linear", "dda"):
-            raise UsageError(f"--ssr-method {self.ssr_method!r}: choose linear or dda")
+        if self.ssr_method not in METHODS:
+            raise UsageError(f"--ssr-method {self.ssr_method!r}: choose {' or '.join(METHODS)}")
         if self.lag not in (None, 0, 1):
             raise UsageError(f"--lag {self.lag}: choose 0 or 1")
 

@@ -18,7 +18,8 @@ import math
 import numpy as np
 
 from ssr_cl.passes.pack import oct_decode
-from ssr_cl.passes.ssr import (
+from ssr_cl.ssr_methods import method as ssr_method
+from ssr_cl.ssr_params import (
     MAX_REFINE_STEPS,
     MAX_STEPS_LIMIT,
     STATUS_BACKFACE,
@@ -291,7 +292,7 @@ def march(camera, ssr_depth, ssr_normal, ssr_material, ssr_color, params: SsrPar
     """Run one march over every pixel; returns the outputs of the kernel (see module doc)."""
     params = params if params is not None else SsrParams()
     f = _Frame(camera, ssr_depth, ssr_normal, ssr_material, ssr_color, params)
-    trace = f.linear if method == "linear" else f.dda
+    trace = getattr(f, ssr_method(method).reference)
     H, W = f.H, f.W
     out = np.zeros((4, H, W))
     status = np.zeros((H, W), np.int32)

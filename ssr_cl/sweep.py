@@ -17,7 +17,7 @@ gives SSR to), against
 (a) the ray-traced reference ``ref.rgb`` (ReferencePass: the nearest hit of the mirror ray,
     shaded; the environment on a miss): all that a perfect reflection shows, so the error
     includes what screen space cannot see (off-screen and hidden surfaces);
-(b) the converged SSR of the same method (``CONVERGED``: linear step 0.005 m, dda stride 1 px;
+(b) the converged SSR of the same method (its registry entry's ``converged``: linear step 0.005 m, dda stride 1 px;
     no distance limit, 4096 steps), merged the same way: what screen space can show at best,
     so this error is the tracer's own (step size, distance and step caps).
 
@@ -62,10 +62,16 @@ import numpy as np
 
 INF = math.inf
 FALSE_HIT_PX = 3.0
-CONVERGED = {
-    "linear": {"step_length": 0.005, "stride": 1.0, "max_distance": INF, "max_steps": 4096},
-    "dda": {"step_length": 0.05, "stride": 1.0, "max_distance": INF, "max_steps": 4096},
-}
+def _converged(name: str) -> dict:
+    from ssr_cl.ssr_methods import method
+
+    return dict(method(name).converged)
+
+
+def _axis(name: str) -> str:
+    from ssr_cl.ssr_methods import method
+
+    return method(name).sweep_axis
 
 
 @dataclass(frozen=True)
@@ -86,8 +92,8 @@ class SweepGrid:
                    max_steps=(32, 256), repeats=2, warmup=1)
 
     def points(self, method: str) -> list[dict]:
-        steps = self.step_length if method == "linear" else self.stride
-        key = "step_length" if method == "linear" else "stride"
+        key = _axis(method)  # the method's cost axis (registry); the grid has one tuple an axis
+        steps = getattr(self, key)
         return [{key: float(s), "max_distance": float(d), "max_steps": int(n)}
                 for s in steps for d in self.max_distance for n in self.max_steps]
 
@@ -237,8 +243,8 @@ def _point_row(method, point, samples, out, env, mask, ref_rgb, ref_vis, ref_px,
     steps = int(out["ssr_steps"][mask].sum())
     row = {
         "method": method,
-        "step_length": point.get("step_length") if method == "linear" else None,
-        "stride": point.get("stride") if method == "dda" else None,
+        "step_length": point.get("step_length") if _axis(method) == "step_length" else None,
+        "stride": point.get("stride") if _axis(method) == "stride" else None,
         "max_distance": point["max_distance"],
         "max_steps": point["max_steps"],
         "converged": bool(point.get("converged", False)),
@@ -270,7 +276,7 @@ def run_sweep(scene, device, grid: SweepGrid | None = None, methods: Sequence[st
     the grid varies (other fields: thickness, fades, refinement...), default ``SsrParams()``.
     Each row carries ``meta`` only on the first row: scene, size, device, masks, build times.
     """
-    from ssr_cl.passes.ssr import SsrParams
+    from ssr_cl.ssr_params import SsrParams
     from ssr_cl.render import SingleDeviceRenderer
     from ssr_cl.settings import RenderSettings
 
@@ -301,7 +307,7 @@ def run_sweep(scene, device, grid: SweepGrid | None = None, methods: Sequence[st
     builds = {}
     for method in methods:
         builds[method] = runner.build_seconds(method)
-        conv_point = dict(CONVERGED[method], converged=True)
+        conv_point = dict(_converged(method), converged=True)
         params = base.replace(**{k: v for k, v in conv_point.items() if k != "converged"})
         samples = runner.time(method, params, grid.warmup, grid.repeats)
         out = runner.outputs(method, params)
@@ -401,7 +407,8 @@ def _brief(r: dict) -> dict:
 
 
 def setting_label(r: dict) -> str:
-    step = f"step {r['step_length']:g} m" if r["method"] == "linear" else f"stride {r['stride']:g} px"
+    step = (f"step {r['step_length']:g} m" if _axis(r["method"]) == "step_length"
+            else f"stride {r['stride']:g} px")
     dist = "inf" if not math.isfinite(r["max_distance"]) else f"{r['max_distance']:g} m"
     return f"{r['method']}: {step}, max dist {dist}, {r['max_steps']} steps"
 
@@ -515,7 +522,7 @@ def _pick_device(args):
 
 def cmd_sweep(args) -> int:
     from ssr_cl.errors import UsageError
-    from ssr_cl.passes.ssr import METHODS
+    from ssr_cl.ssr_methods import METHODS
     from ssr_cl.scene import load_scene
 
     methods = [m.strip() for m in args.methods.split(",") if m.strip()]

@@ -16,6 +16,7 @@ import numpy as np
 import pyopencl as cl
 
 from ssr_cl.passes.base import LOCAL_SIZE, PassContext, Port, global_size
+from ssr_cl.ssr_methods import march_reach  # noqa: F401 - re-exported (tests, bench)
 
 INT_MAX = np.iinfo(np.int32).max
 REGION_RESET = np.array([0, INT_MAX, -1, INT_MAX, -1, 0, 0, 0], dtype=np.int32)
@@ -42,15 +43,6 @@ class Region:
 
     def as_header(self) -> dict:
         return {"segments": self.segments, "rows": list(self.rows), "reach_rows": list(self.reach_rows)}
-
-
-def march_reach(params, method: str, far: float) -> float:
-    """Metres a reflected ray can travel: the march stops at MaxDistance, and the linear
-    march also after max_steps steps of RayStepLength; never past twice the far plane."""
-    reach = params.max_distance
-    if method == "linear":
-        reach = min(reach, params.max_steps * params.step_length)
-    return float(min(reach, 2.0 * far)) if math.isfinite(reach) else float(2.0 * far)
 
 
 class CompactPass:

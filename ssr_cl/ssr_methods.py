@@ -1,0 +1,88 @@
+"""The registry of SSR methods: one entry a method, read by everything that depends on it.
+
+The command line (``--ssr-method``), ``RenderSettings``, the SSR and compaction passes, the
+cost model of ``--adapt``, the sweep and the numpy reference all look a method up here, so a
+new method is one :class:`SsrMethod` entry plus its kernel in ``kernels/ssr.cl`` (and its
+numpy march in ``ssr_cl.ssr_reference``). No OpenCL here.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Callable, Mapping
+
+from ssr_cl.errors import UsageError
+from ssr_cl.ssr_params import SsrParams
+
+INF = math.inf
+
+
+def _linear_steps(params: SsrParams) -> float:
+    ratio = params.max_distance / params.step_length  # may be inf (max_distance = inf)
+    return float(params.max_steps if ratio >= params.max_steps else min(math.ceil(ratio), params.max_steps))
+
+
+def _linear_reach(params: SsrParams) -> float:
+    return min(params.max_distance, params.max_steps * params.step_length)
+
+
+@dataclass(frozen=True)
+class SsrMethod:
+    """One SSR method.
+
+    name            the ``--ssr-method`` value, the cost-model key and the sweep's label
+    kernel          its scalar kernel in ``kernels/ssr.cl`` (one pixel a work-item)
+    vector_kernel   a kernel over 8 pixels a work-item for CPU devices, or None
+    sweep_axis      the parameter the sweep varies along the method's cost axis
+    converged       the parameters of a converged march of this method (the sweep's reference)
+    steps           nominal march steps a ray (the cost model's ``n_eff``)
+    reach           metres a reflected ray can travel, before the far-plane clamp (compaction's
+                    reachable rows)
+    reference       the name of its numpy march in ``ssr_reference`` (a method of ``_Frame``)
+    """
+
+    name: str
+    kernel: str
+    vector_kernel: str | None
+    sweep_axis: str
+    converged: Mapping[str, float] = field(default_factory=dict)
+    steps: Callable[[SsrParams], float] = lambda p: float(p.max_steps)
+    reach: Callable[[SsrParams], float] = lambda p: p.max_distance
+    reference: str = ""
+    description: str = ""
+
+
+REGISTRY: dict[str, SsrMethod] = {
+    m.name: m
+    for m in (
+        SsrMethod(
+            "linear", kernel="ssr_linear", vector_kernel="ssr_linear8", sweep_axis="step_length",
+            converged={"step_length": 0.005, "stride": 1.0, "max_distance": INF, "max_steps": 4096},
+            steps=_linear_steps, reach=_linear_reach, reference="linear",
+            description="the paper's view-space march (RayStepLength, MaxDistance)",
+        ),
+        SsrMethod(
+            "dda", kernel="ssr_dda", vector_kernel=None, sweep_axis="stride",
+            converged={"step_length": 0.05, "stride": 1.0, "max_distance": INF, "max_steps": 4096},
+            reference="dda",  # rays also stop at the screen edge: the cost model's b absorbs it
+            description="McGuire and Mara's screen-space DDA (stride pixels a step)",
+        ),
+    )
+}
+
+METHODS: tuple[str, ...] = tuple(REGISTRY)
+
+
+def method(name: str) -> SsrMethod:
+    """The registry entry of ``name``; a one-line UsageError names the known methods."""
+    try:
+        return REGISTRY[name]
+    except KeyError:
+        raise UsageError(f"unknown SSR method {name!r} (choose {' or '.join(METHODS)})") from None
+
+
+def march_reach(params: SsrParams, name: str, far: float) -> float:
+    """Metres a reflected ray of method ``name`` can travel, never past twice the far plane."""
+    reach = method(name).reach(params)
+    return float(min(reach, 2.0 * far)) if math.isfinite(reach) else float(2.0 * far)
