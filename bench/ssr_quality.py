@@ -1,0 +1,157 @@
+"""SSR quality at the defaults, per bundled scene: coverage, wrong colours, time (issue 13).
+
+    python -m bench.ssr_quality [--quick] [--json OUT] [--scenes a,b] [--methods linear,dda]
+                                [--width W --height H] [--set name=value ...] [--device SPEC]
+
+Each scene is rendered once with the ray-traced reference (``SingleDeviceRenderer``, as
+``ssr_cl.sweep`` does), then the SSR pass alone runs per method at ``SsrParams()`` (plus any
+``--set``): the debug build once for ``ssr_status`` (``sweep._SsrRunner.outputs``), the
+production kernel ``repeats`` times for its time (``sweep._SsrRunner.time``, OpenCL profiling).
+
+Over the *near-mirror* pixels (geometry with roughness <= 0.2) whose reference hit is visible
+on screen (``ref.A > 0.5``, as the sweep decides it):
+
+- ``coverage``: the share of them where SSR reports a hit;
+- ``off_share``: of those hits, the share whose SSR colour (``ssr.rgb``, the lit colour at the
+  hit pixel) differs from the reference's (``ref.rgb``) by more than 0.1 in some channel after
+  ``sweep.tonemap`` (``x / (1 + x)``);
+- ``false_hits``: hits on near-mirror pixels whose reference hit is *not* on screen, as a
+  share of all their hits (SSR shows something where the truth is off screen).
+
+The issue's targets: on glossy_corridor and heavy, ``off_share`` <= 1 % and ``coverage`` >= 90 %.
+Images are 480x270 (``--quick``: 240x135), or the scene's own size when smaller.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+SCENES = ("glossy_corridor", "heavy", "mirror_floor", "grazing", "thin_objects", "offscreen")
+NEAR_MIRROR = 0.2  # roughness at or below which a pixel counts as a near-mirror
+OFF = 0.1  # tone-mapped colour difference that counts as wrong
+TARGETS = {"glossy_corridor": (0.90, 0.01), "heavy": (0.90, 0.01)}  # coverage >=, off_share <=
+
+
+def quality(images, out, near_mirror: float = NEAR_MIRROR, off: float = OFF) -> dict:
+    """Coverage, off share and false hits (module docstring) of one SSR run ``out`` (debug
+    outputs) on a frame's ``images`` (depth, orm, ref)."""
+    import numpy as np
+
+    from ssr_cl.sweep import tonemap
+
+    depth, rough, ref = images["depth"], images["orm"][1], images["ref"]
+    mirror = np.isfinite(depth) & (depth > 0) & (rough <= near_mirror)
+    visible = ref[3] > 0.5
+    pool = mirror & visible
+    hit = out["ssr_status"] == 1
+    found = pool & hit
+    diff = np.abs(tonemap(out["ssr"][:3]) - tonemap(ref[:3])).max(axis=0)
+    wrong = found & ~(diff <= off)  # NaN counts as wrong
+    n_pool, n_found = int(pool.sum()), int(found.sum())
+    n_mirror_hits = int((mirror & hit).sum())
+    return {
+        "near_mirror_pixels": int(mirror.sum()),
+        "visible_pixels": n_pool,
+        "found": n_found,
+        "coverage": n_found / n_pool if n_pool else None,
+        "off": int(wrong.sum()),
+        "off_share": int(wrong.sum()) / n_found if n_found else None,
+        "false_hits": int((mirror & hit & ~visible).sum()) / n_mirror_hits if n_mirror_hits else None,
+    }
+
+
+def measure_scene(path, device, params, methods, size, repeats, warmup) -> dict:
+    """Render ``path`` once with the reference, then each method's SSR at ``params``."""
+    from ssr_cl.render import SingleDeviceRenderer
+    from ssr_cl.scene import load_scene
+    from ssr_cl.settings import RenderSettings
+    from ssr_cl.sweep import _SsrRunner
+
+    scene = load_scene(path)
+    w, h = scene.camera.width, scene.camera.height
+    if w * h > size[0] * size[1]:
+        w, h = size
+    scene = scene.with_size(w, h)
+    t0 = time.perf_counter()
+    renderer = SingleDeviceRenderer(device, scene, RenderSettings(reference=True, ssr=params))
+    frame = renderer.render()
+    render_s = time.perf_counter() - t0
+    runner = _SsrRunner(renderer.stage, w, h)
+    result = {"width": w, "height": h, "render_s": render_s, "methods": {}}
+    for method in methods:
+        samples = runner.time(method, params, warmup, repeats)
+        out = runner.outputs(method, params)
+        q = quality(frame.images, out)
+        q.update(ssr_ms=statistics.median(samples), samples_ms=samples)
+        result["methods"][method] = q
+    return result, frame, runner
+
+
+def _value(text: str):
+    for kind in (int, float):
+        try:
+            return kind(text)
+        except ValueError:
+            pass
+    raise SystemExit(f"--set: {text!r} is not a number")
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m bench.ssr_quality", description=__doc__.split("\n")[0])
+    ap.add_argument("--quick", action="store_true", help="240x135, one timed run")
+    ap.add_argument("--json", metavar="OUT", help="write the results as JSON")
+    ap.add_argument("--scenes", default=",".join(SCENES), help="comma-separated scene names")
+    ap.add_argument("--methods", default="linear,dda")
+    ap.add_argument("--width", type=int)
+    ap.add_argument("--height", type=int)
+    ap.add_argument("--repeats", type=int)
+    ap.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
+                    help="an SsrParams field away from its default (repeatable)")
+    ap.add_argument("--device", metavar="SPEC", help="the device (default: the main device)")
+    args = ap.parse_args(argv)
+
+    from bench.common import device_info, host_info, print_table, write_json
+    from ssr_cl import devices
+    from ssr_cl.ssr_params import SsrParams
+
+    size = (args.width or (240 if args.quick else 480), args.height or (135 if args.quick else 270))
+    repeats = args.repeats or (1 if args.quick else 3)
+    changes = dict(s.split("=", 1) for s in args.set)
+    params = SsrParams().replace(**{k: _value(v) for k, v in changes.items()})
+    methods = [m.strip() for m in args.methods.split(",") if m.strip()]
+    found = devices.list_devices()
+    info = devices.resolve_spec(args.device, found, "--device") if args.device else devices.choose_roles(found).main
+    device = devices.Device.open(info)
+
+    rows, scenes = [], {}
+    for name in [s.strip() for s in args.scenes.split(",") if s.strip()]:
+        res, _, _ = measure_scene(ROOT / "scenes" / f"{name}.toml", device, params, methods, size,
+                                  repeats, 0 if args.quick else 1)
+        scenes[name] = res
+        for method, q in res["methods"].items():
+            target = TARGETS.get(name)
+            met = None if target is None or q["coverage"] is None else (
+                q["coverage"] >= target[0] and (q["off_share"] or 0.0) <= target[1])
+            q["target_met"] = met
+            rows.append({"scene": name, "size": f"{res['width']}x{res['height']}", "method": method,
+                         "pixels": q["visible_pixels"], "coverage": q["coverage"],
+                         "off_share": q["off_share"], "false_hits": q["false_hits"],
+                         "ssr_ms": q["ssr_ms"], "target": {None: "", True: "met", False: "NOT met"}[met]})
+        print(f"ssr_quality: {name} done", file=sys.stderr)
+    print_table(rows, ("scene", "size", "method", "pixels", "coverage", "off_share", "false_hits",
+                       "ssr_ms", "target"))
+    if args.json:
+        data = {"params": params.as_dict(), "near_mirror_roughness": NEAR_MIRROR, "off_threshold": OFF,
+                "targets": TARGETS, "device": device_info(device), "host": host_info(),
+                "scenes": scenes}
+        print(f"wrote {write_json(args.json, data)}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
