@@ -82,11 +82,40 @@ def build_parser() -> argparse.ArgumentParser:
     ren.add_argument("--preview", metavar="PNG", help="also write a tone-mapped PNG of the beauty")
     ren.add_argument("--trace", metavar="JSON", help="write a Chrome/Perfetto trace of both devices")
     ren.add_argument("--half", action="store_true", help="store EXR channels as half floats (Z and id stay float)")
+    _add_place(ren)
+
+    pln = sub.add_parser("plan", parents=[common], help="print the compiled frame graph: passes, devices, copies")
+    pln.add_argument("scene", help="a scene .toml, or a .glb/.gltf/.obj/.ply mesh")
+    pln.add_argument("--width", type=_positive_int)
+    pln.add_argument("--height", type=_positive_int)
+    pln.add_argument("--mode", default="single", choices=("single", "hybrid"))
+    pln.add_argument("--lag", type=int, choices=(0, 1), default=0, help="1: the pipelined plan of a sequence")
+    pln.add_argument("--reference", action="store_true", help="with the ray-traced reference pass")
+    pln.add_argument("--ssr-method", default="linear", choices=METHODS)
+    pln.add_argument("--dot", metavar="FILE", help="also write the graph as Graphviz (- for stdout)")
+    _add_place(pln)
 
     from ssr_cl.sweep import add_sweep_parser
 
     add_sweep_parser(sub, parents=[common])
     return parser
+
+
+def _add_place(parser) -> None:
+    parser.add_argument("--place", action="append", metavar="PASS=SPEC", default=[],
+                        help="run PASS on the device SPEC (repeatable); --mode hybrid --ssr-device X "
+                             "is --place ssr=X")
+
+
+def _placement(args, found, roles, hybrid: bool):
+    """``--place`` resolved: ((pass, device key), ...) and the roles with the placed devices."""
+    from ssr_cl import devices
+    from ssr_cl.graph.placement import parse_place
+
+    place = parse_place(args.place)
+    if not place:
+        return (), roles
+    return devices.resolve_placement(place, found, roles, hybrid=hybrid)
 
 
 def _ssr_params(args):
@@ -134,17 +163,52 @@ def cmd_render(args) -> int:
         raise UsageError(f"-o {args.output}: the output must be an .exr file")
     if args.preview and Path(args.preview).suffix.lower() != ".png":
         raise UsageError(f"--preview {args.preview}: the preview must be a .png file")
-    settings = RenderSettings(
-        mode=args.mode, ssr_method=args.ssr_method, ssr=_ssr_params(args),
-        reference=args.reference, lag=args.lag, half=args.half, adapt=args.adapt,
-    )
+    from ssr_cl.graph.placement import parse_place
+
+    parse_place(args.place)  # a malformed --place fails before anything is loaded
     scene = load_scene(args.scene).with_size(args.width, args.height)
     devices, found, roles = _open_roles(args)
+    place, roles = _placement(args, found, roles, hybrid=args.mode != "single")
+    settings = RenderSettings(
+        mode=args.mode, ssr_method=args.ssr_method, ssr=_ssr_params(args),
+        reference=args.reference, lag=args.lag, half=args.half, adapt=args.adapt, place=place,
+    )
     if args.verbose:
         print(f"main device {roles.main.label}, ssr device {roles.ssr.label}: {roles.reason}",
               file=sys.stderr)
     render_to_files(scene, settings, roles, output, frames=args.frames, preview=args.preview,
                     trace=args.trace, verbose=args.verbose, resume=args.resume)
+    return 0
+
+
+def cmd_plan(args) -> int:
+    from ssr_cl.graph.describe import format_plan, plan_dot
+    from ssr_cl.graph.placement import parse_place, policy_placement
+    from ssr_cl.render import build_passes, compile_for
+    from ssr_cl.scene import load_scene
+    from ssr_cl.settings import RenderSettings
+
+    parse_place(args.place)
+    scene = load_scene(args.scene).with_size(args.width, args.height)
+    devices, found, roles = _open_roles(args)
+    hybrid = args.mode == "hybrid"
+    place, roles = _placement(args, found, roles, hybrid=hybrid)
+    settings = RenderSettings(mode=args.mode, ssr_method=args.ssr_method, reference=args.reference,
+                              lag=args.lag, place=place)
+    passes = build_passes(scene, settings)
+    plan = compile_for(passes, settings, policy_placement(hybrid, settings.placement), args.lag)
+    labels = {key: roles.device_of(key).label for key in plan.device_keys}
+    w, h = scene.camera.width, scene.camera.height
+    title = f"plan of {Path(args.scene).name} at {w}x{h}, mode {args.mode}, lag {args.lag}"
+    print(format_plan(plan, w, h, labels, title))
+    if args.dot:
+        text = plan_dot(plan, w, h, labels)
+        if args.dot == "-":
+            sys.stdout.write(text)
+        else:
+            from ssr_cl.exr import atomic_write_text
+
+            atomic_write_text(args.dot, text)
     return 0
 
 
@@ -154,7 +218,7 @@ def cmd_sweep(args) -> int:
     return run(args)
 
 
-COMMANDS = {"devices": cmd_devices, "render": cmd_render, "sweep": cmd_sweep}
+COMMANDS = {"devices": cmd_devices, "render": cmd_render, "plan": cmd_plan, "sweep": cmd_sweep}
 
 
 def main(argv=None) -> int:

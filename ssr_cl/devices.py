@@ -26,7 +26,7 @@ import os
 import re
 import warnings
 from dataclasses import dataclass, field
-from typing import Any, Iterable, MutableMapping, Sequence
+from typing import Any, Iterable, Mapping, MutableMapping, Sequence
 
 from ssr_cl.errors import DeviceError
 
@@ -318,6 +318,18 @@ class Roles:
     main: DeviceInfo
     ssr: DeviceInfo
     reason: str
+    placed: Mapping[str, DeviceInfo] = field(default_factory=dict)  # --place device key -> device
+
+    def device_of(self, key: str) -> DeviceInfo:
+        """The device of a placement key: ``main``, ``ssr`` or a ``--place`` key."""
+        if key == "main":
+            return self.main
+        if key == "ssr":
+            return self.ssr
+        return self.placed[key]
+
+    def with_placed(self, placed: Mapping[str, DeviceInfo]) -> "Roles":
+        return Roles(self.main, self.ssr, self.reason, dict(placed))
 
     @property
     def same_device(self) -> bool:
@@ -328,6 +340,26 @@ class Roles:
         """``'main'``, ``'ssr'``, ``'main+ssr'`` or ``'-'``."""
         m, s = info.index == self.main.index, info.index == self.ssr.index
         return "main+ssr" if m and s else "main" if m else "ssr" if s else "-"
+
+
+def resolve_placement(place: Mapping[str, str], devices: Sequence[DeviceInfo], roles: Roles,
+                      hybrid: bool = False) -> tuple[tuple[tuple[str, str], ...], Roles]:
+    """``--place`` SPECs (pass -> SPEC) resolved to device keys: ``main`` for the main device,
+    ``ssr`` for the SSR device of a hybrid run, else after the device's ``P:D`` index. Returns the
+    (pass, key) pairs and ``roles`` with the placed devices added. ``P:D`` is keyed ``pPdD``
+    (``p0d2``): EXR attribute names use ``:`` as their separator."""
+    keys, placed = [], {}
+    for name, spec in place.items():
+        info = resolve_spec(spec, devices, f"--place {name}")
+        if info.index == roles.main.index:
+            key = "main"
+        elif hybrid and info.index == roles.ssr.index:
+            key = "ssr"
+        else:
+            key = "p{}d{}".format(*info.index.split(":"))  # no ':' (EXR attribute paths use it)
+            placed[key] = info
+        keys.append((name, key))
+    return tuple(keys), roles.with_placed(placed)
 
 
 def _describe(d: DeviceInfo) -> str:

@@ -267,6 +267,23 @@ def _temp_path(path: str, suffix: str) -> str:
     raise FileExistsError(f"no free temporary name in {directory}")
 
 
+def atomic_write_text(path, text: str) -> None:
+    """Write ``text`` to a temporary file beside ``path``, then rename it over ``path``."""
+    path = os.fspath(path)
+    tmp = None
+    try:
+        tmp = _temp_path(path, ".tmp")
+        with open(tmp, "w", encoding="utf-8") as f:
+            f.write(text)
+        os.replace(tmp, path)
+        tmp = None
+    except OSError as e:
+        raise SsrError(f"cannot write {path}: {_one_line(e.strerror or e)}") from None
+    finally:
+        if tmp is not None and os.path.exists(tmp):
+            os.unlink(tmp)
+
+
 def _oiio_error(out=None) -> str:
     msg = out.geterror() if out is not None else ""
     return _one_line(msg or oiio.geterror() or "OpenImageIO reported no detail")

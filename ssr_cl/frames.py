@@ -41,18 +41,40 @@ def _without_none(value):
     return value
 
 
+def _placement_header(frame, roles) -> dict:
+    """The devices, the placement of every pass and this frame's copies (bytes each), as EXR
+    attributes (``devices:main``, ``placement:ssr``, ``copies:ssr_depth main->ssr``)."""
+    extra = dict(frame.extra)
+    placement = extra.pop("placement", {}) or {}
+    copies = extra.pop("copies", []) or []
+    keys = dict.fromkeys(["main", *placement.values()])
+    devices = {}
+    for key in keys:
+        try:
+            devices[key] = roles.device_of(key).label
+        except (KeyError, AttributeError):
+            devices[key] = key
+    if "ssr" not in devices:
+        devices["ssr"] = roles.ssr.label  # the SSR role's device, even where SSR ran on main
+    header = {"devices": devices, "placement": {p: k for p, k in placement.items()}}
+    if copies:
+        header["copies"] = {f"{c['image']} {c['src']}->{c['dst']}": int(c["bytes"]) for c in copies}
+    return header, extra
+
+
 def frame_header(frame, settings, roles) -> dict:
     cam = frame.camera
+    placed, extra = _placement_header(frame, roles)
     return _without_none({
         "worldToCamera": cam.world_to_view,
         "worldToNDC": cam.world_to_clip,
         "ssr": {k: v for k, v in dataclasses.asdict(settings.ssr).items()},
         "ssr_method": settings.ssr_method,
         "mode": settings.mode,
-        "devices": {"main": roles.main.label, "ssr": roles.ssr.label},
+        **placed,
         "passes": ",".join(frame.passes),
         "time_ms": {k: float(v) for k, v in frame.timings_ms.items()},
-        **frame.extra,
+        **extra,
     })
 
 
@@ -134,7 +156,7 @@ def render_to_files(scene, settings, roles, output: Path, frames: int = 1, previ
     Returns the paths written by this call.
     """
     from ssr_cl.errors import SsrError
-    from ssr_cl.pipeline import make_renderer
+    from ssr_cl.schedules import make_renderer
 
     def path_of(index):
         return output if frames == 1 else Path(frame_path(output, index, frames))

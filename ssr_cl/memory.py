@@ -63,15 +63,14 @@ def estimate_bytes(scene, settings, width: int, height: int, mode: str | None = 
     "device_bytes" (all roles summed: what one device holding both needs), "host_bytes",
     "largest_buffer", "largest_name", "max_elements"}``.
     """
-    from ssr_cl.graph import compile_graph
-    from ssr_cl.render import build_passes, port_table, wanted_images
+    from ssr_cl.graph.placement import policy_placement
+    from ssr_cl.render import build_passes, compile_for, wanted_images
 
     mode = mode or _mode(settings)
     width, height = int(width), int(height)
     passes = build_passes(scene, settings)
     wanted = wanted_images(passes, settings)
-    placement = {"main": "main", "ssr": "ssr"} if mode == "hybrid" else None
-    plan = compile_graph(port_table(passes), wanted, placement)
+    plan = compile_for(passes, settings, policy_placement(mode == "hybrid", getattr(settings, "placement", {})))
     ports = {}
     for obj in passes.values():
         for p in (*obj.inputs, *obj.outputs):
@@ -81,14 +80,15 @@ def estimate_bytes(scene, settings, width: int, height: int, mode: str | None = 
     camera = CAMERA_DTYPE.itemsize
 
     roles = {}
-    for role in ("main", "ssr") if mode == "hybrid" else ("main",):
+    for role in plan.device_keys:  # "main", "ssr" and any --place device
         names = [n for n in plan.passes if plan.devices.get(n, "main") == role]
         if not names:
             continue
         used = sorted({p.name for n in names for p in (*passes[n].inputs, *passes[n].outputs)})
-        device = sum(images[n] for n in used) + camera + (geometry if role == "main" else 0)
+        traces = any(getattr(passes[n], "needs_geometry", False) for n in names)
+        device = sum(images[n] for n in used) + camera + (geometry if traces else 0)
         sizes = {n: images[n] for n in used}
-        if role == "main":
+        if traces:
             sizes["triangle corners"] = 3 * scene.n_triangles * 16
         largest_name = max(sizes, key=sizes.get)
         largest = sizes[largest_name]
@@ -152,13 +152,23 @@ def check_fits(device_info, estimate: dict, role: str | None = None) -> None:
 
 
 def check_roles(roles, estimate: dict) -> None:
-    """``check_fits`` on the devices of ``roles`` (a ``devices.Roles``): in a hybrid estimate on
-    two devices each checks its own role; on one device (two contexts) the roles add up."""
-    if len(estimate["roles"]) == 1 or roles.same_device:
+    """``check_fits`` on the devices of ``roles`` (a ``devices.Roles``): each device checks the
+    roles (device keys) placed on it, added up where two share one device (two contexts)."""
+    if len(estimate["roles"]) == 1:
         check_fits(roles.main, estimate, None)
         return
-    check_fits(roles.main, estimate, "main")
-    check_fits(roles.ssr, estimate, "ssr")
+    by_device: dict[str, list[str]] = {}
+    infos = {}
+    for key in estimate["roles"]:
+        info = roles.device_of(key)
+        by_device.setdefault(info.index, []).append(key)
+        infos[info.index] = info
+    for index, keys in by_device.items():
+        if len(keys) == len(estimate["roles"]):
+            check_fits(infos[index], estimate, None)
+        else:
+            for key in keys:
+                check_fits(infos[index], estimate, key)
 
 
 def estimate_for_schedule(scene, settings, mode: str) -> dict:

@@ -1,22 +1,21 @@
-"""One frame on one device: the passes of the compiled graph, run in order, timed.
+"""The passes a scene needs, the images read back, and one frame on one device.
 
-``build_passes`` picks the passes a scene needs; ``SingleDeviceRenderer`` runs the whole graph on one stage (``--mode single``); the hybrid
-schedules in ``ssr_cl.pipeline`` drive two stages with the same passes.
+``build_passes`` picks the passes a scene needs; ``compile_for`` compiles them for a placement
+and lag; ``SingleDeviceRenderer`` runs the plan with every pass on one device through the one
+executor (``ssr_cl.executor``), as ``--mode single`` and the sweep do; the schedules of
+``ssr_cl.pipeline`` run the same executor over more devices.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import time
 from typing import Mapping
 
-import pyopencl as cl
-
 from ssr_cl.bvh import build_bvh
+from ssr_cl.executor import FrameExecutor
 from ssr_cl.features import SceneFeatures, build_options, scene_features
-from ssr_cl.camera import CameraMatrices
-from ssr_cl.graph import Plan, RunPass, compile_graph
-from ssr_cl.passes.compact import CompactPass, Region
+from ssr_cl.graph import Plan, compile_graph
+from ssr_cl.passes.compact import CompactPass
 from ssr_cl.passes.gbuffer import GBufferPass
 from ssr_cl.passes.lighting import LightingPass
 from ssr_cl.passes.merge import MergePass
@@ -24,7 +23,7 @@ from ssr_cl.passes.pack import PackPass
 from ssr_cl.passes.reference import ReferencePass
 from ssr_cl.passes.ssr import SsrPass
 from ssr_cl.settings import RenderSettings
-from ssr_cl.stage import DeviceStage, Frame, event_ms
+from ssr_cl.stage import Frame
 
 # Images read back for the EXR (DESIGN.md "EXR channels"); "ref" only with --reference.
 OUTPUT_IMAGES = ("beauty", "depth", "normal", "position", "albedo", "orm", "material", "direct", "ssr")
@@ -52,11 +51,10 @@ def build_passes(scene, settings: RenderSettings, features: SceneFeatures | None
     return passes
 
 
-def port_table(passes: Mapping[str, object]) -> dict[str, tuple[tuple[str, ...], tuple[str, ...]]]:
-    return {
-        name: (tuple(p.name for p in obj.inputs), tuple(p.name for p in obj.outputs))
-        for name, obj in passes.items()
-    }
+def port_table(passes: Mapping[str, object]) -> dict[str, tuple[tuple, tuple]]:
+    """pass name -> (input ports, output ports), as ``compile_graph`` takes them (it checks each
+    consumer's port against its producer's)."""
+    return {name: (tuple(obj.inputs), tuple(obj.outputs)) for name, obj in passes.items()}
 
 
 def wanted_images(passes: Mapping[str, object], settings: RenderSettings) -> tuple[str, ...]:
@@ -69,11 +67,10 @@ def wanted_images(passes: Mapping[str, object], settings: RenderSettings) -> tup
     return tuple(wanted)
 
 
-def read_region(stage: DeviceStage, wait_for) -> Region:
-    """What the compact pass found (a small blocking read), handed to the SSR pass's launch."""
-    region = CompactPass.read_region(stage.queue, stage.images, stage.host["ssr_region"], wait_for)
-    stage.ctx.dispatch["ssr"] = {"segments": region.segments}
-    return region
+def compile_for(passes: Mapping[str, object], settings: RenderSettings,
+                placement: Mapping[str, str] | None = None, lag: int = 0) -> Plan:
+    """The plan of ``passes`` for the images ``settings`` reads back, placed and lagged."""
+    return compile_graph(port_table(passes), wanted_images(passes, settings), placement, lag=lag)
 
 
 class SingleDeviceRenderer:
@@ -89,36 +86,16 @@ class SingleDeviceRenderer:
         self.features = features or scene_features(scene, settings.roughness_cutoff)
         self.passes = build_passes(scene, settings, self.features)
         self.wanted = wanted_images(self.passes, settings)
-        self.plan: Plan = compile_graph(port_table(self.passes), self.wanted)
-        self.stage = DeviceStage(device, scene, self.bvh, self.passes, self.plan.passes,
-                                 self.width, self.height, settings, features=self.features.as_dict())
-        self.stage.build_all()
+        self.plan: Plan = compile_for(self.passes, settings)
+        self.executor = FrameExecutor(scene, settings, self.passes, [self.plan], {"main": device},
+                                      self.bvh, self.features)
+        self.stage = self.executor.stages["main"]
+        self.trace = self.executor.trace
         self.build_options = build_options({n: self.passes[n] for n in self.plan.passes},
                                            self.features.as_dict(), device.queue.device)
 
-    def render(self, camera=None) -> Frame:
-        cam = CameraMatrices.from_camera(camera or self.scene.camera, self.width, self.height)
-        start = time.perf_counter()
-        events: dict[str, cl.Event] = {"camera": self.stage.set_camera(cam)}
-        last = events["camera"]
-        region = None
-        for step in self.plan.steps:
-            assert isinstance(step, RunPass)  # one device: no transfers
-            last = events[step.pass_name] = self.stage.run(step.pass_name, [last])
-            if step.pass_name == "compact":
-                region = read_region(self.stage, [last])
-        reads = self.stage.read(self.wanted, [last])
-        cl.wait_for_events(reads)
-        wall = (time.perf_counter() - start) * 1e3
-        timings = {name: event_ms(ev) for name, ev in events.items() if name != "camera"}
-        timings["readback"] = sum(event_ms(e) for e in reads)
-        timings["frame_wall"] = wall
-        images = {n: self.stage.host[n].copy() for n in self.wanted}
-        events.pop("camera")
-        extra = {"events": events}
-        if region is not None:
-            extra["ssr_region"] = region.as_header()
-        return Frame(images, timings, self.plan.passes, cam, extra)
+    def render(self, camera=None, index: int = 0) -> Frame:
+        return self.executor.render(index, camera or self.scene.camera, self.plan)
 
     def set_ssr_params(self, params) -> None:
         """SSR parameters for the next frames (``--adapt``); kernels take them as arguments."""

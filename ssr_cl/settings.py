@@ -24,6 +24,7 @@ class RenderSettings:
     compact: bool = True  # SSR marches (and a hybrid frame copies) only what reflective pixels need
     adapt: bool = False  # tune SSR parameters at run time to balance the devices (--adapt)
     ssr_debug: bool = False  # SSR also writes ssr_status, ssr_hit_px, ssr_steps (tests, sweeps)
+    place: tuple[tuple[str, str], ...] = ()  # (pass, device key) of --place; the rest on main
 
     def __post_init__(self):
         if self.mode not in MODES:
@@ -32,6 +33,10 @@ class RenderSettings:
             raise UsageError(f"--ssr-method {self.ssr_method!r}: choose {' or '.join(METHODS)}")
         if self.lag not in (None, 0, 1):
             raise UsageError(f"--lag {self.lag}: choose 0 or 1")
+
+    @property
+    def placement(self) -> dict[str, str]:
+        return dict(self.place)
 
     @property
     def roughness_cutoff(self) -> float:

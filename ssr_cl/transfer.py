@@ -1,9 +1,9 @@
 """Shared Data: the host staging memory between two OpenCL contexts.
 
 Two contexts share nothing, so every crossing is device A -> host slot -> device B, the model of
-a cross-adapter heap. ``SharedData`` owns ``n_slots`` staging slots (double buffering: frame
-N+1's download never waits for frame N's upload), each holding one host array per crossing
-image. Arrays are allocated once, from pinned (``ALLOC_HOST_PTR``) memory of the producing
+a cross-adapter heap. A ``Staging`` of each crossing edge (source device -> destination device)
+owns ``n_slots`` staging slots (double buffering: frame N+1's download never waits for frame N's
+upload), each holding one host array per image that crosses that edge. Arrays are allocated once, from pinned (``ALLOC_HOST_PTR``) memory of the producing
 context where the platform gives it, and touched once: a fresh array per frame made a 15 MB
 download 7-15x slower here (page faults).
 
@@ -19,12 +19,12 @@ from __future__ import annotations
 
 import threading
 from dataclasses import dataclass, field
-from typing import Iterable, Mapping, Sequence
+from typing import Sequence
 
 import numpy as np
 import pyopencl as cl
 
-from ssr_cl.passes.base import Port
+from ssr_cl.graph.images import Port
 
 COMPLETE = cl.command_execution_status.COMPLETE
 
@@ -61,77 +61,85 @@ class Slot:
         self.readers = []
 
 
-class SharedData:
-    """Double-buffered staging between the main stage and the SSR stage."""
+class Staging:
+    """Double-buffered staging of one crossing edge: images produced on ``src_stage`` and read
+    on ``dst_stage``. The host arrays are pinned memory of the producing context."""
 
-    def __init__(self, main_stage, ssr_stage, to_ssr: Sequence[Port], to_main: Sequence[Port],
-                 width: int, height: int, n_slots: int = 2):
-        self.to_ssr = tuple(to_ssr)
-        self.to_main = tuple(to_main)
+    def __init__(self, src_stage, dst_stage, ports: Sequence[Port], width: int, height: int,
+                 n_slots: int = 2):
+        self.src, self.dst = src_stage, dst_stage
+        self.ports = {p.name: p for p in ports}
         self._keep_alive = []
         self.slots = []
         for index in range(n_slots):
             arrays = {}
-            for port in self.to_ssr:  # produced on the main device
-                arrays[port.name], buf = pinned_array(main_stage.device.context, main_stage.queue, port, width, height)
-                self._keep_alive.append(buf)
-            for port in self.to_main:  # produced on the SSR device
-                arrays[port.name], buf = pinned_array(ssr_stage.device.context, ssr_stage.queue, port, width, height)
+            for port in self.ports.values():
+                arrays[port.name], buf = pinned_array(src_stage.device.context, src_stage.queue, port,
+                                                      width, height)
                 self._keep_alive.append(buf)
             self.slots.append(Slot(index, arrays))
-        # bytes copied, by (frame, "download" | "upload", role of the device): the recent
-        # frames only, so that a long sequence keeps no growing record
-        self.moved: dict[tuple[int, str, str], int] = {}
 
     @property
-    def bytes_to_ssr_per_frame(self) -> int:
-        return sum(self.slots[0].arrays[p.name].nbytes for p in self.to_ssr)
-
-    @property
-    def bytes_to_main_per_frame(self) -> int:
-        return sum(self.slots[0].arrays[p.name].nbytes for p in self.to_main)
+    def bytes_per_frame(self) -> int:
+        """Bytes of every image of the edge, whole (a region copies at most this)."""
+        return sum(a.nbytes for a in self.slots[0].arrays.values())
 
     def slot(self, frame: int) -> Slot:
         return self.slots[frame % len(self.slots)]
 
+    def download(self, name: str, frame: int, wait_for=None,
+                 span: tuple[int, int] | None = None) -> list[cl.Event]:
+        """The source device's image -> the frame's slot, non-blocking; returns the events.
+        ``span`` limits an image to rows [a, b) (a list to its elements [a, b))."""
+        stage = self.src
+        return [cl.enqueue_copy(stage.queue, view, stage.images[name], src_offset=offset,
+                                is_blocking=False, wait_for=wait_for or None)
+                for offset, view in _pieces(self.slot(frame).arrays[name], span)]
+
+    def upload(self, name: str, frame: int, wait_for=None,
+               span: tuple[int, int] | None = None) -> list[cl.Event]:
+        """The frame's slot -> the destination's image, non-blocking; the events become the
+        slot's readers."""
+        stage, slot = self.dst, self.slot(frame)
+        events = [cl.enqueue_copy(stage.queue, stage.images[name], view, dst_offset=offset,
+                                  is_blocking=False, wait_for=wait_for or None)
+                  for offset, view in _pieces(slot.arrays[name], span)]
+        slot.readers.extend(events)
+        return events
+
+
+def span_bytes(port: Port, width: int, height: int, span: tuple[int, int] | None) -> int:
+    """Bytes a copy of ``port`` limited to ``span`` moves (see ``_pieces``)."""
+    whole = port.nbytes(width, height)
+    if span is None:
+        return whole
+    a, b = span
+    if b <= a:
+        return 0
+    shape = port.shape(width, height)
+    if len(shape) == 1:
+        return (b - a) * np.dtype(port.dtype).itemsize
+    return whole // height * (b - a)
+
+
+class CopyLedger:
+    """Bytes copied, by (frame, "download" | "upload", device key): the recent frames only, so
+    that a long sequence keeps no growing record."""
+
     KEEP_FRAMES = 8
 
-    def _count(self, frame: int, direction: str, role: str, nbytes: int) -> None:
-        key = (frame, direction, role)
+    def __init__(self):
+        self.moved: dict[tuple[int, str, str], int] = {}
+
+    def count(self, frame: int, direction: str, device: str, nbytes: int) -> None:
+        key = (frame, direction, device)
         self.moved[key] = self.moved.get(key, 0) + nbytes
         for old in [k for k in self.moved if k[0] < frame - self.KEEP_FRAMES]:
             del self.moved[old]
 
-    def bytes_moved(self, frame: int, direction: str, role: str) -> int:
-        """Bytes of ``frame`` copied in ``direction`` by the device of ``role`` (recent frames)."""
-        return self.moved.get((frame, direction, role), 0)
-
-    def download(self, stage, role: str, names: Iterable[str], frame: int, wait_for=None,
-                 spans: Mapping[str, tuple[int, int]] | None = None) -> list[cl.Event]:
-        """Device images -> the frame's slot, non-blocking; returns the copy events.
-        ``spans`` limits an image to rows [a, b) (a list to its elements [a, b))."""
-        events = []
-        for name in names:
-            for offset, view in _pieces(self.slot(frame).arrays[name], (spans or {}).get(name)):
-                ev = cl.enqueue_copy(stage.queue, view, stage.images[name], src_offset=offset,
-                                     is_blocking=False, wait_for=wait_for)
-                self._count(frame, "download", role, view.nbytes)
-                events.append(ev)
-        return events
-
-    def upload(self, stage, role: str, names: Iterable[str], frame: int, wait_for=None,
-               spans: Mapping[str, tuple[int, int]] | None = None) -> list[cl.Event]:
-        """The frame's slot -> device images, non-blocking; the events become slot readers."""
-        slot = self.slot(frame)
-        events = []
-        for name in names:
-            for offset, view in _pieces(slot.arrays[name], (spans or {}).get(name)):
-                ev = cl.enqueue_copy(stage.queue, stage.images[name], view, dst_offset=offset,
-                                     is_blocking=False, wait_for=wait_for)
-                self._count(frame, "upload", role, view.nbytes)
-                events.append(ev)
-        slot.readers.extend(events)
-        return events
+    def bytes_moved(self, frame: int, direction: str, device: str) -> int:
+        """Bytes of ``frame`` copied in ``direction`` by the device ``device`` (recent frames)."""
+        return self.moved.get((frame, direction, device), 0)
 
 
 def _pieces(host: np.ndarray, span: tuple[int, int] | None):

@@ -1,6 +1,7 @@
 """What every pass shares: declared ports, the per-device context it runs in, and launches.
 
-A pass is a small object with a ``name``, the ``inputs`` and ``outputs`` it declares (``Port``),
+A pass is a small object with a ``name``, the ``inputs`` and ``outputs`` it declares (``Port``s
+of the image table, ``ssr_cl.graph.images``),
 ``defines(features)`` (the ``-D`` options its kernel is built with) and ``run(ctx, images,
 wait_for) -> cl.Event``, which reads and writes only the images named by its ports. The frame
 graph (``ssr_cl.graph``) decides order and device and allocates the images.
@@ -15,6 +16,7 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 import pyopencl as cl
 
+from ssr_cl.graph.images import Port  # noqa: F401 - the ports of a pass (re-exported)
 from ssr_cl.programs import ProgramCache
 
 # Work-group shape of every 2D image kernel. PoCL vectorises across the work-items of a group
@@ -22,36 +24,13 @@ from ssr_cl.programs import ProgramCache
 LOCAL_SIZE = (16, 4)
 
 
-@dataclass(frozen=True)
-class Port:
-    """A named planar image a pass reads or writes."""
-
-    name: str
-    channels: int
-    dtype: Any = np.float32
-    description: str = ""
-    per_segment: bool = False  # a list with one entry per 8-pixel row segment, not an image
-    elements: int | None = None  # a small fixed-size record, not an image
-
-    def shape(self, width: int, height: int) -> tuple[int, ...]:
-        if self.elements is not None:
-            return (self.elements,)
-        if self.per_segment:
-            return (self.channels * height * (-(-width // 8)),)
-        return (height, width) if self.channels == 1 else (self.channels, height, width)
-
-    def nbytes(self, width: int, height: int) -> int:
-        return int(np.prod(self.shape(width, height))) * np.dtype(self.dtype).itemsize
-
-    def empty(self, width: int, height: int) -> np.ndarray:
-        return np.empty(self.shape(width, height), dtype=self.dtype)
 
 
 @dataclass
 class PassContext:
-    """Everything a pass needs on one device for one frame size. ``dispatch`` holds per-frame
-    launch values that a schedule sets between passes (the SSR segments the compaction
-    found), keyed by pass name."""
+    """Everything a pass needs on one device for one frame size. ``records`` holds this
+    frame's host-side records by image name (the region the compaction found, read back by
+    the executor right after its producer), for the passes that declare them as inputs."""
 
     queue: cl.CommandQueue
     programs: ProgramCache
@@ -61,7 +40,7 @@ class PassContext:
     scene: Any = None  # geometry.SceneBuffers, for passes that trace rays
     settings: Any = None  # RenderSettings
     features: Mapping[str, object] = field(default_factory=dict)
-    dispatch: dict = field(default_factory=dict)
+    records: dict = field(default_factory=dict)
 
     @property
     def context(self) -> cl.Context:

@@ -15,48 +15,18 @@ from dataclasses import dataclass
 import numpy as np
 import pyopencl as cl
 
-from ssr_cl.passes.base import LOCAL_SIZE, PassContext, Port, global_size
+from ssr_cl.graph.images import ports
+from ssr_cl.graph.region import INT_MAX, REGION_RESET, Region  # noqa: F401 - re-exported
+from ssr_cl.passes.base import LOCAL_SIZE, PassContext, global_size
 from ssr_cl.ssr_methods import march_reach  # noqa: F401 - re-exported (tests, bench)
 
-INT_MAX = np.iinfo(np.int32).max
-REGION_RESET = np.array([0, INT_MAX, -1, INT_MAX, -1, 0, 0, 0], dtype=np.int32)
-
-
-@dataclass(frozen=True)
-class Region:
-    """What the compaction found in one frame."""
-
-    segments: int  # reflective 8-pixel row segments
-    rows: tuple[int, int]  # [first, end) rows with a reflective pixel
-    reach_rows: tuple[int, int]  # [first, end) rows the reflected rays can read
-
-    @classmethod
-    def from_array(cls, a: np.ndarray) -> "Region":
-        if a[0] == 0:
-            return cls(0, (0, 0), (0, 0))
-        return cls(int(a[0]), (int(a[1]), int(a[2]) + 1), (int(a[3]), int(a[4]) + 1))
-
-    @classmethod
-    def whole(cls, width: int, height: int) -> "Region":
-        """Every segment and every row (no compaction)."""
-        return cls(height * -(-width // 8), (0, height), (0, height))
-
-    def as_header(self) -> dict:
-        return {"segments": self.segments, "rows": list(self.rows), "reach_rows": list(self.reach_rows)}
 
 
 class CompactPass:
     name = "compact"
     kernel_file = "compact"
-    inputs = (
-        Port("ssr_depth", 1, np.float32, "view-axis depth, +inf on a miss"),
-        Port("ssr_normal", 2, np.float16, "octahedral world normal"),
-        Port("ssr_material", 2, np.float16, "roughness, metalness"),
-    )
-    outputs = (
-        Port("ssr_segments", 1, np.int32, "indices of the reflective 8-pixel row segments", per_segment=True),
-        Port("ssr_region", 1, np.int32, "count, reflective rows, reachable rows (8 ints)", elements=8),
-    )
+    inputs = ports("ssr_depth", "ssr_normal", "ssr_material")
+    outputs = ports("ssr_segments", "ssr_region")
 
     def __init__(self, method: str, params, far: float):
         self.method = method

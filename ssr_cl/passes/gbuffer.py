@@ -13,6 +13,7 @@ from __future__ import annotations
 import numpy as np
 import pyopencl as cl
 
+from ssr_cl.graph.images import ports
 from ssr_cl.passes.base import LOCAL_SIZE, PassContext, Port, global_size
 
 #: Pixels (x, y) one work-item traces, by GBUFFER_LANES.
@@ -22,15 +23,8 @@ TILES = {1: (1, 1), 8: (4, 2)}
 class GBufferPass:
     name = "gbuffer"
     inputs: tuple[Port, ...] = ()  # reads the scene geometry, not images
-    outputs = (
-        Port("depth", 1, np.float32, "view-axis depth in metres, +inf on a miss"),
-        Port("normal", 3, np.float32, "world-space unit normal as the mesh orients it"),
-        Port("position", 3, np.float32, "world-space position"),
-        Port("albedo", 3, np.float32, "base colour"),
-        Port("orm", 3, np.float32, "occlusion, roughness, metalness"),
-        Port("material", 1, np.int32, "material index, -1 on a miss"),
-        Port("prim", 1, np.int32, "original triangle index, -1 on a miss"),
-    )
+    outputs = ports("depth", "normal", "position", "albedo", "orm", "material", "prim")
+    needs_geometry = True  # primary rays through the BVH
     local_size = LOCAL_SIZE
 
     def lanes(self, features=None, device: cl.Device | None = None) -> int:

@@ -35,6 +35,7 @@ import math
 import numpy as np
 import pyopencl as cl
 
+from ssr_cl.graph.images import ports
 from ssr_cl.passes.base import PassContext, Port, launch
 
 LIGHT_FLOATS = 12
@@ -142,14 +143,9 @@ def lane_grid(ctx: PassContext, lanes: int) -> PassContext:
 class LightingPass:
     name = "lighting"
     kernel_file = "lighting"
-    inputs = (
-        Port("depth", 1, np.float32, "view-axis depth in metres, +inf on a miss"),
-        Port("normal", 3, np.float32, "world-space unit normal"),
-        Port("position", 3, np.float32, "world-space position"),
-        Port("albedo", 3, np.float32, "base colour"),
-        Port("orm", 3, np.float32, "occlusion, roughness, metalness"),
-    )
-    outputs = (Port("direct", 3, np.float32, "direct + ambient radiance; environment on the background"),)
+    inputs = ports("depth", "normal", "position", "albedo", "orm")
+    outputs = ports("direct")
+    needs_geometry = True  # shadow rays (when a light casts them)
 
     def __init__(self, lights=(), environment=None):
         self.lights = tuple(lights)

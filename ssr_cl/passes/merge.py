@@ -17,7 +17,8 @@ from __future__ import annotations
 import numpy as np
 import pyopencl as cl
 
-from ssr_cl.passes.base import PassContext, Port, launch
+from ssr_cl.graph.images import IMAGES, ports
+from ssr_cl.passes.base import PassContext, launch
 from ssr_cl.passes.lighting import choose_lanes, environment_color, lane_grid
 
 DEFAULT_ROUGHNESS_CUTOFF = 0.5
@@ -33,21 +34,15 @@ def roughness_cutoff(explicit, ctx: PassContext) -> float:
 class MergePass:
     name = "merge"
     kernel_file = "merge"
-    SSR_PORT = Port("ssr", 4, np.float16, "reflected radiance rgb + hit confidence (SSR pass)")
+    SSR_PORT = IMAGES["ssr"]
 
     def __init__(self, environment=None, with_ssr: bool = True, roughness_cutoff: float | None = None):
         self.env = environment_color(environment)
         self.with_ssr = bool(with_ssr)
         self.cutoff = roughness_cutoff
-        base = (
-            Port("direct", 3, np.float32, "lighting pass output"),
-            Port("normal", 3, np.float32, "world-space unit normal"),
-            Port("depth", 1, np.float32, "view-axis depth, +inf on a miss"),
-            Port("albedo", 3, np.float32, "base colour"),
-            Port("orm", 3, np.float32, "occlusion, roughness, metalness"),
-        )
+        base = ports("direct", "normal", "depth", "albedo", "orm")
         self.inputs = base + ((self.SSR_PORT,) if self.with_ssr else ())
-        self.outputs = (Port("beauty", 4, np.float32, "final RGB, A = 1 on geometry"),)
+        self.outputs = ports("beauty")
 
     def defines(self, features, device: cl.Device | None = None) -> dict:
         return {"HAS_SSR": int(self.with_ssr), "SHADE_LANES": choose_lanes(features, device)}

@@ -21,25 +21,16 @@ from __future__ import annotations
 
 import numpy as np
 
-from ssr_cl.passes.base import PassContext, Port, launch
+from ssr_cl.graph.images import ports
+from ssr_cl.passes.base import PassContext, launch
 
 HALF_MAX = 65504.0
 
 
 class PackPass:
     name = "pack"
-    inputs = (
-        Port("depth", 1, np.float32, "view-axis depth in metres, +inf on a miss"),
-        Port("normal", 3, np.float32, "world-space unit normal"),
-        Port("orm", 3, np.float32, "occlusion, roughness, metalness"),
-        Port("direct", 3, np.float32, "lit colour (lighting pass)"),
-    )
-    outputs = (
-        Port("ssr_depth", 1, np.float32, "view-axis depth, +inf on a miss"),
-        Port("ssr_normal", 2, np.float16, "octahedral world normal in [-1, 1]^2"),
-        Port("ssr_material", 2, np.float16, "roughness, metalness"),
-        Port("ssr_color", 3, np.float16, "lit colour, clamped to the half range"),
-    )
+    inputs = ports("depth", "normal", "orm", "direct")
+    outputs = ports("ssr_depth", "ssr_normal", "ssr_material", "ssr_color")
 
     def defines(self, features, device=None) -> dict:
         return {}

@@ -13,7 +13,8 @@ from __future__ import annotations
 import numpy as np
 import pyopencl as cl
 
-from ssr_cl.passes.base import PassContext, Port, launch
+from ssr_cl.graph.images import ports
+from ssr_cl.passes.base import PassContext, launch
 from ssr_cl.passes.lighting import LightBuffers, environment_color, pack_lights, shadow_defines
 from ssr_cl.passes.merge import roughness_cutoff
 
@@ -21,13 +22,9 @@ from ssr_cl.passes.merge import roughness_cutoff
 class ReferencePass:
     name = "reference"
     kernel_file = "reference"
-    inputs = (
-        Port("depth", 1, np.float32, "view-axis depth, +inf on a miss"),
-        Port("normal", 3, np.float32, "world-space unit normal"),
-        Port("position", 3, np.float32, "world-space position"),
-        Port("orm", 3, np.float32, "occlusion, roughness, metalness"),
-    )
-    outputs = (Port("ref", 4, np.float32, "ray-traced reflection rgb, A = 1 where visible on screen"),)
+    inputs = ports("depth", "normal", "position", "orm")
+    outputs = ports("ref")
+    needs_geometry = True  # reflection rays through the BVH
 
     def __init__(self, lights=(), environment=None, roughness_cutoff: float | None = None):
         self.lights = tuple(lights)

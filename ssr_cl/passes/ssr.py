@@ -29,7 +29,8 @@ import numpy as np
 import pyopencl as cl
 
 from ssr_cl.errors import UsageError
-from ssr_cl.passes.base import LOCAL_SIZE, PassContext, Port, global_size, launch
+from ssr_cl.graph.images import ports
+from ssr_cl.passes.base import LOCAL_SIZE, PassContext, global_size, launch
 from ssr_cl.ssr_methods import METHODS, method as ssr_method
 from ssr_cl.ssr_params import (  # noqa: F401 - the SSR records, re-exported for the pass's users
     MAX_REFINE_STEPS, MAX_STEPS_LIMIT, STATUS_BACKFACE, STATUS_HIT, STATUS_MAX_DISTANCE, STATUS_NAMES,
@@ -39,25 +40,12 @@ from ssr_cl.ssr_params import (  # noqa: F401 - the SSR records, re-exported for
 
 class SsrPass:
     name = "ssr"
-    inputs = (
-        Port("ssr_depth", 1, np.float32, "view-axis depth, +inf on a miss"),
-        Port("ssr_normal", 2, np.float16, "octahedral world normal"),
-        Port("ssr_material", 2, np.float16, "roughness, metalness"),
-        Port("ssr_color", 3, np.float16, "lit colour"),
-    )
-    main_outputs = (Port("ssr", 4, np.float16, "reflected radiance rgb, confidence in [0, 1]"),)
-    debug_outputs = (
-        Port("ssr_status", 1, np.int32, "0 skipped, 1 hit, 2 offscreen, 3 max distance, "
-             "4 step cap, 5 back-face, 6 rejected"),
-        Port("ssr_hit_px", 2, np.float32, "continuous pixel coordinates of the hit, -1 if none"),
-        Port("ssr_steps", 1, np.int32, "steps taken"),
-    )
-
-    segments_port = Port("ssr_segments", 1, np.int32, "reflective 8-pixel row segments (compact pass)",
-                         per_segment=True)
+    inputs = ports("ssr_depth", "ssr_normal", "ssr_material", "ssr_color")
+    main_outputs = ports("ssr")
+    debug_outputs = ports("ssr_status", "ssr_hit_px", "ssr_steps")
+    compact_inputs = ports("ssr_segments", "ssr_region")  # the segments to march, and their count
     # what the outputs hold where no ray was marched: no reflection, status skipped, no hit
-    FILL = {"ssr": np.uint16(0), "ssr_status": np.int32(0), "ssr_hit_px": np.float32(-1.0),
-            "ssr_steps": np.int32(0)}
+    FILL = {p.name: p.fill for p in (*main_outputs, *debug_outputs)}
 
     def __init__(self, method: str = "linear", params: SsrParams | None = None, debug: bool = False,
                  lanes: int | str = 8, compact: bool = False):
@@ -73,7 +61,7 @@ class SsrPass:
         self.params = params if params is not None else SsrParams()
         self.debug = bool(debug)
         self.compact = bool(compact)
-        self.inputs = type(self).inputs + ((self.segments_port,) if self.compact else ())
+        self.inputs = type(self).inputs + (self.compact_inputs if self.compact else ())
         self.outputs = self.main_outputs + (self.debug_outputs if self.debug else ())
         self._no_segments: dict = {}  # context -> a 4-byte stand-in for ssr_segments
 
@@ -110,13 +98,14 @@ class SsrPass:
         raise UsageError(f"settings.ssr must be an SsrParams, got {type(chosen).__name__}")
 
     def run(self, ctx: PassContext, images, wait_for=None):
-        """March every pixel, or with ``compact`` the ``ctx.dispatch["ssr"]["segments"]``
-        segments listed by the compact pass (outputs elsewhere are filled with ``FILL``)."""
+        """March every pixel, or with ``compact`` the segments listed by the compact pass, as
+        many as its region record (``ctx.records["ssr_region"]``) counts (outputs elsewhere are
+        filled with ``FILL``)."""
         lanes = self.lanes_for(ctx.queue.device)
         kernel = ctx.programs.kernel("ssr", self.kernel_name_for(ctx.queue.device),
                                      defines=self.defines(ctx.features))
         waits = list(wait_for) if wait_for else None
-        n_segments = int(ctx.dispatch.get("ssr", {}).get("segments", 0)) if self.compact else 0
+        n_segments = ctx.records["ssr_region"].segments if self.compact else 0
         args = [
             ctx.camera, np.int32(ctx.width), np.int32(ctx.height),
             *self.params_for(ctx).kernel_args(), np.int32(n_segments),

@@ -1,0 +1,435 @@
+"""The one executor: it walks a compiled plan's steps for a frame over N device stages.
+
+``FrameExecutor`` holds one ``DeviceStage`` a device key (its own context, buffers, programs),
+one ``transfer.Staging`` a crossing edge, and runs any ``Plan`` whose devices it holds:
+
+- ``RunPass``: the pass on its stage, after its inputs are ready there and the stage's camera;
+- ``ReadRecord``: a blocking read of a small record (the compaction's region) to the host; every
+  stage's passes then see it in ``ctx.records``, and the copies after it carry only the part of
+  an image the region bounds (``Copy.region``);
+- ``Copy``: source image -> the frame's staging slot -> destination image. The destination
+  waits on the source's copy through a ``bridge`` user event, or, where it is the home device
+  or a PoCL ``basic`` device (which must never wait on a user event, PoCL issue 1177), on the
+  host. ``lag`` 1 (a history edge) uploads the previous frame's slot instead, so that the
+  source device works on frame N while the home device merges frame N-1's result;
+- ``ReadBack``: the wanted images into the home stage's reused host arrays.
+
+No pass is special here: what a pass reads, writes and how its images cross is the plan's.
+Single, hybrid, ``--place``, ``--adapt`` and ``--mode auto`` are policies that choose which plan
+(placement and lag) a frame runs (``ssr_cl.pipeline``, ``ssr_cl.balanced``).
+
+Timing: every pass and copy is timed by its profiling event. Events on a device that runs a
+lagged pass (one whose result home takes from the previous frame) finish after their frame
+is handed back, so they are reported with the next frame, the one that merges them: a hybrid
+lag-1 frame N carries the SSR time of frame N-1, as the paper's pipeline measures it.
+
+Failures: when a device other than home fails (a build error, a failed copy or command), the
+executor warns once, drops the plans that use that device and renders on the home device
+from that frame on; every frame is still produced.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from dataclasses import dataclass, field
+from typing import Callable, Mapping, Sequence
+
+import pyopencl as cl
+
+from ssr_cl.camera import CameraMatrices
+from ssr_cl.errors import SsrError, UsageError
+from ssr_cl.features import build_options
+from ssr_cl.graph.plan import Copy, Plan, ReadBack, ReadRecord, RunPass
+from ssr_cl.graph.region import Region
+from ssr_cl.programs import ProgramCache
+from ssr_cl.stage import DeviceStage, Frame, event_ms
+from ssr_cl.trace import Trace
+from ssr_cl.transfer import CopyLedger, Staging, bridge, span_bytes
+
+FAULT_ENV = "SSR_CL_FAULT"  # test hook: "build" or "copy:K" (fail the other devices at frame K)
+
+# host decoding of each record image (``Port.record``)
+RECORDS: dict[str, Callable] = {"ssr_region": Region.from_array}
+
+
+class InjectedFault(SsrError):
+    """A failure of a second device made on purpose by a test (``SSR_CL_FAULT``)."""
+
+
+@dataclass(frozen=True)
+class Fault:
+    kind: str  # "build" | "copy"
+    frame: int = 0
+
+    @classmethod
+    def from_env(cls, environ=os.environ) -> "Fault | None":
+        text = environ.get(FAULT_ENV, "").strip()
+        if not text:
+            return None
+        kind, _, frame = text.partition(":")
+        if kind not in ("build", "copy"):
+            raise UsageError(f"{FAULT_ENV}={text!r}: use 'build' or 'copy:K'")
+        try:
+            return cls(kind, int(frame or 0))
+        except ValueError:
+            raise UsageError(f"{FAULT_ENV}={text!r}: K must be an integer") from None
+
+
+class DeviceFailure(SsrError):
+    """A device other than home failed during a frame (the executor falls back)."""
+
+    def __init__(self, device: str, message: str):
+        super().__init__(message)
+        self.device = device
+
+
+def _wait(events: Sequence[cl.Event]) -> None:
+    """Host wait on events of one context; an empty list waits for nothing."""
+    if events:
+        cl.wait_for_events(list(events))
+
+
+def _failed(events: Sequence[cl.Event]) -> bool:
+    return any(ev.command_execution_status < 0 for ev in events)
+
+
+@dataclass
+class _Timed:
+    """A finished-later command: which device ran it, what to call it, where it adds up."""
+
+    device: str
+    name: str  # trace slice name
+    key: str  # Frame.timings_ms key it adds to
+    events: list
+    track: str  # trace track ("<device> device" or "copies")
+
+
+@dataclass
+class _FrameState:
+    """What one frame leaves behind: its late events (reported with the next frame), every
+    event still to be kept alive, and its downloads (a lag-1 copy uploads them next frame)."""
+
+    late: list[_Timed] = field(default_factory=list)
+    keep: list = field(default_factory=list)
+
+
+class FrameExecutor:
+    """Stages for a set of devices, and ``render(k, camera, plan)`` for any plan over them."""
+
+    def __init__(self, scene, settings, passes: Mapping[str, object], plans: Sequence[Plan],
+                 devices: Mapping[str, object], bvh, features, fault: Fault | None = None,
+                 warn: Callable[[str], None] | None = None, home: str = "main"):
+        """``devices``: device key -> an open ``devices.Device``; every key of every plan must be
+        there. The home stage is made first and must work; a failure to set up another stage
+        (or an injected build fault) drops the plans that use it, with one warning."""
+        self.scene = scene
+        self.settings = settings
+        self.passes = dict(passes)
+        self.features = features
+        self.fault = fault
+        self.warn = warn or (lambda message: None)
+        self.home = home
+        self.width, self.height = scene.camera.width, scene.camera.height
+        self.trace = Trace()
+        self.ledger = CopyLedger()
+        self.failed: set[str] = set()
+        self.records: dict[str, object] = {}
+        self._frames: dict[int, _FrameState] = {}
+        self._downloads: dict[tuple, dict[int, tuple]] = {}  # (image, src, dst) -> frame -> (events, span)
+        self._remote: dict[int, dict[str, dict[str, float]]] = {}  # frame -> device -> times reported
+        plans = list(plans)
+        keys = list(dict.fromkeys([home, *(k for p in plans for k in p.device_keys)]))
+        self.stages: dict[str, DeviceStage] = {}
+        self.staging: dict[tuple[str, str], Staging] = {}
+        for key in keys:
+            if key == home:
+                self.stages[key] = self._make_stage(key, devices[key], plans, bvh)
+                continue
+            try:
+                if fault is not None and fault.kind == "build":
+                    programs = ProgramCache(devices[key].context, fail_builds=True)
+                else:
+                    programs = None
+                self.stages[key] = self._make_stage(key, devices[key], plans, bvh, programs)
+            except (SsrError, cl.Error) as error:
+                self._drop(key, f"the {self._what(key, plans)} could not be set up ({error})")
+        self.plans = [p for p in plans if self.runs(p)]
+        for plan in self.plans:
+            for c in plan.transfers:
+                edge = (c.src, c.dst)
+                if edge not in self.staging:
+                    self.staging[edge] = Staging(self.stages[c.src], self.stages[c.dst],
+                                                 [plan.ports[i.image] for i in plan.transfers
+                                                  if (i.src, i.dst) == edge], self.width, self.height)
+        for key, stage in self.stages.items():
+            self.trace.add_device(f"{key} device", stage.queue)
+
+    # ------------------------------------------------------------------ set-up
+
+    def _what(self, key: str, plans) -> str:
+        names = sorted({p for plan in plans for p in plan.passes_on(key)})
+        return f"{'/'.join(names) or 'second'} device {key}"
+
+    def _make_stage(self, key, device, plans, bvh, programs=None) -> DeviceStage:
+        names = list(dict.fromkeys(p for plan in plans for p in plan.passes_on(key)))
+        receives = {c.image for plan in plans for c in plan.transfers if c.dst == key}
+        if key == self.home:
+            receives |= {w for plan in plans for w in plan.wanted}
+        geometry = any(getattr(self.passes[n], "needs_geometry", False) for n in names)
+        stage = DeviceStage(device, self.scene, bvh, self.passes, names, self.width, self.height,
+                            self.settings, with_geometry=geometry, programs=programs,
+                            features=self.features.as_dict(), receives=sorted(receives))
+        stage.build_all()
+        return stage
+
+    def runs(self, plan: Plan) -> bool:
+        """Whether every device of ``plan`` has a working stage here."""
+        return all(k in self.stages and k not in self.failed for k in plan.device_keys)
+
+    def _drop(self, key: str, reason: str) -> None:
+        if key not in self.failed:
+            self.warn(f"{reason}; continuing in single mode on the {self.home} device")
+        self.failed.add(key)
+
+    def fall_back(self, key: str, reason: str) -> None:
+        """Stop using device ``key`` (after a failure): let its queued work end, warn once."""
+        self.drain()
+        self._drop(key, reason)
+
+    # ------------------------------------------------------------------ one frame
+
+    def render(self, k: int, camera, plan: Plan) -> Frame:
+        """Frame ``k`` by ``plan``; raises ``DeviceFailure`` when a device other than home
+        fails (the caller falls back and renders the frame again)."""
+        start = time.perf_counter()
+        cam = CameraMatrices.from_camera(camera, self.width, self.height)
+        home = self.stages[plan.home]
+        state = self._frames.setdefault(k, _FrameState())
+        lagged_devices = {plan.devices[p] for p in plan.lagged_passes}
+        timed: list[_Timed] = []  # reported with this frame
+        ready: dict[tuple[str, str], list] = {}  # (image, device) -> events that make it valid there
+        cameras = {}
+        for key in plan.device_keys:
+            cameras[key] = ev = self.stages[key].set_camera(cam)
+            state.keep.append(ev)
+        extra: dict = {"copies": []}
+        reads: list[cl.Event] = []
+        waited_slots: set[tuple[str, str]] = set()
+        source = k
+        for step in plan.steps:
+            if isinstance(step, RunPass):
+                stage = self.stages[step.device]
+                obj = self.passes[step.pass_name]
+                waits = [cameras[step.device]]
+                for p in obj.inputs:
+                    waits += ready.get((p.name, step.device), [])
+                ev = self._guard(step.device, lambda: stage.run(step.pass_name, waits))
+                for p in obj.outputs:
+                    ready[(p.name, step.device)] = [ev]
+                item = _Timed(step.device, step.pass_name, step.pass_name, [ev], f"{step.device} device")
+                (state.late if step.device in lagged_devices else timed).append(item)
+                if step.device != plan.home:
+                    state.keep.append(ev)
+            elif isinstance(step, ReadRecord):
+                stage = self.stages[step.device]
+                host = stage.host[step.image]
+                cl.enqueue_copy(stage.queue, host, stage.images[step.image],
+                                wait_for=ready.get((step.image, step.device)) or None)
+                value = RECORDS.get(step.image, lambda a: a.copy())(host)
+                self.records[step.image] = value
+                for s in self.stages.values():
+                    s.ctx.records[step.image] = value
+                if isinstance(value, Region):
+                    extra["ssr_region"] = value.as_header()
+            elif isinstance(step, Copy):
+                if self.fault and self.fault.kind == "copy" and self.fault.frame == k:
+                    raise DeviceFailure(step.src if step.src != plan.home else step.dst,
+                                        f"injected copy failure at frame {k}")
+                came = self._copy(step, k, plan, ready, state, timed, lagged_devices, waited_slots, extra)
+                if step.lag:
+                    source = came
+            elif isinstance(step, ReadBack):
+                reads += home.read([step.image], ready.get((step.image, step.device)))
+        _wait(reads)
+        wall = (time.perf_counter() - start) * 1e3
+
+        timings: dict[str, float] = {}
+        self._report(timed, k, timings)
+        if plan.lagged_passes and 0 <= source != k:
+            previous = self._frames.get(source)
+            if previous is not None and previous.late:
+                self._report(previous.late, source, {})
+                previous.late = []
+            # the lagged devices' times of the frame whose result this one merges (reported
+            # already when that frame ran synchronously: a lag-0 frame before a lag-1 one)
+            for device in lagged_devices:
+                for key, ms in self._remote.get(source, {}).get(device, {}).items():
+                    timings[key] = timings.get(key, 0.0) + ms
+        timings["readback"] = sum(event_ms(e) for e in reads)
+        timings["frame_wall"] = wall
+        self._retire(k)
+        images = {n: home.host[n].copy() for n in plan.wanted}
+        if plan.transfers:
+            others = [key for key in plan.device_keys if key != plan.home]
+            extra.update({
+                "lag": 1 if plan.lagged_passes else 0,
+                "ssr_source_frame": source if plan.lagged_passes else k,
+                # bytes this frame's copies put into Shared Data: from home, and from the others
+                "bytes_to_ssr": self.ledger.bytes_moved(k, "download", plan.home),
+                "bytes_to_main": sum(self.ledger.bytes_moved(k, "download", key) for key in others),
+            })
+        else:
+            del extra["copies"]
+        extra["placement"] = dict(plan.devices)
+        return Frame(images, timings, plan.passes, cam, extra)
+
+    def _guard(self, device: str, enqueue):
+        """Run an enqueue on ``device``; an OpenCL error of a device other than home is that
+        device's failure."""
+        try:
+            return enqueue()
+        except cl.Error as error:
+            if device == self.home:
+                raise
+            raise DeviceFailure(device, str(error)) from None
+
+    def _copy(self, step: Copy, k: int, plan: Plan, ready, state: _FrameState, timed, lagged_devices,
+              waited_slots, extra) -> int:
+        """Enqueue one copy of frame ``k``; returns the frame whose image the destination got."""
+        edge = self.staging[(step.src, step.dst)]
+        port = plan.ports[step.image]
+        region = self.records.get("ssr_region") if step.region else None
+        span = region.span(step.region) if isinstance(region, Region) else None
+        if (step.src, step.dst) not in waited_slots:
+            edge.slot(k).wait_readers()  # frame k-2's readers of this slot are done with it
+            waited_slots.add((step.src, step.dst))
+        # download this frame's image into its slot
+        downloads = self._guard(step.src, lambda: edge.download(step.image, k,
+                                                                ready.get((step.image, step.src)), span))
+        nbytes = span_bytes(port, self.width, self.height, span)
+        self.ledger.count(k, "download", step.src, nbytes)
+        self._downloads.setdefault((step.image, step.src, step.dst), {})[k] = (downloads, span)
+        for old in [f for f in self._downloads[(step.image, step.src, step.dst)] if f < k - 1]:
+            del self._downloads[(step.image, step.src, step.dst)][old]
+        down = _Timed(step.src, f"{step.image} {step.src}->shared", _copy_key(step.src, plan.home, "download"),
+                      downloads, "copies")
+        if step.src != plan.home:
+            state.keep.extend(downloads)
+        (state.late if step.src in lagged_devices and step.src != plan.home else timed).append(down)
+        # upload the image of frame k (lag 0) or k - 1 (lag 1) to the destination
+        source = k - step.lag
+        got = self._downloads[(step.image, step.src, step.dst)].get(source) if source >= 0 else None
+        dst = self.stages[step.dst]
+        fills = []
+        if step.fill is not None:
+            fills = [self._guard(step.dst, lambda: cl.enqueue_fill_buffer(
+                dst.queue, dst.images[step.image], step.fill, 0, port.nbytes(self.width, self.height)))]
+        if got is None:  # nothing of that frame (the first frame of a pipelined run): the fill only
+            ready[(step.image, step.dst)] = fills
+            return -1
+        events, got_span = got
+        gate = self._gate(step, plan, events)
+        uploads = self._guard(step.dst, lambda: edge.upload(step.image, source, [*fills, *gate], got_span))
+        self.ledger.count(source, "upload", step.dst, span_bytes(port, self.width, self.height, got_span))
+        ready[(step.image, step.dst)] = [*fills, *uploads] if uploads else fills
+        up = _Timed(step.dst, f"shared->{step.image} {step.dst}", _copy_key(step.dst, plan.home, "upload"),
+                    uploads, "copies")
+        if step.dst != plan.home:
+            state.keep.extend([*gate, *uploads, *fills])
+        (state.late if step.dst in lagged_devices and step.dst != plan.home else timed).append(up)
+        extra["copies"].append({"image": step.image, "src": step.src, "dst": step.dst, "frame": source,
+                                "lag": step.lag, "bytes": span_bytes(port, self.width, self.height, got_span)})
+        return source
+
+    def _gate(self, step: Copy, plan: Plan, downloads) -> list:
+        """What the destination's upload waits on: nothing after a host wait (home, or a PoCL
+        ``basic`` device), else a user event of its context completed by the downloads."""
+        if not downloads:
+            return []
+        dst_info = self.stages[step.dst].device.info
+        if step.dst == plan.home or getattr(dst_info, "pocl_driver", "") == "basic":
+            try:
+                _wait(downloads)
+            except cl.Error as error:
+                raise DeviceFailure(step.src, f"a copy from device {step.src} failed ({error})") from None
+            if _failed(downloads):
+                raise DeviceFailure(step.src, f"a copy from device {step.src} failed")
+            return []
+        return [bridge(downloads, self.stages[step.dst].device.context)]
+
+    def _report(self, items: Sequence[_Timed], frame: int, timings: dict) -> None:
+        """Add finished commands to ``timings`` and the trace; a failed one is its device's."""
+        for item in items:
+            for ev in item.events:
+                try:
+                    ev.wait()
+                except cl.Error as error:
+                    raise DeviceFailure(item.device, f"a command of device {item.device} failed ({error})") from None
+                if ev.command_execution_status < 0:
+                    raise DeviceFailure(item.device, f"a command of device {item.device} ended with status "
+                                                     f"{ev.command_execution_status}")
+            if not item.events:
+                continue
+            ms = sum(event_ms(e) for e in item.events)
+            timings[item.key] = timings.get(item.key, 0.0) + ms
+            if item.device != self.home:
+                remote = self._remote.setdefault(frame, {}).setdefault(item.device, {})
+                remote[item.key] = remote.get(item.key, 0.0) + ms
+            clock = f"{item.device} device"
+            for ev in item.events:
+                self.trace.add_event(item.track, item.name, ev, clock=clock, frame=frame)
+
+    def _retire(self, k: int) -> None:
+        """Forget the frames whose events are all reported: those before k, and k itself when
+        nothing of it is late. Their events are finished; waiting makes sure before they are
+        dropped (pyopencl's event destructor would wait holding the GIL, which the callback
+        completing a bridge needs)."""
+        for f in [f for f in self._remote if f < k - 1]:
+            del self._remote[f]
+        for f in sorted(self._frames):
+            state = self._frames[f]
+            if f < k or not state.late:
+                for ev in state.keep:
+                    try:
+                        ev.wait()
+                    except cl.Error:
+                        pass
+                del self._frames[f]
+
+    # ------------------------------------------------------------------ teardown, description
+
+    def drain(self) -> None:
+        """Let every queued command finish (or fail) before buffers can be released; their late
+        times are not reported."""
+        for state in self._frames.values():
+            for ev in state.keep:
+                try:
+                    ev.wait()
+                except cl.Error:
+                    pass
+        self._frames.clear()
+        self._downloads.clear()
+        for stage in self.stages.values():
+            try:
+                stage.queue.finish()
+            except cl.Error:
+                pass
+
+    def describe(self, plan: Plan) -> dict:
+        """Features and build options of the passes ``plan`` runs, for the EXR header and -v."""
+        options = {}
+        for key in plan.device_keys:
+            stage = self.stages[key]
+            options.update(build_options({p: self.passes[p] for p in plan.passes_on(key)},
+                                         self.features.as_dict(), stage.queue.device))
+        return {"features": self.features.as_dict(),
+                "build_options": {k: " ".join(v) or "(none)" for k, v in options.items()}}
+
+
+def _copy_key(device: str, home: str, direction: str) -> str:
+    """The ``Frame.timings_ms`` key of a copy's half (``adapt.StageTimes`` reads them): from the
+    home device to shared, shared to another device, another device to shared, shared to home."""
+    if direction == "download":
+        return "download_to_shared" if device == home else "download_from_ssr"
+    return "upload_from_shared" if device == home else "upload_to_ssr"

@@ -1,0 +1,114 @@
+"""The image table: every image of the frame declared once (name, type, size rule, producer).
+
+A ``Port`` is a named planar image (or a per-segment list, or a small record) that a pass reads
+or writes. Passes take their ports from :data:`IMAGES` instead of declaring them again, and
+``compile_graph`` checks that what a consumer declares matches what its producer declares.
+
+Three fields say how an image crosses between devices (``ssr_cl.graph.plan.Copy``):
+
+- ``crossing``: the part a copy carries when the frame's compacted region is known (a field of
+  :class:`ssr_cl.graph.region.Region`: ``"rows"``, ``"reach_rows"`` or ``"segments"``); None:
+  all of it;
+- ``fill``: what the destination holds outside that part (filled before the copy), or None;
+- ``record``: a small record that the host reads right after its producer (the region the
+  compaction found), so that it sizes launches and copies; it never crosses as an image.
+
+No OpenCL here: the graph, ``memory`` and the tests use it without a device.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class Port:
+    """A named planar image a pass reads or writes."""
+
+    name: str
+    channels: int
+    dtype: Any = np.float32
+    description: str = ""
+    per_segment: bool = False  # a list with one entry per 8-pixel row segment, not an image
+    elements: int | None = None  # a small fixed-size record, not an image
+    producer: str = ""  # the pass that writes it (the image table's word; "" for ad-hoc ports)
+    crossing: str | None = None  # the Region field a copy carries, None: the whole image
+    fill: Any = None  # the destination's value outside the copied part
+    record: bool = False  # read to the host after its producer; never copied as an image
+
+    def shape(self, width: int, height: int) -> tuple[int, ...]:
+        if self.elements is not None:
+            return (self.elements,)
+        if self.per_segment:
+            return (self.channels * height * (-(-width // 8)),)
+        return (height, width) if self.channels == 1 else (self.channels, height, width)
+
+    def nbytes(self, width: int, height: int) -> int:
+        return int(np.prod(self.shape(width, height))) * np.dtype(self.dtype).itemsize
+
+    def empty(self, width: int, height: int) -> np.ndarray:
+        return np.empty(self.shape(width, height), dtype=self.dtype)
+
+    @property
+    def layout(self) -> tuple:
+        """What producer and consumer must agree on: channels, element type, size rule."""
+        return (self.channels, np.dtype(self.dtype).str, self.per_segment, self.elements)
+
+    def describe_layout(self) -> str:
+        size = (f"{self.elements} elements" if self.elements is not None
+                else "per segment" if self.per_segment else "per pixel")
+        return f"{self.channels} x {np.dtype(self.dtype).name} {size}"
+
+
+def _table(*ports: Port) -> dict[str, Port]:
+    table: dict[str, Port] = {}
+    for p in ports:
+        assert p.name not in table, p.name
+        table[p.name] = p
+    return table
+
+
+f32, f16, i32 = np.float32, np.float16, np.int32
+
+IMAGES: dict[str, Port] = _table(
+    # G-buffer (primary rays through the BVH)
+    Port("depth", 1, f32, "view-axis depth in metres, +inf on a miss", producer="gbuffer"),
+    Port("normal", 3, f32, "world-space unit normal as the mesh orients it", producer="gbuffer"),
+    Port("position", 3, f32, "world-space position", producer="gbuffer"),
+    Port("albedo", 3, f32, "base colour", producer="gbuffer"),
+    Port("orm", 3, f32, "occlusion, roughness, metalness", producer="gbuffer"),
+    Port("material", 1, i32, "material index, -1 on a miss", producer="gbuffer"),
+    Port("prim", 1, i32, "original triangle index, -1 on a miss", producer="gbuffer"),
+    # lighting
+    Port("direct", 3, f32, "direct + ambient radiance; environment on the background", producer="lighting"),
+    # pack: the SSR inputs, the only data that crosses to the SSR device
+    Port("ssr_depth", 1, f32, "view-axis depth, +inf on a miss", producer="pack", crossing="reach_rows"),
+    Port("ssr_normal", 2, f16, "octahedral world normal in [-1, 1]^2", producer="pack",
+         crossing="reach_rows"),  # the hit test reads the hit pixel's normal
+    Port("ssr_material", 2, f16, "roughness, metalness", producer="pack", crossing="rows"),
+    Port("ssr_color", 3, f16, "lit colour, clamped to the half range", producer="pack", crossing="reach_rows"),
+    # compact: which 8-pixel segments reflect, and the rows that matter
+    Port("ssr_segments", 1, i32, "indices of the reflective 8-pixel row segments", per_segment=True,
+         producer="compact", crossing="segments"),
+    Port("ssr_region", 1, i32, "count, reflective rows, reachable rows (8 ints)", elements=8,
+         producer="compact", record=True),
+    # SSR (and its debug outputs); outside the reflective rows nothing was marched
+    Port("ssr", 4, f16, "reflected radiance rgb, confidence in [0, 1]", producer="ssr", crossing="rows",
+         fill=np.uint16(0)),
+    Port("ssr_status", 1, i32, "0 skipped, 1 hit, 2 offscreen, 3 max distance, 4 step cap, 5 back-face, "
+         "6 rejected", producer="ssr", crossing="rows", fill=np.int32(0)),
+    Port("ssr_hit_px", 2, f32, "continuous pixel coordinates of the hit, -1 if none", producer="ssr",
+         crossing="rows", fill=np.float32(-1.0)),
+    Port("ssr_steps", 1, i32, "steps taken", producer="ssr", crossing="rows", fill=np.int32(0)),
+    # merge and the ray-traced reference
+    Port("beauty", 4, f32, "final RGB, A = 1 on geometry", producer="merge"),
+    Port("ref", 4, f32, "ray-traced reflection rgb, A = 1 where visible on screen", producer="reference"),
+)
+
+
+def ports(*names: str) -> tuple[Port, ...]:
+    """The table's ports of ``names``, in that order (a pass's ``inputs`` or ``outputs``)."""
+    return tuple(IMAGES[n] for n in names)
