@@ -186,3 +186,49 @@ def test_debug_outputs_come_home_in_hybrid_mode(device):
     for k in (1, 2):
         for key in ("ssr_status", "ssr_hit_px", "ssr_steps"):
             np.testing.assert_array_equal(hybrid[k].images[key], single[k - 1].images[key], err_msg=key)
+
+
+def test_a_frame_with_nothing_to_reflect_is_a_normal_frame(device):
+    """Issue 18: a hybrid frame whose compaction finds no reflective pixel (the camera looks at
+    the sky) copies nothing, waits for nothing and is no device failure; the next frames,
+    looking at the mirror floor, reflect as in single mode."""
+    import dataclasses
+
+    from ssr_cl.scene import CameraKey
+
+    scene = load_scene(SCENES / "mirror_floor.toml").with_size(40, 24)
+    sky = CameraKey(position=(0.0, 1.0, 4.0), look_at=(0.0, 5.0, 0.0), up=(0.0, 0.0, -1.0), fov_y=45.0)
+    floor = CameraKey(position=(0.0, 1.6, 5.5), look_at=(0.0, 0.5, 0.0), up=(0.0, 1.0, 0.0), fov_y=45.0)
+    scene = dataclasses.replace(scene, camera_path=(sky, floor, floor, floor))
+    warnings = []
+    for lag in (0, 1):
+        schedule = HybridSchedule(scene, RenderSettings(mode="hybrid", lag=lag), _roles(device),
+                                  warn=warnings.append)
+        frames = _frames(schedule, 4)
+        assert frames[0].extra["ssr_region"]["segments"] == 0
+        assert frames[0].extra["bytes_to_ssr"] == 0 and frames[0].extra["bytes_to_main"] == 0
+        assert "fallback" not in frames[-1].extra and schedule.ssr_stage is not None
+        single = _frames(SingleSchedule(scene, RenderSettings(), _roles(device)), 4)
+        np.testing.assert_array_equal(frames[3].images["ssr"], single[3 - lag].images["ssr"])
+        assert frames[3].images["ssr"][3].max() > 0.5
+    assert warnings == []
+
+
+def test_basic_device_as_the_ssr_device_does_not_hang(tmp_path):
+    """Issue 18: with the split CPU, the PoCL basic device as the SSR device (it must not wait
+    on a user event) renders a pipelined sequence instead of deadlocking: its copies are
+    ordered on the host."""
+    listed = _cli(tmp_path, "devices", "--cpu-split", "--json")
+    assert listed.returncode == 0, listed.stderr
+    found = json.loads(listed.stdout)["devices"]
+    platform = found[0]["index"].split(":")[0]
+    drivers = {d["name"].split("-")[0]: d["index"] for d in found if d["index"].startswith(platform + ":")}
+    if not {"basic", "pthread"} <= set(drivers):
+        pytest.skip(f"--cpu-split gave no basic and pthread device on one platform: {drivers}")
+    run = _cli(tmp_path, "render", str(SCENES / "mirror_floor.toml"), "-o", "h.exr", "--width", "32",
+               "--height", "24", "--mode", "hybrid", "--cpu-split", "--frames", "3",
+               "--main-device", drivers["pthread"], "--ssr-device", drivers["basic"])
+    assert run.returncode == 0, run.stderr
+    assert "single mode" not in run.stderr
+    channels, header = read_exr(tmp_path / "h.0002.exr")
+    assert "basic" in header["devices"]["ssr"] and channels["ssr.A"].max() > 0.5
