@@ -16,7 +16,15 @@ on screen (``ref.A > 0.5``, as the sweep decides it):
   hit pixel) differs from the reference's (``ref.rgb``) by more than 0.1 in some channel after
   ``sweep.tonemap`` (``x / (1 + x)``);
 - ``false_hits``: hits on near-mirror pixels whose reference hit is *not* on screen, as a
-  share of all their hits (SSR shows something where the truth is off screen).
+  share of all their hits (SSR shows something where the truth is off screen);
+- ``off_floor``: ``off_share`` of the method's converged march (``ssr_methods`` registry:
+  linear 5 mm steps, dda 1 px, no distance limit, 4096 steps; other parameters the same).
+  SSR reuses the colour the camera saw at the hit pixel while the reference shades the hit as
+  seen along the reflected ray, so view-dependent highlights (a metal wall's specular seen in
+  a mirror) are off whatever the march does: ``off_floor`` is that part;
+- ``off_vs_conv``: of the hits that the converged march also finds, the share whose colour
+  differs from the converged march's by more than 0.1 tone-mapped: the tracer's own error
+  (streaks, bands, rings, moiré), the part a march setting can remove.
 
 The issue's targets: on glossy_corridor and heavy, ``off_share`` <= 1 % and ``coverage`` >= 90 %.
 Images are 480x270 (``--quick``: 240x135), or the scene's own size when smaller.
@@ -37,9 +45,10 @@ OFF = 0.1  # tone-mapped colour difference that counts as wrong
 TARGETS = {"glossy_corridor": (0.90, 0.01), "heavy": (0.90, 0.01)}  # coverage >=, off_share <=
 
 
-def quality(images, out, near_mirror: float = NEAR_MIRROR, off: float = OFF) -> dict:
+def quality(images, out, near_mirror: float = NEAR_MIRROR, off: float = OFF, conv=None) -> dict:
     """Coverage, off share and false hits (module docstring) of one SSR run ``out`` (debug
-    outputs) on a frame's ``images`` (depth, orm, ref)."""
+    outputs) on a frame's ``images`` (depth, orm, ref); with ``conv`` (the outputs of a
+    converged run) also ``off_vs_conv``."""
     import numpy as np
 
     from ssr_cl.sweep import tonemap
@@ -54,7 +63,13 @@ def quality(images, out, near_mirror: float = NEAR_MIRROR, off: float = OFF) -> 
     wrong = found & ~(diff <= off)  # NaN counts as wrong
     n_pool, n_found = int(pool.sum()), int(found.sum())
     n_mirror_hits = int((mirror & hit).sum())
+    vs_conv = None
+    if conv is not None:
+        both = found & (conv["ssr_status"] == 1)
+        d = np.abs(tonemap(out["ssr"][:3]) - tonemap(conv["ssr"][:3])).max(axis=0)
+        vs_conv = int((both & ~(d <= off)).sum()) / int(both.sum()) if both.any() else None
     return {
+        "off_vs_conv": vs_conv,
         "near_mirror_pixels": int(mirror.sum()),
         "visible_pixels": n_pool,
         "found": n_found,
@@ -83,11 +98,15 @@ def measure_scene(path, device, params, methods, size, repeats, warmup) -> dict:
     render_s = time.perf_counter() - t0
     runner = _SsrRunner(renderer.stage, w, h)
     result = {"width": w, "height": h, "render_s": render_s, "methods": {}}
+    from ssr_cl.ssr_methods import method as ssr_method
+
     for method in methods:
         samples = runner.time(method, params, warmup, repeats)
         out = runner.outputs(method, params)
-        q = quality(frame.images, out)
-        q.update(ssr_ms=statistics.median(samples), samples_ms=samples)
+        conv = runner.outputs(method, params.replace(**ssr_method(method).converged))
+        q = quality(frame.images, out, conv=conv)
+        q.update(off_floor=quality(frame.images, conv)["off_share"], ssr_ms=statistics.median(samples),
+                 samples_ms=samples)
         result["methods"][method] = q
     return result, frame, runner
 
@@ -140,11 +159,12 @@ def main(argv=None) -> int:
             q["target_met"] = met
             rows.append({"scene": name, "size": f"{res['width']}x{res['height']}", "method": method,
                          "pixels": q["visible_pixels"], "coverage": q["coverage"],
-                         "off_share": q["off_share"], "false_hits": q["false_hits"],
+                         "off_share": q["off_share"], "off_floor": q["off_floor"],
+                         "off_vs_conv": q["off_vs_conv"], "false_hits": q["false_hits"],
                          "ssr_ms": q["ssr_ms"], "target": {None: "", True: "met", False: "NOT met"}[met]})
         print(f"ssr_quality: {name} done", file=sys.stderr)
-    print_table(rows, ("scene", "size", "method", "pixels", "coverage", "off_share", "false_hits",
-                       "ssr_ms", "target"))
+    print_table(rows, ("scene", "size", "method", "pixels", "coverage", "off_share", "off_floor",
+                       "off_vs_conv", "false_hits", "ssr_ms", "target"))
     if args.json:
         data = {"params": params.as_dict(), "near_mirror_roughness": NEAR_MIRROR, "off_threshold": OFF,
                 "targets": TARGETS, "device": device_info(device), "host": host_info(),

@@ -62,15 +62,18 @@
 #define SSR_GENERIC inline
 #endif
 
-/* A per-pixel value in [0, 1) for the jitter (integer hash, mirrored exactly in numpy). */
-SSR_INLINE float ssr_hash01(int x, int y) {
-    uint h = ((uint)x * 0x8da6b343u) ^ ((uint)y * 0xd8163841u);
-    h ^= h >> 16;
-    h *= 0x7feb352du;
-    h ^= h >> 15;
-    h *= 0x846ca68bu;
-    h ^= h >> 16;
-    return (float)(h >> 8) * (1.0f / 16777216.0f);
+/* The per-pixel jitter in [0, 1): interleaved-gradient noise (Jimenez 2014, "Next
+ * generation post processing in Call of Duty: Advanced Warfare"), shifted by 5.588238 px a
+ * seed (the frame index, modulo 64, as there). Neighbouring pixels get well-spread values, so
+ * step aliasing averages out over a 3x3 neighbourhood instead of lining up into bands. Float
+ * operations without contraction: mirrored exactly in numpy (float32). */
+SSR_INLINE float ssr_noise(int x, int y, int seed) {
+    float sh = 5.588238f * (float)(seed & 63);
+    float a = 0.06711056f * ((float)x + sh) + 0.00583715f * ((float)y + sh);
+    a = a - floor(a);
+    float b = 52.9829189f * a;
+    b = b - floor(b);
+    return b < 1.0f ? b : 0.0f;
 }
 
 SSR_INLINE int ssr_on_screen(float2 px, int width, int height) {
@@ -127,12 +130,14 @@ SSR_INLINE float2 ssr_project(__constant const Camera *cam, float3 q) {
     }                                                                                          \
     /* The start of the march at pixel centres (pxc, pyc) of depth d: a mask (true where the   \
      * pixel marches: geometry, roughness <= cut-off, a valid octahedral code, the normal       \
-     * facing the viewer), the view-space origin o (pushed start_offset along the normal) and   \
-     * the unit reflected direction r; o = r = (0, 0, -1) where the mask is false. */          \
+     * facing the viewer), the view-space origin o (pushed start_offset * d along the normal),  \
+     * the unit reflected direction r, the unit view-space normal n and n . p of the surface    \
+     * point p (its tangent plane, for the self-hit test); o = r = (0, 0, -1) where the mask is \
+     * false. */                                                                               \
     SSR_GENERIC I ssr_setup_lanes(__constant const Camera *cam, F pxc, float pyc, F d,         \
                                   F rough, F ex, F ey, float roughness_cutoff,                 \
                                   float start_offset, F *ox, F *oy, F *oz, F *rx, F *ry,       \
-                                  F *rz) {                                                     \
+                                  F *rz, F *nx_, F *ny_, F *nz_, F *np_) {                     \
         F ax = ssr_abs(ex), ay = ssr_abs(ey);                                                  \
         I ok = (d > 0.0f) & (d < INFINITY) & (rough <= roughness_cutoff) & (ax <= 1.0f) &      \
                (ay <= 1.0f);                                                                   \
@@ -162,9 +167,14 @@ SSR_INLINE float2 ssr_project(__constant const Camera *cam, float3 q) {
         *rx = ok ? rrx * ir : 0.0f;                                                            \
         *ry = ok ? rry * ir : 0.0f;                                                            \
         *rz = ok ? rrz * ir : -1.0f;                                                           \
-        *ox = ok ? dx * d + vnx * start_offset : 0.0f;                                         \
-        *oy = ok ? dy * d + vny * start_offset : 0.0f;                                         \
-        *oz = ok ? vnz * start_offset - d : -1.0f;                                             \
+        F off = start_offset * d;                                                              \
+        *ox = ok ? dx * d + vnx * off : 0.0f;                                                  \
+        *oy = ok ? dy * d + vny * off : 0.0f;                                                  \
+        *oz = ok ? vnz * off - d : -1.0f;                                                      \
+        *nx_ = ok ? vnx : 0.0f;                                                                \
+        *ny_ = ok ? vny : 0.0f;                                                                \
+        *nz_ = ok ? vnz : 1.0f;                                                                \
+        *np_ = ok ? (vnx * dx + vny * dy) * d - vnz * d : 0.0f;                                \
         return ok;                                                                             \
     }
 
@@ -191,15 +201,31 @@ SSR_INLINE ushort ssr_half_bits_safe(ushort h) {
 SSR_INLINE int ssr_setup(__constant const Camera *cam, int x, int y, int i, int npix,
                          __global const float *depth, __global const ushort *nrm,
                          __global const ushort *mat, float roughness_cutoff, float start_offset,
-                         float3 *o, float3 *r) {
-    float ox, oy, oz, rx, ry, rz;
+                         float3 *o, float3 *r, float4 *plane) {
+    float ox, oy, oz, rx, ry, rz, nx, ny, nz, np;
     int ok = ssr_setup_lanes(cam, (float)x + 0.5f, (float)y + 0.5f, depth[i],
                              ssr_half_to_float((uint)mat[i]), ssr_half_to_float((uint)nrm[i]),
                              ssr_half_to_float((uint)nrm[npix + i]), roughness_cutoff,
-                             start_offset, &ox, &oy, &oz, &rx, &ry, &rz);
+                             start_offset, &ox, &oy, &oz, &rx, &ry, &rz, &nx, &ny, &nz, &np);
     *o = (float3)(ox, oy, oz);
     *r = (float3)(rx, ry, rz);
+    *plane = (float4)(nx, ny, nz, np);
     return ok;
+}
+
+/* Self-hit test: 1 when the surface seen at pixel (ix, iy), depth db, lies less than
+ * self_hit * db above the tangent plane (n, n . p) of the march's own pixel, or below it. A
+ * ray that leaves a plane can never hit that plane, and the neighbours of a convex surface lie
+ * below its tangent plane; measured as a height, not as a depth gap, the test is the same at
+ * every angle: a fixed depth gap (or a fixed 5 mm offset) is crossed by the depth buffer's
+ * pixel staircase when the surface is seen at a grazing angle, which gave streaks there. */
+SSR_INLINE int ssr_self_hit(__constant const Camera *cam, float4 plane, int ix, int iy, float db,
+                            float self_hit) {
+    const float ta = cam->tan_half_fov_y * cam->aspect, tt = cam->tan_half_fov_y;
+    float dx = (((float)ix + 0.5f) * (2.0f / cam->width) - 1.0f) * ta;
+    float dy = (1.0f - ((float)iy + 0.5f) * (2.0f / cam->height)) * tt;
+    float h = (plane.x * dx + plane.y * dy) * db - plane.z * db - plane.w;
+    return !(h > self_hit * db);
 }
 
 /* The verdict on a candidate hit at continuous pixel hp (on screen). The normal at the hit
@@ -241,14 +267,17 @@ SSR_INLINE float ssr_confidence(float2 hp, int width, int height, float t, float
 }
 
 /* 1 when the point at view-space q (in the frustum) lies behind the buffer at its pixel,
- * 0 in front or in the starting pixel (x0, y0), which is never tested, -1 off screen. */
+ * 0 in front, in the starting pixel (x0, y0), which is never tested, or on the march's own
+ * surface (ssr_self_hit), -1 off screen. */
 SSR_INLINE int ssr_behind(__constant const Camera *cam, int width, int height,
-                          __global const float *depth, float3 q, int x0, int y0) {
+                          __global const float *depth, float3 q, int x0, int y0, float4 plane,
+                          float self_hit) {
     float2 px = ssr_project(cam, q);
     if (!ssr_on_screen(px, width, height)) return -1;
     int ix = (int)px.x, iy = (int)px.y;
     if (ix == x0 && iy == y0) return 0;
-    return -q.z >= depth[iy * width + ix] ? 1 : 0;
+    float db = depth[iy * width + ix];
+    return -q.z >= db && !ssr_self_hit(cam, plane, ix, iy, db, self_hit) ? 1 : 0;
 }
 
 /* Sample s >= 1 of the linear march: t = min((s + jit) * step_length, max_distance), the
@@ -261,17 +290,18 @@ SSR_INLINE float ssr_linear_t(int s, float jit, float step_length, float max_dis
 /* Linear march, after a hit between t_prev and *t_hit: binary refinement when the two samples
  * straddle the buffer, then the verdict. Updates *hp and *t_hit; returns the status. */
 SSR_INLINE int ssr_linear_finish(__constant const Camera *cam, int width, int height, int npix,
-                                 int x, int y, float3 o, float3 r, float t_prev, float *t_hit,
-                                 float2 *hp, int refine_steps, __global const float *depth,
-                                 __global const ushort *nrm) {
+                                 int x, int y, float3 o, float3 r, float4 plane, float self_hit,
+                                 float t_prev, float *t_hit, float2 *hp, int refine_steps,
+                                 __global const float *depth, __global const ushort *nrm) {
     float lo = t_prev, hi = *t_hit;
-    int s_hi = ssr_behind(cam, width, height, depth, o + r * hi, x, y);
-    int s_lo = ssr_behind(cam, width, height, depth, o + r * lo, x, y);
+    int s_hi = ssr_behind(cam, width, height, depth, o + r * hi, x, y, plane, self_hit);
+    int s_lo = ssr_behind(cam, width, height, depth, o + r * lo, x, y, plane, self_hit);
     if (s_lo >= 0 && s_hi >= 0 && s_lo != s_hi) {
         int nref = refine_steps < SSR_MAX_REFINE ? refine_steps : SSR_MAX_REFINE;
         for (int k = 0; k < nref; ++k) {
             float mid = 0.5f * (lo + hi);
-            if (ssr_behind(cam, width, height, depth, o + r * mid, x, y) == s_hi) hi = mid;
+            if (ssr_behind(cam, width, height, depth, o + r * mid, x, y, plane, self_hit) == s_hi)
+                hi = mid;
             else lo = mid;
         }
         float2 rp = ssr_project(cam, o + r * hi);
@@ -288,7 +318,8 @@ SSR_INLINE int ssr_linear_finish(__constant const Camera *cam, int width, int he
         const float step_length, const float max_distance, const int max_steps,               \
         const float thickness, const float roughness_cutoff, const float edge_fade,           \
         const float distance_fade, const float stride, const float jitter,                    \
-        const int refine_steps, const float start_offset, const int n_segments,               \
+        const int refine_steps, const float start_offset, const float self_hit,               \
+        const float thickness_depth, const int seed, const int n_segments,                    \
         __global const float *ssr_depth, __global const ushort *ssr_normal,                   \
         __global const ushort *ssr_material, __global const ushort *ssr_color,                \
         __global const int *ssr_segments, __global ushort *ssr SSR_DEBUG_ARGS
@@ -375,15 +406,16 @@ __kernel void ssr_linear(SSR_KERNEL_ARGS) {
     const float near = cam->near_plane, far = cam->far_plane;
 
     float3 o, r;
+    float4 plane;
     if (!ssr_setup(cam, x, y, i, npix, ssr_depth, ssr_normal, ssr_material, roughness_cutoff,
-                   start_offset, &o, &r)) {
+                   start_offset, &o, &r, &plane)) {
         SSR_WRITE(SSR_SKIPPED, (float2)(-1.0f), 0.0f, 0);
         return;
     }
 
     int capped;
     const int n = ssr_linear_count(max_distance, step_length, max_steps, &capped);
-    const float jit = jitter * ssr_hash01(x, y);
+    const float jit = jitter * ssr_noise(x, y, seed);
     const float sx = SSR_SX(cam), cx = SSR_CX(cam), sy = SSR_SY(cam), cy = SSR_CY(cam);
 
     int status = capped ? SSR_STEP_CAP : SSR_MAX_DISTANCE;
@@ -401,7 +433,8 @@ __kernel void ssr_linear(SSR_KERNEL_ARGS) {
         if (ix != x || iy != y) {
             float db = ssr_depth[iy * width + ix];
             float zmax = d_prev > dq ? d_prev : dq, zmin = d_prev > dq ? dq : d_prev;
-            if (zmax >= db && zmin <= db + thickness) {
+            if (zmax >= db && zmin <= db + (thickness + thickness_depth * db) &&
+                !ssr_self_hit(cam, plane, ix, iy, db, self_hit)) {
                 status = SSR_HIT; steps = s; t_hit = t; hp = px;
                 break;
             }
@@ -411,8 +444,8 @@ __kernel void ssr_linear(SSR_KERNEL_ARGS) {
     }
 
     if (status == SSR_HIT)
-        status = ssr_linear_finish(cam, width, height, npix, x, y, o, r, t_prev, &t_hit, &hp,
-                                   refine_steps, ssr_depth, ssr_normal);
+        status = ssr_linear_finish(cam, width, height, npix, x, y, o, r, plane, self_hit, t_prev,
+                                   &t_hit, &hp, refine_steps, ssr_depth, ssr_normal);
     float conf = status == SSR_HIT
                      ? ssr_confidence(hp, width, height, t_hit, max_distance, edge_fade, distance_fade)
                      : 0.0f;
@@ -430,8 +463,9 @@ __kernel void ssr_dda(SSR_KERNEL_ARGS) {
     const float near = cam->near_plane, far = cam->far_plane;
 
     float3 o, r;
+    float4 plane;
     if (!ssr_setup(cam, x, y, i, npix, ssr_depth, ssr_normal, ssr_material, roughness_cutoff,
-                   start_offset, &o, &r)) {
+                   start_offset, &o, &r, &plane)) {
         SSR_WRITE(SSR_SKIPPED, (float2)(-1.0f), 0.0f, 0);
         return;
     }
@@ -469,7 +503,8 @@ __kernel void ssr_dda(SSR_KERNEL_ARGS) {
     const float inv_len = 1.0f / len;
     const float3 q0 = o * k0, dq = e * k1 - q0;
     const float dk = k1 - k0;
-    const float jit = jitter * ssr_hash01(x, y);
+    /* stride 1 visits every pixel already: jittering it would only dither silhouettes */
+    const float jit = stride > 1.0f ? jitter * ssr_noise(x, y, seed) : 0.0f;
     const float half_u = 0.5f * stride * inv_len;
     const int cap = min(max_steps, SSR_MAX_STEPS);
 
@@ -487,7 +522,8 @@ __kernel void ssr_dda(SSR_KERNEL_ARGS) {
             float za = 1.0f / (k0 + dk * u_prev); /* from the previous sample: a crossing */
             float zb = 1.0f / (k0 + dk * fmin(u + half_u, 1.0f));
             float db = ssr_depth[iy * width + ix];
-            if (fmax(za, zb) >= db && fmin(za, zb) <= db + thickness) {
+            if (fmax(za, zb) >= db && fmin(za, zb) <= db + (thickness + thickness_depth * db) &&
+                !ssr_self_hit(cam, plane, ix, iy, db, self_hit)) {
                 status = SSR_HIT; steps = s; u_hit = u; hp = px;
                 break;
             }
@@ -507,7 +543,9 @@ __kernel void ssr_dda(SSR_KERNEL_ARGS) {
         float2 pp = p0 + delta * (uu);                                                      \
         out = !ssr_on_screen(pp, width, height)        ? -1                                 \
               : ((int)pp.x == x && (int)pp.y == y)     ? 0                                  \
-              : (1.0f / (k0 + dk * (uu)) >= ssr_depth[(int)pp.y * width + (int)pp.x]);     \
+              : (1.0f / (k0 + dk * (uu)) >= ssr_depth[(int)pp.y * width + (int)pp.x] &&   \
+                 !ssr_self_hit(cam, plane, (int)pp.x, (int)pp.y,                            \
+                               ssr_depth[(int)pp.y * width + (int)pp.x], self_hit));        \
     }
         int s_hi, s_lo;
         DDA_STATE(hi, s_hi);
@@ -614,10 +652,11 @@ __kernel void ssr_linear8(SSR_KERNEL_ARGS) {
     }
     const float8 pxc = (float8)((float)x0) + (float8)(0.5f, 1.5f, 2.5f, 3.5f, 4.5f, 5.5f, 6.5f, 7.5f);
     float8 o_x, o_y, o_z, r_x, r_y, r_z;
+    SsrFloat8 n_x, n_y, n_z, n_p;
     const int8 act = ssr_setup_lanes(cam, pxc, (float)y + 0.5f, d, ssr_half_to_float(hr),
                                      ssr_half_to_float(hx), ssr_half_to_float(hy),
                                      roughness_cutoff, start_offset, &o_x, &o_y, &o_z, &r_x,
-                                     &r_y, &r_z);
+                                     &r_y, &r_z, &n_x.v, &n_y.v, &n_z.v, &n_p.v);
     int4 a4 = act.lo | act.hi;
     int2 a2 = a4.lo | a4.hi;
     if (!(a2.x | a2.y)) { /* every pixel skipped */
@@ -640,7 +679,7 @@ __kernel void ssr_linear8(SSR_KERNEL_ARGS) {
     SsrFloat8 jt;
     jt.v = (float8)(0.0f);
     if (jitter != 0.0f)
-        for (int k = 0; k < 8; ++k) jt.a[k] = jitter * ssr_hash01(x0 + k, y);
+        for (int k = 0; k < 8; ++k) jt.a[k] = jitter * ssr_noise(x0 + k, y, seed);
     const float8 jit = jt.v;
     const float near = cam->near_plane, far = cam->far_plane;
     const float sx = SSR_SX(cam), cx = SSR_CX(cam), sy = SSR_SY(cam), cy = SSR_CY(cam);
@@ -679,7 +718,20 @@ __kernel void ssr_linear8(SSR_KERNEL_ARGS) {
         float8 db = (float8)(ssr_depth[j.s0], ssr_depth[j.s1], ssr_depth[j.s2], ssr_depth[j.s3],
                              ssr_depth[j.s4], ssr_depth[j.s5], ssr_depth[j.s6], ssr_depth[j.s7]);
         float8 zmax = d_prev > dq ? d_prev : dq, zmin = d_prev > dq ? dq : d_prev;
-        int8 hit = active & (j != own) /* not the starting pixel */ & (zmax >= db) & (zmin <= db + thickness);
+        int8 hit = active & (j != own) /* not the starting pixel */ & (zmax >= db) &
+                   (zmin <= db + (thickness + thickness_depth * db));
+        a4 = hit.lo | hit.hi;
+        a2 = a4.lo | a4.hi;
+        if (a2.x | a2.y) { /* candidates: the self-hit test, lane by lane (rare) */
+            SsrInt8 h8, ix8, iy8;
+            SsrFloat8 db8;
+            h8.v = hit; ix8.v = ix; iy8.v = iy; db8.v = db;
+            for (int k = 0; k < 8; ++k)
+                if (h8.a[k] && ssr_self_hit(cam, (float4)(n_x.a[k], n_y.a[k], n_z.a[k], n_p.a[k]),
+                                            ix8.a[k], iy8.a[k], db8.a[k], self_hit))
+                    h8.a[k] = 0;
+            hit = h8.v;
+        }
         int8 stop = leave | hit;
         steps = stop ? (int8)(s) : steps;
         hits |= hit;
@@ -717,8 +769,9 @@ __kernel void ssr_linear8(SSR_KERNEL_ARGS) {
             float t_hit = ssr_linear_t(s, jt.a[k], step_length, max_distance);
             float t_prev = s > 1 ? ssr_linear_t(s - 1, jt.a[k], step_length, max_distance) : 0.0f;
             float2 hp = ssr_project(cam, o + r * t_hit);
-            int stat = ssr_linear_finish(cam, width, height, npix, x, y, o, r, t_prev, &t_hit,
-                                         &hp, refine_steps, ssr_depth, ssr_normal);
+            const float4 plane = (float4)(n_x.a[k], n_y.a[k], n_z.a[k], n_p.a[k]);
+            int stat = ssr_linear_finish(cam, width, height, npix, x, y, o, r, plane, self_hit,
+                                         t_prev, &t_hit, &hp, refine_steps, ssr_depth, ssr_normal);
             st.a[k] = stat;
             if (stat != SSR_HIT) continue;
             float conf = ssr_confidence(hp, width, height, t_hit, max_distance, edge_fade, distance_fade);

@@ -36,27 +36,38 @@ class SsrParams:
     step_length      linear: view-space step, metres (the paper's RayStepLength), > 0
     max_distance     ray length, metres (the paper's MaxDistance), > 0, may be ``inf``
     max_steps        hard cap on steps per ray, 1..4096 (rays stopped by it report status 4)
-    thickness        depth-buffer thickness, metres, >= 0 (0: only a crossing counts)
+    thickness        depth-buffer thickness, metres, >= 0 (0: only a crossing counts); a
+                     surface at depth d is thickness + thickness_depth * d thick
     roughness_cutoff pixels rougher than this are skipped, in [0, 1]
     edge_fade        confidence fades over this fraction of the screen at its edges, [0, 0.5]
     distance_fade    confidence fades over this fraction of max_distance at its end, [0, 1]
     stride           dda: pixels per step along the major axis, >= 1
     jitter           amplitude of a per-pixel offset of the samples, in steps, [0, 1]
     refine_steps     binary refinement steps after a hit, 0..16
-    start_offset     origin pushed this far along the normal, metres, >= 0 (self-intersection)
+    start_offset     origin pushed start_offset * depth along the normal, >= 0 (a fraction
+                     of the pixel's depth: the depth buffer's precision grows with depth)
+    self_hit         a candidate hit on a surface less than self_hit * its depth above the
+                     march's own tangent plane (or below it) is skipped and the march goes
+                     on, in [0, 1) (self-intersection at every angle and depth)
+    thickness_depth  thickness grows by this fraction of the surface's depth, in [0, 1)
+    seed             varies the jitter pattern (interleaved-gradient noise per pixel, shifted
+                     per seed, period 64); an integer, e.g. the frame index
     """
 
     step_length: float = 0.05
-    max_distance: float = 10.0
-    max_steps: int = 256
-    thickness: float = 0.1
+    max_distance: float = 15.0
+    max_steps: int = 300
+    thickness: float = 0.07
     roughness_cutoff: float = 0.6
     edge_fade: float = 0.05
     distance_fade: float = 0.25
     stride: float = 1.0
-    jitter: float = 0.0
+    jitter: float = 1.0
     refine_steps: int = 4
-    start_offset: float = 0.005
+    start_offset: float = 0.001
+    self_hit: float = 0.005
+    thickness_depth: float = 0.005
+    seed: int = 0
 
     def __post_init__(self):
         def real(name):
@@ -100,7 +111,13 @@ class SsrParams:
         check(0 <= refine <= MAX_REFINE_STEPS,
               f"SSR refine_steps must be an integer in 0..{MAX_REFINE_STEPS}, got {refine}")
         offset = real("start_offset")
-        check(0 <= offset < math.inf, f"SSR start_offset must be >= 0 and finite (metres), got {offset}")
+        check(0 <= offset < math.inf, f"SSR start_offset must be >= 0 and finite (a fraction of depth), got {offset}")
+        self_hit = real("self_hit")
+        check(0 <= self_hit < 1, f"SSR self_hit must be in [0, 1) (a fraction of depth), got {self_hit}")
+        tdepth = real("thickness_depth")
+        check(0 <= tdepth < 1, f"SSR thickness_depth must be in [0, 1) (a fraction of depth), got {tdepth}")
+        seed = integer("seed")
+        check(-2**31 <= seed < 2**31, f"SSR seed must be a 32-bit integer, got {seed}")
 
     @classmethod
     def from_mapping(cls, values: Mapping[str, object]) -> "SsrParams":
@@ -126,5 +143,6 @@ class SsrParams:
             f32(self.step_length), dist,
             np.int32(self.max_steps), f32(self.thickness), f32(self.roughness_cutoff),
             f32(self.edge_fade), f32(self.distance_fade), f32(self.stride), f32(self.jitter),
-            np.int32(self.refine_steps), f32(self.start_offset),
+            np.int32(self.refine_steps), f32(self.start_offset), f32(self.self_hit),
+            f32(self.thickness_depth), np.int32(self.seed),
         ]

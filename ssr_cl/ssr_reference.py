@@ -35,16 +35,16 @@ from ssr_cl.ssr_params import (
 HALF_MAX = 65504.0
 
 
-def hash01(x: int, y: int) -> float:
-    """``ssr_hash01`` of kernels/ssr.cl (uint32 arithmetic)."""
-    m = 0xFFFFFFFF
-    h = ((x * 0x8DA6B343) & m) ^ ((y * 0xD8163841) & m)
-    h ^= h >> 16
-    h = (h * 0x7FEB352D) & m
-    h ^= h >> 15
-    h = (h * 0x846CA68B) & m
-    h ^= h >> 16
-    return (h >> 8) / 16777216.0
+def noise(x: int, y: int, seed: int = 0) -> float:
+    """``ssr_noise`` of kernels/ssr.cl: interleaved-gradient noise, in float32 as there (the
+    same operations in the same order, no contraction, so the value is the kernel's exactly)."""
+    f = np.float32
+    sh = f(5.588238) * f(seed & 63)
+    a = f(0.06711056) * (f(x) + sh) + f(0.00583715) * (f(y) + sh)
+    a = a - np.floor(a)
+    b = f(52.9829189) * a
+    b = b - np.floor(b)
+    return float(b) if b < f(1.0) else 0.0
 
 
 def _smoothstep01(v: float) -> float:
@@ -115,7 +115,15 @@ class _Frame:
             return None
         r = v - 2.0 * ndv * n
         r /= np.linalg.norm(r)
-        return pos + n * self.p.start_offset, r
+        self.plane = (n, float(n @ pos))  # the tangent plane, for self_hit
+        return pos + n * (self.p.start_offset * d), r
+
+    def self_hit(self, ix: int, iy: int, db: float) -> bool:
+        """``ssr_self_hit``: the surface at (ix, iy) lies less than self_hit * db above the
+        march's own tangent plane, or below it."""
+        n, c = self.plane
+        h = float(n @ self.cam.reconstruct(ix, iy, db)) - c
+        return not h > self.p.self_hit * db
 
     def buffer_depth(self, px, py) -> float:
         return self.depth[int(py), int(px)]
@@ -145,7 +153,8 @@ class _Frame:
         if ix == x and iy == y:
             return False
         db = self.depth[iy, ix]
-        return max(za, zb) >= db and min(za, zb) <= db + self.p.thickness
+        thick = self.p.thickness + self.p.thickness_depth * db
+        return max(za, zb) >= db and min(za, zb) <= db + thick and not self.self_hit(ix, iy, db)
 
     # -- linear ---------------------------------------------------------------------------------
     def linear(self, x: int, y: int):
@@ -159,7 +168,7 @@ class _Frame:
         n_dist = math.ceil(p.max_distance / p.step_length) if math.isfinite(p.max_distance) else math.inf
         capped = not n_dist <= cap
         n = cap if capped else int(n_dist)
-        jit = p.jitter * hash01(x, y)
+        jit = p.jitter * noise(x, y, p.seed)
         status, steps = (STATUS_STEP_CAP if capped else STATUS_MAX_DISTANCE), n
         t_prev, d_prev, t_hit, hp = 0.0, -o[2], 0.0, None
         for s in range(1, n + 1):
@@ -187,7 +196,8 @@ class _Frame:
                 return -1
             if int(px) == x and int(py) == y:
                 return 0
-            return int(-q[2] >= self.buffer_depth(px, py))
+            db = self.buffer_depth(px, py)
+            return int(-q[2] >= db and not self.self_hit(int(px), int(py), db))
 
         lo, hi = t_prev, t_hit
         s_hi, s_lo = state(hi), state(lo)
@@ -237,7 +247,7 @@ class _Frame:
             delta = p1 - p0
         length = max(abs(delta[0]), abs(delta[1]))
         q0, dq, dk = o * k0, e * k1 - o * k0, k1 - k0
-        jit = p.jitter * hash01(x, y)
+        jit = p.jitter * noise(x, y, p.seed) if np.float32(p.stride) > 1.0 else 0.0
         half_u = 0.5 * p.stride / length
         cap = min(p.max_steps, MAX_STEPS_LIMIT)
 
@@ -268,7 +278,8 @@ class _Frame:
                 return -1
             if int(px) == x and int(py) == y:
                 return 0
-            return int(1.0 / (k0 + dk * u) >= self.buffer_depth(px, py))
+            db = self.buffer_depth(px, py)
+            return int(1.0 / (k0 + dk * u) >= db and not self.self_hit(int(px), int(py), db))
 
         lo, hi = u_prev, min(u_hit + half_u, 1.0)
         s_hi, s_lo = state(hi), state(lo)

@@ -166,10 +166,13 @@ PARAM_SETS = [
     SsrParams(),
     SsrParams(thickness=0.0, step_length=0.2, refine_steps=8),
     SsrParams(stride=3.0, jitter=0.5, max_steps=64, max_distance=6.0),
+    SsrParams(seed=5, self_hit=0.02, thickness_depth=0.05, start_offset=0.01, jitter=1.0),
+    SsrParams(jitter=0.0, self_hit=0.0, thickness=0.1, thickness_depth=0.0, start_offset=0.0),
 ]
 
 
-@pytest.mark.parametrize("params", PARAM_SETS, ids=["default", "thin-coarse", "stride-jitter"])
+@pytest.mark.parametrize("params", PARAM_SETS,
+                         ids=["default", "thin-coarse", "stride-jitter", "seed-selfhit", "no-jitter"])
 @pytest.mark.parametrize("method", METHODS)
 def test_matches_reference(cl_env, method, params):
     cam, _, packed = scene("room")
@@ -192,8 +195,8 @@ def test_matches_reference(cl_env, method, params):
     assert (ssr[:, got["ssr_status"] != STATUS_HIT] == 0).all()
 
 
-@pytest.mark.parametrize("params", PARAM_SETS[:2] + EXTREME_FOR_LANES,
-                         ids=["default", "thin-coarse", "inf-jitter", "cap3"])
+@pytest.mark.parametrize("params", PARAM_SETS[:2] + PARAM_SETS[3:4] + EXTREME_FOR_LANES,
+                         ids=["default", "thin-coarse", "seed-selfhit", "inf-jitter", "cap3"])
 def test_vector_linear_matches_scalar(cl_env, params):
     """ssr_linear8 (float8 over 8 pixels of a row, the default for "linear") gives the results
     of the scalar ssr_linear bit for bit: same operations, lane by lane. 37x23 leaves a partial
@@ -440,7 +443,9 @@ def test_settings_override_constructor_params(cl_env):
         ({"stride": 0.5}, "stride"), ({"jitter": 2.0}, "jitter"),
         ({"refine_steps": -1}, "refine_steps"), ({"refine_steps": 17}, "refine_steps"),
         ({"start_offset": -1e-3}, "start_offset"), ({"thickness": "thick"}, "thickness"),
-        ({"max_steps": True}, "max_steps"),
+        ({"max_steps": True}, "max_steps"), ({"self_hit": 1.0}, "self_hit"),
+        ({"self_hit": -0.1}, "self_hit"), ({"thickness_depth": -0.1}, "thickness_depth"),
+        ({"seed": 1.5}, "seed"), ({"seed": 2**31}, "seed"),
     ],
 )
 def test_parameter_validation(kwargs, word):
@@ -457,5 +462,19 @@ def test_parameter_helpers():
     with pytest.raises(UsageError, match="method"):
         SsrPass("hiz")
     p = SsrParams(max_distance=float("inf"))
-    assert np.isinf(p.kernel_args()[1]) and len(p.kernel_args()) == 11
+    assert np.isinf(p.kernel_args()[1])
+    # kernel_args follows SSR_KERNEL_ARGS of kernels/ssr.cl: the scalars between height and
+    # n_segments are the SsrParams fields, in order, int fields as int32
+    import re
+    from dataclasses import fields
+    from pathlib import Path
+
+    src = (Path(__file__).resolve().parent.parent / "kernels" / "ssr.cl").read_text()
+    block = re.search(r"#define SSR_KERNEL_ARGS(.*?)SSR_DEBUG_ARGS", src, re.S).group(1)
+    decls = re.findall(r"const (int|float) (\w+)", block)
+    names = [n for _, n in decls]
+    scalars = decls[names.index("height") + 1:names.index("n_segments")]
+    assert [n for _, n in scalars] == [f.name for f in fields(SsrParams)]
+    kinds = ["int" if isinstance(a, np.int32) else "float" for a in p.kernel_args()]
+    assert kinds == [k for k, _ in scalars]
     assert SsrParams().replace(jitter=0.5).jitter == 0.5
