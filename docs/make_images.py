@@ -5,7 +5,12 @@
   confidence) and the reference reflection, tone-mapped side by side;
 - docs/images/trace.png: the time line of a pipelined hybrid run (``--mode hybrid --frames 8
   --cpu-split``, run in a subprocess so that the split applies), drawn from its
-  Chrome/Perfetto trace: both devices, the copies and the writer thread.
+  Chrome/Perfetto trace: both devices, the copies and the writer thread;
+- ``python docs/make_images.py ssr TAG``: docs/images/ssr_TAG_glossy_corridor.png and
+  ssr_TAG_heavy.png at 640x360 (issue 13's before/after): beauty, the SSR reflection (radiance
+  times confidence), the reference reflection, and where SSR's hit colour is off by > 0.1
+  tone-mapped (red) or missing (blue) on reference-visible near-mirror pixels
+  (``bench.ssr_quality.quality``).
 """
 
 from pathlib import Path
@@ -85,6 +90,46 @@ def trace_image() -> None:
     print(f"wrote {out}")
 
 
+def ssr_images(tag: str, scenes=("glossy_corridor", "heavy")) -> None:
+    import numpy as np
+
+    from bench.ssr_quality import NEAR_MIRROR, OFF
+    from ssr_cl.render import SingleDeviceRenderer
+    from ssr_cl.ssr_params import SsrParams
+    from ssr_cl.sweep import tonemap as tm
+
+    device = Device.open(choose_roles(list_devices()).main)
+    for name in scenes:
+        scene = load_scene(ROOT / "scenes" / f"{name}.toml").with_size(640, 360)
+        settings = RenderSettings(reference=True, ssr=SsrParams(), ssr_debug=True)
+        im = SingleDeviceRenderer(device, scene, settings).render().images
+        ssr, ref = im["ssr"].astype("float32"), im["ref"]
+        pool = np.isfinite(im["depth"]) & (im["orm"][1] <= NEAR_MIRROR) & (ref[3] > 0.5)
+        hit = im["ssr_status"] == 1
+        off = pool & hit & ~(np.abs(tm(ssr[:3]) - tm(ref[:3])).max(axis=0) <= OFF)
+        marks = np.stack([off, np.zeros_like(off), pool & ~hit]).astype("float32")
+        marks = np.moveaxis(marks + 0.35 * (pool & ~marks.any(axis=0)), 0, -1)  # grey: found and right
+        panels = [("beauty", tonemap(im["beauty"][:3])), ("SSR reflection x confidence", tonemap(ssr[:3] * ssr[3])),
+                  ("ray-traced reference x visibility", tonemap(ref[:3] * ref[3])),
+                  (f"near-mirror, ref visible: red off > {OFF:g}, blue missed, grey right", marks)]
+        fig, axes = plt.subplots(2, 2, figsize=(12.8, 7.6), dpi=100)
+        for ax, (title, rgb) in zip(axes.ravel(), panels):
+            ax.imshow(rgb, interpolation="nearest")
+            ax.set_title(title, fontsize=11)
+            ax.axis("off")
+        fig.suptitle(f"{name} 640x360, SSR defaults ({tag})", fontsize=11)
+        fig.tight_layout()
+        out = ROOT / "docs" / "images" / f"ssr_{tag}_{name}.png"
+        fig.savefig(out)
+        plt.close(fig)
+        print(f"wrote {out}")
+
+
 if __name__ == "__main__":
-    main()
-    trace_image()
+    import sys
+
+    if sys.argv[1:2] == ["ssr"]:
+        ssr_images(sys.argv[2] if len(sys.argv) > 2 else "after")
+    else:
+        main()
+        trace_image()
