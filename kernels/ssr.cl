@@ -16,8 +16,12 @@
  *               surface is still caught when thickness is 0).
  * Both: hit when the ray's depth interval over the step overlaps the buffer's
  * [depth, depth + thickness] (thickness 0 still accepts a crossing), then `refine_steps` of
- * binary search between the last two samples; samples in the starting pixel are not tested and
- * the origin is pushed `start_offset` metres along the normal (self-intersection); a hit is
+ * binary search between the last two samples; a surface at depth db is thickness +
+ * thickness_depth * db thick; samples in the starting pixel are not tested, the origin is
+ * pushed start_offset * depth along the normal, and a candidate on a surface less than
+ * self_hit * db above the starting pixel's tangent plane is skipped, the march going on
+ * (ssr_self_hit); the first sample lies (1 + jitter * noise) steps out, the noise
+ * interleaved-gradient per pixel and seed (ssr_noise; dda: strides > 1 px only); a hit is
  * rejected when its pixel is background or has an invalid normal (6) or faces away from the
  * ray, dot(N_hit, R) > 0 (5); confidence = smoothstep edge fade on the hit position (edge_fade
  * of the screen) * smoothstep distance fade over the last distance_fade of max_distance.
