@@ -410,7 +410,8 @@ def build_ladder(model: CostModel, method: str = "linear", base: SsrParams | Non
     itself."""
     base = base if base is not None else SsrParams()
     if candidates is None:
-        steps = DEFAULT_STEP_LENGTHS if method == "linear" else (base.step_length,)  # dda: unused
+        # the step length is an axis only of a method that marches in view-space steps
+        steps = DEFAULT_STEP_LENGTHS if ssr_method(method).sweep_axis == "step_length" else (base.step_length,)
         candidates = [base.replace(step_length=s, max_distance=d, max_steps=n)
                       for s in steps for d in DEFAULT_MAX_DISTANCES for n in DEFAULT_MAX_STEPS]
         candidates.append(base)
