@@ -60,7 +60,7 @@ from typing import Iterable, Mapping, Sequence
 import numpy as np
 
 from ssr_cl.errors import UsageError
-from ssr_cl.ssr_methods import METHODS, method as ssr_method
+from ssr_cl.ssr_methods import method as ssr_method
 from ssr_cl.ssr_params import SsrParams
 
 MODEL_FORMAT = "ssr-cl cost model"

@@ -76,10 +76,6 @@ class Copy:
     fill: Any = None
     lag: int = 0
 
-    def nbytes(self, port: Port, width: int, height: int) -> int:
-        """Bytes of a whole-image copy (a region copies at most this)."""
-        return port.nbytes(width, height)
-
 
 Transfer = Copy  # the name of earlier releases
 

@@ -13,7 +13,6 @@ import math
 from dataclasses import dataclass, field
 from typing import Any, Mapping, Sequence
 
-import numpy as np
 import pyopencl as cl
 
 from ssr_cl.graph.images import Port  # noqa: F401 - the ports of a pass (re-exported)

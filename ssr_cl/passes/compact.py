@@ -9,9 +9,6 @@ runs no SSR at all.
 
 from __future__ import annotations
 
-import math
-from dataclasses import dataclass
-
 import numpy as np
 import pyopencl as cl
 
