@@ -1,7 +1,7 @@
 """What a render will allocate, estimated before anything is, and the check that it fits.
 
 ``estimate_bytes(scene, settings, width, height)`` adds up, from the passes' declared ports
-(``Port.nbytes``), what ``DeviceStage`` and ``SharedData`` will allocate for this scene at this
+(``Port.nbytes``), what ``DeviceStage`` and ``transfer.Staging`` will allocate for this scene at this
 size, per role:
 
 - device buffers: one per port used by the passes placed on the role's device (at least 4
@@ -31,7 +31,7 @@ from ssr_cl.geometry import MATERIAL_FLOATS
 
 GIB = float(2**30)
 MAX_ELEMENTS = 2**31 - 1  # kernels index buffers with int
-STAGING_SLOTS = 2  # transfer.SharedData
+STAGING_SLOTS = 2  # transfer.Staging
 FRAME_COPIES = 3  # the frame handed back + frames.FrameWriter's queue depth of 2
 NODE_BYTES = 32  # bvh.NODE_DTYPE
 

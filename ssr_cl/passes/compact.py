@@ -47,9 +47,3 @@ class CompactPass:
     def reach(self, ctx: PassContext) -> float:
         params = getattr(ctx.settings, "ssr", None) or self.params
         return march_reach(params, self.method, self.far)
-
-    @staticmethod
-    def read_region(queue: cl.CommandQueue, images, host: np.ndarray, wait_for=None) -> Region:
-        """Blocking read of the 8-int region record (a small sync point on the main device)."""
-        cl.enqueue_copy(queue, host[:8], images["ssr_region"], wait_for=wait_for)
-        return Region.from_array(host)
