@@ -8,7 +8,7 @@
   build, ICD loader environment; CPU model, cores, load average, package versions.
 - ``print_table(rows, columns)`` and ``write_json(path, data)`` (atomic: temp file + rename).
 
-Every benchmark records which PoCL ran it (DESIGN.md: PyPI's PoCL 3.0 and Debian's 3.1
+Every benchmark records which PoCL ran it (docs/pocl.md: PyPI's PoCL 3.0-rc2 and Debian's 3.1
 differ by up to 10x on the same kernel).
 """
 

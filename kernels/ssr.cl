@@ -584,7 +584,7 @@ __kernel void ssr_dda(SSR_KERNEL_ARGS) {
 #pragma OPENCL FP_CONTRACT OFF
 
 /* ssr_linear8: ssr_linear over 8 consecutive pixels of a row per work-item, in float8 lanes,
- * because PoCL does not vectorise a loop across work-items (DESIGN.md); the results are those
+ * because PoCL does not vectorise a loop across work-items (docs/pocl.md); the results are those
  * of ssr_linear bit for bit (same operations, lane by lane). Global size (ceil(width / 8),
  * height); the last group of a row may have fewer than 8 pixels (its other lanes are off).
  *
@@ -692,7 +692,7 @@ __kernel void ssr_linear8(SSR_KERNEL_ARGS) {
     const float8 tmax = (float8)(max_distance);
 
     /* ---- the march. Operators only: PoCL 3.0 from PyPI calls builtins (fmin, select, any,
-     * convert_int8...) out of line, which cost more than the rest of the step (DESIGN.md). */
+     * convert_int8...) out of line, which cost more than the rest of the step (docs/pocl.md). */
     /* Per lane, only what the verdicts need: active (still marching), the step it stopped at
      * and whether that was a hit; a lane that stopped without a hit left the frustum. */
     int8 active = act, hits = (int8)(0);

@@ -1,12 +1,19 @@
 """Camera matrices and the packed camera struct the kernels read.
 
-Conventions (DESIGN.md "Camera and pixels"):
+Conventions (docs/channels.md "Camera and pixels"):
 - view space is right-handed, the camera at the origin looking down -Z, +Y up;
   ``depth = -z_view`` (distance along the viewing axis);
 - clip space is OpenGL's: ``ndc = clip.xyz / clip.w`` in [-1, 1], ``clip.w = -z_view``;
 - pixel (x, y) has its centre at (x + 0.5, y + 0.5), row 0 is the top (NDC y = +1).
 
 Matrices are row-major 4x4 and act on column vectors: ``p_view = world_to_view @ p_world``.
+
+The EXR header carries the camera in OpenEXR's own conventions instead (docs/channels.md):
+``exr_world_to_camera`` (camera space left-handed, +z the viewing direction, so camera z equals
+the ``Z`` channel of a point in front) and ``exr_world_to_ndc`` (after the divide (0, 0) is the
+upper-left corner of the image and (1, 1) the lower-right, z in [0, 1] from near to far).
+They are given here in the same column-vector form; ``exr.write_exr`` transposes them to the
+file's row-vector layout.
 ``CAMERA_DTYPE`` mirrors ``struct Camera`` in ``kernels/common.h`` field for field.
 """
 
@@ -33,6 +40,17 @@ CAMERA_DTYPE = np.dtype(
         ("pad1", np.float32),
     ]
 )
+
+
+_FLIP_Z = np.diag([1.0, 1.0, -1.0, 1.0])
+# OpenGL clip (x, y, z, w) -> ((x + w) / 2, (w - y) / 2, (z + w) / 2, w): after the divide,
+# x in [-1, 1] -> [0, 1] left to right, y in [1, -1] (top to bottom) -> [0, 1], z -> [0, 1].
+_CLIP_TO_EXR_NDC = np.array([
+    [0.5, 0.0, 0.0, 0.5],
+    [0.0, -0.5, 0.0, 0.5],
+    [0.0, 0.0, 0.5, 0.5],
+    [0.0, 0.0, 0.0, 1.0],
+])
 
 
 def look_at(position, target, up) -> np.ndarray:
@@ -93,6 +111,19 @@ class CameraMatrices:
     @property
     def world_to_clip(self) -> np.ndarray:
         return self.view_to_clip @ self.world_to_view
+
+    @property
+    def exr_world_to_camera(self) -> np.ndarray:
+        """OpenEXR ``worldToCamera`` (column-vector form): our view space with z negated, so
+        +x right, +y up, +z the viewing direction (left-handed), z == depth in front."""
+        return _FLIP_Z @ self.world_to_view
+
+    @property
+    def exr_world_to_ndc(self) -> np.ndarray:
+        """OpenEXR ``worldToNDC`` (column-vector form): after the divide by w (= depth), x and y
+        are (pixel + 0.5) / size with (0, 0) the image's upper-left corner and (1, 1) its
+        lower-right; z is OpenGL's depth remapped to [0, 1] (near 0, far 1)."""
+        return _CLIP_TO_EXR_NDC @ self.world_to_clip
 
     @property
     def tan_half_fov_y(self) -> float:

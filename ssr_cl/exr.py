@@ -1,6 +1,6 @@
 """Multi-channel EXR files of a rendered frame, tone-mapped previews and sequence names.
 
-Writes and reads the channel layout of DESIGN.md "EXR channels" through OpenImageIO. Every
+Writes and reads the channel layout of docs/channels.md through OpenImageIO. Every
 file is written atomically: to ``.NAME.tmp-XXXXXXXX.SUFFIX`` in the destination's directory,
 then renamed over the destination with ``os.replace``; on any failure the temporary file is
 removed and an :class:`~ssr_cl.errors.SsrError` with a one-line message naming the path is
@@ -40,6 +40,11 @@ Matrices
     Imath) uses row vectors, ``p_cam = [x, y, z, 1] * M_exr``, so the file holds the transpose:
     ``M_exr = M.T``, whose last row is the translation. :func:`write_exr` transposes on the
     way out and :func:`read_exr` on the way in, so callers only ever see our convention.
+    What the two camera matrices mean is OpenEXR's, not OpenGL's (docs/channels.md):
+    ``worldToCamera`` maps into a left-handed camera space with +z the viewing direction (a
+    point in front has z equal to its ``Z``), and ``worldToNDC`` maps, after the homogeneous
+    divide, the image's upper-left corner to (0, 0) and its lower-right to (1, 1);
+    ``camera.CameraMatrices.exr_world_to_camera`` / ``exr_world_to_ndc`` build them.
 """
 
 from __future__ import annotations

@@ -1,7 +1,7 @@
 """Frames to files: the EXR channels and header of a rendered frame, and sequences of them.
 
-``frame_channels`` and ``frame_header`` turn a ``render.Frame`` into what DESIGN.md "EXR
-channels" promises; ``render_to_files`` renders one frame or a sequence along the scene's
+``frame_channels`` and ``frame_header`` turn a ``render.Frame`` into what docs/channels.md
+promises; ``render_to_files`` renders one frame or a sequence along the scene's
 camera path with a progress bar, writing each file atomically as soon as it is done.
 """
 
@@ -66,8 +66,8 @@ def frame_header(frame, settings, roles) -> dict:
     cam = frame.camera
     placed, extra = _placement_header(frame, roles)
     return _without_none({
-        "worldToCamera": cam.world_to_view,
-        "worldToNDC": cam.world_to_clip,
+        "worldToCamera": cam.exr_world_to_camera,  # OpenEXR's conventions (docs/channels.md)
+        "worldToNDC": cam.exr_world_to_ndc,
         "ssr": {k: v for k, v in dataclasses.asdict(settings.ssr).items()},
         "ssr_method": settings.ssr_method,
         "mode": settings.mode,

@@ -25,7 +25,7 @@ from ssr_cl.passes.ssr import SsrPass
 from ssr_cl.settings import RenderSettings
 from ssr_cl.stage import Frame
 
-# Images read back for the EXR (DESIGN.md "EXR channels"); "ref" only with --reference.
+# Images read back for the EXR (docs/channels.md); "ref" only with --reference.
 OUTPUT_IMAGES = ("beauty", "depth", "normal", "position", "albedo", "orm", "material", "direct", "ssr")
 
 

@@ -1,6 +1,6 @@
 """Scene loading: a TOML scene file (or a bare mesh file) -> flat numpy arrays.
 
-The contract is DESIGN.md "Scenes" and "Camera and pixels"; the array layout is
+Every key is documented in docs/scenes.md, the camera in docs/channels.md; the array layout is
 docs/architecture.md "Scene arrays". In short::
 
     scene = load_scene("scenes/mirror_floor.toml")
@@ -115,7 +115,7 @@ CAMERA_KEY_KEYS = ("position", "look_at", "up", "fov_y")
 # ---------------------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class Camera:
-    """A pinhole camera (DESIGN.md "Camera and pixels"); ``fov_y`` in degrees."""
+    """A pinhole camera (docs/channels.md "Camera and pixels"); ``fov_y`` in degrees."""
 
     position: Vec3
     look_at: Vec3

@@ -19,7 +19,7 @@ from ssr_cl.graph.images import Port  # noqa: F401 - the ports of a pass (re-exp
 from ssr_cl.programs import ProgramCache
 
 # Work-group shape of every 2D image kernel. PoCL vectorises across the work-items of a group
-# (DESIGN.md), so the group must hold more than one; 64 items suit GPUs as well.
+# (docs/pocl.md), so the group must hold more than one; 64 items suit GPUs as well.
 LOCAL_SIZE = (16, 4)
 
 
