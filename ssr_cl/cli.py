@@ -7,8 +7,12 @@ stderr with its exit status (2 for usage, 1 for runtime); ``--debug`` shows trac
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
+import os
+import signal
 import sys
+import threading
 import warnings
 from pathlib import Path
 
@@ -17,6 +21,30 @@ from ssr_cl.errors import SsrError, UsageError
 from ssr_cl.ssr_methods import METHODS
 
 PROG = "ssr-cl"
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, raised in the main thread as Ctrl-C is: every clean-up that Ctrl-C runs (the
+    writer finishes or removes its temporary file) runs for it too; ``main`` exits with 143."""
+
+
+@contextlib.contextmanager
+def _sigterm_as_interrupt():
+    """SIGTERM raises :class:`Terminated` (once; a second SIGTERM during the clean-up is
+    ignored so that it can finish). Only in the main thread; the old handler comes back."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def handler(signum, frame):
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)
+        raise Terminated()
+
+    old = signal.signal(signal.SIGTERM, handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, old)
 
 
 class _Parser(argparse.ArgumentParser):
@@ -153,6 +181,14 @@ def cmd_devices(args) -> int:
     return 0
 
 
+def _warn_about(scene) -> None:
+    from ssr_cl.log import warn
+    from ssr_cl.scene import scene_warnings
+
+    for message in scene_warnings(scene):
+        warn(message)
+
+
 def cmd_render(args) -> int:
     from ssr_cl.frames import render_to_files
     from ssr_cl.scene import load_scene
@@ -166,7 +202,10 @@ def cmd_render(args) -> int:
     from ssr_cl.graph.placement import parse_place
 
     parse_place(args.place)  # a malformed --place fails before anything is loaded
+    if args.lag == 1 and args.mode == "single":
+        RenderSettings(mode=args.mode, lag=args.lag)  # the one-line error, before any loading
     scene = load_scene(args.scene).with_size(args.width, args.height)
+    _warn_about(scene)
     devices, found, roles = _open_roles(args)
     place, roles = _placement(args, found, roles, hybrid=args.mode != "single")
     settings = RenderSettings(
@@ -225,13 +264,25 @@ def main(argv=None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     debug = "--debug" in argv
     try:
-        args = build_parser().parse_args(argv)
-        return COMMANDS[args.command](args)
+        with _sigterm_as_interrupt():
+            args = build_parser().parse_args(argv)
+            return COMMANDS[args.command](args)
+    except BrokenPipeError:
+        # the reader went away (``ssr-cl devices --json | head``): end quietly, as a shell tool
+        # does; stdout goes to devnull so that the interpreter's final flush says nothing either
+        try:
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        except (OSError, ValueError):
+            pass
+        return 128 + signal.SIGPIPE
     except SsrError as error:
         if debug:
             raise
         print(f"{PROG}: error: {error}", file=sys.stderr)
         return error.exit_status
+    except Terminated:
+        print(f"{PROG}: terminated", file=sys.stderr)
+        return 128 + signal.SIGTERM
     except KeyboardInterrupt:
         print(f"{PROG}: interrupted", file=sys.stderr)
         return 130

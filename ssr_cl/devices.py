@@ -90,6 +90,7 @@ class DeviceInfo:
     opencl_version: str = ""
     max_clock_mhz: int = 0
     driver_version: str = ""
+    platform_version: str = ""  # CL_PLATFORM_VERSION, e.g. "OpenCL 3.0 PoCL 3.0-rc2  Linux, ..."
     cl_device: Any = field(default=None, compare=False, repr=False)
 
     @property
@@ -206,6 +207,7 @@ def list_devices() -> list[DeviceInfo]:
         try:
             devices = platform.get_devices()
             pname = platform.name.strip()
+            pversion = str(_get(platform, "version", "")).strip()
         except cl.Error:
             continue
         for d_i, dev in enumerate(devices):
@@ -223,6 +225,7 @@ def list_devices() -> list[DeviceInfo]:
                     opencl_version=str(_get(dev, "version", "")).strip(),
                     max_clock_mhz=int(_get(dev, "max_clock_frequency", 0)),
                     driver_version=str(_get(dev, "driver_version", "")).strip(),
+                    platform_version=pversion,
                     cl_device=dev,
                 )
             )
@@ -556,6 +559,24 @@ def _gib(n: int) -> str:
     return f"{n / 2**30:.1f}"
 
 
+def short_platform_version(version: str) -> str:
+    """The platform's own version out of CL_PLATFORM_VERSION, whose form is
+    ``OpenCL <major.minor> <platform-specific>``: ``"OpenCL 3.0 PoCL 3.0-rc2  Linux, Release"``
+    gives ``"PoCL 3.0-rc2"`` (the text up to the first comma or double space); a version with
+    no platform-specific part gives the OpenCL version (``"OpenCL 1.2"``)."""
+    text = " ".join(version.split())
+    parts = version.strip().split(None, 2)
+    if len(parts) < 3 or parts[0] != "OpenCL":
+        return text
+    rest = parts[2].split(",")[0].split("  ")[0].strip()
+    return rest or f"OpenCL {parts[1]}"
+
+
+def _platform_label(d: DeviceInfo) -> str:
+    short = short_platform_version(d.platform_version) if d.platform_version else ""
+    return f"{d.platform_name} ({short})" if short else d.platform_name
+
+
 def describe_devices(devices: Sequence[DeviceInfo], roles: Roles | None) -> str:
     """The text of ``ssr-cl devices``: a table, then the auto roles and why."""
     header = ("index", "type", "CUs", "mem GiB", "unified", "platform", "name", "role")
@@ -566,7 +587,7 @@ def describe_devices(devices: Sequence[DeviceInfo], roles: Roles | None) -> str:
             str(d.compute_units),
             _gib(d.global_mem),
             "yes" if d.host_unified_memory else "no",
-            d.platform_name,
+            _platform_label(d),
             d.name,
             roles.role_of(d) if roles else "-",
         )
@@ -597,6 +618,7 @@ def devices_as_json(devices: Sequence[DeviceInfo], roles: Roles | None) -> dict:
                 "platform_index": d.platform_index,
                 "device_index": d.device_index,
                 "platform": d.platform_name,
+                "platform_version": d.platform_version,
                 "name": d.name,
                 "type": d.type,
                 "kind": d.kind,

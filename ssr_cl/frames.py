@@ -127,8 +127,10 @@ class FrameWriter:
 
 
 def print_timings(frame, file=sys.stderr) -> None:
+    """One ``times:`` line, written through tqdm so that it goes above the progress bar
+    instead of being glued onto it (``-v`` with ``--frames``)."""
     parts = ", ".join(f"{k} {v:.2f} ms" for k, v in frame.timings_ms.items())
-    print(f"times: {parts}", file=file)
+    tqdm.write(f"times: {parts}", file=file)
 
 
 def frame_complete(path, width: int, height: int) -> bool:
@@ -166,7 +168,7 @@ def render_to_files(scene, settings, roles, output: Path, frames: int = 1, previ
         w, h = scene.camera.width, scene.camera.height
         missing = [i for i in range(frames) if not frame_complete(path_of(i), w, h)]
         if verbose:
-            print(f"resume: {frames - len(missing)} of {frames} frames already complete", file=sys.stderr)
+            tqdm.write(f"resume: {frames - len(missing)} of {frames} frames already complete", file=sys.stderr)
         if not missing:
             return []
 

@@ -200,14 +200,15 @@ class Scene:
     def camera_at(self, frame: int, n_frames: int) -> Camera:
         """The camera of frame ``frame`` (0-based) of a sequence of ``n_frames``.
 
-        Without a path this is ``self.camera``. With K keys, key k sits at frame
+        Without a path, and for a still (``n_frames == 1``), this is ``self.camera``: the
+        ``[camera]`` table; the path is for sequences. With K keys, key k sits at frame
         ``k * (n_frames - 1) / (K - 1)``; in between, position, look_at, up and fov_y are
-        interpolated linearly (up is renormalised). One frame gets the first key.
+        interpolated linearly (up is renormalised).
         """
-        if not self.camera_path:
+        if not self.camera_path or n_frames <= 1:
             return self.camera
         keys = self.camera_path
-        if len(keys) == 1 or n_frames <= 1:
+        if len(keys) == 1:
             k0, k1, t = keys[0], keys[0], 0.0
         else:
             s = min(max(frame, 0), n_frames - 1) / (n_frames - 1) * (len(keys) - 1)
@@ -531,7 +532,8 @@ def _load_mesh_file(path: Path, where: str):
         loaded = trimesh.load(str(path), force="scene", process=False)
     except Exception as e:  # trimesh raises many kinds of errors on bad files
         msg = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
-        raise _fail(where, f"cannot read {path.name}: {msg}") from None
+        kind = path.suffix.lstrip(".").upper() or "mesh"
+        raise _fail(where, f"{path.name}: not a readable {kind} file (corrupt or truncated?): {msg}") from None
     parts = []
     for node in sorted(loaded.graph.nodes_geometry):  # sorted: a stable material order
         matrix, geom_name = loaded.graph[node]
@@ -689,6 +691,18 @@ def framed_camera(triangles: np.ndarray, fov_y: float | None = None) -> Camera:
     )
 
 
+def scene_warnings(scene: Scene) -> list[str]:
+    """What is legal in a scene but probably not what its author wants, one line each (the
+    command line prints them as warnings; ``ssr_cl.render`` issues them with ``warnings``)."""
+    out = []
+    if not scene.lights:
+        out.append(f"{scene.source}: the scene has no [[lights]]: only the environment colour "
+                   "lights it, so the image will be dark")
+    elif all(light.intensity == 0.0 or max(light.color) == 0.0 for light in scene.lights):
+        out.append(f"{scene.source}: every light has zero intensity or colour: the image will be dark")
+    return out
+
+
 def scene_from_dict(data: dict, source: str = "<scene>", base_dir: Path | str = ".") -> Scene:
     """Build a Scene from a parsed TOML dict; mesh paths are relative to ``base_dir``."""
     src = source
@@ -733,11 +747,22 @@ def load_scene(path: str | Path) -> Scene:
     default camera, a default light and the default environment."""
     path = Path(path)
     src = str(path)
+    if path.is_dir():
+        raise SceneError(f"{src}: is a directory; give a scene file (.toml) or a mesh file "
+                         f"({', '.join(MESH_SUFFIXES)})")
     if not path.is_file():
         raise SceneError(f"{src}: file not found")
     if path.suffix.lower() in MESH_SUFFIXES:
         data = {"objects": [{"mesh": path.name}], "lights": [dict(MESH_FILE_LIGHT)]}
-        return scene_from_dict(data, src, path.parent)
+        try:
+            return scene_from_dict(data, src, path.parent)
+        except SceneError as e:  # the user gave a mesh, not objects[0]: say it of the file
+            text = str(e)
+            for inner in (f"{src}: objects[0].mesh: {path.name}: ", f"{src}: objects[0].mesh: ",
+                          f"{src}: objects[0]: "):
+                if text.startswith(inner):
+                    raise SceneError(f"{src}: {text[len(inner):]}") from None
+            raise
     try:
         with open(path, "rb") as f:
             data = tomllib.load(f)

@@ -33,6 +33,9 @@ class RenderSettings:
             raise UsageError(f"--ssr-method {self.ssr_method!r}: choose {' or '.join(METHODS)}")
         if self.lag not in (None, 0, 1):
             raise UsageError(f"--lag {self.lag}: choose 0 or 1")
+        if self.lag == 1 and self.mode == "single":
+            # as --adapt: pipelining needs a second device
+            raise UsageError("--lag 1 pipelines the SSR device: use it with --mode hybrid or auto")
 
     @property
     def placement(self) -> dict[str, str]:

@@ -6,6 +6,7 @@ subprocesses, because POCL_DEVICES is read once per process when PoCL loads.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import subprocess
@@ -342,3 +343,18 @@ def test_real_cpu_split():
     assert res["drivers"] == ["basic", "pthread"]  # per PoCL platform (a machine may have two)
     assert (res["main"], res["ssr"]) == ("basic", "pthread")
     assert res["env"] == "1"
+
+
+def test_platform_version_is_shown_short_in_the_table():
+    from ssr_cl.devices import short_platform_version
+
+    assert short_platform_version("OpenCL 3.0 PoCL 3.0-rc2  Linux, Release, RELOC, LLVM 14.0.6") == "PoCL 3.0-rc2"
+    assert short_platform_version("OpenCL 3.0 PoCL 3.1+debian  Linux, None+Asserts") == "PoCL 3.1+debian"
+    assert short_platform_version("OpenCL 3.0 CUDA 12.4.131") == "CUDA 12.4.131"
+    assert short_platform_version("OpenCL 1.2") == "OpenCL 1.2"
+    assert short_platform_version("weird   text") == "weird text"
+    a = dataclasses.replace(CPU, platform_version="OpenCL 3.0 PoCL 3.0-rc2  Linux, Release")
+    b = dataclasses.replace(CPU, index="3:0", platform_index=3, platform_version="OpenCL 3.0 PoCL 3.1+debian  Linux")
+    lines = describe_devices([a, b], None).splitlines()
+    assert "(PoCL 3.0-rc2)" in lines[1] and "(PoCL 3.1+debian)" in lines[2]
+    assert devices_as_json([a], None)["devices"][0]["platform_version"].startswith("OpenCL 3.0 PoCL 3.0-rc2")

@@ -139,18 +139,43 @@ def _busy(trace_path):
     return busy, busy_overlap(slices, names["main device"], names["ssr device"])
 
 
-def test_cpu_split_pipelined_run_overlaps_devices_in_the_trace(tmp_path):
-    """basic + pthread run on separate cores: the SSR of frame N runs while the main device
-    renders frame N+1, so the two devices' slices overlap on the common clock. Run without
-    writing files (the writer thread would compete for the two cores)."""
+def _frame_spans(trace_path, track, name):
+    """frame -> (first start, last end) of the slices called ``name`` on ``track``."""
+    data = json.loads(Path(trace_path).read_text())
+    tid = {e["args"]["name"]: e["tid"] for e in data["traceEvents"] if e["name"] == "thread_name"}[track]
+    spans = {}
+    for e in data["traceEvents"]:
+        if e["ph"] == "X" and e["tid"] == tid and e["name"] == name:
+            lo, hi = spans.get(e["args"]["frame"], (float("inf"), float("-inf")))
+            spans[e["args"]["frame"]] = (min(lo, e["ts"]), max(hi, e["ts"] + e["dur"]))
+    return spans
+
+
+def test_cpu_split_pipelined_run_interleaves_devices_in_the_trace(tmp_path):
+    """basic + pthread on separate cores, lag 1: the order of events, not how much they overlap
+    (that depends on the machine's load; ``python -m bench.lag`` measures the gain).
+    Causality holds on any machine: the SSR of frame N starts after frame N's compaction (its
+    inputs) and ends before the merge of frame N+1 (which uses it). And the host does not wait
+    for it before the next frame: in at least one frame the SSR of frame N is still running when
+    the main device starts the G-buffer of frame N+1 (in a synchronous run, never). Slack: the
+    two devices' clocks are aligned to tens of microseconds (trace.clock_offset_ns), kernels here
+    take milliseconds. Run without writing files (the writer thread would compete for the cores)."""
     trace = tmp_path / "t.json"
     env = {k: v for k, v in os.environ.items() if not k.startswith("POCL_")}
     r = subprocess.run([sys.executable, "-c", OVERLAP_RUN, str(SCENES / "mirror_floor.toml"), str(trace)],
                        capture_output=True, text=True, env=env, timeout=300)
     assert r.returncode == 0, r.stderr
     assert r.stdout.split() == ["basic", "pthread"]
-    busy, overlap = _busy(trace)
-    assert overlap > 0.15 * min(busy.values()), (busy, overlap)
+    ssr = _frame_spans(trace, "ssr device", "ssr")
+    gbuffer = _frame_spans(trace, "main device", "gbuffer")
+    compact = _frame_spans(trace, "main device", "compact")
+    merge = _frame_spans(trace, "main device", "merge")
+    assert set(range(9)) <= set(ssr) and sorted(gbuffer) == list(range(10))  # frame 9's is drained
+    slack = 50.0  # microseconds
+    for n in range(9):
+        assert ssr[n][0] >= compact[n][1] - slack, n
+        assert ssr[n][1] <= merge[n + 1][0] + slack, n
+    assert any(ssr[n][1] > gbuffer[n + 1][0] + slack for n in range(9)), (ssr, gbuffer)
 
 
 def test_trace_from_the_command_line(tmp_path):

@@ -244,8 +244,16 @@ def test_camera_path_interpolates_linearly():
     assert s.camera_at(2, 5).position == (4.0, 1.0, 5.0)
     assert s.camera_at(4, 5).position == (4.0, 3.0, 5.0)
     assert s.camera_at(4, 5).fov_y == 40.0
-    assert s.camera_at(0, 1).position == (0.0, 1.0, 5.0)
     assert s.camera_at(3, 5).width == s.camera.width
+
+
+def test_a_still_uses_the_camera_table_not_the_path():
+    s = scene_from_dict({
+        "camera": {"position": [0, 2, 7], "path": [{"position": [3, 1, 5]}, {"position": [4, 1, 5]}]},
+        "objects": [{"mesh": "box"}],
+    }, "t.toml")
+    assert s.camera_at(0, 1) == s.camera and s.camera.position == (0.0, 2.0, 7.0)
+    assert s.camera_at(0, 2).position == (3.0, 1.0, 5.0)  # a sequence starts at the first key
 
 
 def test_no_path_and_with_size():
