@@ -6,7 +6,10 @@ The ``.cl`` and ``.h`` files ship inside the installed package as ``ssr_cl.kerne
 maps the top-level ``kernels/`` there) and are found through ``importlib.resources``, so a wheel
 install finds them too. Programs are built with ``-I`` pointing at that folder (``#include
 "common.h"``) and with sorted ``-D`` options; a ``ProgramCache`` belongs to one context and
-builds each (file, options) pair once.
+builds each (file, options) pair once. When ``ssr_cl`` is imported from a source checkout that
+is not the installed package (``python -m bench.run`` from the repository root with a
+non-editable install: the checkout's ``ssr_cl/`` shadows the installed one and has no
+``kernels`` subpackage), the checkout's own top-level ``kernels/`` is used.
 """
 
 from __future__ import annotations
@@ -26,20 +29,31 @@ from ssr_cl.errors import KernelBuildError
 KERNEL_PACKAGE = "ssr_cl.kernels"
 
 
+def _kernel_files_root():
+    """The installed ``ssr_cl.kernels``, or the checkout's ``kernels/`` beside this package."""
+    try:
+        return resources.files(KERNEL_PACKAGE)
+    except ModuleNotFoundError:
+        checkout = Path(__file__).resolve().parent.parent / "kernels"
+        if (checkout / "common.h").is_file():
+            return checkout
+        raise
+
+
 def kernel_dir() -> Path:
-    """The folder holding the installed kernel sources."""
-    return Path(str(resources.files(KERNEL_PACKAGE)))
+    """The folder holding the kernel sources."""
+    return Path(str(_kernel_files_root()))
 
 
 def kernel_source(name: str) -> str:
     """Source text of ``kernels/<name>.cl``."""
-    return (resources.files(KERNEL_PACKAGE) / f"{name}.cl").read_text(encoding="utf-8")
+    return (_kernel_files_root() / f"{name}.cl").read_text(encoding="utf-8")
 
 
 def kernel_files() -> list[str]:
     """Names of every ``.cl`` and ``.h`` file shipped with the package."""
     return sorted(
-        p.name for p in resources.files(KERNEL_PACKAGE).iterdir() if p.name.endswith((".cl", ".h"))
+        p.name for p in _kernel_files_root().iterdir() if p.name.endswith((".cl", ".h"))
     )
 
 

@@ -440,17 +440,26 @@ def write_csv(rows: Sequence[dict], path) -> Path:
     return path
 
 
-def plot_sweep(rows: Sequence[dict], path, title: str | None = None) -> Path | None:
-    """Error (RMSE of the merged reflection) against SSR kernel time, against both references,
-    every point per method, the Pareto front drawn as a line and the converged point starred.
-    None when matplotlib is not installed."""
+def plot_unavailable() -> str | None:
+    """Why the sweep cannot draw its plot (matplotlib, a dependency, cannot be imported), or
+    None when it can."""
     try:
         import matplotlib
 
         matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-    except Exception:
+        import matplotlib.pyplot  # noqa: F401
+    except Exception as e:
+        return f"matplotlib cannot be imported ({type(e).__name__}: {' '.join(str(e).split())})"
+    return None
+
+
+def plot_sweep(rows: Sequence[dict], path, title: str | None = None) -> Path | None:
+    """Error (RMSE of the merged reflection) against SSR kernel time, against both references,
+    every point per method, the Pareto front drawn as a line and the converged point starred.
+    None when matplotlib cannot be imported (:func:`plot_unavailable` says why)."""
+    if plot_unavailable() is not None:
         return None
+    import matplotlib.pyplot as plt
     colours = {"linear": "tab:blue", "dda": "tab:orange"}
     fig, axes = plt.subplots(1, 2, figsize=(12, 4.6))
     for ax, against, label in ((axes[0], "ref", "RMSE vs ray-traced reference (tone-mapped)"),
@@ -547,6 +556,10 @@ def cmd_sweep(args) -> int:
     tmp.replace(stem.with_suffix(".json"))
     write_csv(rows, stem.with_suffix(".csv"))
     plot = plot_sweep(rows, stem.with_suffix(".png"), title=f"{scene.source} {w}x{h}")
+    if plot is None:
+        from ssr_cl.log import warn
+
+        warn(f"{stem.with_suffix('.png')} not written: {plot_unavailable()}; pip install matplotlib")
     print_summary(rows, data["targets"])
     print(f"wrote {stem.with_suffix('.json')}, {stem.with_suffix('.csv')}" + (f", {plot}" if plot else ""))
     return 0
