@@ -44,7 +44,7 @@ def _port_bytes(obj, w, h) -> int:
 def bench_passes(device, scene, warmup: int = 2, repeats: int = 5, settings=None) -> dict:
     """Every pass of ``scene`` on ``device`` (an opened ``ssr_cl.devices.Device``)."""
     from ssr_cl.passes.ssr import SsrPass
-    from ssr_cl.render import SingleDeviceRenderer
+    from ssr_cl.renderer import SingleDeviceRenderer
     from ssr_cl.settings import RenderSettings
     from ssr_cl.sweep import _SsrRunner
 

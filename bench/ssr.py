@@ -78,7 +78,7 @@ def render_packed(scene_path: str, width: int, height: int, spec: str | None):
     """The packed SSR inputs of one frame of the scene, through the real passes."""
     import pyopencl as cl
 
-    from ssr_cl.render import SingleDeviceRenderer
+    from ssr_cl.renderer import SingleDeviceRenderer
     from ssr_cl.scene import load_scene
     from ssr_cl.settings import RenderSettings
 

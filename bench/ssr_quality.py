@@ -82,7 +82,7 @@ def quality(images, out, near_mirror: float = NEAR_MIRROR, off: float = OFF, con
 
 def measure_scene(path, device, params, methods, size, repeats, warmup) -> dict:
     """Render ``path`` once with the reference, then each method's SSR at ``params``."""
-    from ssr_cl.render import SingleDeviceRenderer
+    from ssr_cl.renderer import SingleDeviceRenderer
     from ssr_cl.scene import load_scene
     from ssr_cl.settings import RenderSettings
     from ssr_cl.sweep import _SsrRunner

@@ -94,7 +94,7 @@ def ssr_images(tag: str, scenes=("glossy_corridor", "heavy")) -> None:
     import numpy as np
 
     from bench.ssr_quality import NEAR_MIRROR, OFF
-    from ssr_cl.render import SingleDeviceRenderer
+    from ssr_cl.renderer import SingleDeviceRenderer
     from ssr_cl.ssr_params import SsrParams
     from ssr_cl.sweep import tonemap as tm
 

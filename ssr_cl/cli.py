@@ -84,12 +84,16 @@ def build_parser() -> argparse.ArgumentParser:
                         help="on a CPU-only machine, run the two devices on separate cores (PoCL basic + pthread)")
     common.add_argument("--main-device", metavar="SPEC", help="P:D, a name substring, gpu, cpu, igpu or dgpu")
     common.add_argument("--ssr-device", metavar="SPEC", help="the device of the SSR pass (same SPEC forms)")
+    scene_opts = _Parser(add_help=False)
+    scene_opts.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", dest="overrides",
+                            help="override a scene value (repeatable): camera.fov_y=40, "
+                                 "materials.floor.roughness=0.1, lights.0.intensity=20 (docs/scenes.md)")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
     dev = sub.add_parser("devices", parents=[common], help="list OpenCL devices and the auto roles")
     dev.add_argument("--json", action="store_true", help="machine-readable output")
 
-    ren = sub.add_parser("render", parents=[common], help="render a scene to a multi-channel EXR")
+    ren = sub.add_parser("render", parents=[common, scene_opts], help="render a scene to a multi-channel EXR")
     ren.add_argument("scene", help="a scene .toml, or a .glb/.gltf/.obj/.ply mesh")
     ren.add_argument("-o", "--output", required=True, help="output .exr path")
     ren.add_argument("--width", type=_positive_int)
@@ -112,7 +116,7 @@ def build_parser() -> argparse.ArgumentParser:
     ren.add_argument("--half", action="store_true", help="store EXR channels as half floats (Z and id stay float)")
     _add_place(ren)
 
-    pln = sub.add_parser("plan", parents=[common], help="print the compiled frame graph: passes, devices, copies")
+    pln = sub.add_parser("plan", parents=[common, scene_opts], help="print the compiled frame graph: passes, devices, copies")
     pln.add_argument("scene", help="a scene .toml, or a .glb/.gltf/.obj/.ply mesh")
     pln.add_argument("--width", type=_positive_int)
     pln.add_argument("--height", type=_positive_int)
@@ -125,7 +129,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     from ssr_cl.sweep import add_sweep_parser
 
-    add_sweep_parser(sub, parents=[common])
+    add_sweep_parser(sub, parents=[common, scene_opts])
     return parser
 
 
@@ -191,6 +195,7 @@ def _warn_about(scene) -> None:
 
 def cmd_render(args) -> int:
     from ssr_cl.frames import render_to_files
+    from ssr_cl.overrides import parse_set
     from ssr_cl.scene import load_scene
     from ssr_cl.settings import RenderSettings
 
@@ -204,7 +209,7 @@ def cmd_render(args) -> int:
     parse_place(args.place)  # a malformed --place fails before anything is loaded
     if args.lag == 1 and args.mode == "single":
         RenderSettings(mode=args.mode, lag=args.lag)  # the one-line error, before any loading
-    scene = load_scene(args.scene).with_size(args.width, args.height)
+    scene = load_scene(args.scene, parse_set(args.overrides)).with_size(args.width, args.height)
     _warn_about(scene)
     devices, found, roles = _open_roles(args)
     place, roles = _placement(args, found, roles, hybrid=args.mode != "single")
@@ -223,12 +228,13 @@ def cmd_render(args) -> int:
 def cmd_plan(args) -> int:
     from ssr_cl.graph.describe import format_plan, plan_dot
     from ssr_cl.graph.placement import parse_place, policy_placement
-    from ssr_cl.render import build_passes, compile_for
+    from ssr_cl.overrides import parse_set
+    from ssr_cl.renderer import build_passes, compile_for
     from ssr_cl.scene import load_scene
     from ssr_cl.settings import RenderSettings
 
     parse_place(args.place)
-    scene = load_scene(args.scene).with_size(args.width, args.height)
+    scene = load_scene(args.scene, parse_set(args.overrides)).with_size(args.width, args.height)
     devices, found, roles = _open_roles(args)
     hybrid = args.mode == "hybrid"
     place, roles = _placement(args, found, roles, hybrid=hybrid)

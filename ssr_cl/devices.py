@@ -643,3 +643,20 @@ def devices_as_json(devices: Sequence[DeviceInfo], roles: Roles | None) -> dict:
             "reason": roles.reason,
         },
     }
+
+
+class _CallableModule(type(os)):
+    """This module is also the API's ``ssr_cl.devices()`` (README "Python API"): one name for
+    both, so that ``from ssr_cl import devices`` keeps giving the module."""
+
+    def __call__(self, cpu_split: bool = False) -> list[DeviceInfo]:
+        """Every OpenCL device, as ``ssr-cl devices`` lists them; ``cpu_split`` as
+        ``--cpu-split`` (before anything has touched OpenCL in this process)."""
+        if cpu_split:
+            configure_cpu_split()
+        return list_devices()
+
+
+import sys as _sys  # noqa: E402 - only for the line below
+
+_sys.modules[__name__].__class__ = _CallableModule

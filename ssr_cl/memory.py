@@ -64,7 +64,7 @@ def estimate_bytes(scene, settings, width: int, height: int, mode: str | None = 
     "largest_buffer", "largest_name", "max_elements"}``.
     """
     from ssr_cl.graph.placement import policy_placement
-    from ssr_cl.render import build_passes, compile_for, wanted_images
+    from ssr_cl.renderer import build_passes, compile_for, wanted_images
 
     mode = mode or _mode(settings)
     width, height = int(width), int(height)

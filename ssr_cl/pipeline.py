@@ -34,7 +34,7 @@ from ssr_cl.executor import DeviceFailure, Fault, FrameExecutor, InjectedFault  
 from ssr_cl.features import scene_features
 from ssr_cl.graph.placement import policy_placement
 from ssr_cl.memory import check_roles, estimate_for_schedule
-from ssr_cl.render import build_passes, compile_for, wanted_images
+from ssr_cl.renderer import build_passes, compile_for, wanted_images
 from ssr_cl.stage import Frame
 
 

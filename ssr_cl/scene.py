@@ -44,7 +44,7 @@ import math
 import tomllib
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Mapping
 
 import numpy as np
 
@@ -693,7 +693,7 @@ def framed_camera(triangles: np.ndarray, fov_y: float | None = None) -> Camera:
 
 def scene_warnings(scene: Scene) -> list[str]:
     """What is legal in a scene but probably not what its author wants, one line each (the
-    command line prints them as warnings; ``ssr_cl.render`` issues them with ``warnings``)."""
+    command line prints them as warnings; ``ssr_cl.render()`` issues them with ``warnings``)."""
     out = []
     if not scene.lights:
         out.append(f"{scene.source}: the scene has no [[lights]]: only the environment colour "
@@ -742,9 +742,14 @@ def scene_from_dict(data: dict, source: str = "<scene>", base_dir: Path | str = 
                  material_ids, source)
 
 
-def load_scene(path: str | Path) -> Scene:
+def load_scene(path: str | Path, overrides: Mapping[str, Any] | None = None) -> Scene:
     """Load a TOML scene file, or a bare mesh file (.glb/.gltf/.obj/.ply) with a framed
-    default camera, a default light and the default environment."""
+    default camera, a default light and the default environment. ``overrides``
+    (``{"materials.floor.roughness": 0.1}``, ``--set``; ``ssr_cl.overrides``) change the parsed
+    file before it is checked."""
+    from ssr_cl.overrides import apply_overrides
+
+    overrides = dict(overrides or {})
     path = Path(path)
     src = str(path)
     if path.is_dir():
@@ -754,6 +759,7 @@ def load_scene(path: str | Path) -> Scene:
         raise SceneError(f"{src}: file not found")
     if path.suffix.lower() in MESH_SUFFIXES:
         data = {"objects": [{"mesh": path.name}], "lights": [dict(MESH_FILE_LIGHT)]}
+        data = apply_overrides(data, overrides, src)
         try:
             return scene_from_dict(data, src, path.parent)
         except SceneError as e:  # the user gave a mesh, not objects[0]: say it of the file
@@ -772,4 +778,4 @@ def load_scene(path: str | Path) -> Scene:
         raise SceneError(f"{src}: invalid TOML: not UTF-8 text ({e.reason} at byte {e.start})") from None
     except OSError as e:
         raise SceneError(f"{src}: cannot read: {e.strerror}") from None
-    return scene_from_dict(data, src, path.parent)
+    return scene_from_dict(apply_overrides(data, overrides, src), src, path.parent)

@@ -277,7 +277,7 @@ def run_sweep(scene, device, grid: SweepGrid | None = None, methods: Sequence[st
     Each row carries ``meta`` only on the first row: scene, size, device, masks, build times.
     """
     from ssr_cl.ssr_params import SsrParams
-    from ssr_cl.render import SingleDeviceRenderer
+    from ssr_cl.renderer import SingleDeviceRenderer
     from ssr_cl.settings import RenderSettings
 
     grid = grid or SweepGrid()
@@ -545,7 +545,9 @@ def cmd_sweep(args) -> int:
     grid = SweepGrid.quick() if args.quick else SweepGrid()
     if args.repeats:
         grid = dataclasses.replace(grid, repeats=max(1, args.repeats))
-    scene = load_scene(args.scene).with_size(w, h)
+    from ssr_cl.overrides import parse_set
+
+    scene = load_scene(args.scene, parse_set(args.overrides)).with_size(w, h)
     device = _pick_device(args)
     rows = run_sweep(scene, device, grid, methods, progress=lambda s: print(f"sweep: {s}", file=sys.stderr))
     stem = Path(args.output)

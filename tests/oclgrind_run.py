@@ -35,7 +35,7 @@ from ssr_cl.devices import Device
 from ssr_cl.passes.base import PassContext, allocate
 from ssr_cl.passes.ssr import SsrParams, SsrPass
 from ssr_cl.programs import ProgramCache
-from ssr_cl.render import SingleDeviceRenderer
+from ssr_cl.renderer import SingleDeviceRenderer
 from ssr_cl.scene import scene_from_dict
 from ssr_cl.settings import RenderSettings
 from ssr_cl.stage import DeviceStage

@@ -9,7 +9,7 @@ from ssr_cl.devices import Roles
 from ssr_cl.features import build_options, scene_features
 from ssr_cl.graph import compile_graph
 from ssr_cl.pipeline import HybridSchedule, SingleSchedule
-from ssr_cl.render import SingleDeviceRenderer, build_passes, port_table, wanted_images
+from ssr_cl.renderer import SingleDeviceRenderer, build_passes, port_table, wanted_images
 from ssr_cl.scene import load_scene, scene_from_dict
 from ssr_cl.settings import RenderSettings
 

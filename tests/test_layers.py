@@ -14,7 +14,8 @@ PACKAGE = Path(__file__).resolve().parent.parent / "ssr_cl"
 
 # modules that must import (and work) on a machine without pyopencl
 PURE = ("ssr_cl.graph", "ssr_cl.graph.describe", "ssr_cl.graph.placement", "ssr_cl.adapt",
-        "ssr_cl.mode_choice", "ssr_cl.settings", "ssr_cl.ssr_params", "ssr_cl.ssr_methods")
+        "ssr_cl.mode_choice", "ssr_cl.settings", "ssr_cl.ssr_params", "ssr_cl.ssr_methods",
+        "ssr_cl.overrides")
 
 
 def _module_name(path: Path) -> str:
@@ -79,7 +80,7 @@ def test_graph_and_records_do_not_import_the_device_layers():
     graph = import_graph()
     low = [m for m in graph if m.startswith("ssr_cl.graph") or m in PURE]
     device_side = {"ssr_cl.executor", "ssr_cl.stage", "ssr_cl.transfer", "ssr_cl.pipeline",
-                   "ssr_cl.devices", "ssr_cl.render", "ssr_cl.programs"}
+                   "ssr_cl.devices", "ssr_cl.renderer", "ssr_cl.programs"}
     for m in low:
         reach, todo = set(), [m]
         while todo:
