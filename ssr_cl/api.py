@@ -93,11 +93,17 @@ class RenderedFrame:
         return name in self.channels or (name in _PREFIX and bool(_group_channels(name, self.channels)))
 
     def write_exr(self, path, half: bool | None = None) -> Path:
-        """Write the frame as ``ssr-cl render`` would (atomic); ``half`` defaults to the
-        settings'. Returns the path."""
+        """Write the frame as ``ssr-cl render`` would (atomic, its folder made); ``half``
+        defaults to the settings'. Returns the path."""
         from ssr_cl.exr import write_exr
 
+        from ssr_cl.errors import SsrError
+
         use_half = self.settings.half if half is None else half
+        try:
+            Path(path).parent.mkdir(parents=True, exist_ok=True)  # as the command line does
+        except OSError as error:
+            raise SsrError(f"cannot create the folder of {path}: {error.strerror}") from None
         header = {k: v for k, v in self.header.items()}
         write_exr(path, self.channels, header, half=use_half)
         return Path(path)

@@ -136,3 +136,19 @@ def test_set_on_the_command_line(tmp_path, capsys):
     assert main(["render", str(MIRROR), "-o", str(out), "--set", "materials.x.roughness=1"]) == 1
     err = capsys.readouterr().err.splitlines()
     assert len(err) == 2 and "expected KEY=VALUE" in err[0] and "no entry named 'x'" in err[1]
+
+
+def test_the_readme_example_runs(tmp_path, monkeypatch):
+    readme = (SCENES.parent / "README.md").read_text(encoding="utf-8")
+    section = readme.split("## Python API", 1)[1]
+    code = section.split("```python\n", 1)[1].split("```", 1)[0]
+    assert 8 <= len([line for line in code.splitlines() if line.strip()]) <= 14  # "ten lines"
+    (tmp_path / "scenes").symlink_to(SCENES)
+    monkeypatch.chdir(tmp_path)
+    code = code.replace("width=320, height=180", f"width={W}, height={H}")  # keep the test small
+    namespace: dict = {}
+    exec(compile(code, "README.md", "exec"), namespace)
+    assert namespace["rgba"].shape == (H, W, 4) and namespace["normals"].shape == (H, W, 3)
+    assert namespace["depth"].shape == (H, W, 1) and namespace["png_pixels"].dtype == np.uint8
+    channels, _ = read_exr(tmp_path / "out" / "api.exr")
+    np.testing.assert_array_equal(channels["ssr.A"], namespace["confidence"])
