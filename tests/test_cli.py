@@ -106,3 +106,4 @@ def test_wheel_install_finds_the_kernels(tmp_path):
     for kernel in ("gbuffer.cl", "ssr.cl", "lighting.cl", "merge.cl", "reference.cl", "common.h", "bvh.h"):
         assert f"ssr_cl/kernels/{kernel}" in names, kernel
     assert "ssr_cl/data/ssr_cost_model.json" in names
+    assert "ssr_cl/graph/plan.py" in names and "ssr_cl/api.py" in names  # every subpackage
