@@ -143,9 +143,9 @@ def test_scene_file_errors(case, tmp_path, capsys):
 
 
 def test_missing_scene_file_and_folder(tmp_path, capsys):
-    for path in (tmp_path / "none.toml", tmp_path):
+    for path, fragment in ((tmp_path / "none.toml", "file not found"), (tmp_path, "is a directory")):
         status, _, err = run(["render", path, "-o", tmp_path / "o.exr"], capsys)
-        assert_one_line(status, err, 1, "file not found")
+        assert_one_line(status, err, 1, fragment)
 
 
 FLAG_ERRORS = [
