@@ -4,7 +4,6 @@ directory given as the scene."""
 
 from __future__ import annotations
 
-import os
 import re
 import signal
 import subprocess
