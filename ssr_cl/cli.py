@@ -272,7 +272,9 @@ def main(argv=None) -> int:
     try:
         with _sigterm_as_interrupt():
             args = build_parser().parse_args(argv)
-            return COMMANDS[args.command](args)
+            status = COMMANDS[args.command](args)
+            sys.stdout.flush()  # a closed pipe shows here, not in the interpreter's final flush
+            return status
     except BrokenPipeError:
         # the reader went away (``ssr-cl devices --json | head``): end quietly, as a shell tool
         # does; stdout goes to devnull so that the interpreter's final flush says nothing either
