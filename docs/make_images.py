@@ -1,6 +1,7 @@
 """Regenerate the pictures of the README: ``python docs/make_images.py``.
 
-- docs/images/mirror_floor.png: scenes/mirror_floor.toml at 640x360 in single mode with the
+- docs/images/mirror_floor.png: scenes/mirror_floor.toml from its camera path's first key at
+  640x360 in single mode with the
   ray-traced reference: beauty, direct lighting, the SSR reflection (radiance times
   confidence) and the reference reflection, tone-mapped side by side;
 - docs/images/trace.png: the time line of a pipelined hybrid run (``--mode hybrid --frames 8
@@ -13,6 +14,7 @@
   (``bench.ssr_quality.quality``).
 """
 
+import dataclasses
 from pathlib import Path
 
 import matplotlib
@@ -31,6 +33,8 @@ ROOT = Path(__file__).resolve().parent.parent
 
 def main() -> None:
     scene = load_scene(ROOT / "scenes" / "mirror_floor.toml").with_size(640, 360)
+    # the picture shows the camera path's first key (a still uses [camera] since issue 16)
+    scene = dataclasses.replace(scene, camera=scene.camera_at(0, 2))
     roles = choose_roles(list_devices())
     _, frame = next(SingleSchedule(scene, RenderSettings(reference=True), roles).frames(1))
     im = frame.images
