@@ -1,7 +1,8 @@
 """SSR quality at the defaults, per bundled scene: coverage, wrong colours, time (issue 13).
 
-    python -m bench.ssr_quality [--quick] [--json OUT] [--scenes a,b] [--methods linear,dda]
+    python -m bench.ssr_quality [--quick] [--json OUT] [--scenes a,b] [--methods linear,dda,hiz]
                                 [--width W --height H] [--set name=value ...] [--device SPEC]
+                                [--pictures DIR]
 
 Each scene is rendered once with the ray-traced reference (``SingleDeviceRenderer``, as
 ``ssr_cl.sweep`` does), then the SSR pass alone runs per method at ``SsrParams()`` (plus any
@@ -25,6 +26,11 @@ on screen (``ref.A > 0.5``, as the sweep decides it):
 - ``off_vs_conv``: of the hits that the converged march also finds, the share whose colour
   differs from the converged march's by more than 0.1 tone-mapped: the tracer's own error
   (streaks, bands, rings, moiré), the part a march setting can remove.
+
+``--pictures DIR`` writes ``DIR/ssr_quality_SCENE.png``: a row a method, with the beauty
+(merged with that method's reflection), its ``ssr`` (rgb times confidence), the reference's
+``ref`` (rgb times A) and a map of the near-mirror pixels: green found and right, red found and
+off, yellow visible in the reference but missed, blue found where the reference is off screen.
 
 The issue's targets: on glossy_corridor and heavy, ``off_share`` <= 1 % and ``coverage`` >= 90 %.
 Images are 480x270 (``--quick``: 240x135), or the scene's own size when smaller.
@@ -111,6 +117,38 @@ def measure_scene(path, device, params, methods, size, repeats, warmup) -> dict:
     return result, frame, runner
 
 
+def picture(path, frame, outs: dict) -> None:
+    """The rows of ``--pictures`` (module docstring) for one scene; ``outs``: method -> debug
+    outputs of that method's SSR run."""
+    import numpy as np
+
+    from ssr_cl.exr import tonemap, write_png
+    from ssr_cl.sweep import tonemap as tm01
+
+    im = frame.images
+    direct, ref = im["direct"], im["ref"]
+    rough = im["orm"][1]
+    mirror = np.isfinite(im["depth"]) & (im["depth"] > 0) & (rough <= NEAR_MIRROR)
+    visible = ref[3] > 0.5
+    rows = []
+    for method, out in outs.items():
+        ssr = out["ssr"].astype(np.float32)
+        refl = ssr[:3] * ssr[3]
+        # the beauty's own merge weights are the merge pass's; here the reflection is shown
+        # added over direct, as a preview of what this method contributes
+        beauty = direct + refl * (rough <= NEAR_MIRROR)
+        hit = out["ssr_status"] == 1
+        off = np.abs(tm01(ssr[:3]) - tm01(ref[:3])).max(axis=0) > OFF
+        code = np.zeros(im["depth"].shape + (3,), np.uint8)
+        code[mirror & hit & visible & ~off] = (40, 170, 60)
+        code[mirror & hit & visible & off] = (220, 40, 40)
+        code[mirror & ~hit & visible] = (240, 210, 40)
+        code[mirror & hit & ~visible] = (60, 90, 230)
+        rows.append(np.concatenate([tonemap(beauty), tonemap(refl), tonemap(ref[:3] * ref[3]), code], axis=1))
+    gap = np.full((2,) + rows[0].shape[1:], 255, np.uint8)
+    write_png(path, np.concatenate([r for row in rows for r in (row, gap)][:-1], axis=0))
+
+
 def _value(text: str):
     for kind in (int, float):
         try:
@@ -125,13 +163,14 @@ def main(argv=None) -> int:
     ap.add_argument("--quick", action="store_true", help="240x135, one timed run")
     ap.add_argument("--json", metavar="OUT", help="write the results as JSON")
     ap.add_argument("--scenes", default=",".join(SCENES), help="comma-separated scene names")
-    ap.add_argument("--methods", default="linear,dda")
+    ap.add_argument("--methods", default="linear,dda,hiz")
     ap.add_argument("--width", type=int)
     ap.add_argument("--height", type=int)
     ap.add_argument("--repeats", type=int)
     ap.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
                     help="an SsrParams field away from its default (repeatable)")
     ap.add_argument("--device", metavar="SPEC", help="the device (default: the main device)")
+    ap.add_argument("--pictures", metavar="DIR", help="write a picture a scene (module docstring)")
     args = ap.parse_args(argv)
 
     from bench.common import device_info, host_info, print_table, write_json
@@ -149,9 +188,13 @@ def main(argv=None) -> int:
 
     rows, scenes = [], {}
     for name in [s.strip() for s in args.scenes.split(",") if s.strip()]:
-        res, _, _ = measure_scene(ROOT / "scenes" / f"{name}.toml", device, params, methods, size,
-                                  repeats, 0 if args.quick else 1)
+        res, frame, runner = measure_scene(ROOT / "scenes" / f"{name}.toml", device, params, methods,
+                                           size, repeats, 0 if args.quick else 1)
         scenes[name] = res
+        if args.pictures:
+            Path(args.pictures).mkdir(parents=True, exist_ok=True)
+            picture(Path(args.pictures) / f"ssr_quality_{name}.png", frame,
+                    {m: runner.outputs(m, params) for m in methods})
         for method, q in res["methods"].items():
             target = TARGETS.get(name)
             met = None if target is None or q["coverage"] is None else (

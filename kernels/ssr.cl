@@ -581,6 +581,152 @@ __kernel void ssr_dda(SSR_KERNEL_ARGS) {
     SSR_WRITE(status, hp, conf, steps);
 }
 
+/* ssr_hiz: the screen-space ray of ssr_dda (clipped to the near and far planes, the frustum's
+ * reach and here also the screen, 1/w interpolated perspective-correctly), traversed through the
+ * min-max depth pyramid of hiz.cl (Uludag, "Hi-Z Screen-Space Cone-Traced Reflections", GPU
+ * Pro 5; AMD FidelityFX SSSR) instead of in fixed strides. Each step visits one cell of the
+ * current level: the ray's depth interval from where it is to where it leaves the cell is
+ * tested against the cell's [lowest, highest + thickness] depth; no overlap: the ray jumps past
+ * the cell and goes up a level (empty space is crossed in few steps), overlap: it goes down a
+ * level at the same place; at level 0 an overlap is a candidate hit in that pixel (not the
+ * starting pixel, and not on the march's own surface: ssr_self_hit), placed where the ray
+ * meets the pixel's depth. Level 0 holds each pixel's tangent-plane depth range, so a ray that
+ * crosses a surface seen at a grazing angle cannot slip between two pixel centres. A ray
+ * behind a surface by more than its thickness passes on. At most max_steps cell visits (the
+ * step cap); no jitter: the traversal visits every pixel the ray crosses, so there is no step
+ * aliasing to hide. ssr_steps counts cell visits. */
+#define HIZ_MAX_LEVELS 14 /* ssr_cl.graph.images.HIZ_MAX_LEVELS */
+
+/* Cells across at a level: ceil(width / 2^level) (ceil of ceil of halves). */
+SSR_INLINE int hiz_cells(int n, int level) { return (n + (1 << level) - 1) >> level; }
+
+__kernel void ssr_hiz(SSR_KERNEL_ARGS, __global const float *ssr_hiz) {
+    SSR_PIXEL_OF_ITEM(x, y);
+    if (x >= width || y >= height) return;
+    const int npix = width * height;
+    const int i = y * width + x;
+    const float near = cam->near_plane, far = cam->far_plane;
+
+    float3 o, r;
+    float4 plane;
+    if (!ssr_setup(cam, x, y, i, npix, ssr_depth, ssr_normal, ssr_material, roughness_cutoff,
+                   start_offset, &o, &r, &plane)) {
+        SSR_WRITE(SSR_SKIPPED, (float2)(-1.0f), 0.0f, 0);
+        return;
+    }
+    const float d0 = -o.z;
+    if (!(d0 >= near && d0 <= far)) {
+        SSR_WRITE(SSR_OFFSCREEN, (float2)(-1.0f), 0.0f, 0);
+        return;
+    }
+
+    /* the ray of ssr_dda: max_distance, clipped to the near and far planes and the reach */
+    float len3 = max_distance;
+    int clipped = 0;
+    if (r.z > 0.0f) {
+        float l = (d0 - near) / r.z;
+        if (l < len3) { len3 = l; clipped = 1; }
+    } else if (r.z < 0.0f) {
+        float l = (far - d0) / -r.z;
+        if (l < len3) { len3 = l; clipped = 1; }
+    }
+    float th = cam->tan_half_fov_y, ta = th * cam->aspect;
+    float reach = length(o) + far * sqrt(1.0f + th * th + ta * ta);
+    if (reach < len3) { len3 = reach; clipped = 1; }
+    len3 = fmax(len3, 0.0f);
+
+    float3 e = o + r * len3;
+    float k0 = 1.0f / d0, k1 = 1.0f / fmax(-e.z, near);
+    float2 p0 = ssr_project(cam, o), p1 = ssr_project(cam, e);
+    float2 delta = p1 - p0;
+    if (dot(delta, delta) < 1e-4f) { /* degenerate screen ray: cover at least 0.01 px */
+        p1 += (float2)(0.01f);
+        delta = p1 - p0;
+    }
+    float3 q0 = o * k0, dq = e * k1 - q0;
+    /* and to the screen: u = 1 is then on its border, and a step of 0.01 px stays a step */
+    float ucx = delta.x > 0.0f ? ((float)width - p0.x) / delta.x : delta.x < 0.0f ? -p0.x / delta.x : INFINITY;
+    float ucy = delta.y > 0.0f ? ((float)height - p0.y) / delta.y : delta.y < 0.0f ? -p0.y / delta.y : INFINITY;
+    float uc = fmin(ucx, ucy);
+    if (uc < 1.0f) {
+        k1 = k0 + (k1 - k0) * uc;
+        delta *= uc;
+        dq *= uc;
+        clipped = 1;
+    }
+    const float dk = k1 - k0;
+    const float len = fmax(fabs(delta.x), fabs(delta.y));
+    const float eps = 0.01f / len; /* a hundredth of a pixel along the major axis */
+    const float idx = 1.0f / delta.x, idy = 1.0f / delta.y; /* +-inf on an axis-parallel ray */
+
+    int off[HIZ_MAX_LEVELS];
+    int nlev = 0, acc = 0;
+    for (int l = 0; l < HIZ_MAX_LEVELS; ++l) {
+        off[l] = acc;
+        nlev = l + 1;
+        int cw = hiz_cells(width, l), ch = hiz_cells(height, l);
+        if (cw == 1 && ch == 1) break;
+        acc += cw * ch;
+    }
+
+    const int cap = min(max_steps, SSR_MAX_STEPS);
+    const float th0 = thickness;
+    int status = SSR_STEP_CAP;
+    int steps = cap;
+    float u = 0.0f, u_hit = 0.0f;
+    int level = 0;
+    float2 hp = (float2)(-1.0f);
+    for (int s = 1; s <= cap; ++s) {
+        if (u > 1.0f) { status = clipped ? SSR_OFFSCREEN : SSR_MAX_DISTANCE; steps = s - 1; break; }
+        float2 p = p0 + delta * u;
+        if (!ssr_on_screen(p, width, height)) { status = SSR_OFFSCREEN; steps = s; break; }
+        const int ix = (int)p.x, iy = (int)p.y;
+        const int cx = ix >> level, cy = iy >> level;
+        const float size = (float)(1 << level);
+        float ux = ((delta.x > 0.0f ? (float)(cx + 1) : (float)cx) * size - p0.x) * idx;
+        float uy = ((delta.y > 0.0f ? (float)(cy + 1) : (float)cy) * size - p0.y) * idy;
+        ux = delta.x != 0.0f ? ux : INFINITY;
+        uy = delta.y != 0.0f ? uy : INFINITY;
+        const float ue = fmax(fmin(ux, uy), u); /* where the ray leaves the cell */
+        const float ub = fmin(ue, 1.0f);
+        const float za = 1.0f / (k0 + dk * u), zb = 1.0f / (k0 + dk * ub);
+        const float zlo = fmin(za, zb), zhi = fmax(za, zb);
+        const float2 c = vload2(off[level] + cy * hiz_cells(width, level) + cx, ssr_hiz);
+        const int own = level == 0 && ix == x && iy == y; /* the starting pixel: never tested */
+        const int overlap = !own && zhi >= c.x && zlo <= c.y + (th0 + thickness_depth * c.y);
+        if (overlap && level > 0) { --level; continue; }
+        if (overlap) {
+            const float db = ssr_depth[iy * width + ix];
+            if (!ssr_self_hit(cam, plane, ix, iy, db, self_hit)) {
+                /* where the ray meets the pixel's depth, kept inside the pixel's part of it */
+                float uh = (1.0f / db - k0) / dk;
+                uh = fmax(u, fmin(uh, ub - eps)); /* NaN (dk = 0) -> u */
+                status = SSR_HIT;
+                steps = s;
+                u_hit = uh;
+                hp = p0 + delta * uh;
+                hp.x = fmin(fmax(hp.x, (float)ix), (float)ix + 0.99990f);
+                hp.y = fmin(fmax(hp.y, (float)iy), (float)iy + 0.99990f);
+                break;
+            }
+        }
+        u = ue + eps;
+        level = level + 1 < nlev ? level + 1 : level;
+    }
+
+    float t_hit = 0.0f;
+    if (status == SSR_HIT) {
+        float kh = k0 + dk * u_hit;
+        float3 ph = (q0 + dq * u_hit) / kh; /* perspective-correct view-space hit point */
+        t_hit = length(ph - o);
+        status = ssr_accept(cam, width, npix, hp, ssr_depth, ssr_normal, r);
+    }
+    float conf = status == SSR_HIT
+                     ? ssr_confidence(hp, width, height, t_hit, max_distance, edge_fade, distance_fade)
+                     : 0.0f;
+    SSR_WRITE(status, hp, conf, steps);
+}
+
 #pragma OPENCL FP_CONTRACT OFF
 
 /* ssr_linear8: ssr_linear over 8 consecutive pixels of a row per work-item, in float8 lanes,

@@ -17,12 +17,14 @@ from ssr_cl.features import SceneFeatures, build_options, scene_features
 from ssr_cl.graph import Plan, compile_graph
 from ssr_cl.passes.compact import CompactPass
 from ssr_cl.passes.gbuffer import GBufferPass
+from ssr_cl.passes.hiz import HizPass
 from ssr_cl.passes.lighting import LightingPass
 from ssr_cl.passes.merge import MergePass
 from ssr_cl.passes.pack import PackPass
 from ssr_cl.passes.reference import ReferencePass
 from ssr_cl.passes.ssr import SsrPass
 from ssr_cl.settings import RenderSettings
+from ssr_cl.ssr_methods import method as ssr_method
 from ssr_cl.stage import Frame
 
 # Images read back for the EXR (DESIGN.md "EXR channels"); "ref" only with --reference.
@@ -44,6 +46,8 @@ def build_passes(scene, settings: RenderSettings, features: SceneFeatures | None
         passes["pack"] = PackPass()
         if settings.compact:
             passes["compact"] = CompactPass(settings.ssr_method, settings.ssr, scene.camera.far)
+        if ssr_method(settings.ssr_method).pyramid:
+            passes["hiz"] = HizPass()
         passes["ssr"] = SsrPass(settings.ssr_method, settings.ssr, debug=settings.ssr_debug,
                                 compact=settings.compact, lanes="auto")
     if settings.reference:

@@ -40,6 +40,8 @@ class SsrMethod:
     reach           metres a reflected ray can travel, before the far-plane clamp (compaction's
                     reachable rows)
     reference       the name of its numpy march in ``ssr_reference`` (a method of ``_Frame``)
+    pyramid         True when it marches through the min-max depth pyramid of the ``hiz`` pass
+                    (built on the SSR device: the pass runs wherever the march runs)
     """
 
     name: str
@@ -51,6 +53,7 @@ class SsrMethod:
     reach: Callable[[SsrParams], float] = lambda p: p.max_distance
     reference: str = ""
     description: str = ""
+    pyramid: bool = False
 
 
 REGISTRY: dict[str, SsrMethod] = {
@@ -68,6 +71,13 @@ REGISTRY: dict[str, SsrMethod] = {
             reference="dda",  # rays also stop at the screen edge: the cost model's b absorbs it
             description="McGuire and Mara's screen-space DDA (stride pixels a step)",
         ),
+        SsrMethod(
+            "hiz", kernel="ssr_hiz", vector_kernel=None, sweep_axis="max_steps",
+            converged={"step_length": 0.05, "stride": 1.0, "max_distance": INF, "max_steps": 4096},
+            reference="pixels",  # the numpy mirror visits every pixel: the pyramid must not change it
+            description="hierarchical traversal of a min-max depth pyramid (Hi-Z, Uludag 2014)",
+            pyramid=True,
+        ),
     )
 }
 
@@ -79,7 +89,7 @@ def method(name: str) -> SsrMethod:
     try:
         return REGISTRY[name]
     except KeyError:
-        raise UsageError(f"unknown SSR method {name!r} (choose {' or '.join(METHODS)})") from None
+        raise UsageError(f"unknown SSR method {name!r} (choose {', '.join(METHODS)})") from None
 
 
 def march_reach(params: SsrParams, name: str, far: float) -> float:

@@ -1,4 +1,4 @@
-"""numpy reference of the two SSR marches of ``kernels/ssr.cl`` (tests, debugging).
+"""numpy reference of the SSR marches of ``kernels/ssr.cl`` (tests, debugging).
 
 The same math as the kernels, step for step, in float64 and one pixel at a time (fine for the
 small images of the tests; a 32x24 frame takes a fraction of a second). Inputs are the pack
@@ -14,9 +14,11 @@ boundary may decide differently: compare statistically (tests/test_ssr.py says h
 from __future__ import annotations
 
 import math
+from types import SimpleNamespace
 
 import numpy as np
 
+from ssr_cl.passes.hiz import pixel_spans
 from ssr_cl.passes.pack import oct_decode
 from ssr_cl.ssr_methods import method as ssr_method
 from ssr_cl.ssr_params import (
@@ -88,6 +90,7 @@ class _Frame:
         self.rough = np.asarray(material, dtype=np.float64)[0]
         self.color = np.asarray(color, dtype=np.float64)
         self.p = params
+        self.spans = None  # the hiz method's pixel depth spans, made on first use
 
     # -- shared pieces ------------------------------------------------------------------------
     def on_screen(self, px, py) -> bool:
@@ -296,6 +299,80 @@ class _Frame:
         ph = (q0 + dq * u_hit) / (k0 + dk * u_hit)
         t_hit = float(np.linalg.norm(ph - o))
         return self.accept(hp[0], hp[1], r), hp, t_hit, steps
+
+    # -- hiz ----------------------------------------------------------------------------------------
+    def pixels(self, x: int, y: int):
+        """The ``hiz`` method without its pyramid: the ray of ``dda`` (also clipped to the screen)
+        visits every pixel it crosses, each tested as a [lowest, highest + thickness] depth span
+        (``ssr_cl.passes.hiz.pixel_spans``). The hierarchy of ``ssr_hiz`` may only skip what this
+        finds empty, so the two agree (steps differ: cells there, pixels here; no step cap)."""
+        start = self.setup(x, y)
+        if start is None:
+            return STATUS_SKIPPED, None, 0.0, 0
+        o, r = start
+        p, cam = self.p, self.cam
+        d0 = -o[2]
+        if not (cam.near <= d0 <= cam.far):
+            return STATUS_OFFSCREEN, None, 0.0, 0
+        len3, clipped = p.max_distance, False
+        if r[2] > 0:
+            ln = (d0 - cam.near) / r[2]
+            if ln < len3:
+                len3, clipped = ln, True
+        elif r[2] < 0:
+            ln = (cam.far - d0) / -r[2]
+            if ln < len3:
+                len3, clipped = ln, True
+        ta = cam.tan * cam.aspect
+        reach = np.linalg.norm(o) + cam.far * math.sqrt(1 + cam.tan**2 + ta**2)
+        if reach < len3:
+            len3, clipped = reach, True
+        e = o + r * max(len3, 0.0)
+        k0, k1 = 1.0 / d0, 1.0 / max(-e[2], cam.near)
+        p0, p1 = np.array(cam.to_pixel(o)), np.array(cam.to_pixel(e))
+        delta = p1 - p0
+        if delta @ delta < 1e-4:
+            delta = p1 + 0.01 - p0
+        q0, dq = o * k0, e * k1 - o * k0
+        with np.errstate(divide="ignore"):
+            uc = min(((self.W - p0[0]) / delta[0]) if delta[0] > 0 else (-p0[0] / delta[0]) if delta[0] < 0 else math.inf,
+                     ((self.H - p0[1]) / delta[1]) if delta[1] > 0 else (-p0[1] / delta[1]) if delta[1] < 0 else math.inf)
+        if uc < 1.0:
+            k1, delta, dq, clipped = k0 + (k1 - k0) * uc, delta * uc, dq * uc, True
+        dk = k1 - k0
+        eps = 0.01 / max(abs(delta[0]), abs(delta[1]))
+        if self.spans is None:
+            self.spans = pixel_spans(SimpleNamespace(world_to_view=cam.w2v, tan_half_fov_y=cam.tan),
+                                     self.depth, self.enc)
+        lo_d, hi_d = self.spans
+        u, visits = 0.0, 0
+        for visits in range(1, 4 * (self.W + self.H) + 8):
+            if u > 1.0:
+                return (STATUS_OFFSCREEN if clipped else STATUS_MAX_DISTANCE), None, 0.0, visits - 1
+            px, py = p0 + delta * u
+            if not self.on_screen(px, py):
+                return STATUS_OFFSCREEN, None, 0.0, visits
+            ix, iy = int(px), int(py)
+            bounds = []
+            for axis, c in ((0, ix), (1, iy)):
+                if delta[axis] != 0:
+                    bounds.append(((c + 1 if delta[axis] > 0 else c) - p0[axis]) / delta[axis])
+            ue = max(min(bounds, default=math.inf), u)
+            ub = min(ue, 1.0)
+            za, zb = 1.0 / (k0 + dk * u), 1.0 / (k0 + dk * ub)
+            zl, zh = min(za, zb), max(za, zb)
+            c_lo, c_hi = lo_d[iy, ix], hi_d[iy, ix]
+            if ((ix, iy) != (x, y) and zh >= c_lo and zl <= c_hi + p.thickness + p.thickness_depth * c_hi
+                    and not self.self_hit(ix, iy, self.depth[iy, ix])):
+                with np.errstate(divide="ignore", invalid="ignore"):
+                    uh = (1.0 / self.depth[iy, ix] - k0) / dk if dk != 0 else u
+                uh = max(u, min(uh, ub - eps))
+                hx, hy = p0 + delta * uh
+                hp = (min(max(hx, ix), ix + 0.9999), min(max(hy, iy), iy + 0.9999))
+                ph = (q0 + dq * uh) / (k0 + dk * uh)
+                return self.accept(hp[0], hp[1], r), hp, float(np.linalg.norm(ph - o)), visits
+            u = ue + eps
+        return STATUS_STEP_CAP, None, 0.0, visits
 
 
 def march(camera, ssr_depth, ssr_normal, ssr_material, ssr_color, params: SsrParams | None = None,

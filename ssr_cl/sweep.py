@@ -175,11 +175,22 @@ class _SsrRunner:
         from ssr_cl.passes.base import allocate
         from ssr_cl.passes.ssr import SsrPass
 
+        from ssr_cl.passes.hiz import HizPass
+
         self.stage, self.w, self.h = stage, width, height
         self.ctx = dataclasses.replace(stage.ctx, settings=None)
         dbg = SsrPass("linear", debug=True)
-        self.debug_images = {**stage.images, **allocate(stage.device.context, list(dbg.outputs), width, height)}
+        self.hiz = HizPass()  # the pyramid of the methods that march through one
+        extra = [p for p in self.hiz.outputs if p.name not in stage.images]
+        self.images = {**stage.images, **allocate(stage.device.context, extra, width, height)}
+        self.debug_images = {**self.images, **allocate(stage.device.context, list(dbg.outputs), width, height)}
         self.host = {p.name: p.empty(width, height) for p in dbg.outputs}
+
+    def _run(self, p, images) -> list:
+        """The events of one SSR run: the pyramid build first where the method needs one (its
+        time counts: it is part of the method's cost)."""
+        events = [self.hiz.run(self.ctx, images)] if p.entry.pyramid else []
+        return events + [p.run(self.ctx, images, wait_for=events or None)]
 
     def build_seconds(self, method: str) -> dict:
         from ssr_cl.passes.ssr import SsrPass
@@ -188,7 +199,7 @@ class _SsrRunner:
         for debug in (False, True):
             before = dict(self.stage.programs.build_seconds)
             t0 = time.perf_counter()
-            SsrPass(method, debug=debug).run(self.ctx, self.debug_images).wait()
+            self._run(SsrPass(method, debug=debug), self.debug_images)[-1].wait()
             new = {k: v for k, v in self.stage.programs.build_seconds.items() if k not in before}
             out["debug" if debug else "production"] = sum(new.values()) if new else 0.0
             out[("debug" if debug else "production") + "_first_run_s"] = time.perf_counter() - t0
@@ -200,12 +211,12 @@ class _SsrRunner:
 
         p = SsrPass(method, params)
         for _ in range(warmup):
-            p.run(self.ctx, self.stage.images).wait()
+            self._run(p, self.images)[-1].wait()
         samples = []
         for _ in range(max(1, repeats)):
-            ev = p.run(self.ctx, self.stage.images)
-            ev.wait()
-            samples.append(event_ms(ev))
+            events = self._run(p, self.images)
+            events[-1].wait()
+            samples.append(sum(event_ms(ev) for ev in events))
         return samples
 
     def outputs(self, method, params) -> dict[str, np.ndarray]:
@@ -214,7 +225,7 @@ class _SsrRunner:
         from ssr_cl.passes.ssr import SsrPass
 
         p = SsrPass(method, params, debug=True)
-        ev = p.run(self.ctx, self.debug_images)
+        ev = self._run(p, self.debug_images)[-1]
         reads = [cl.enqueue_copy(self.stage.queue, self.host[o.name], self.debug_images[o.name],
                                  wait_for=[ev], is_blocking=False) for o in p.outputs]
         cl.wait_for_events(reads)

@@ -21,7 +21,7 @@ def _single(device, scene, **kw):
     return next(SingleSchedule(scene, settings, _roles(device)).frames(1))[1]
 
 
-@pytest.mark.parametrize("method", ["linear", "dda"])
+@pytest.mark.parametrize("method", ["linear", "dda", "hiz"])
 def test_compaction_changes_nothing_in_the_image(device, method):
     scene = growing_mirror(3.0, 61, 37)  # odd sizes: partial segments at the row ends
     params = SsrParams(step_length=0.05, max_distance=6.0, max_steps=256)

@@ -30,6 +30,7 @@ from ssr_cl.devices import Device, DeviceInfo, Roles
 from ssr_cl.errors import DeviceError, SceneError, UsageError
 from ssr_cl.memory import check_fits, estimate_bytes
 from ssr_cl.passes.base import PassContext, allocate
+from ssr_cl.passes.hiz import HizPass
 from ssr_cl.passes.pack import pack_reference
 from ssr_cl.passes.ssr import (
     STATUS_BACKFACE,
@@ -179,7 +180,7 @@ WALL_MIRROR = {"mesh": "plane", "size": [20.0, 20.0], "rotate": [90.0, 0.0, 0.0]
                "translate": [0.0, 0.5, 0.0], "material": "mirror"}  # normal +Z, facing the camera
 
 
-@pytest.mark.parametrize("method", ["linear", "dda"])
+@pytest.mark.parametrize("method", ["linear", "dda", "hiz"])
 def test_rays_straight_at_the_camera(device, method):
     """A mirror wall seen head-on, a box between it and the camera: every reflected ray heads
     back towards the camera (the centre one exactly, w -> 0). Expected: no accepted hit
@@ -197,7 +198,7 @@ def test_rays_straight_at_the_camera(device, method):
     assert (status == STATUS_OFFSCREEN).sum() > wall.sum() // 2, status_counts(images)
 
 
-@pytest.mark.parametrize("method", ["linear", "dda"])
+@pytest.mark.parametrize("method", ["linear", "dda", "hiz"])
 def test_zero_length_screen_ray(device, method):
     """Odd size, a mirror wall perpendicular to the view axis and nothing else: the centre
     pixel's reflection is its own line of sight reversed, a screen ray of length zero (DDA's
@@ -222,7 +223,7 @@ def test_rays_parallel_to_the_screen_axes(device):
     box = {**RED_BOX, "translate": [0.0, 0.4, -3.0]}
     data = scene_dict([floor, wall, box], position=(0.0, 0.4, 3.0), look_at=(0.0, 0.4, -3.0),
                       width=33, height=25)
-    for method in ("linear", "dda"):
+    for method in ("linear", "dda", "hiz"):
         images = both(device, data, ssr_method=method)
         hits = images["ssr_status"] == STATUS_HIT
         cx, cy = 16, 12
@@ -237,7 +238,7 @@ def test_grazing_reflections_on_a_long_floor(device):
     floor = {**FLOOR, "size": [40.0, 400.0]}
     box = {**RED_BOX, "extents": [2.0, 2.0, 2.0], "translate": [0.0, 1.0, -20.0]}
     data = scene_dict([floor, box], position=(0.0, 0.2, 0.0), look_at=(0.0, 0.3, -20.0), far=1000.0)
-    for method in ("linear", "dda"):
+    for method in ("linear", "dda", "hiz"):
         params = SsrParams(max_steps=128, max_distance=100.0, step_length=0.5)
         images = both(device, data, ssr=params, ssr_method=method)
         floor_px = images["material"] == 0
@@ -254,7 +255,7 @@ def test_rays_crossing_the_near_plane(device):
     steps. Expected: no accepted hit; the rays end offscreen (a few meet the floor itself within
     the thickness and are rejected as back-faces), finite output, for both methods."""
     data = scene_dict([FLOOR], position=(0.0, 2.0, 0.7), look_at=(0.0, 0.0, 0.0), near=0.5)
-    for method in ("linear", "dda"):
+    for method in ("linear", "dda", "hiz"):
         images = both(device, data, ssr_method=method)
         floor_px = images["material"] == 0
         assert floor_px.all()
@@ -305,7 +306,7 @@ def test_background_and_far_plane_depth(device):
     are background, the rest of the floor is in [near, far]."""
     floor = {**FLOOR, "size": [8.0, 100.0]}
     data = scene_dict([floor, RED_BOX], position=(0.0, 1.0, 4.0), look_at=(0.0, 0.8, -10.0), far=6.0)
-    for method in ("linear", "dda"):
+    for method in ("linear", "dda", "hiz"):
         images = both(device, data, ssr_method=method)
         miss = images["material"] < 0
         assert miss[0].all(), "the top row is sky"
@@ -349,7 +350,7 @@ def test_max_distance_huge(device, max_distance):
     """MaxDistance 1e30 m and +inf: ceil(MaxDistance / RayStepLength) overflows int, so the
     march is bounded by max_steps alone; the distance fade of an infinite ray is 1. Expected:
     the mirror floor still reflects the box (hits, confidence in (0, 1]), steps <= max_steps."""
-    for method in ("linear", "dda"):
+    for method in ("linear", "dda", "hiz"):
         images = both(device, scene_dict(BASIC), ssr=SsrParams(max_distance=max_distance, max_steps=200),
                       ssr_method=method)
         hit = images["ssr_status"] == STATUS_HIT
@@ -361,7 +362,7 @@ def test_thickness_0(device):
     """Thickness 0: only a crossing of the depth buffer between two samples counts. Expected:
     the mirror floor still finds the box (fewer or as many hits as with the default
     thickness), for both methods."""
-    for method in ("linear", "dda"):
+    for method in ("linear", "dda", "hiz"):
         thin = both(device, scene_dict(BASIC), ssr=SsrParams(thickness=0.0), ssr_method=method)
         n_thin = int((thin["ssr_status"] == STATUS_HIT).sum())
         assert n_thin > 10, (method, status_counts(thin))
@@ -575,7 +576,7 @@ def _planted_gbuffer(w=W, h=H, seed=6):
     return packed, bad
 
 
-@pytest.mark.parametrize("method, lanes", [("linear", 8), ("linear", 1), ("dda", 1)])
+@pytest.mark.parametrize("method, lanes", [("linear", 8), ("linear", 1), ("dda", 1), ("hiz", 1)])
 def test_nan_and_inf_in_the_packed_gbuffer_are_contained(device, method, lanes):
     """NaN, +-Inf, zero and negative depths, NaN/Inf/out-of-range octahedral codes, NaN/-Inf
     roughness and Inf/NaN colours planted in the packed G-buffer, given straight to the SSR
@@ -593,7 +594,10 @@ def test_nan_and_inf_in_the_packed_gbuffer_are_contained(device, method, lanes):
     ctx = PassContext(queue, ProgramCache(ctx_cl), W, H, cbuf, None, None)
     images = allocate(ctx_cl, p.inputs + p.outputs, W, H)
     for port in p.inputs:
-        cl.enqueue_copy(queue, images[port.name], np.ascontiguousarray(packed[port.name], port.dtype))
+        if port.name in packed:
+            cl.enqueue_copy(queue, images[port.name], np.ascontiguousarray(packed[port.name], port.dtype))
+    if p.entry.pyramid:  # the pyramid is built from the same planted inputs
+        HizPass().run(ctx, images).wait()
     p.run(ctx, images).wait()
     out = {}
     for port in p.outputs:

@@ -55,7 +55,7 @@ def analytic_hits(frame):
     return hit, on_screen, px, q
 
 
-@pytest.mark.parametrize("method", ["linear", "dda"])
+@pytest.mark.parametrize("method", ["linear", "dda", "hiz"])
 def test_ssr_hit_pixel_matches_the_analytic_mirror(device, method):
     scene = mirror_scene()
     params = SsrParams(step_length=0.01, max_distance=8.0, max_steps=1024, thickness=0.05)

@@ -23,6 +23,7 @@ from ssr_cl import ssr_reference
 from ssr_cl.camera import CameraMatrices
 from ssr_cl.errors import UsageError
 from ssr_cl.passes.base import PassContext, allocate
+from ssr_cl.passes.hiz import HizPass
 from ssr_cl.passes.pack import pack_reference
 from ssr_cl.passes.ssr import (
     STATUS_HIT,
@@ -34,7 +35,7 @@ from ssr_cl.passes.ssr import (
 )
 
 MF = cl.mem_flags
-METHODS = ("linear", "dda")
+METHODS = ("linear", "dda", "hiz")
 
 
 # --------------------------------------------------------------------------------------------
@@ -48,14 +49,18 @@ def make_camera(position=(0.0, 1.0, 3.0), look_at=(0.0, 0.6, 0.0), fov_y=50.0, w
 
 
 def run_ssr(env, cam: CameraMatrices, packed, method="linear", params=None, settings=None, lanes=8):
-    """Run SsrPass(debug=True) on numpy inputs; returns its outputs as numpy arrays."""
+    """Run SsrPass(debug=True) on numpy inputs (after the HizPass for a method that marches
+    through the depth pyramid); returns its outputs as numpy arrays."""
     p = SsrPass(method, params, debug=True, lanes=lanes)
     W, H = cam.width, cam.height
     cbuf = cl.Buffer(env.context, MF.READ_ONLY | MF.COPY_HOST_PTR, hostbuf=cam.pack())
     ctx = PassContext(env.queue, env.programs, W, H, cbuf, None, settings)
     images = allocate(env.context, p.inputs + p.outputs, W, H)
     for port in p.inputs:
-        cl.enqueue_copy(env.queue, images[port.name], np.ascontiguousarray(packed[port.name], port.dtype))
+        if port.name in packed:
+            cl.enqueue_copy(env.queue, images[port.name], np.ascontiguousarray(packed[port.name], port.dtype))
+    if p.entry.pyramid:
+        HizPass().run(ctx, images).wait()
     p.run(ctx, images).wait()
     out = {}
     for port in p.outputs:
@@ -176,12 +181,17 @@ PARAM_SETS = [
 @pytest.mark.parametrize("method", METHODS)
 def test_matches_reference(cl_env, method, params):
     cam, _, packed = scene("room")
+    if method == "hiz":  # its reference visits pixels, the kernel cells: no common step cap
+        params = params.replace(max_steps=4096)
     got = run_ssr(cl_env, cam, packed, method, params)
     ref = reference("room", method, params)
     # The kernel is float32, the reference float64: a sample within rounding of a depth or a
-    # pixel boundary may decide differently, so ask for 97 % agreement, not 100 %.
+    # pixel boundary may decide differently, so ask for 97 % agreement, not 100 %. hiz with
+    # self_hit 0: every pixel of the march's own plane overlaps the ray (its depth span holds
+    # the ray's start) and only the sign of a height of ~1e-7 m rejects it; on the side wall,
+    # whose rays run along pixel centres, rounding then moves 17 hits by one pixel: 95 %.
     same = got["ssr_status"] == ref["ssr_status"]
-    assert same.mean() >= 0.97, np.bincount((got["ssr_status"] * 7 + ref["ssr_status"]).ravel())
+    assert same.mean() >= (0.95 if method == "hiz" and params.self_hit == 0 else 0.97), np.bincount((got["ssr_status"] * 7 + ref["ssr_status"]).ravel())
     both = (got["ssr_status"] == STATUS_HIT) & (ref["ssr_status"] == STATUS_HIT)
     assert both.sum() > 200  # the scene has plenty of reflections
     err = np.abs(got["ssr_hit_px"] - ref["ssr_hit_px"]).max(axis=0)[both]

@@ -38,12 +38,15 @@ class Port:
     crossing: str | None = None  # the Region field a copy carries, None: the whole image
     fill: Any = None  # the destination's value outside the copied part
     record: bool = False  # read to the host after its producer; never copied as an image
+    pyramid: bool = False  # ``channels`` values a cell of every level of a 2x2 pyramid (hiz_levels)
 
     def shape(self, width: int, height: int) -> tuple[int, ...]:
         if self.elements is not None:
             return (self.elements,)
         if self.per_segment:
             return (self.channels * height * (-(-width // 8)),)
+        if self.pyramid:
+            return (self.channels * sum(w * h for w, h, _ in hiz_levels(width, height)),)
         return (height, width) if self.channels == 1 else (self.channels, height, width)
 
     def nbytes(self, width: int, height: int) -> int:
@@ -55,12 +58,29 @@ class Port:
     @property
     def layout(self) -> tuple:
         """What producer and consumer must agree on: channels, element type, size rule."""
-        return (self.channels, np.dtype(self.dtype).str, self.per_segment, self.elements)
+        return (self.channels, np.dtype(self.dtype).str, self.per_segment, self.elements, self.pyramid)
 
     def describe_layout(self) -> str:
         size = (f"{self.elements} elements" if self.elements is not None
-                else "per segment" if self.per_segment else "per pixel")
+                else "per segment" if self.per_segment
+                else "per pyramid cell" if self.pyramid else "per pixel")
         return f"{self.channels} x {np.dtype(self.dtype).name} {size}"
+
+
+HIZ_MAX_LEVELS = 14  # kernels/ssr.cl's HIZ_MAX_LEVELS: 1 x 1 top cells up to 8192 pixels
+
+
+def hiz_levels(width: int, height: int) -> tuple[tuple[int, int, int], ...]:
+    """(cells across, cells down, offset in cells) of each level of the min-max depth pyramid
+    (kernels/hiz.cl): level 0 a cell a pixel, each next level ceil(half) of the one below, up
+    to the first 1 x 1 level, at most ``HIZ_MAX_LEVELS`` levels."""
+    levels, w, h, off = [], max(int(width), 1), max(int(height), 1), 0
+    while True:
+        levels.append((w, h, off))
+        if (w == 1 and h == 1) or len(levels) == HIZ_MAX_LEVELS:
+            return tuple(levels)
+        off += w * h
+        w, h = -(-w // 2), -(-h // 2)
 
 
 def _table(*ports: Port) -> dict[str, Port]:
@@ -95,6 +115,9 @@ IMAGES: dict[str, Port] = _table(
          producer="compact", crossing="segments"),
     Port("ssr_region", 1, i32, "count, reflective rows, reachable rows (8 ints)", elements=8,
          producer="compact", record=True),
+    # hiz: the min-max depth pyramid of the hiz method, built on the SSR device
+    Port("ssr_hiz", 2, f32, "min-max depth pyramid: (lowest, highest) depth a cell, level 0 the "
+         "depth range of each pixel's tangent plane", producer="hiz", pyramid=True),
     # SSR (and its debug outputs); outside the reflective rows nothing was marched
     Port("ssr", 4, f16, "reflected radiance rgb, confidence in [0, 1]", producer="ssr", crossing="rows",
          fill=np.uint16(0)),

@@ -50,6 +50,7 @@ DEFAULT_GRAPH: tuple[Node, ...] = (
     Node("lighting"),
     Node("pack"),
     Node("compact"),
+    Node("hiz", role="ssr"),  # the depth pyramid of the hiz method, where the march runs
     Node("ssr", role="ssr"),
     Node("merge", history=("ssr",)),
     Node("reference"),

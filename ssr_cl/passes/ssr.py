@@ -61,7 +61,9 @@ class SsrPass:
         self.params = params if params is not None else SsrParams()
         self.debug = bool(debug)
         self.compact = bool(compact)
-        self.inputs = type(self).inputs + (self.compact_inputs if self.compact else ())
+        self.pyramid_inputs = ports("ssr_hiz") if entry.pyramid else ()
+        self.inputs = (type(self).inputs + (self.compact_inputs if self.compact else ())
+                       + self.pyramid_inputs)
         self.outputs = self.main_outputs + (self.debug_outputs if self.debug else ())
         self._no_segments: dict = {}  # context -> a 4-byte stand-in for ssr_segments
 
@@ -112,6 +114,7 @@ class SsrPass:
             *(images[p.name] for p in type(self).inputs),
             images["ssr_segments"] if self.compact else self._stand_in(ctx.context),
             *(images[p.name] for p in self.outputs),
+            *(images[p.name] for p in self.pyramid_inputs),  # after the outputs (kernels/ssr.cl)
         ]
         if self.compact:
             fills = [cl.enqueue_fill_buffer(ctx.queue, images[p.name], self.FILL[p.name], 0,

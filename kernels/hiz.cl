@@ -1,0 +1,81 @@
+/* hiz.cl: the min-max depth pyramid of the `hiz` SSR method, built on the SSR device from the
+ * depth and normals it receives (so the copy between the devices does not grow).
+ *
+ * Layout of ssr_hiz (float, interleaved pairs): level 0 has one (zlo, zhi) pair a pixel, level
+ * l > 0 one pair a cell of 2^l x 2^l pixels, ceil(W / 2^l) x ceil(H / 2^l) cells, row-major;
+ * the levels follow each other (level l starts after all cells of the levels below it), up to
+ * the first level of 1 x 1 cells, at most HIZ_MAX_LEVELS (ssr.cl) levels in all
+ * (ssr_cl.graph.images.hiz_levels gives the sizes and offsets).
+ *
+ *   hiz_spans   level 0: the depth range the surface seen at a pixel covers inside the pixel's
+ *               square, from its tangent plane (the depth and the octahedral normal):
+ *               d in [db / (1 + rho), db / (1 - rho)], rho = the plane's depth slope over half a
+ *               pixel in x plus in y, relative to n . view direction. rho is at most
+ *               HIZ_SLOPE_MAX * tan(fov_y / 2) / height, the slope of a plane seen HIZ_SLOPE_MAX
+ *               times foreshortened (about 7 degrees to the view ray), so that a surface seen
+ *               edge-on (a silhouette) does not become a wall. A surface seen at a grazing angle
+ *               changes depth by more than the thickness from one pixel centre to the next;
+ *               tested at the centre only, a ray slips between the two (dotted misses); tested
+ *               against its span, the surface is closed.
+ *               Background (depth not in (0, inf)) is (+inf, -inf): empty, never overlapped.
+ *   hiz_reduce  level l from level l - 1: min of the zlo and max of the zhi of the (up to) 2x2
+ *               children that exist.
+ *
+ * The numpy mirror is ssr_cl.passes.hiz.pyramid_reference.
+ */
+#include "common.h"
+#pragma OPENCL FP_CONTRACT OFF
+
+#ifndef HIZ_SLOPE_MAX
+#define HIZ_SLOPE_MAX 8.0f
+#endif
+
+__kernel void hiz_spans(__constant const Camera *cam, const int width, const int height,
+                        __global const float *ssr_depth, __global const half *ssr_normal,
+                        __global float *ssr_hiz) {
+    const int x = get_global_id(0), y = get_global_id(1);
+    if (x >= width || y >= height) return;
+    const int npix = width * height, i = y * width + x;
+    const float db = ssr_depth[i];
+    float lo = INFINITY, hi = -INFINITY;
+    if (db > 0.0f && db < INFINITY) {
+        lo = db;
+        hi = db;
+        float2 e = (float2)(vload_half(i, ssr_normal), vload_half(npix + i, ssr_normal));
+        if (fabs(e.x) <= 1.0f && fabs(e.y) <= 1.0f) {
+            float3 nw = oct_decode(e);
+            __constant const float *m = cam->world_to_view;
+            float3 n = (float3)(m[0] * nw.x + m[1] * nw.y + m[2] * nw.z,
+                                m[4] * nw.x + m[5] * nw.y + m[6] * nw.z,
+                                m[8] * nw.x + m[9] * nw.y + m[10] * nw.z);
+            const float ta = cam->tan_half_fov_y * cam->aspect, tt = cam->tan_half_fov_y;
+            float dx = (((float)x + 0.5f) * (2.0f / cam->width) - 1.0f) * ta;
+            float dy = (1.0f - ((float)y + 0.5f) * (2.0f / cam->height)) * tt;
+            float ndir = fabs(n.x * dx + n.y * dy - n.z);
+            float slope = 0.5f * (fabs(n.x) * (2.0f * ta / cam->width) +
+                                  fabs(n.y) * (2.0f * tt / cam->height));
+            float rho_max = fmin(HIZ_SLOPE_MAX * tt / cam->height, 0.5f);
+            float rho = slope < rho_max * ndir ? slope / ndir : rho_max; /* ndir = 0: the cap */
+            lo = db / (1.0f + rho);
+            hi = db / (1.0f - rho);
+            lo = lo < db ? lo : db;
+            hi = hi > db ? hi : db;
+        }
+    }
+    ssr_hiz[2 * i] = lo;
+    ssr_hiz[2 * i + 1] = hi;
+}
+
+__kernel void hiz_reduce(const int src_w, const int src_h, const int src_off, const int dst_w,
+                         const int dst_h, const int dst_off, __global float *ssr_hiz) {
+    const int x = get_global_id(0), y = get_global_id(1);
+    if (x >= dst_w || y >= dst_h) return;
+    const int x0 = 2 * x, y0 = 2 * y;
+    const int x1 = x0 + 1 < src_w ? x0 + 1 : x0, y1 = y0 + 1 < src_h ? y0 + 1 : y0;
+    __global const float *s = ssr_hiz + 2 * src_off;
+    float2 a = vload2(y0 * src_w + x0, s), b = vload2(y0 * src_w + x1, s);
+    float2 c = vload2(y1 * src_w + x0, s), d = vload2(y1 * src_w + x1, s);
+    float lo = fmin(fmin(a.x, b.x), fmin(c.x, d.x));
+    float hi = fmax(fmax(a.y, b.y), fmax(c.y, d.y));
+    vstore2((float2)(lo, hi), y * dst_w + x, ssr_hiz + 2 * dst_off);
+}

@@ -1,0 +1,96 @@
+"""Hi-Z pass: the min-max depth pyramid of the ``hiz`` SSR method (kernels/hiz.cl).
+
+It runs where the march runs (the SSR device in a hybrid frame) and reads only what the SSR
+pass receives anyway (``ssr_depth``, ``ssr_normal``), so the copy between the devices does not
+grow. Level 0 holds the depth range of each pixel's tangent plane inside the pixel (so that a
+surface seen at a grazing angle has no gaps between its pixel centres); each next level the
+lowest and highest depth of 2 x 2 cells below it (``ssr_cl.graph.images.hiz_levels`` gives the
+sizes). One launch a level: about 1.33 x the pixels of work in all.
+
+:func:`pyramid_reference` is the numpy mirror of both kernels (tests).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pyopencl as cl
+
+from ssr_cl.graph.images import hiz_levels, ports
+from ssr_cl.passes.base import LOCAL_SIZE, PassContext, global_size, launch
+from ssr_cl.passes.pack import oct_decode
+
+SLOPE_MAX = 8.0  # kernels/hiz.cl HIZ_SLOPE_MAX: the steepest tangent plane a pixel's span follows
+
+
+class HizPass:
+    name = "hiz"
+    kernel_file = "hiz"
+    inputs = ports("ssr_depth", "ssr_normal")
+    outputs = ports("ssr_hiz")
+
+    def defines(self, features, device=None) -> dict:
+        return {}
+
+    def run(self, ctx: PassContext, images, wait_for=None) -> cl.Event:
+        pyr = images["ssr_hiz"]
+        spans = ctx.programs.kernel(self.kernel_file, "hiz_spans")
+        event = launch(spans, ctx, [ctx.camera, np.int32(ctx.width), np.int32(ctx.height),
+                                    images["ssr_depth"], images["ssr_normal"], pyr], wait_for)
+        levels = hiz_levels(ctx.width, ctx.height)
+        reduce = ctx.programs.kernel(self.kernel_file, "hiz_reduce")
+        for (sw, sh, so), (dw, dh, do) in zip(levels, levels[1:]):
+            reduce.set_args(np.int32(sw), np.int32(sh), np.int32(so), np.int32(dw), np.int32(dh),
+                            np.int32(do), pyr)
+            event = cl.enqueue_nd_range_kernel(ctx.queue, reduce, global_size(dw, dh), LOCAL_SIZE,
+                                               wait_for=[event])
+        return event
+
+
+def pixel_spans(camera, ssr_depth, ssr_normal) -> tuple[np.ndarray, np.ndarray]:
+    """Level 0 in numpy (float64): (lowest, highest) depth of each pixel's tangent plane inside
+    the pixel, (+inf, -inf) on the background. ``camera``: a ``CameraMatrices``, or anything
+    with ``world_to_view`` (4 x 4) and ``tan_half_fov_y``."""
+    with np.errstate(all="ignore"):  # garbage inputs (the tests') are background, not warnings
+        return _pixel_spans(camera, ssr_depth, ssr_normal)
+
+
+def _pixel_spans(camera, ssr_depth, ssr_normal):
+    depth = np.asarray(ssr_depth, np.float64)
+    H, W = depth.shape
+    enc = np.asarray(ssr_normal, np.float64)
+    geo = (depth > 0) & (depth < np.inf)
+    valid = geo & (np.abs(enc[0]) <= 1) & (np.abs(enc[1]) <= 1)
+    n_world = oct_decode(np.where(valid, enc, 0.0).reshape(2, -1).T).reshape(H, W, 3)
+    n = n_world @ np.asarray(camera.world_to_view, np.float64)[:3, :3].T
+    tt = float(camera.tan_half_fov_y)
+    ta = tt * W / H
+    x = (np.arange(W) + 0.5) * (2.0 / W) - 1.0
+    y = 1.0 - (np.arange(H) + 0.5) * (2.0 / H)
+    dx, dy = np.meshgrid(x * ta, y * tt)
+    ndir = np.abs(n[..., 0] * dx + n[..., 1] * dy - n[..., 2])
+    slope = 0.5 * (np.abs(n[..., 0]) * 2 * ta / W + np.abs(n[..., 1]) * 2 * tt / H)
+    rho_max = min(SLOPE_MAX * tt / H, 0.5)
+    rho = np.where(slope < rho_max * ndir, slope / ndir, rho_max)
+    lo, hi = np.minimum(depth / (1 + rho), depth), np.maximum(depth / (1 - rho), depth)
+    lo, hi = np.where(valid, lo, depth), np.where(valid, hi, depth)
+    return np.where(geo, lo, np.inf), np.where(geo, hi, -np.inf)
+
+
+def pyramid_reference(camera, ssr_depth, ssr_normal) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Every level of the pyramid as (lowest, highest) arrays of shape (cells down, across)."""
+    lo, hi = pixel_spans(camera, ssr_depth, ssr_normal)
+    levels = [(lo, hi)]
+    for w, h, _ in hiz_levels(lo.shape[1], lo.shape[0])[1:]:
+        lo, hi = levels[-1]
+        ph, pw = 2 * h - lo.shape[0], 2 * w - lo.shape[1]  # repeat the last row / column
+        lo = np.pad(lo, ((0, ph), (0, pw)), mode="edge").reshape(h, 2, w, 2).min(axis=(1, 3))
+        hi = np.pad(hi, ((0, ph), (0, pw)), mode="edge").reshape(h, 2, w, 2).max(axis=(1, 3))
+        levels.append((lo, hi))
+    return levels
+
+
+def unpack_pyramid(flat: np.ndarray, width: int, height: int) -> list[tuple[np.ndarray, np.ndarray]]:
+    """The flat ``ssr_hiz`` buffer as the levels of :func:`pyramid_reference`."""
+    flat = np.asarray(flat).reshape(-1, 2)
+    return [(flat[o:o + w * h, 0].reshape(h, w), flat[o:o + w * h, 1].reshape(h, w))
+            for w, h, o in hiz_levels(width, height)]
