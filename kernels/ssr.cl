@@ -217,8 +217,12 @@ SSR_INLINE int ssr_setup(__constant const Camera *cam, int x, int y, int i, int 
     return ok;
 }
 
+/* Float32 rounding of the height above a tangent plane, relative to depth: a surface within
+ * it of the plane is on the plane (with self_hit 0, rounding alone would decide). */
+#define SSR_PLANE_EPS 1e-5f
+
 /* Self-hit test: 1 when the surface seen at pixel (ix, iy), depth db, lies less than
- * self_hit * db above the tangent plane (n, n . p) of the march's own pixel, or below it. A
+ * (self_hit + SSR_PLANE_EPS) * db above the tangent plane (n, n . p) of the march's own pixel, or below it. A
  * ray that leaves a plane can never hit that plane, and the neighbours of a convex surface lie
  * below its tangent plane; measured as a height, not as a depth gap, the test is the same at
  * every angle: a fixed depth gap (or a fixed 5 mm offset) is crossed by the depth buffer's
@@ -229,7 +233,7 @@ SSR_INLINE int ssr_self_hit(__constant const Camera *cam, float4 plane, int ix, 
     float dx = (((float)ix + 0.5f) * (2.0f / cam->width) - 1.0f) * ta;
     float dy = (1.0f - ((float)iy + 0.5f) * (2.0f / cam->height)) * tt;
     float h = (plane.x * dx + plane.y * dy) * db - plane.z * db - plane.w;
-    return !(h > self_hit * db);
+    return !(h > (self_hit + SSR_PLANE_EPS) * db);
 }
 
 /* The verdict on a candidate hit at continuous pixel hp (on screen). The normal at the hit

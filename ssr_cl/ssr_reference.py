@@ -35,6 +35,7 @@ from ssr_cl.ssr_params import (
 )
 
 HALF_MAX = 65504.0
+PLANE_EPS = 1e-5  # kernels/ssr.cl SSR_PLANE_EPS: float32 rounding of a height above a plane
 
 
 def noise(x: int, y: int, seed: int = 0) -> float:
@@ -122,11 +123,11 @@ class _Frame:
         return pos + n * (self.p.start_offset * d), r
 
     def self_hit(self, ix: int, iy: int, db: float) -> bool:
-        """``ssr_self_hit``: the surface at (ix, iy) lies less than self_hit * db above the
-        march's own tangent plane, or below it."""
+        """``ssr_self_hit``: the surface at (ix, iy) lies less than (self_hit + PLANE_EPS) * db
+        above the march's own tangent plane, or below it."""
         n, c = self.plane
         h = float(n @ self.cam.reconstruct(ix, iy, db)) - c
-        return not h > self.p.self_hit * db
+        return not h > (self.p.self_hit + PLANE_EPS) * db
 
     def buffer_depth(self, px, py) -> float:
         return self.depth[int(py), int(px)]

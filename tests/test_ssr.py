@@ -186,12 +186,9 @@ def test_matches_reference(cl_env, method, params):
     got = run_ssr(cl_env, cam, packed, method, params)
     ref = reference("room", method, params)
     # The kernel is float32, the reference float64: a sample within rounding of a depth or a
-    # pixel boundary may decide differently, so ask for 97 % agreement, not 100 %. hiz with
-    # self_hit 0: every pixel of the march's own plane overlaps the ray (its depth span holds
-    # the ray's start) and only the sign of a height of ~1e-7 m rejects it; on the side wall,
-    # whose rays run along pixel centres, rounding then moves 17 hits by one pixel: 95 %.
+    # pixel boundary may decide differently, so ask for 97 % agreement, not 100 %.
     same = got["ssr_status"] == ref["ssr_status"]
-    assert same.mean() >= (0.95 if method == "hiz" and params.self_hit == 0 else 0.97), np.bincount((got["ssr_status"] * 7 + ref["ssr_status"]).ravel())
+    assert same.mean() >= 0.97, np.bincount((got["ssr_status"] * 7 + ref["ssr_status"]).ravel())
     both = (got["ssr_status"] == STATUS_HIT) & (ref["ssr_status"] == STATUS_HIT)
     assert both.sum() > 200  # the scene has plenty of reflections
     err = np.abs(got["ssr_hit_px"] - ref["ssr_hit_px"]).max(axis=0)[both]
@@ -470,7 +467,7 @@ def test_parameter_helpers():
     with pytest.raises(UsageError, match="unknown SSR parameter 'steps'"):
         SsrParams.from_mapping({"steps": 7})
     with pytest.raises(UsageError, match="method"):
-        SsrPass("hiz")
+        SsrPass("cone")
     p = SsrParams(max_distance=float("inf"))
     assert np.isinf(p.kernel_args()[1])
     # kernel_args follows SSR_KERNEL_ARGS of kernels/ssr.cl: the scalars between height and
