@@ -99,14 +99,15 @@ def test_pixel_spans_are_the_plane_depth_at_the_pixel_corners():
     corners = np.stack([t[:-1, :-1], t[:-1, 1:], t[1:, :-1], t[1:, 1:]])
     floor = np.isfinite(packed["ssr_depth"]) & np.isfinite(corners).all(axis=0)
     depth = packed["ssr_depth"].astype(np.float64)
-    exact_lo, exact_hi = corners.min(axis=0), corners.max(axis=0)
+    exact_lo, exact_hi = corners.min(axis=0), corners.max(axis=0)  # inf above the horizon
     rho_max = SLOPE_MAX * tt / H  # the steepest slope a span follows (kernels/hiz.cl)
     uncapped = floor & (exact_lo > depth / (1 + rho_max)) & (exact_hi < depth / (1 - rho_max))
     assert uncapped.sum() > 1000 and (floor & ~uncapped).sum() > 20  # both cases occur
     # the octahedral normal is stored in half: the slope is within ~1e-3 of its own size
-    span = np.where(floor, exact_hi - exact_lo, 0.0)
-    assert np.abs(lo - exact_lo)[uncapped].max() <= 2e-3 * span[uncapped].max() + 1e-5 * depth.max()
-    assert np.abs(hi - exact_hi)[uncapped].max() <= 2e-3 * span[uncapped].max() + 1e-5 * depth.max()
+    span = np.where(floor, exact_hi, 0.0) - np.where(floor, exact_lo, 0.0)
+    tol = 2e-3 * span[uncapped].max() + 1e-5 * depth[floor].max()
+    assert np.abs(lo[uncapped] - exact_lo[uncapped]).max() <= tol
+    assert np.abs(hi[uncapped] - exact_hi[uncapped]).max() <= tol
     # and spans of vertical neighbours meet (the grazing direction)
     both = uncapped[1:] & uncapped[:-1]
     gap = np.maximum(lo[1:], lo[:-1]) - np.minimum(hi[1:], hi[:-1])
