@@ -14,7 +14,7 @@ from pathlib import Path
 
 from ssr_cl import __version__
 from ssr_cl.errors import SsrError, UsageError
-from ssr_cl.ssr_methods import METHODS
+from ssr_cl.ssr_methods import DEFAULT_METHOD, METHODS
 
 PROG = "ssr-cl"
 
@@ -71,7 +71,7 @@ def build_parser() -> argparse.ArgumentParser:
     ren.add_argument("--max-distance", type=_finite_float, help="MaxDistance, metres")
     ren.add_argument("--max-steps", type=_positive_int, help="hard cap on march steps")
     ren.add_argument("--thickness", type=_finite_float, help="depth-buffer thickness, metres")
-    ren.add_argument("--ssr-method", default="linear", choices=METHODS)
+    ren.add_argument("--ssr-method", default=DEFAULT_METHOD, choices=METHODS)
     ren.add_argument("--reference", action="store_true", help="add the ray-traced reference reflection")
     ren.add_argument("--lag", type=int, choices=(0, 1), help="hybrid: 0 synchronous, 1 pipelined")
     ren.add_argument("--adapt", action="store_true",
@@ -91,7 +91,7 @@ def build_parser() -> argparse.ArgumentParser:
     pln.add_argument("--mode", default="single", choices=("single", "hybrid"))
     pln.add_argument("--lag", type=int, choices=(0, 1), default=0, help="1: the pipelined plan of a sequence")
     pln.add_argument("--reference", action="store_true", help="with the ray-traced reference pass")
-    pln.add_argument("--ssr-method", default="linear", choices=METHODS)
+    pln.add_argument("--ssr-method", default=DEFAULT_METHOD, choices=METHODS)
     pln.add_argument("--dot", metavar="FILE", help="also write the graph as Graphviz (- for stdout)")
     _add_place(pln)
 

@@ -7,7 +7,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from ssr_cl.errors import UsageError
-from ssr_cl.ssr_methods import METHODS
+from ssr_cl.ssr_methods import DEFAULT_METHOD, METHODS
 from ssr_cl.ssr_params import SsrParams
 
 MODES = ("single", "hybrid", "auto")
@@ -16,7 +16,7 @@ MODES = ("single", "hybrid", "auto")
 @dataclass(frozen=True)
 class RenderSettings:
     mode: str = "single"
-    ssr_method: str = "linear"
+    ssr_method: str = DEFAULT_METHOD
     ssr: SsrParams = field(default_factory=SsrParams)
     reference: bool = False
     lag: int | None = None  # hybrid: 0 synchronous, 1 pipelined (None: 0 for stills)

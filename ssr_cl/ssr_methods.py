@@ -82,6 +82,9 @@ REGISTRY: dict[str, SsrMethod] = {
 }
 
 METHODS: tuple[str, ...] = tuple(REGISTRY)
+# The default of --ssr-method: hiz finds more of what the reflection shows (no streaks, bands
+# or dotted misses) in less time than linear or dda at every sweep point measured (docs/results.md).
+DEFAULT_METHOD = "hiz"
 
 
 def method(name: str) -> SsrMethod:

@@ -37,7 +37,7 @@ to trace the mirror rays once on the host, where the SSR hit pixel lies more tha
 result says which test ran). ``hit_px_error`` is the median distance of the right hits.
 
 The DDA march has no step length (it steps ``stride`` pixels), so its grid's step axis is the
-stride. ``pareto_front(rows)`` marks, per method, the points no other point beats in both
+stride; hiz visits pyramid cells, so its only axes are ``max_steps`` and ``max_distance``. ``pareto_front(rows)`` marks, per method, the points no other point beats in both
 time and error; ``target_check(rows)`` finds, per method, the fastest point within 1% of the
 converged error against the reference at no more than a quarter of the converged time.
 
@@ -93,6 +93,9 @@ class SweepGrid:
 
     def points(self, method: str) -> list[dict]:
         key = _axis(method)  # the method's cost axis (registry); the grid has one tuple an axis
+        if key in ("max_distance", "max_steps"):  # an axis of its own (hiz: cell visits)
+            return [{"max_distance": float(d), "max_steps": int(n)}
+                    for d in self.max_distance for n in self.max_steps]
         steps = getattr(self, key)
         return [{key: float(s), "max_distance": float(d), "max_steps": int(n)}
                 for s in steps for d in self.max_distance for n in self.max_steps]
@@ -418,10 +421,11 @@ def _brief(r: dict) -> dict:
 
 
 def setting_label(r: dict) -> str:
-    step = (f"step {r['step_length']:g} m" if _axis(r["method"]) == "step_length"
-            else f"stride {r['stride']:g} px")
+    axis = _axis(r["method"])
+    step = (f"step {r['step_length']:g} m, " if axis == "step_length"
+            else f"stride {r['stride']:g} px, " if axis == "stride" else "")
     dist = "inf" if not math.isfinite(r["max_distance"]) else f"{r['max_distance']:g} m"
-    return f"{r['method']}: {step}, max dist {dist}, {r['max_steps']} steps"
+    return f"{r['method']}: {step}max dist {dist}, {r['max_steps']} steps"
 
 
 CSV_COLUMNS = ("method", "step_length", "stride", "max_distance", "max_steps", "converged", "pareto",
@@ -462,7 +466,9 @@ def plot_sweep(rows: Sequence[dict], path, title: str | None = None) -> Path | N
         import matplotlib.pyplot as plt
     except Exception:
         return None
-    colours = {"linear": "tab:blue", "dda": "tab:orange"}
+    from ssr_cl.ssr_methods import METHODS
+
+    colours = dict(zip(METHODS, ("tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple")))
     fig, axes = plt.subplots(1, 2, figsize=(12, 4.6))
     for ax, against, label in ((axes[0], "ref", "RMSE vs ray-traced reference (tone-mapped)"),
                                (axes[1], "conv", "RMSE vs converged SSR (tracer error, tone-mapped)")):

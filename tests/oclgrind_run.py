@@ -11,10 +11,11 @@ shadows and a directional light. Kernels run, by variant of the build options:
 - gbuffer with GBUFFER_LANES 8 (CPU packets) and 1 (GPU path);
 - lighting with shadows (SHADE_LANES 1), without shadows in 8 and 1 lanes, lights baked into
   the program and passed as a table;
-- pack, compact (the reflective segments; SSR then marches only those), merge (SHADE_LANES 8
-  and 1), reference;
-- ssr: ssr_linear8, ssr_linear and ssr_dda, each with and without SSR_WRITE_DEBUG, on the packed
-  G-buffer of the frame and on one with NaN/Inf/garbage planted in it.
+- pack, compact (the reflective segments; SSR then marches only those), hiz (the depth pyramid
+  of the default method), merge (SHADE_LANES 8 and 1), reference;
+- ssr: ssr_linear8, ssr_linear, ssr_dda and ssr_hiz (after its pyramid), each with and without
+  SSR_WRITE_DEBUG, on the packed G-buffer of the frame and on one with NaN/Inf/garbage planted
+  in it.
 
 Prints one line per kernel run and ``oclgrind_run: ok`` at the end; exit status 0.
 """
@@ -33,6 +34,7 @@ from ssr_cl import devices
 from ssr_cl.camera import CameraMatrices
 from ssr_cl.devices import Device
 from ssr_cl.passes.base import PassContext, allocate
+from ssr_cl.passes.hiz import HizPass
 from ssr_cl.passes.ssr import SsrParams, SsrPass
 from ssr_cl.programs import ProgramCache
 from ssr_cl.render import SingleDeviceRenderer
@@ -79,10 +81,10 @@ SSR_PARAMS = (
               edge_fade=0.0, distance_fade=0.0),
     SsrParams(step_length=100.0, max_distance=0.01, stride=1024.0, start_offset=0.0),
 )
-SSR_KERNELS = (("linear", 8), ("linear", 1), ("dda", 1))
-PASSES = ("gbuffer", "lighting", "pack", "compact", "ssr", "merge", "reference")
-UNINIT_TARGETS = ("gbuffer", "lighting", "pack", "compact", "merge", "reference", "ssr_linear8", "ssr_linear",
-                  "ssr_dda")
+SSR_KERNELS = (("linear", 8), ("linear", 1), ("dda", 1), ("hiz", 1))
+PASSES = ("gbuffer", "lighting", "pack", "compact", "hiz", "ssr", "merge", "reference")
+UNINIT_TARGETS = ("gbuffer", "lighting", "pack", "compact", "hiz", "merge", "reference", "ssr_linear8",
+                  "ssr_linear", "ssr_dda", "ssr_hiz")
 
 # Written into every buffer before a kernel runs; any left afterwards is an element the kernel
 # did not write (a later pass would read it uninitialised). float32/int32: a NaN whose int
@@ -100,10 +102,14 @@ def fail(msg: str):
 
 
 def poison(queue, images: dict, ports) -> None:
+    """Fill with the poison pattern by a host copy: after clEnqueueFillBuffer, Oclgrind 21.10's
+    uninitialized-value plugin reports the values a later kernel writes there as uninitialised
+    (a false report, seen with a kernel storing (float)i), so that a pass of two kernels (hiz:
+    spans, then the reductions that read them) would be reported."""
     for port in ports:
         pattern = POISON16 if np.dtype(port.dtype).itemsize == 2 else POISON32
         buf = images[port.name]
-        cl.enqueue_fill_buffer(queue, buf, pattern, 0, buf.size)
+        cl.enqueue_copy(queue, buf, np.full(buf.size // pattern.itemsize, pattern))
     queue.finish()
 
 
@@ -127,7 +133,9 @@ def check_written(what: str, arrays: dict[str, np.ndarray], ports) -> None:
             left = int(np.count_nonzero(a.view(np.uint32) == POISON32))
         else:
             left = int(np.count_nonzero(np.isnan(a)))
-            if port.name not in ("depth", "ssr_depth") and not np.all(np.isfinite(a)):
+            if port.pyramid:  # the depth pyramid: background cells are (+inf, -inf), never NaN
+                pass
+            elif port.name not in ("depth", "ssr_depth") and not np.all(np.isfinite(a)):
                 fail(f"{what}: {port.name} has non-finite values")
         if left:
             fail(f"{what}: {left} elements of {port.name} not written (or NaN)")
@@ -180,8 +188,14 @@ def run_ssr(device, cam: CameraMatrices, packed, method: str, lanes: int, debug:
     ctx = PassContext(device.queue, programs or ProgramCache(device.context), w, h, cbuf, None, None)
     images = allocate(device.context, p.inputs + p.outputs, w, h)
     for port in p.inputs:
-        cl.enqueue_copy(device.queue, images[port.name], np.ascontiguousarray(packed[port.name], port.dtype))
+        if port.name in packed:
+            cl.enqueue_copy(device.queue, images[port.name], np.ascontiguousarray(packed[port.name], port.dtype))
     poison(device.queue, images, p.outputs)
+    if p.entry.pyramid:  # built from the same (maybe planted) inputs, and checked written
+        hiz = HizPass()
+        poison(device.queue, images, hiz.outputs)
+        hiz.run(ctx, images).wait()
+        check_written(f"hiz {w}x{h}", read_back(device.queue, images, hiz.outputs, w, h), hiz.outputs)
     p.run(ctx, images).wait()
     out = read_back(device.queue, images, p.outputs, w, h)
     check_written(f"ssr ({p.kernel_name}) {w}x{h}", out, p.outputs)
@@ -211,7 +225,7 @@ def run_all(device) -> None:
                 for method, lanes in SSR_KERNELS:
                     for debug in (False, True):
                         run_ssr(device, cam, data, method, lanes, debug, params, programs)
-            log(f"{width}x{height} ssr linear8, linear, dda x {len(SSR_PARAMS)} parameter sets, "
+            log(f"{width}x{height} ssr linear8, linear, dda, hiz x {len(SSR_PARAMS)} parameter sets, "
                 f"debug on and off, on the {name} G-buffer ({time.perf_counter() - start:.1f} s)")
 
 
@@ -229,7 +243,7 @@ def run_uninitialized(info, target: str) -> None:
     log(f"{target} with the uninitialized-value plugin on")
     if target.startswith("ssr_"):
         method, lanes = {"ssr_linear8": ("linear", 8), "ssr_linear": ("linear", 1),
-                         "ssr_dda": ("dda", 1)}[target]
+                         "ssr_dda": ("dda", 1), "ssr_hiz": ("hiz", 1)}[target]
         run_ssr(device, cam, packed_of(host), method, lanes, True, SSR_PARAMS[0])
     else:
         stage = DeviceStage(device, scene, renderer.bvh, renderer.passes, [target], width, height,

@@ -17,6 +17,7 @@ from ssr_cl.adapt import (
 )
 from ssr_cl.errors import UsageError
 from ssr_cl.passes.ssr import SsrParams
+from ssr_cl.ssr_methods import METHODS
 
 PIXELS = 120_000  # reflective pixels of the simulated frames (about mirror_floor at 640x360)
 
@@ -168,10 +169,11 @@ def test_load_errors_are_one_line_usage_errors(tmp_path):
         CostModel.load(bad)
 
 
-def test_default_model_ships_with_both_methods_and_says_where_it_came_from():
+def test_default_model_ships_with_every_method_and_says_where_it_came_from():
     m = CostModel.load()
-    assert set(m.time) == {"linear", "dda"} and set(m.error) == {"linear", "dda"}
+    assert set(m.time) == set(METHODS) and set(m.error) == set(METHODS)
     assert "mirror_floor" in m.source["what"]
+    assert m.source["measured"]["hiz"]["by"] == "python -m bench.cost_model"
     p = SsrParams()
     assert m.base_ms(p, PIXELS) > 0 and m.predict_error(p) >= 0
     # more steps never predicted cheaper

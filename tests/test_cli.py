@@ -35,7 +35,7 @@ def test_render_writes_every_contract_channel_and_the_header(tmp_path):
         if name != "Z":
             assert np.isfinite(plane).all(), name
     assert np.isposinf(channels["Z"][channels["id"] < 0]).all()
-    assert header["worldToCamera"].shape == (4, 4) and header["ssr_method"] == "linear"
+    assert header["worldToCamera"].shape == (4, 4) and header["ssr_method"] == "hiz"
     assert "gbuffer" in header["time_ms"] and header["devices"]["main"]
     assert png.stat().st_size > 0
 

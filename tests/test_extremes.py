@@ -327,7 +327,7 @@ def test_ray_step_length_tiny(device):
     """RayStepLength 1e-6 m with a cap of 64 steps: the march never leaves the starting pixel.
     Expected: every marched pixel stops at the step cap (status 4, 64 steps), no hit."""
     params = SsrParams(step_length=1e-6, max_steps=64)
-    images = both(device, scene_dict(BASIC), ssr=params)
+    images = both(device, scene_dict(BASIC), ssr=params, ssr_method="linear")  # its step length
     floor_px = images["material"] == 0
     assert (images["ssr_status"][floor_px] == STATUS_STEP_CAP).all(), status_counts(images)
     assert (images["ssr_steps"][floor_px] == 64).all()
@@ -338,7 +338,7 @@ def test_ray_step_length_larger_than_max_distance(device):
     """RayStepLength 5 m, MaxDistance 1 m: one step, clamped to MaxDistance. Expected: at most
     one step per pixel, statuses max_distance / offscreen / hit only."""
     params = SsrParams(step_length=5.0, max_distance=1.0)
-    images = both(device, scene_dict(BASIC), ssr=params)
+    images = both(device, scene_dict(BASIC), ssr=params, ssr_method="linear")  # its step length
     floor_px = images["material"] == 0
     assert images["ssr_steps"].max() <= 1
     assert np.isin(images["ssr_status"][floor_px], [STATUS_MAX_DISTANCE, STATUS_OFFSCREEN, STATUS_HIT,

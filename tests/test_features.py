@@ -26,7 +26,7 @@ def test_mirror_scene_runs_the_ssr_graph():
     f = scene_features(scene, 0.6)
     assert f.reflective and f.metals and f.point_lights >= 1 and f.vertex_normals
     passes, plan = _plan(scene)
-    assert plan.passes == ("gbuffer", "lighting", "pack", "compact", "ssr", "merge")
+    assert plan.passes == ("gbuffer", "lighting", "pack", "compact", "hiz", "ssr", "merge")
     opts = build_options(passes, f.as_dict())
     assert "-DHAS_SSR=1" in opts["merge"]
     assert any(o.startswith("-DN_LIGHTS=") for o in opts["lighting"])

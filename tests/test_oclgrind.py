@@ -45,8 +45,8 @@ REPORT = re.compile(
     re.IGNORECASE,
 )
 
-UNINIT_TARGETS = ("gbuffer", "lighting", "pack", "compact", "merge", "reference", "ssr_linear8",
-                  "ssr_linear", "ssr_dda")
+UNINIT_TARGETS = ("gbuffer", "lighting", "pack", "compact", "hiz", "merge", "reference", "ssr_linear8",
+                  "ssr_linear", "ssr_dda", "ssr_hiz")
 
 pytestmark = pytest.mark.skipif(
     OCLGRIND is None and os.environ.get("SSR_CL_REQUIRE_OCLGRIND") != "1",
