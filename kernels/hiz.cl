@@ -79,3 +79,31 @@ __kernel void hiz_reduce(const int src_w, const int src_h, const int src_off, co
     float hi = fmax(fmax(a.y, b.y), fmax(c.y, d.y));
     vstore2((float2)(lo, hi), y * dst_w + x, ssr_hiz + 2 * dst_off);
 }
+
+/* The colour pyramid of cone-traced glossy reflections (SSR_CONE in ssr.cl), laid out as the
+ * depth pyramid (hiz_levels) with 3 floats a cell: level 0 the lit colour (ssr_color, half,
+ * Inf clamped to +-65504 and NaN to 0 as the mirror lookup does), each next level the mean of
+ * the (up to) 2x2 cells below it. */
+__kernel void mips_base(const int width, const int height, __global const half *ssr_color,
+                        __global float *ssr_color_mips) {
+    const int x = get_global_id(0), y = get_global_id(1);
+    if (x >= width || y >= height) return;
+    const int npix = width * height, i = y * width + x;
+    float3 c = (float3)(vload_half(i, ssr_color), vload_half(npix + i, ssr_color),
+                        vload_half(2 * npix + i, ssr_color));
+    c = isnan(c) ? (float3)(0.0f) : c; /* NaN -> 0, first: clamp of NaN is not defined */
+    c = clamp(c, -65504.0f, 65504.0f); /* Inf -> +-65504 */
+    vstore3(c, i, ssr_color_mips);
+}
+
+__kernel void mips_reduce(const int src_w, const int src_h, const int src_off, const int dst_w,
+                          const int dst_h, const int dst_off, __global float *ssr_color_mips) {
+    const int x = get_global_id(0), y = get_global_id(1);
+    if (x >= dst_w || y >= dst_h) return;
+    const int x0 = 2 * x, y0 = 2 * y;
+    const int x1 = x0 + 1 < src_w ? x0 + 1 : x0, y1 = y0 + 1 < src_h ? y0 + 1 : y0;
+    __global const float *s = ssr_color_mips + 3 * src_off;
+    float3 c = vload3(y0 * src_w + x0, s) + vload3(y0 * src_w + x1, s) +
+               vload3(y1 * src_w + x0, s) + vload3(y1 * src_w + x1, s);
+    vstore3(0.25f * c, y * dst_w + x, ssr_color_mips + 3 * dst_off);
+}

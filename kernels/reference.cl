@@ -11,6 +11,14 @@
  *         nodes, triangles, corner normals, per-triangle material, material table (8 floats:
  *         base_color.rgb, roughness, metalness, occlusion, 0, 0), and the planar G-buffer
  *         images depth (1), normal (3), position (3), orm (3).
+ * Glossy (spp > 1, roughness > 0.01): the reflected radiance is the GGX lobe's average instead:
+ * spp directions sampled from the distribution of visible normals (Heitz, "Sampling the GGX
+ * Distribution of Visible Normals", JCGT 2018; alpha = roughness^2 as in glTF) with a
+ * deterministic hash of the pixel and the sample, each traced and shaded as the mirror ray
+ * is, weighted by the Smith masking of the reflected direction G1(l) (the estimator's weight
+ * f (n.l) / pdf without the Fresnel term, which the merge pass applies); rgb is the weighted
+ * mean, A the weighted share of the samples whose hit is visible on screen. spp <= 1 or a
+ * smoother surface: the mirror ray alone, as before.
  * Writes: ref (4 planes, f32): rgb = reflected radiance; A = 1 when the hit point is visible on
  *         screen (in front of the near plane, inside the image, and its view depth matches,
  *         within 1% + 1e-3 m, either the G-buffer depth of the pixel it projects to or the
@@ -27,47 +35,15 @@
 #define REF_DEPTH_REL 0.01f
 #define REF_DEPTH_ABS 1e-3f
 
-__kernel void reference(__constant const Camera *cam,
-                        __global const float *lights, const int n_lights,
-                        const float env_r, const float env_g, const float env_b,
-                        const float roughness_cutoff,
-                        __global const BvhNode *nodes,
-                        __global const float4 *tris,
-                        __global const float4 *tri_normals,
-                        __global const int *tri_material,
-                        __global const float *materials,
-                        const int width, const int height,
-                        __global const float *depth,
-                        __global const float *normal,
-                        __global const float *position,
-                        __global const float *orm,
-                        __global float *ref) {
-    const int x = get_global_id(0), y = get_global_id(1);
-    if (x >= width || y >= height) return;
-    const int npix = width * height;
-    const int i = y * width + x;
+#define REF_MAX_SPP 1024
 
-    const float z = depth[i];
-    const float roughness = PLANE(orm, 1, i, npix);
-    const int reflective = z > 0.0f && z <= SHADING_MAX_FLOAT && roughness < roughness_cutoff;
-    float3 p = (float3)(PLANE(position, 0, i, npix), PLANE(position, 1, i, npix),
-                        PLANE(position, 2, i, npix));
-    float pmax = fmax(fmax(fabs(p.x), fabs(p.y)), fabs(p.z));
-    if (!reflective || !(pmax <= SHADING_MAX_FLOAT)) {
-        for (int c = 0; c < 4; ++c) PLANE(ref, c, i, npix) = 0.0f;
-        return;
-    }
-    const float3 env = (float3)(env_r, env_g, env_b);
-    float3 eye = (float3)(cam->position[0], cam->position[1], cam->position[2]);
-    float3 v = sh_normalize_or(eye - p, (float3)(0.0f, 1.0f, 0.0f));
-    float3 n = sh_normalize_or((float3)(PLANE(normal, 0, i, npix), PLANE(normal, 1, i, npix),
-                                        PLANE(normal, 2, i, npix)), v);
-    float n_dot_v = sh_dot(n, v);
-    if (n_dot_v < 0.0f) { n = -n; n_dot_v = -n_dot_v; }
-    float3 r = sh_normalize_or(2.0f * n_dot_v * n - v, n);
-
-    float bias = REF_BIAS * (1.0f + pmax);
-    float3 o = p + n * bias;
+/* The radiance seen along the ray (o, r) and whether its hit is visible on screen. */
+inline float3 ref_trace(__constant const Camera *cam, float3 o, float3 r, float bias,
+                        __global const float *lights, const int n_lights, float3 env,
+                        __global const BvhNode *nodes, __global const float4 *tris,
+                        __global const float4 *tri_normals, __global const int *tri_material,
+                        __global const float *materials, const int width, const int height,
+                        __global const float *depth, float *visible_out) {
     Hit hit = bvh_trace(nodes, tris, o, r, bias, 1e30f, 0);
     float3 color = env;
     float visible = 0.0f;
@@ -113,6 +89,106 @@ __kernel void reference(__constant const Camera *cam,
                 visible = ok ? 1.0f : 0.0f;
             }
         }
+    }
+    *visible_out = visible;
+    return color;
+}
+
+/* A 32-bit hash (the PCG output permutation; Jarzynski and Olano, "Hash Functions for GPU
+ * Rendering", JCGT 2020) to [0, 1). */
+inline float ref_rand(uint v) {
+    uint state = v * 747796405u + 2891336453u;
+    uint word = ((state >> ((state >> 28u) + 4u)) ^ state) * 277803737u;
+    return (float)(((word >> 22u) ^ word) >> 8) * (1.0f / 16777216.0f);
+}
+
+/* A GGX visible normal (Heitz 2018) in the frame (t, b, n) for the view v, alpha a. */
+inline float3 ref_sample_vndf(float3 v, float3 t, float3 b, float3 n, float a, float u1, float u2) {
+    float3 vl = (float3)(sh_dot(v, t), sh_dot(v, b), sh_dot(v, n));
+    float3 vh = sh_normalize_or((float3)(a * vl.x, a * vl.y, vl.z), (float3)(0.0f, 0.0f, 1.0f));
+    float lensq = vh.x * vh.x + vh.y * vh.y;
+    float3 t1 = lensq > 0.0f ? (float3)(-vh.y, vh.x, 0.0f) * rsqrt(lensq) : (float3)(1.0f, 0.0f, 0.0f);
+    float3 t2 = cross(vh, t1);
+    float rr = sqrt(u1), phi = 6.28318531f * u2;
+    float p1 = rr * cos(phi), p2 = rr * sin(phi);
+    float sm = 0.5f * (1.0f + vh.z);
+    p2 = (1.0f - sm) * sqrt(fmax(1.0f - p1 * p1, 0.0f)) + sm * p2;
+    float3 nh = p1 * t1 + p2 * t2 + sqrt(fmax(1.0f - p1 * p1 - p2 * p2, 0.0f)) * vh;
+    float3 ne = sh_normalize_or((float3)(a * nh.x, a * nh.y, fmax(nh.z, 0.0f)), (float3)(0.0f, 0.0f, 1.0f));
+    return ne.x * t + ne.y * b + ne.z * n;
+}
+
+__kernel void reference(__constant const Camera *cam,
+                        __global const float *lights, const int n_lights,
+                        const float env_r, const float env_g, const float env_b,
+                        const float roughness_cutoff, const int spp,
+                        __global const BvhNode *nodes,
+                        __global const float4 *tris,
+                        __global const float4 *tri_normals,
+                        __global const int *tri_material,
+                        __global const float *materials,
+                        const int width, const int height,
+                        __global const float *depth,
+                        __global const float *normal,
+                        __global const float *position,
+                        __global const float *orm,
+                        __global float *ref) {
+    const int x = get_global_id(0), y = get_global_id(1);
+    if (x >= width || y >= height) return;
+    const int npix = width * height;
+    const int i = y * width + x;
+
+    const float z = depth[i];
+    const float roughness = PLANE(orm, 1, i, npix);
+    const int reflective = z > 0.0f && z <= SHADING_MAX_FLOAT && roughness < roughness_cutoff;
+    float3 p = (float3)(PLANE(position, 0, i, npix), PLANE(position, 1, i, npix),
+                        PLANE(position, 2, i, npix));
+    float pmax = fmax(fmax(fabs(p.x), fabs(p.y)), fabs(p.z));
+    if (!reflective || !(pmax <= SHADING_MAX_FLOAT)) {
+        for (int c = 0; c < 4; ++c) PLANE(ref, c, i, npix) = 0.0f;
+        return;
+    }
+    const float3 env = (float3)(env_r, env_g, env_b);
+    float3 eye = (float3)(cam->position[0], cam->position[1], cam->position[2]);
+    float3 v = sh_normalize_or(eye - p, (float3)(0.0f, 1.0f, 0.0f));
+    float3 n = sh_normalize_or((float3)(PLANE(normal, 0, i, npix), PLANE(normal, 1, i, npix),
+                                        PLANE(normal, 2, i, npix)), v);
+    float n_dot_v = sh_dot(n, v);
+    if (n_dot_v < 0.0f) { n = -n; n_dot_v = -n_dot_v; }
+    float bias = REF_BIAS * (1.0f + pmax);
+    float3 o = p + n * bias;
+
+    float3 color;
+    float visible;
+    const int samples = min(spp, REF_MAX_SPP);
+    if (samples <= 1 || !(roughness > 0.01f)) {
+        float3 r = sh_normalize_or(2.0f * n_dot_v * n - v, n);
+        color = ref_trace(cam, o, r, bias, lights, n_lights, env, nodes, tris, tri_normals,
+                          tri_material, materials, width, height, depth, &visible);
+    } else {
+        const float a = roughness * roughness, a2 = a * a;
+        float3 t = fabs(n.y) < 0.999f ? (float3)(0.0f, 1.0f, 0.0f) : (float3)(1.0f, 0.0f, 0.0f);
+        t = sh_normalize_or(cross(t, n), (float3)(1.0f, 0.0f, 0.0f));
+        float3 b = cross(n, t);
+        float3 sum = (float3)(0.0f);
+        float wsum = 0.0f, vsum = 0.0f;
+        const uint key = (uint)i * 0x9E3779B9u;
+        for (int k = 0; k < samples; ++k) {
+            float u1 = ref_rand(key ^ (uint)(2 * k)), u2 = ref_rand(key ^ (uint)(2 * k + 1) ^ 0x68E31DA4u);
+            float3 h = ref_sample_vndf(v, t, b, n, a, u1, u2);
+            float3 l = 2.0f * sh_dot(v, h) * h - v;
+            float nl = sh_dot(n, l);
+            if (!(nl > 0.0f)) continue; /* below the surface: weight 0 */
+            float g1 = 2.0f * nl / (nl + sqrt(a2 + (1.0f - a2) * nl * nl));
+            float vis;
+            float3 c = ref_trace(cam, o, sh_normalize_or(l, n), bias, lights, n_lights, env, nodes,
+                                 tris, tri_normals, tri_material, materials, width, height, depth, &vis);
+            sum += g1 * c;
+            wsum += g1;
+            vsum += g1 * vis;
+        }
+        color = wsum > 0.0f ? sum / wsum : env;
+        visible = wsum > 0.0f ? vsum / wsum : 0.0f;
     }
     PLANE(ref, 0, i, npix) = sh_finite_pos(color.x);
     PLANE(ref, 1, i, npix) = sh_finite_pos(color.y);

@@ -330,7 +330,7 @@ SSR_INLINE int ssr_linear_finish(__constant const Camera *cam, int width, int he
         const float thickness_depth, const int seed, const int n_segments,                    \
         __global const float *ssr_depth, __global const ushort *ssr_normal,                   \
         __global const ushort *ssr_material, __global const ushort *ssr_color,                \
-        __global const int *ssr_segments, __global ushort *ssr SSR_DEBUG_ARGS
+        __global const int *ssr_segments, __global ushort *ssr SSR_DEBUG_ARGS SSR_CONE_ARGS
 
 /* Which pixels a work-item marches. Without -DSSR_COMPACT=1: the 2D grid over the image
  * (pixel x, y; ssr_linear8: 8 pixels from x = 8 * id0). With it: a 1D grid over the
@@ -361,29 +361,91 @@ SSR_INLINE int ssr_linear_finish(__constant const Camera *cam, int width, int he
 #define SSR_DEBUG_ARGS
 #endif
 
-/* Writes the outputs of pixel i; colour from the hit pixel when status is a hit (the half
- * bits of the lit colour, Inf clamped to +-65504 and NaN to 0 as ssr_half_safe would). */
-SSR_INLINE void ssr_write(int i, int npix, int width, int status, float2 hp, float conf, int steps,
-                          __global const ushort *col, __global ushort *ssr
+/* The pyramids of hiz.cl: levels and cells (ssr_cl.graph.images.hiz_levels). */
+#define HIZ_MAX_LEVELS 14 /* ssr_cl.graph.images.HIZ_MAX_LEVELS */
+
+/* Cells across at a level: ceil(width / 2^level) (ceil of ceil of halves). */
+SSR_INLINE int hiz_cells(int n, int level) { return (n + (1 << level) - 1) >> level; }
+
+#ifndef SSR_CONE
+#define SSR_CONE 0
+#endif
+#if SSR_CONE
+#define SSR_CONE_ARGS , __global const float *ssr_color_mips
+#define SSR_MIPS_ARG , ssr_color_mips
+#define SSR_MIPS_PARAM , __global const float *mips
+#else
+#define SSR_CONE_ARGS
+#define SSR_MIPS_ARG
+#define SSR_MIPS_PARAM
+#endif
+/* tan of the glossy cone's half angle per unit of GGX alpha (= roughness^2): GGX falls to half
+ * its peak at tan(theta_h) = 0.64 alpha, and the reflected lobe is twice as wide as the
+ * half-vector one. */
+#define SSR_CONE_TAN 0.65f
+
+#if SSR_CONE
+/* Bilinear lookup of level l of the colour pyramid at continuous pixel hp. */
+SSR_INLINE float3 ssr_mips_bilinear(__global const float *mips, int width, int height, int l, float2 hp) {
+    int off = 0;
+    for (int k = 0; k < l; ++k) off += hiz_cells(width, k) * hiz_cells(height, k);
+    const int lw = hiz_cells(width, l), lh = hiz_cells(height, l);
+    const float sc = 1.0f / (float)(1 << l);
+    float u = hp.x * sc - 0.5f, v = hp.y * sc - 0.5f;
+    u = fmin(fmax(u, 0.0f), (float)(lw - 1));
+    v = fmin(fmax(v, 0.0f), (float)(lh - 1));
+    int x0 = (int)u, y0 = (int)v;
+    int x1 = min(x0 + 1, lw - 1), y1 = min(y0 + 1, lh - 1);
+    float fx = u - (float)x0, fy = v - (float)y0;
+    __global const float *m = mips + 3 * off;
+    float3 a = vload3(y0 * lw + x0, m), b = vload3(y0 * lw + x1, m);
+    float3 c = vload3(y1 * lw + x0, m), d = vload3(y1 * lw + x1, m);
+    return mix(mix(a, b, fx), mix(c, d, fx), fy);
+}
+#endif
+
+/* The colour a hit at hp shows, as half bits: the lit colour of the hit pixel (Inf clamped to
+ * +-65504, NaN to 0, as ssr_half_safe would). With SSR_CONE, a glossy pixel (roughness rough)
+ * whose reflection cone is wider than a pixel where it meets the hit (t_hit metres away) gets
+ * the mean colour over the cone's footprint instead: the colour pyramid read trilinearly at
+ * the level of the footprint's diameter (Uludag's cone tracing, without its occlusion steps). */
+SSR_INLINE ushort3 ssr_hit_color(__constant const Camera *cam, int width, int height, int npix,
+                                 float2 hp, float rough, float t_hit, __global const float *depth,
+                                 __global const ushort *col SSR_MIPS_PARAM) {
+    const int j = (int)hp.y * width + (int)hp.x;
+#if SSR_CONE
+    const float a = rough * rough;
+    const float diam = 2.0f * SSR_CONE_TAN * a * t_hit * SSR_SY(cam) / depth[j]; /* pixels */
+    if (diam > 1.0f) { /* NaN: the mirror lookup */
+        int top = 0;
+        while (top + 1 < HIZ_MAX_LEVELS && (hiz_cells(width, top) > 1 || hiz_cells(height, top) > 1)) ++top;
+        float lev = fmin(log2(diam), (float)top);
+        int l0 = (int)lev;
+        int l1 = min(l0 + 1, top);
+        float3 c = mix(ssr_mips_bilinear(mips, width, height, l0, hp),
+                       ssr_mips_bilinear(mips, width, height, l1, hp), lev - (float)l0);
+        c = fmin(fmax(c, 0.0f), 65504.0f); /* NaN -> 0 */
+        return (ushort3)(ssr_float_to_half(c.x), ssr_float_to_half(c.y), ssr_float_to_half(c.z));
+    }
+#endif
+    return (ushort3)(ssr_half_bits_safe(col[j]), ssr_half_bits_safe(col[npix + j]),
+                     ssr_half_bits_safe(col[2 * npix + j]));
+}
+
+/* Writes the outputs of pixel i: colour c (half bits) and confidence when status is a hit. */
+SSR_INLINE void ssr_write(int i, int npix, int status, float2 hp, float conf, int steps, ushort3 c,
+                          __global ushort *ssr
 #if SSR_WRITE_DEBUG
                           , __global int *ssr_status, __global float *ssr_hit_px, __global int *ssr_steps
 #endif
 ) {
-    ushort cr = 0, cg = 0, cb = 0, cf = 0;
-    if (status == SSR_HIT) {
-        int j = (int)hp.y * width + (int)hp.x;
-        cr = ssr_half_bits_safe(col[j]);
-        cg = ssr_half_bits_safe(col[npix + j]);
-        cb = ssr_half_bits_safe(col[2 * npix + j]);
-        cf = ssr_float_to_half(conf);
-    }
-    ssr[i] = cr;
-    ssr[npix + i] = cg;
-    ssr[2 * npix + i] = cb;
-    ssr[3 * npix + i] = cf;
+    const int hit = status == SSR_HIT;
+    ssr[i] = hit ? c.x : (ushort)0;
+    ssr[npix + i] = hit ? c.y : (ushort)0;
+    ssr[2 * npix + i] = hit ? c.z : (ushort)0;
+    ssr[3 * npix + i] = hit ? ssr_float_to_half(conf) : (ushort)0;
 #if SSR_WRITE_DEBUG
     ssr_status[i] = status;
-    int hit = status == SSR_HIT;
     ssr_hit_px[i] = hit ? hp.x : -1.0f;
     ssr_hit_px[npix + i] = hit ? hp.y : -1.0f;
     ssr_steps[i] = steps;
@@ -391,11 +453,20 @@ SSR_INLINE void ssr_write(int i, int npix, int width, int status, float2 hp, flo
 }
 
 #if SSR_WRITE_DEBUG
-#define SSR_WRITE(status, hp, conf, steps) \
-    ssr_write(i, npix, width, status, hp, conf, steps, ssr_color, ssr, ssr_status, ssr_hit_px, ssr_steps)
+#define SSR_DEBUG_OUT , ssr_status, ssr_hit_px, ssr_steps
 #else
-#define SSR_WRITE(status, hp, conf, steps) ssr_write(i, npix, width, status, hp, conf, steps, ssr_color, ssr)
+#define SSR_DEBUG_OUT
 #endif
+/* The outputs of pixel i with no hit (status skipped or a miss). */
+#define SSR_WRITE_NONE(status) ssr_write(i, npix, status, (float2)(-1.0f), 0.0f, 0, (ushort3)(0), ssr SSR_DEBUG_OUT)
+/* The outputs of pixel i after its march: the hit's colour when it is one (t: its distance). */
+#define SSR_WRITE(status, hp, conf, steps, t)                                                   \
+    ssr_write(i, npix, status, hp, conf, steps,                                                 \
+              (status) == SSR_HIT ? ssr_hit_color(cam, width, height, npix, hp,                 \
+                                                  ssr_half_to_float((uint)ssr_material[i]), t,  \
+                                                  ssr_depth, ssr_color SSR_MIPS_ARG)             \
+                                  : (ushort3)(0),                                               \
+              ssr SSR_DEBUG_OUT)
 
 /* Steps of the linear march, n = min(ceil(max_distance / step_length), max_steps), in float
  * (the ratio may be huge); *capped when max_steps (not max_distance) ends it. */
@@ -417,7 +488,7 @@ __kernel void ssr_linear(SSR_KERNEL_ARGS) {
     float4 plane;
     if (!ssr_setup(cam, x, y, i, npix, ssr_depth, ssr_normal, ssr_material, roughness_cutoff,
                    start_offset, &o, &r, &plane)) {
-        SSR_WRITE(SSR_SKIPPED, (float2)(-1.0f), 0.0f, 0);
+        SSR_WRITE_NONE(SSR_SKIPPED);
         return;
     }
 
@@ -457,7 +528,7 @@ __kernel void ssr_linear(SSR_KERNEL_ARGS) {
     float conf = status == SSR_HIT
                      ? ssr_confidence(hp, width, height, t_hit, max_distance, edge_fade, distance_fade)
                      : 0.0f;
-    SSR_WRITE(status, hp, conf, steps);
+    SSR_WRITE(status, hp, conf, steps, t_hit);
 }
 
 /* ssr_dda is a scalar loop that LLVM does not vectorise: contracted a*b+c (FMA) is worth
@@ -474,12 +545,12 @@ __kernel void ssr_dda(SSR_KERNEL_ARGS) {
     float4 plane;
     if (!ssr_setup(cam, x, y, i, npix, ssr_depth, ssr_normal, ssr_material, roughness_cutoff,
                    start_offset, &o, &r, &plane)) {
-        SSR_WRITE(SSR_SKIPPED, (float2)(-1.0f), 0.0f, 0);
+        SSR_WRITE_NONE(SSR_SKIPPED);
         return;
     }
     const float d0 = -o.z;
     if (!(d0 >= near && d0 <= far)) { /* the start offset left the frustum */
-        SSR_WRITE(SSR_OFFSCREEN, (float2)(-1.0f), 0.0f, 0);
+        SSR_WRITE_NONE(SSR_OFFSCREEN);
         return;
     }
 
@@ -582,7 +653,7 @@ __kernel void ssr_dda(SSR_KERNEL_ARGS) {
     float conf = status == SSR_HIT
                      ? ssr_confidence(hp, width, height, t_hit, max_distance, edge_fade, distance_fade)
                      : 0.0f;
-    SSR_WRITE(status, hp, conf, steps);
+    SSR_WRITE(status, hp, conf, steps, t_hit);
 }
 
 /* ssr_hiz: the screen-space ray of ssr_dda (clipped to the near and far planes, the frustum's
@@ -599,10 +670,6 @@ __kernel void ssr_dda(SSR_KERNEL_ARGS) {
  * behind a surface by more than its thickness passes on. At most max_steps cell visits (the
  * step cap); no jitter: the traversal visits every pixel the ray crosses, so there is no step
  * aliasing to hide. ssr_steps counts cell visits. */
-#define HIZ_MAX_LEVELS 14 /* ssr_cl.graph.images.HIZ_MAX_LEVELS */
-
-/* Cells across at a level: ceil(width / 2^level) (ceil of ceil of halves). */
-SSR_INLINE int hiz_cells(int n, int level) { return (n + (1 << level) - 1) >> level; }
 
 __kernel void ssr_hiz(SSR_KERNEL_ARGS, __global const float *ssr_hiz) {
     SSR_PIXEL_OF_ITEM(x, y);
@@ -615,12 +682,12 @@ __kernel void ssr_hiz(SSR_KERNEL_ARGS, __global const float *ssr_hiz) {
     float4 plane;
     if (!ssr_setup(cam, x, y, i, npix, ssr_depth, ssr_normal, ssr_material, roughness_cutoff,
                    start_offset, &o, &r, &plane)) {
-        SSR_WRITE(SSR_SKIPPED, (float2)(-1.0f), 0.0f, 0);
+        SSR_WRITE_NONE(SSR_SKIPPED);
         return;
     }
     const float d0 = -o.z;
     if (!(d0 >= near && d0 <= far)) {
-        SSR_WRITE(SSR_OFFSCREEN, (float2)(-1.0f), 0.0f, 0);
+        SSR_WRITE_NONE(SSR_OFFSCREEN);
         return;
     }
 
@@ -728,7 +795,7 @@ __kernel void ssr_hiz(SSR_KERNEL_ARGS, __global const float *ssr_hiz) {
     float conf = status == SSR_HIT
                      ? ssr_confidence(hp, width, height, t_hit, max_distance, edge_fade, distance_fade)
                      : 0.0f;
-    SSR_WRITE(status, hp, conf, steps);
+    SSR_WRITE(status, hp, conf, steps, t_hit);
 }
 
 #pragma OPENCL FP_CONTRACT OFF
@@ -929,10 +996,12 @@ __kernel void ssr_linear8(SSR_KERNEL_ARGS) {
             st.a[k] = stat;
             if (stat != SSR_HIT) continue;
             float conf = ssr_confidence(hp, width, height, t_hit, max_distance, edge_fade, distance_fade);
-            int j = (int)hp.y * width + (int)hp.x;
-            cr.a[k] = ssr_half_bits_safe(ssr_color[j]);
-            cg.a[k] = ssr_half_bits_safe(ssr_color[npix + j]);
-            cb.a[k] = ssr_half_bits_safe(ssr_color[2 * npix + j]);
+            ushort3 c = ssr_hit_color(cam, width, height, npix, hp,
+                                      ssr_half_to_float((uint)ssr_material[i0 + k]), t_hit,
+                                      ssr_depth, ssr_color SSR_MIPS_ARG);
+            cr.a[k] = c.x;
+            cg.a[k] = c.y;
+            cb.a[k] = c.z;
             cf.a[k] = ssr_float_to_half(conf);
 #if SSR_WRITE_DEBUG
             hx8.a[k] = hp.x;

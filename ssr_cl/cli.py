@@ -73,6 +73,8 @@ def build_parser() -> argparse.ArgumentParser:
     ren.add_argument("--thickness", type=_finite_float, help="depth-buffer thickness, metres")
     ren.add_argument("--ssr-method", default=DEFAULT_METHOD, choices=METHODS)
     ren.add_argument("--reference", action="store_true", help="add the ray-traced reference reflection")
+    ren.add_argument("--reference-spp", type=_positive_int, default=1, metavar="N",
+                     help="with --reference: N GGX-sampled rays a glossy pixel (1: the mirror ray)")
     ren.add_argument("--lag", type=int, choices=(0, 1), help="hybrid: 0 synchronous, 1 pipelined")
     ren.add_argument("--adapt", action="store_true",
                      help="tune step length / max distance / max steps each frame so the SSR device keeps up")
@@ -171,7 +173,8 @@ def cmd_render(args) -> int:
     place, roles = _placement(args, found, roles, hybrid=args.mode != "single")
     settings = RenderSettings(
         mode=args.mode, ssr_method=args.ssr_method, ssr=_ssr_params(args),
-        reference=args.reference, lag=args.lag, half=args.half, adapt=args.adapt, place=place,
+        reference=args.reference or args.reference_spp > 1, reference_spp=args.reference_spp,
+        lag=args.lag, half=args.half, adapt=args.adapt, place=place,
     )
     if args.verbose:
         print(f"main device {roles.main.label}, ssr device {roles.ssr.label}: {roles.reason}",

@@ -14,6 +14,11 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 
+# Roughness from which a reflection is cone-traced (kernels/ssr.cl SSR_CONE): at 0.02 the cone
+# (tan = 1.3 alpha, alpha = roughness^2) is 1 px wide 1 m away at 640x360 and 60 degrees.
+GLOSSY_MIN = 0.02
+
+
 @dataclass(frozen=True)
 class SceneFeatures:
     reflective: bool  # some visible material is smoother than the SSR roughness cut-off
@@ -27,6 +32,7 @@ class SceneFeatures:
     vertex_normals: bool  # some triangle has corner normals that differ from its face normal
     environment: bool  # the environment colour is not black
     textures: bool = False  # ssr-cl reads no textures: materials are constant per triangle
+    glossy: bool = False  # some reflective material is rough enough for a cone-traced reflection
 
     def as_dict(self) -> dict:
         return asdict(self)
@@ -44,6 +50,7 @@ def scene_features(scene, roughness_cutoff: float) -> SceneFeatures:
     return SceneFeatures(
         reflective=any(r < roughness_cutoff for r in rough),
         reflective_materials=sum(r < roughness_cutoff for r in rough),
+        glossy=any(GLOSSY_MIN <= r < roughness_cutoff for r in rough),
         metals=any(m.metalness > 0 for m in used),
         roughness_min=float(min(rough)),
         roughness_max=float(max(rough)),

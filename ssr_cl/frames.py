@@ -70,6 +70,7 @@ def frame_header(frame, settings, roles) -> dict:
         "worldToNDC": cam.world_to_clip,
         "ssr": {k: v for k, v in dataclasses.asdict(settings.ssr).items()},
         "ssr_method": settings.ssr_method,
+        "reference_spp": settings.reference_spp if settings.reference else None,
         "mode": settings.mode,
         **placed,
         "passes": ",".join(frame.passes),

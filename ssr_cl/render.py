@@ -17,7 +17,7 @@ from ssr_cl.features import SceneFeatures, build_options, scene_features
 from ssr_cl.graph import Plan, compile_graph
 from ssr_cl.passes.compact import CompactPass
 from ssr_cl.passes.gbuffer import GBufferPass
-from ssr_cl.passes.hiz import HizPass
+from ssr_cl.passes.hiz import HizPass, MipsPass
 from ssr_cl.passes.lighting import LightingPass
 from ssr_cl.passes.merge import MergePass
 from ssr_cl.passes.pack import PackPass
@@ -48,10 +48,14 @@ def build_passes(scene, settings: RenderSettings, features: SceneFeatures | None
             passes["compact"] = CompactPass(settings.ssr_method, settings.ssr, scene.camera.far)
         if ssr_method(settings.ssr_method).pyramid:
             passes["hiz"] = HizPass()
+        cone = settings.cone and features.glossy
+        if cone:
+            passes["mips"] = MipsPass()
         passes["ssr"] = SsrPass(settings.ssr_method, settings.ssr, debug=settings.ssr_debug,
-                                compact=settings.compact, lanes="auto")
+                                compact=settings.compact, lanes="auto", cone=cone)
     if settings.reference:
-        passes["reference"] = ReferencePass(scene.lights, scene.environment, settings.roughness_cutoff)
+        passes["reference"] = ReferencePass(scene.lights, scene.environment, settings.roughness_cutoff,
+                                            spp=settings.reference_spp)
     return passes
 
 

@@ -19,8 +19,10 @@ class RenderSettings:
     ssr_method: str = DEFAULT_METHOD
     ssr: SsrParams = field(default_factory=SsrParams)
     reference: bool = False
+    reference_spp: int = 1  # > 1: glossy pixels of the reference average GGX-sampled rays
     lag: int | None = None  # hybrid: 0 synchronous, 1 pipelined (None: 0 for stills)
     half: bool = False
+    cone: bool = True  # glossy reflections read a colour pyramid over their cone (else the mirror ray's pixel)
     compact: bool = True  # SSR marches (and a hybrid frame copies) only what reflective pixels need
     adapt: bool = False  # tune SSR parameters at run time to balance the devices (--adapt)
     ssr_debug: bool = False  # SSR also writes ssr_status, ssr_hit_px, ssr_steps (tests, sweeps)
@@ -31,6 +33,8 @@ class RenderSettings:
             raise UsageError(f"--mode {self.mode!r}: choose one of {', '.join(MODES)}")
         if self.ssr_method not in METHODS:
             raise UsageError(f"--ssr-method {self.ssr_method!r}: choose {' or '.join(METHODS)}")
+        if not (isinstance(self.reference_spp, int) and 1 <= self.reference_spp <= 1024):
+            raise UsageError(f"--reference-spp {self.reference_spp!r}: choose a whole number from 1 to 1024")
         if self.lag not in (None, 0, 1):
             raise UsageError(f"--lag {self.lag}: choose 0 or 1")
 

@@ -118,6 +118,8 @@ IMAGES: dict[str, Port] = _table(
     # hiz: the min-max depth pyramid of the hiz method, built on the SSR device
     Port("ssr_hiz", 2, f32, "min-max depth pyramid: (lowest, highest) depth a cell, level 0 the "
          "depth range of each pixel's tangent plane", producer="hiz", pyramid=True),
+    Port("ssr_color_mips", 3, f32, "colour pyramid: the lit colour, each level the mean of 2x2 cells "
+         "below it (cone-traced glossy reflections)", producer="mips", pyramid=True),
     # SSR (and its debug outputs); outside the reflective rows nothing was marched
     Port("ssr", 4, f16, "reflected radiance rgb, confidence in [0, 1]", producer="ssr", crossing="rows",
          fill=np.uint16(0)),

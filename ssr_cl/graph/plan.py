@@ -51,6 +51,7 @@ DEFAULT_GRAPH: tuple[Node, ...] = (
     Node("pack"),
     Node("compact"),
     Node("hiz", role="ssr"),  # the depth pyramid of the hiz method, where the march runs
+    Node("mips", role="ssr"),  # the colour pyramid of glossy reflections, likewise
     Node("ssr", role="ssr"),
     Node("merge", history=("ssr",)),
     Node("reference"),

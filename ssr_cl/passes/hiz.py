@@ -1,4 +1,5 @@
-"""Hi-Z pass: the min-max depth pyramid of the ``hiz`` SSR method (kernels/hiz.cl).
+"""The pyramids built on the SSR device (kernels/hiz.cl): the min-max depth pyramid of the
+``hiz`` SSR method (``HizPass``) and the colour pyramid of glossy reflections (``MipsPass``).
 
 It runs where the march runs (the SSR device in a hybrid frame) and reads only what the SSR
 pass receives anyway (``ssr_depth``, ``ssr_normal``), so the copy between the devices does not
@@ -44,6 +45,45 @@ class HizPass:
             event = cl.enqueue_nd_range_kernel(ctx.queue, reduce, global_size(dw, dh), LOCAL_SIZE,
                                                wait_for=[event])
         return event
+
+
+class MipsPass:
+    """The colour pyramid of cone-traced glossy reflections (kernels/hiz.cl ``mips_*``), built
+    from ``ssr_color`` where the march runs; ``SsrPass(cone=True)`` reads it."""
+
+    name = "mips"
+    kernel_file = "hiz"
+    inputs = ports("ssr_color")
+    outputs = ports("ssr_color_mips")
+
+    def defines(self, features, device=None) -> dict:
+        return {}
+
+    def run(self, ctx: PassContext, images, wait_for=None) -> cl.Event:
+        mips = images["ssr_color_mips"]
+        base = ctx.programs.kernel(self.kernel_file, "mips_base")
+        event = launch(base, ctx, [np.int32(ctx.width), np.int32(ctx.height), images["ssr_color"], mips],
+                       wait_for)
+        levels = hiz_levels(ctx.width, ctx.height)
+        reduce = ctx.programs.kernel(self.kernel_file, "mips_reduce")
+        for (sw, sh, so), (dw, dh, do) in zip(levels, levels[1:]):
+            reduce.set_args(np.int32(sw), np.int32(sh), np.int32(so), np.int32(dw), np.int32(dh),
+                            np.int32(do), mips)
+            event = cl.enqueue_nd_range_kernel(ctx.queue, reduce, global_size(dw, dh), LOCAL_SIZE,
+                                               wait_for=[event])
+        return event
+
+
+def color_mips_reference(ssr_color) -> list[np.ndarray]:
+    """The colour pyramid in numpy: (3, cells down, across) a level (``MipsPass``)."""
+    c = np.asarray(ssr_color, np.float64)
+    c = np.where(np.isnan(c), 0.0, np.clip(c, -65504.0, 65504.0))
+    levels = [c]
+    for w, h, _ in hiz_levels(c.shape[2], c.shape[1])[1:]:
+        c = levels[-1]
+        c = np.pad(c, ((0, 0), (0, 2 * h - c.shape[1]), (0, 2 * w - c.shape[2])), mode="edge")
+        levels.append(c.reshape(3, h, 2, w, 2).mean(axis=(2, 4)))
+    return levels
 
 
 def pixel_spans(camera, ssr_depth, ssr_normal) -> tuple[np.ndarray, np.ndarray]:

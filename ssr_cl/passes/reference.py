@@ -1,5 +1,6 @@
 """Reference pass: ray-traced mirror reflection of every reflective pixel (kernels/reference.cl),
-the ground truth the SSR result is measured against.
+the ground truth the SSR result is measured against. ``spp`` > 1 (``--reference-spp``): glossy
+pixels get the mean of that many GGX-sampled reflection rays instead of the mirror ray.
 
 Inputs ``depth, normal, position, orm`` (the depth also serves the on-screen visibility test)
 and ``ctx.scene`` (geometry.SceneBuffers). Output ``ref`` (4 planes float32): reflected radiance
@@ -13,10 +14,14 @@ from __future__ import annotations
 import numpy as np
 import pyopencl as cl
 
+from ssr_cl.errors import UsageError
 from ssr_cl.graph.images import ports
 from ssr_cl.passes.base import PassContext, launch
 from ssr_cl.passes.lighting import LightBuffers, environment_color, pack_lights, shadow_defines
 from ssr_cl.passes.merge import roughness_cutoff
+
+
+MAX_SPP = 1024  # kernels/reference.cl REF_MAX_SPP
 
 
 class ReferencePass:
@@ -26,7 +31,11 @@ class ReferencePass:
     outputs = ports("ref")
     needs_geometry = True  # reflection rays through the BVH
 
-    def __init__(self, lights=(), environment=None, roughness_cutoff: float | None = None):
+    def __init__(self, lights=(), environment=None, roughness_cutoff: float | None = None,
+                 spp: int = 1):
+        if not (isinstance(spp, int) and 1 <= spp <= MAX_SPP):
+            raise UsageError(f"--reference-spp {spp!r}: choose a whole number from 1 to {MAX_SPP}")
+        self.spp = spp  # > 1: GGX samples of glossy pixels (kernels/reference.cl)
         self.lights = tuple(lights)
         self.table = pack_lights(self.lights)
         self.env = environment_color(environment)
@@ -45,7 +54,7 @@ class ReferencePass:
         args = [
             ctx.camera, lights, np.int32(len(self.table)),
             *(np.float32(c) for c in self.env),
-            np.float32(roughness_cutoff(self.cutoff, ctx)),
+            np.float32(roughness_cutoff(self.cutoff, ctx)), np.int32(self.spp),
             s.nodes, s.tris, s.tri_normals, s.tri_material, s.materials,
             np.int32(ctx.width), np.int32(ctx.height),
             *(images[p.name] for p in self.inputs),

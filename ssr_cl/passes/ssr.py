@@ -48,7 +48,7 @@ class SsrPass:
     FILL = {p.name: p.fill for p in (*main_outputs, *debug_outputs)}
 
     def __init__(self, method: str = "linear", params: SsrParams | None = None, debug: bool = False,
-                 lanes: int | str = 8, compact: bool = False):
+                 lanes: int | str = 8, compact: bool = False, cone: bool = False):
         entry = ssr_method(method)
         if lanes not in (1, 8, "auto"):
             raise UsageError(f"SsrPass lanes must be 1, 8 or 'auto', got {lanes!r}")
@@ -61,9 +61,11 @@ class SsrPass:
         self.params = params if params is not None else SsrParams()
         self.debug = bool(debug)
         self.compact = bool(compact)
+        self.cone = bool(cone)  # glossy pixels read the colour pyramid over their cone (MipsPass)
+        self.cone_inputs = ports("ssr_color_mips") if self.cone else ()
         self.pyramid_inputs = ports("ssr_hiz") if entry.pyramid else ()
         self.inputs = (type(self).inputs + (self.compact_inputs if self.compact else ())
-                       + self.pyramid_inputs)
+                       + self.cone_inputs + self.pyramid_inputs)
         self.outputs = self.main_outputs + (self.debug_outputs if self.debug else ())
         self._no_segments: dict = {}  # context -> a 4-byte stand-in for ssr_segments
 
@@ -86,6 +88,8 @@ class SsrPass:
         d = {"SSR_WRITE_DEBUG": 1} if self.debug else {}
         if self.compact:
             d["SSR_COMPACT"] = 1
+        if self.cone:
+            d["SSR_CONE"] = 1
         return d
 
     def params_for(self, ctx: PassContext) -> SsrParams:
@@ -114,7 +118,7 @@ class SsrPass:
             *(images[p.name] for p in type(self).inputs),
             images["ssr_segments"] if self.compact else self._stand_in(ctx.context),
             *(images[p.name] for p in self.outputs),
-            *(images[p.name] for p in self.pyramid_inputs),  # after the outputs (kernels/ssr.cl)
+            *(images[p.name] for p in self.cone_inputs + self.pyramid_inputs),  # after the outputs
         ]
         if self.compact:
             fills = [cl.enqueue_fill_buffer(ctx.queue, images[p.name], self.FILL[p.name], 0,

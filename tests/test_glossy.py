@@ -1,0 +1,130 @@
+"""Glossy reflections: the GGX-sampled reference (``--reference-spp``, kernels/reference.cl)
+and the cone-traced SSR colour (``MipsPass`` and ``SSR_CONE`` in kernels/ssr.cl).
+
+Scenes: a floor of roughness ``r`` in front of a wall whose left half is red and right half
+green, under a point light; 64x48 pixels.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pyopencl as cl
+import pytest
+
+from ssr_cl.graph.images import IMAGES, hiz_levels
+from ssr_cl.passes.base import PassContext, allocate
+from ssr_cl.passes.hiz import MipsPass, color_mips_reference
+from ssr_cl.render import SingleDeviceRenderer
+from ssr_cl.scene import scene_from_dict
+from ssr_cl.settings import RenderSettings
+
+W, H = 64, 48
+ENV = [0.2, 0.3, 0.4]
+
+
+def scene(roughness: float, wall: bool = True):
+    objects = [{"mesh": "plane", "size": [8.0, 8.0], "material": "floor"}]
+    if wall:
+        objects += [
+            {"mesh": "box", "extents": [2.0, 2.0, 0.1], "translate": [-1.0, 1.0, -1.0], "material": "red"},
+            {"mesh": "box", "extents": [2.0, 2.0, 0.1], "translate": [1.0, 1.0, -1.0], "material": "green"},
+        ]
+    return scene_from_dict({
+        "camera": {"position": [0.0, 0.8, 3.0], "look_at": [0.0, 0.4, 0.0], "up": [0.0, 1.0, 0.0],
+                   "fov_y": 50.0, "near": 0.05, "far": 50.0, "width": W, "height": H},
+        "environment": {"color": ENV},
+        "lights": [{"type": "point", "position": [0.0, 2.5, 2.0], "intensity": 10.0}],
+        "materials": [
+            {"name": "floor", "base_color": [0.9, 0.9, 0.9], "roughness": roughness, "metalness": 1.0},
+            {"name": "red", "base_color": [0.9, 0.1, 0.1], "roughness": 0.9},
+            {"name": "green", "base_color": [0.1, 0.9, 0.1], "roughness": 0.9},
+        ],
+        "objects": objects,
+    }, f"glossy {roughness}")
+
+
+def render(device, sc, **settings):
+    return SingleDeviceRenderer(device, sc, RenderSettings(**settings)).render().images
+
+
+def test_glossy_reference_under_a_uniform_sky_is_the_sky(device):
+    """Every GGX sample of a floor with nothing above it sees the environment: the weighted
+    mean is the environment exactly, at any roughness, and nothing is visible on screen."""
+    for r in (0.05, 0.3, 0.55):
+        ref = render(device, scene(r, wall=False), reference=True, reference_spp=16)["ref"]
+        floor = ref[3] == 0  # everything here
+        assert floor.all()
+        geo = np.isfinite(render(device, scene(r, wall=False))["depth"])
+        want = np.broadcast_to(np.asarray(ENV, np.float32)[:, None], (3, int(geo.sum())))
+        np.testing.assert_allclose(ref[:3][:, geo], want, rtol=1e-6)
+
+
+def test_glossy_reference_blurs_with_roughness_and_is_deterministic(device):
+    """The red/green edge of the wall seen in the floor: sharp for the mirror ray (spp 1, or a
+    smooth floor), wider as roughness grows; the same spp gives the same image."""
+    widths = []
+    for r in (0.0, 0.2, 0.45):
+        img = render(device, scene(r), reference=True, reference_spp=64)
+        ref, depth = img["ref"], img["depth"]
+        again = render(device, scene(r), reference=True, reference_spp=64)["ref"]
+        np.testing.assert_array_equal(ref, again)
+        rows = [y for y in range(H) if (ref[3, y] > 0.5).sum() > W // 2 and np.isfinite(depth[y]).all()]
+        assert rows, "the wall's reflection is on screen"
+        redness = ref[0] / np.maximum(ref[0] + ref[1], 1e-6)  # ~0.9 red .. ~0.1 green
+        centre = slice(W // 2 - 12, W // 2 + 12)  # around the edge, away from the wall's ends
+        mixed = [(np.abs(redness[y, centre] - 0.5) < 0.3).sum() for y in rows]
+        widths.append(float(np.median(mixed)))
+    assert widths[0] <= 2 and widths[0] < widths[1] < widths[2], widths
+
+
+def test_reference_spp_is_validated():
+    from ssr_cl.errors import UsageError
+
+    for bad in (0, 1025, 2.5):
+        with pytest.raises(UsageError, match="--reference-spp"):
+            RenderSettings(reference=True, reference_spp=bad)
+
+
+def test_color_pyramid_matches_numpy(cl_env):
+    rng = np.random.default_rng(3)
+    for w, h in ((17, 5), (32, 24)):
+        col = rng.normal(0.5, 0.4, (3, h, w)).astype(np.float16)
+        col[0, 0, 0], col[1, 1, 1], col[2, 2, 2] = np.inf, np.nan, -np.inf
+        p = MipsPass()
+        ctx = PassContext(cl_env.queue, cl_env.programs, w, h, None)
+        images = allocate(cl_env.context, p.inputs + p.outputs, w, h)
+        cl.enqueue_copy(cl_env.queue, images["ssr_color"], col)
+        p.run(ctx, images).wait()
+        flat = IMAGES["ssr_color_mips"].empty(w, h)
+        cl.enqueue_copy(cl_env.queue, flat, images["ssr_color_mips"])
+        got = [np.moveaxis(flat.reshape(-1, 3)[o:o + a * b].reshape(b, a, 3), -1, 0)
+               for a, b, o in hiz_levels(w, h)]
+        ref = color_mips_reference(col)
+        assert len(got) == len(ref)
+        for g, r in zip(got, ref):
+            np.testing.assert_allclose(g, r, rtol=1e-5, atol=1e-3)  # float32 sums of 65504s
+
+
+def test_cone_tracing_changes_only_glossy_pixels_and_moves_them_to_the_glossy_reference(device):
+    """A mirror floor renders the same bit for bit with the cone on (its cone is under a
+    pixel). A glossy floor's reflection of the red/green edge is spread (its steepest step
+    between neighbours is lower) and comes closer to the GGX reference (tone-mapped RMSE over
+    the pixels both see), while the march itself, and so the confidence, is unchanged."""
+    from ssr_cl.sweep import tonemap
+
+    ref = render(device, scene(0.35), reference=True, reference_spp=64)["ref"]
+    for method in ("hiz", "linear"):
+        mirror_on = render(device, scene(0.0), ssr_method=method, cone=True)["ssr"]
+        mirror_off = render(device, scene(0.0), ssr_method=method, cone=False)["ssr"]
+        np.testing.assert_array_equal(mirror_on, mirror_off)
+        assert "mips" in SingleDeviceRenderer(device, scene(0.35), RenderSettings(ssr_method=method)).plan.passes
+        a = render(device, scene(0.35), ssr_method=method, cone=True)["ssr"].astype(np.float64)
+        b = render(device, scene(0.35), ssr_method=method, cone=False)["ssr"].astype(np.float64)
+        both = (a[3] > 0) & (b[3] > 0) & (ref[3] > 0.5)
+        assert both.sum() > 300
+        np.testing.assert_array_equal(a[3], b[3])  # the march is the same: only colours change
+        pair = both[:, 1:] & both[:, :-1]
+        step = lambda c: np.percentile(np.abs(np.diff(c[:3], axis=2))[:, pair], 99.5)
+        assert step(a) < 0.7 * step(b), (step(a), step(b))
+        err = lambda c: np.sqrt(np.mean((tonemap(c[:3]) - tonemap(ref[:3]))[:, both] ** 2))
+        assert err(a) < 0.9 * err(b), (err(a), err(b))
