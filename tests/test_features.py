@@ -24,9 +24,9 @@ def _plan(scene, settings=RenderSettings()):
 def test_mirror_scene_runs_the_ssr_graph():
     scene = load_scene(SCENES / "mirror_floor.toml")
     f = scene_features(scene, 0.6)
-    assert f.reflective and f.metals and f.point_lights >= 1 and f.vertex_normals
+    assert f.reflective and f.glossy and f.metals and f.point_lights >= 1 and f.vertex_normals
     passes, plan = _plan(scene)
-    assert plan.passes == ("gbuffer", "lighting", "pack", "compact", "hiz", "ssr", "merge")
+    assert plan.passes == ("gbuffer", "lighting", "pack", "compact", "hiz", "mips", "ssr", "merge")
     opts = build_options(passes, f.as_dict())
     assert "-DHAS_SSR=1" in opts["merge"]
     assert any(o.startswith("-DN_LIGHTS=") for o in opts["lighting"])
