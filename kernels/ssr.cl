@@ -667,9 +667,62 @@ __kernel void ssr_dda(SSR_KERNEL_ARGS) {
  * starting pixel, and not on the march's own surface: ssr_self_hit), placed where the ray
  * meets the pixel's depth. Level 0 holds each pixel's tangent-plane depth range, so a ray that
  * crosses a surface seen at a grazing angle cannot slip between two pixel centres. A ray
- * behind a surface by more than its thickness passes on. At most max_steps cell visits (the
+ * behind a surface by more than its thickness passes on; one that passes behind it by less is
+ * a hit whose confidence falls with how far behind (a smoothstep over the thickness). At most max_steps cell visits (the
  * step cap); no jitter: the traversal visits every pixel the ray crosses, so there is no step
  * aliasing to hide. ssr_steps counts cell visits. */
+
+/* The depth of the tangent plane of pixel (ix, iy) (depth db, octahedral normal e) at the
+ * continuous pixel position p: n . q = n . p_centre on the view ray through p. 0 when the
+ * normal is not valid or the ray through p runs along the plane. */
+#define HIZ_SILHOUETTE_NV 0.15f
+
+SSR_INLINE float hiz_plane_depth(__constant const Camera *cam, float3 n, float np, float2 p) {
+    const float ta = cam->tan_half_fov_y * cam->aspect, tt = cam->tan_half_fov_y;
+    float dx = (p.x * (2.0f / cam->width) - 1.0f) * ta;
+    float dy = (1.0f - p.y * (2.0f / cam->height)) * tt;
+    float nd = n.x * dx + n.y * dy - n.z;
+    float d = np / nd;
+    return d > 0.0f && d < INFINITY ? d : 0.0f;
+}
+
+/* The level-0 test of ssr_hiz for a pixel whose span the ray's depth interval overlaps: the
+ * ray from pa (depth za) to pb (depth zb) inside the pixel against the pixel's tangent plane
+ * along the same screen segment. A hit when the ray crosses the plane there, or runs behind it
+ * by at most th (the thickness); *behind: how far behind, as a share of th (0 on a crossing).
+ * A pixel without a valid normal, or whose plane the segment's rays run along, is tested by
+ * its span alone (the caller's overlap). */
+SSR_INLINE int hiz_plane_hit(__constant const Camera *cam, int ix, int iy, float db, float ex,
+                             float ey, float2 pa, float2 pb, float za, float zb, float th,
+                             float *behind, float *facing) {
+    *behind = 0.0f;
+    *facing = 1.0f;
+    float ax = ssr_abs(ex), ay = ssr_abs(ey);
+    if (!(ax <= 1.0f && ay <= 1.0f)) return 1;
+    float nz = 1.0f - ax - ay;
+    float ft = nz < 0.0f ? -nz : 0.0f;
+    float nx = ex >= 0.0f ? ex - ft : ex + ft;
+    float ny = ey >= 0.0f ? ey - ft : ey + ft;
+    __constant const float *m = cam->world_to_view;
+    float3 n = (float3)(m[0] * nx + m[1] * ny + m[2] * nz, m[4] * nx + m[5] * ny + m[6] * nz,
+                        m[8] * nx + m[9] * ny + m[10] * nz);
+    const float ta = cam->tan_half_fov_y * cam->aspect, tt = cam->tan_half_fov_y;
+    float cx = (((float)ix + 0.5f) * (2.0f / cam->width) - 1.0f) * ta;
+    float cy = (1.0f - ((float)iy + 0.5f) * (2.0f / cam->height)) * tt;
+    float np = (n.x * cx + n.y * cy - n.z) * db;
+    float da = hiz_plane_depth(cam, n, np, pa), dbb = hiz_plane_depth(cam, n, np, pb);
+    if (da == 0.0f || dbb == 0.0f) return 1; /* edge-on: the span decides */
+    /* how squarely the pixel faces the camera: near a silhouette (n . v -> 0) the depth
+     * buffer says little about what lies behind; such hits fade out below SILHOUETTE_NV */
+    float nv = -(n.x * cx + n.y * cy - n.z) * rsqrt(cx * cx + cy * cy + 1.0f);
+    *facing = ssr_smoothstep01(nv / HIZ_SILHOUETTE_NV);
+    float fa = za - da, fb = zb - dbb; /* > 0: the ray is behind the plane */
+    if ((fa <= 0.0f) != (fb <= 0.0f)) return 1; /* it crosses the plane in this pixel */
+    float f = fmin(fa, fb);
+    if (f < 0.0f) return 0; /* in front of the plane all the way */
+    *behind = f / th;
+    return f <= th;
+}
 
 __kernel void ssr_hiz(SSR_KERNEL_ARGS, __global const float *ssr_hiz) {
     SSR_PIXEL_OF_ITEM(x, y);
@@ -744,7 +797,7 @@ __kernel void ssr_hiz(SSR_KERNEL_ARGS, __global const float *ssr_hiz) {
     const float th0 = thickness;
     int status = SSR_STEP_CAP;
     int steps = cap;
-    float u = 0.0f, u_hit = 0.0f;
+    float u = 0.0f, u_hit = 0.0f, behind = 0.0f, facing = 1.0f;
     int level = 0;
     float2 hp = (float2)(-1.0f);
     for (int s = 1; s <= cap; ++s) {
@@ -767,14 +820,21 @@ __kernel void ssr_hiz(SSR_KERNEL_ARGS, __global const float *ssr_hiz) {
         const int overlap = !own && zhi >= c.x && zlo <= c.y + (th0 + thickness_depth * c.y);
         if (overlap && level > 0) { --level; continue; }
         if (overlap) {
-            const float db = ssr_depth[iy * width + ix];
-            if (!ssr_self_hit(cam, plane, ix, iy, db, self_hit)) {
+            const int j = iy * width + ix;
+            const float db = ssr_depth[j];
+            float bh, fc;
+            if (!ssr_self_hit(cam, plane, ix, iy, db, self_hit) &&
+                hiz_plane_hit(cam, ix, iy, db, ssr_half_to_float((uint)ssr_normal[j]),
+                              ssr_half_to_float((uint)ssr_normal[npix + j]), p, p0 + delta * ub,
+                              za, zb, th0 + thickness_depth * db, &bh, &fc)) {
                 /* where the ray meets the pixel's depth, kept inside the pixel's part of it */
                 float uh = (1.0f / db - k0) / dk;
                 uh = fmax(u, fmin(uh, ub - eps)); /* NaN (dk = 0) -> u */
                 status = SSR_HIT;
                 steps = s;
                 u_hit = uh;
+                behind = bh;
+                facing = fc;
                 hp = p0 + delta * uh;
                 hp.x = fmin(fmax(hp.x, (float)ix), (float)ix + 0.99990f);
                 hp.y = fmin(fmax(hp.y, (float)iy), (float)iy + 0.99990f);
@@ -792,8 +852,12 @@ __kernel void ssr_hiz(SSR_KERNEL_ARGS, __global const float *ssr_hiz) {
         t_hit = length(ph - o);
         status = ssr_accept(cam, width, npix, hp, ssr_depth, ssr_normal, r);
     }
+    /* a ray that passes behind a surface (rather than through its depth span) is a guess
+     * that fades out over the thickness, so that the edge of what rays behind an object
+     * "hit" is a ramp, not a ragged line of pixels */
     float conf = status == SSR_HIT
-                     ? ssr_confidence(hp, width, height, t_hit, max_distance, edge_fade, distance_fade)
+                     ? ssr_confidence(hp, width, height, t_hit, max_distance, edge_fade, distance_fade) *
+                           (1.0f - ssr_smoothstep01(behind)) * facing
                      : 0.0f;
     SSR_WRITE(status, hp, conf, steps, t_hit);
 }

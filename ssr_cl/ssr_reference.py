@@ -36,6 +36,7 @@ from ssr_cl.ssr_params import (
 
 HALF_MAX = 65504.0
 PLANE_EPS = 1e-5  # kernels/ssr.cl SSR_PLANE_EPS: float32 rounding of a height above a plane
+SILHOUETTE_NV = 0.15  # kernels/ssr.cl HIZ_SILHOUETTE_NV
 
 
 def noise(x: int, y: int, seed: int = 0) -> float:
@@ -92,6 +93,7 @@ class _Frame:
         self.color = np.asarray(color, dtype=np.float64)
         self.p = params
         self.spans = None  # the hiz method's pixel depth spans, made on first use
+        self.conf_scale: dict = {}  # (x, y) -> the hiz method's fades of a hit's confidence
 
     # -- shared pieces ------------------------------------------------------------------------
     def on_screen(self, px, py) -> bool:
@@ -302,6 +304,35 @@ class _Frame:
         return self.accept(hp[0], hp[1], r), hp, t_hit, steps
 
     # -- hiz ----------------------------------------------------------------------------------------
+    def plane_hit(self, ix, iy, db, pa, pb, za, zb, th):
+        """``hiz_plane_hit``: None when the ray from pa (depth za) to pb (depth zb) in pixel
+        (ix, iy) misses its tangent plane (in front all the way, or behind by more than th),
+        else (behind as a share of th, the silhouette fade)."""
+        n = self.normal_view(ix, iy)
+        if n is None:
+            return 0.0, 1.0
+        cam = self.cam
+        ta = cam.tan * cam.aspect
+
+        def ray_dir(px, py):
+            return np.array([(px * 2.0 / cam.width - 1.0) * ta, (1.0 - py * 2.0 / cam.height) * cam.tan, -1.0])
+
+        c = ray_dir(ix + 0.5, iy + 0.5)
+        npd = float(n @ c) * db
+        nv = -float(n @ c) / float(np.linalg.norm(c))
+        facing = _smoothstep01(nv / SILHOUETTE_NV)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            da, dbb = npd / float(n @ ray_dir(*pa)), npd / float(n @ ray_dir(*pb))
+        if not (0 < da < math.inf and 0 < dbb < math.inf):
+            return 0.0, facing
+        fa, fb = za - da, zb - dbb
+        if (fa <= 0) != (fb <= 0):
+            return 0.0, facing
+        f = min(fa, fb)
+        if f < 0 or f > th:
+            return None
+        return f / th, facing
+
     def pixels(self, x: int, y: int):
         """The ``hiz`` method without its pyramid: the ray of ``dda`` (also clipped to the screen)
         visits every pixel it crosses, each tested as a [lowest, highest + thickness] depth span
@@ -363,15 +394,21 @@ class _Frame:
             za, zb = 1.0 / (k0 + dk * u), 1.0 / (k0 + dk * ub)
             zl, zh = min(za, zb), max(za, zb)
             c_lo, c_hi = lo_d[iy, ix], hi_d[iy, ix]
+            db = self.depth[iy, ix]
             if ((ix, iy) != (x, y) and zh >= c_lo and zl <= c_hi + p.thickness + p.thickness_depth * c_hi
-                    and not self.self_hit(ix, iy, self.depth[iy, ix])):
-                with np.errstate(divide="ignore", invalid="ignore"):
-                    uh = (1.0 / self.depth[iy, ix] - k0) / dk if dk != 0 else u
-                uh = max(u, min(uh, ub - eps))
-                hx, hy = p0 + delta * uh
-                hp = (min(max(hx, ix), ix + 0.9999), min(max(hy, iy), iy + 0.9999))
-                ph = (q0 + dq * uh) / (k0 + dk * uh)
-                return self.accept(hp[0], hp[1], r), hp, float(np.linalg.norm(ph - o)), visits
+                    and not self.self_hit(ix, iy, db)):
+                plane = self.plane_hit(ix, iy, db, (px, py), tuple(p0 + delta * ub), za, zb,
+                                       p.thickness + p.thickness_depth * db)
+                if plane is not None:
+                    with np.errstate(divide="ignore", invalid="ignore"):
+                        uh = (1.0 / db - k0) / dk if dk != 0 else u
+                    uh = max(u, min(uh, ub - eps))
+                    hx, hy = p0 + delta * uh
+                    hp = (min(max(hx, ix), ix + 0.9999), min(max(hy, iy), iy + 0.9999))
+                    ph = (q0 + dq * uh) / (k0 + dk * uh)
+                    behind, facing = plane
+                    self.conf_scale[(x, y)] = (1.0 - _smoothstep01(behind)) * facing
+                    return self.accept(hp[0], hp[1], r), hp, float(np.linalg.norm(ph - o)), visits
             u = ue + eps
         return STATUS_STEP_CAP, None, 0.0, visits
 
@@ -396,5 +433,5 @@ def march(camera, ssr_depth, ssr_normal, ssr_material, ssr_color, params: SsrPar
                 ix, iy = int(hp[0]), int(hp[1])
                 c = f.color[:, iy, ix]
                 out[:3, y, x] = np.where(np.isnan(c), 0.0, np.clip(c, -HALF_MAX, HALF_MAX))
-                out[3, y, x] = f.confidence(hp[0], hp[1], t)
+                out[3, y, x] = f.confidence(hp[0], hp[1], t) * f.conf_scale.get((x, y), 1.0)
     return {"ssr": out, "ssr_status": status, "ssr_hit_px": hit_px, "ssr_steps": steps}
