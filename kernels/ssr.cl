@@ -217,8 +217,12 @@ SSR_INLINE int ssr_setup(__constant const Camera *cam, int x, int y, int i, int 
     return ok;
 }
 
+/* Float32 rounding of the height above a tangent plane, relative to depth: a surface within
+ * it of the plane is on the plane (with self_hit 0, rounding alone would decide). */
+#define SSR_PLANE_EPS 1e-5f
+
 /* Self-hit test: 1 when the surface seen at pixel (ix, iy), depth db, lies less than
- * self_hit * db above the tangent plane (n, n . p) of the march's own pixel, or below it. A
+ * (self_hit + SSR_PLANE_EPS) * db above the tangent plane (n, n . p) of the march's own pixel, or below it. A
  * ray that leaves a plane can never hit that plane, and the neighbours of a convex surface lie
  * below its tangent plane; measured as a height, not as a depth gap, the test is the same at
  * every angle: a fixed depth gap (or a fixed 5 mm offset) is crossed by the depth buffer's
@@ -229,7 +233,7 @@ SSR_INLINE int ssr_self_hit(__constant const Camera *cam, float4 plane, int ix, 
     float dx = (((float)ix + 0.5f) * (2.0f / cam->width) - 1.0f) * ta;
     float dy = (1.0f - ((float)iy + 0.5f) * (2.0f / cam->height)) * tt;
     float h = (plane.x * dx + plane.y * dy) * db - plane.z * db - plane.w;
-    return !(h > self_hit * db);
+    return !(h > (self_hit + SSR_PLANE_EPS) * db);
 }
 
 /* The verdict on a candidate hit at continuous pixel hp (on screen). The normal at the hit
@@ -326,7 +330,7 @@ SSR_INLINE int ssr_linear_finish(__constant const Camera *cam, int width, int he
         const float thickness_depth, const int seed, const int n_segments,                    \
         __global const float *ssr_depth, __global const ushort *ssr_normal,                   \
         __global const ushort *ssr_material, __global const ushort *ssr_color,                \
-        __global const int *ssr_segments, __global ushort *ssr SSR_DEBUG_ARGS
+        __global const int *ssr_segments, __global ushort *ssr SSR_DEBUG_ARGS SSR_CONE_ARGS
 
 /* Which pixels a work-item marches. Without -DSSR_COMPACT=1: the 2D grid over the image
  * (pixel x, y; ssr_linear8: 8 pixels from x = 8 * id0). With it: a 1D grid over the
@@ -357,29 +361,91 @@ SSR_INLINE int ssr_linear_finish(__constant const Camera *cam, int width, int he
 #define SSR_DEBUG_ARGS
 #endif
 
-/* Writes the outputs of pixel i; colour from the hit pixel when status is a hit (the half
- * bits of the lit colour, Inf clamped to +-65504 and NaN to 0 as ssr_half_safe would). */
-SSR_INLINE void ssr_write(int i, int npix, int width, int status, float2 hp, float conf, int steps,
-                          __global const ushort *col, __global ushort *ssr
+/* The pyramids of hiz.cl: levels and cells (ssr_cl.graph.images.hiz_levels). */
+#define HIZ_MAX_LEVELS 14 /* ssr_cl.graph.images.HIZ_MAX_LEVELS */
+
+/* Cells across at a level: ceil(width / 2^level) (ceil of ceil of halves). */
+SSR_INLINE int hiz_cells(int n, int level) { return (n + (1 << level) - 1) >> level; }
+
+#ifndef SSR_CONE
+#define SSR_CONE 0
+#endif
+#if SSR_CONE
+#define SSR_CONE_ARGS , __global const float *ssr_color_mips
+#define SSR_MIPS_ARG , ssr_color_mips
+#define SSR_MIPS_PARAM , __global const float *mips
+#else
+#define SSR_CONE_ARGS
+#define SSR_MIPS_ARG
+#define SSR_MIPS_PARAM
+#endif
+/* tan of the glossy cone's half angle per unit of GGX alpha (= roughness^2): GGX falls to half
+ * its peak at tan(theta_h) = 0.64 alpha, and the reflected lobe is twice as wide as the
+ * half-vector one. */
+#define SSR_CONE_TAN 0.65f
+
+#if SSR_CONE
+/* Bilinear lookup of level l of the colour pyramid at continuous pixel hp. */
+SSR_INLINE float3 ssr_mips_bilinear(__global const float *mips, int width, int height, int l, float2 hp) {
+    int off = 0;
+    for (int k = 0; k < l; ++k) off += hiz_cells(width, k) * hiz_cells(height, k);
+    const int lw = hiz_cells(width, l), lh = hiz_cells(height, l);
+    const float sc = 1.0f / (float)(1 << l);
+    float u = hp.x * sc - 0.5f, v = hp.y * sc - 0.5f;
+    u = fmin(fmax(u, 0.0f), (float)(lw - 1));
+    v = fmin(fmax(v, 0.0f), (float)(lh - 1));
+    int x0 = (int)u, y0 = (int)v;
+    int x1 = min(x0 + 1, lw - 1), y1 = min(y0 + 1, lh - 1);
+    float fx = u - (float)x0, fy = v - (float)y0;
+    __global const float *m = mips + 3 * off;
+    float3 a = vload3(y0 * lw + x0, m), b = vload3(y0 * lw + x1, m);
+    float3 c = vload3(y1 * lw + x0, m), d = vload3(y1 * lw + x1, m);
+    return mix(mix(a, b, fx), mix(c, d, fx), fy);
+}
+#endif
+
+/* The colour a hit at hp shows, as half bits: the lit colour of the hit pixel (Inf clamped to
+ * +-65504, NaN to 0, as ssr_half_safe would). With SSR_CONE, a glossy pixel (roughness rough)
+ * whose reflection cone is wider than a pixel where it meets the hit (t_hit metres away) gets
+ * the mean colour over the cone's footprint instead: the colour pyramid read trilinearly at
+ * the level of the footprint's diameter (Uludag's cone tracing, without its occlusion steps). */
+SSR_INLINE ushort3 ssr_hit_color(__constant const Camera *cam, int width, int height, int npix,
+                                 float2 hp, float rough, float t_hit, __global const float *depth,
+                                 __global const ushort *col SSR_MIPS_PARAM) {
+    const int j = (int)hp.y * width + (int)hp.x;
+#if SSR_CONE
+    const float a = rough * rough;
+    const float diam = 2.0f * SSR_CONE_TAN * a * t_hit * SSR_SY(cam) / depth[j]; /* pixels */
+    if (diam > 1.0f) { /* NaN: the mirror lookup */
+        int top = 0;
+        while (top + 1 < HIZ_MAX_LEVELS && (hiz_cells(width, top) > 1 || hiz_cells(height, top) > 1)) ++top;
+        float lev = fmin(log2(diam), (float)top);
+        int l0 = (int)lev;
+        int l1 = min(l0 + 1, top);
+        float3 c = mix(ssr_mips_bilinear(mips, width, height, l0, hp),
+                       ssr_mips_bilinear(mips, width, height, l1, hp), lev - (float)l0);
+        c = fmin(fmax(c, 0.0f), 65504.0f); /* NaN -> 0 */
+        return (ushort3)(ssr_float_to_half(c.x), ssr_float_to_half(c.y), ssr_float_to_half(c.z));
+    }
+#endif
+    return (ushort3)(ssr_half_bits_safe(col[j]), ssr_half_bits_safe(col[npix + j]),
+                     ssr_half_bits_safe(col[2 * npix + j]));
+}
+
+/* Writes the outputs of pixel i: colour c (half bits) and confidence when status is a hit. */
+SSR_INLINE void ssr_write(int i, int npix, int status, float2 hp, float conf, int steps, ushort3 c,
+                          __global ushort *ssr
 #if SSR_WRITE_DEBUG
                           , __global int *ssr_status, __global float *ssr_hit_px, __global int *ssr_steps
 #endif
 ) {
-    ushort cr = 0, cg = 0, cb = 0, cf = 0;
-    if (status == SSR_HIT) {
-        int j = (int)hp.y * width + (int)hp.x;
-        cr = ssr_half_bits_safe(col[j]);
-        cg = ssr_half_bits_safe(col[npix + j]);
-        cb = ssr_half_bits_safe(col[2 * npix + j]);
-        cf = ssr_float_to_half(conf);
-    }
-    ssr[i] = cr;
-    ssr[npix + i] = cg;
-    ssr[2 * npix + i] = cb;
-    ssr[3 * npix + i] = cf;
+    const int hit = status == SSR_HIT;
+    ssr[i] = hit ? c.x : (ushort)0;
+    ssr[npix + i] = hit ? c.y : (ushort)0;
+    ssr[2 * npix + i] = hit ? c.z : (ushort)0;
+    ssr[3 * npix + i] = hit ? ssr_float_to_half(conf) : (ushort)0;
 #if SSR_WRITE_DEBUG
     ssr_status[i] = status;
-    int hit = status == SSR_HIT;
     ssr_hit_px[i] = hit ? hp.x : -1.0f;
     ssr_hit_px[npix + i] = hit ? hp.y : -1.0f;
     ssr_steps[i] = steps;
@@ -387,11 +453,20 @@ SSR_INLINE void ssr_write(int i, int npix, int width, int status, float2 hp, flo
 }
 
 #if SSR_WRITE_DEBUG
-#define SSR_WRITE(status, hp, conf, steps) \
-    ssr_write(i, npix, width, status, hp, conf, steps, ssr_color, ssr, ssr_status, ssr_hit_px, ssr_steps)
+#define SSR_DEBUG_OUT , ssr_status, ssr_hit_px, ssr_steps
 #else
-#define SSR_WRITE(status, hp, conf, steps) ssr_write(i, npix, width, status, hp, conf, steps, ssr_color, ssr)
+#define SSR_DEBUG_OUT
 #endif
+/* The outputs of pixel i with no hit (status skipped or a miss). */
+#define SSR_WRITE_NONE(status) ssr_write(i, npix, status, (float2)(-1.0f), 0.0f, 0, (ushort3)(0), ssr SSR_DEBUG_OUT)
+/* The outputs of pixel i after its march: the hit's colour when it is one (t: its distance). */
+#define SSR_WRITE(status, hp, conf, steps, t)                                                   \
+    ssr_write(i, npix, status, hp, conf, steps,                                                 \
+              (status) == SSR_HIT ? ssr_hit_color(cam, width, height, npix, hp,                 \
+                                                  ssr_half_to_float((uint)ssr_material[i]), t,  \
+                                                  ssr_depth, ssr_color SSR_MIPS_ARG)             \
+                                  : (ushort3)(0),                                               \
+              ssr SSR_DEBUG_OUT)
 
 /* Steps of the linear march, n = min(ceil(max_distance / step_length), max_steps), in float
  * (the ratio may be huge); *capped when max_steps (not max_distance) ends it. */
@@ -413,7 +488,7 @@ __kernel void ssr_linear(SSR_KERNEL_ARGS) {
     float4 plane;
     if (!ssr_setup(cam, x, y, i, npix, ssr_depth, ssr_normal, ssr_material, roughness_cutoff,
                    start_offset, &o, &r, &plane)) {
-        SSR_WRITE(SSR_SKIPPED, (float2)(-1.0f), 0.0f, 0);
+        SSR_WRITE_NONE(SSR_SKIPPED);
         return;
     }
 
@@ -453,7 +528,7 @@ __kernel void ssr_linear(SSR_KERNEL_ARGS) {
     float conf = status == SSR_HIT
                      ? ssr_confidence(hp, width, height, t_hit, max_distance, edge_fade, distance_fade)
                      : 0.0f;
-    SSR_WRITE(status, hp, conf, steps);
+    SSR_WRITE(status, hp, conf, steps, t_hit);
 }
 
 /* ssr_dda is a scalar loop that LLVM does not vectorise: contracted a*b+c (FMA) is worth
@@ -470,12 +545,12 @@ __kernel void ssr_dda(SSR_KERNEL_ARGS) {
     float4 plane;
     if (!ssr_setup(cam, x, y, i, npix, ssr_depth, ssr_normal, ssr_material, roughness_cutoff,
                    start_offset, &o, &r, &plane)) {
-        SSR_WRITE(SSR_SKIPPED, (float2)(-1.0f), 0.0f, 0);
+        SSR_WRITE_NONE(SSR_SKIPPED);
         return;
     }
     const float d0 = -o.z;
     if (!(d0 >= near && d0 <= far)) { /* the start offset left the frustum */
-        SSR_WRITE(SSR_OFFSCREEN, (float2)(-1.0f), 0.0f, 0);
+        SSR_WRITE_NONE(SSR_OFFSCREEN);
         return;
     }
 
@@ -578,7 +653,213 @@ __kernel void ssr_dda(SSR_KERNEL_ARGS) {
     float conf = status == SSR_HIT
                      ? ssr_confidence(hp, width, height, t_hit, max_distance, edge_fade, distance_fade)
                      : 0.0f;
-    SSR_WRITE(status, hp, conf, steps);
+    SSR_WRITE(status, hp, conf, steps, t_hit);
+}
+
+/* ssr_hiz: the screen-space ray of ssr_dda (clipped to the near and far planes, the frustum's
+ * reach and here also the screen, 1/w interpolated perspective-correctly), traversed through the
+ * min-max depth pyramid of hiz.cl (Uludag, "Hi-Z Screen-Space Cone-Traced Reflections", GPU
+ * Pro 5; AMD FidelityFX SSSR) instead of in fixed strides. Each step visits one cell of the
+ * current level: the ray's depth interval from where it is to where it leaves the cell is
+ * tested against the cell's [lowest, highest + thickness] depth; no overlap: the ray jumps past
+ * the cell and goes up a level (empty space is crossed in few steps), overlap: it goes down a
+ * level at the same place; at level 0 an overlap is a candidate hit in that pixel (not the
+ * starting pixel, and not on the march's own surface: ssr_self_hit), placed where the ray
+ * meets the pixel's depth. Level 0 holds each pixel's tangent-plane depth range, so a ray that
+ * crosses a surface seen at a grazing angle cannot slip between two pixel centres. A ray
+ * behind a surface by more than its thickness passes on; one that passes behind it by less is
+ * a hit whose confidence falls with how far behind (a smoothstep over the thickness). At most max_steps cell visits (the
+ * step cap); no jitter: the traversal visits every pixel the ray crosses, so there is no step
+ * aliasing to hide. ssr_steps counts cell visits. */
+
+/* The depth of the tangent plane of pixel (ix, iy) (depth db, octahedral normal e) at the
+ * continuous pixel position p: n . q = n . p_centre on the view ray through p. 0 when the
+ * normal is not valid or the ray through p runs along the plane. */
+#define HIZ_SILHOUETTE_NV 0.15f
+
+SSR_INLINE float hiz_plane_depth(__constant const Camera *cam, float3 n, float np, float2 p) {
+    const float ta = cam->tan_half_fov_y * cam->aspect, tt = cam->tan_half_fov_y;
+    float dx = (p.x * (2.0f / cam->width) - 1.0f) * ta;
+    float dy = (1.0f - p.y * (2.0f / cam->height)) * tt;
+    float nd = n.x * dx + n.y * dy - n.z;
+    float d = np / nd;
+    return d > 0.0f && d < INFINITY ? d : 0.0f;
+}
+
+/* The level-0 test of ssr_hiz for a pixel whose span the ray's depth interval overlaps: the
+ * ray from pa (depth za) to pb (depth zb) inside the pixel against the pixel's tangent plane
+ * along the same screen segment. A hit when the ray crosses the plane there, or runs behind it
+ * by at most th (the thickness); *behind: how far behind, as a share of th (0 on a crossing).
+ * A pixel without a valid normal, or whose plane the segment's rays run along, is tested by
+ * its span alone (the caller's overlap). */
+SSR_INLINE int hiz_plane_hit(__constant const Camera *cam, int ix, int iy, float db, float ex,
+                             float ey, float2 pa, float2 pb, float za, float zb, float th,
+                             float *behind, float *facing) {
+    *behind = 0.0f;
+    *facing = 1.0f;
+    float ax = ssr_abs(ex), ay = ssr_abs(ey);
+    if (!(ax <= 1.0f && ay <= 1.0f)) return 1;
+    float nz = 1.0f - ax - ay;
+    float ft = nz < 0.0f ? -nz : 0.0f;
+    float nx = ex >= 0.0f ? ex - ft : ex + ft;
+    float ny = ey >= 0.0f ? ey - ft : ey + ft;
+    __constant const float *m = cam->world_to_view;
+    float3 n = (float3)(m[0] * nx + m[1] * ny + m[2] * nz, m[4] * nx + m[5] * ny + m[6] * nz,
+                        m[8] * nx + m[9] * ny + m[10] * nz);
+    const float ta = cam->tan_half_fov_y * cam->aspect, tt = cam->tan_half_fov_y;
+    float cx = (((float)ix + 0.5f) * (2.0f / cam->width) - 1.0f) * ta;
+    float cy = (1.0f - ((float)iy + 0.5f) * (2.0f / cam->height)) * tt;
+    float np = (n.x * cx + n.y * cy - n.z) * db;
+    float da = hiz_plane_depth(cam, n, np, pa), dbb = hiz_plane_depth(cam, n, np, pb);
+    if (da == 0.0f || dbb == 0.0f) return 1; /* edge-on: the span decides */
+    /* how squarely the pixel faces the camera: near a silhouette (n . v -> 0) the depth
+     * buffer says little about what lies behind; such hits fade out below SILHOUETTE_NV */
+    float nv = -(n.x * cx + n.y * cy - n.z) * rsqrt(cx * cx + cy * cy + 1.0f);
+    *facing = ssr_smoothstep01(nv / HIZ_SILHOUETTE_NV);
+    float fa = za - da, fb = zb - dbb; /* > 0: the ray is behind the plane */
+    if ((fa <= 0.0f) != (fb <= 0.0f)) return 1; /* it crosses the plane in this pixel */
+    float f = fmin(fa, fb);
+    if (f < 0.0f) return 0; /* in front of the plane all the way */
+    *behind = f / th;
+    return f <= th;
+}
+
+__kernel void ssr_hiz(SSR_KERNEL_ARGS, __global const float *ssr_hiz) {
+    SSR_PIXEL_OF_ITEM(x, y);
+    if (x >= width || y >= height) return;
+    const int npix = width * height;
+    const int i = y * width + x;
+    const float near = cam->near_plane, far = cam->far_plane;
+
+    float3 o, r;
+    float4 plane;
+    if (!ssr_setup(cam, x, y, i, npix, ssr_depth, ssr_normal, ssr_material, roughness_cutoff,
+                   start_offset, &o, &r, &plane)) {
+        SSR_WRITE_NONE(SSR_SKIPPED);
+        return;
+    }
+    const float d0 = -o.z;
+    if (!(d0 >= near && d0 <= far)) {
+        SSR_WRITE_NONE(SSR_OFFSCREEN);
+        return;
+    }
+
+    /* the ray of ssr_dda: max_distance, clipped to the near and far planes and the reach */
+    float len3 = max_distance;
+    int clipped = 0;
+    if (r.z > 0.0f) {
+        float l = (d0 - near) / r.z;
+        if (l < len3) { len3 = l; clipped = 1; }
+    } else if (r.z < 0.0f) {
+        float l = (far - d0) / -r.z;
+        if (l < len3) { len3 = l; clipped = 1; }
+    }
+    float th = cam->tan_half_fov_y, ta = th * cam->aspect;
+    float reach = length(o) + far * sqrt(1.0f + th * th + ta * ta);
+    if (reach < len3) { len3 = reach; clipped = 1; }
+    len3 = fmax(len3, 0.0f);
+
+    float3 e = o + r * len3;
+    float k0 = 1.0f / d0, k1 = 1.0f / fmax(-e.z, near);
+    float2 p0 = ssr_project(cam, o), p1 = ssr_project(cam, e);
+    float2 delta = p1 - p0;
+    if (dot(delta, delta) < 1e-4f) { /* degenerate screen ray: cover at least 0.01 px */
+        p1 += (float2)(0.01f);
+        delta = p1 - p0;
+    }
+    float3 q0 = o * k0, dq = e * k1 - q0;
+    /* and to the screen: u = 1 is then on its border, and a step of 0.01 px stays a step */
+    float ucx = delta.x > 0.0f ? ((float)width - p0.x) / delta.x : delta.x < 0.0f ? -p0.x / delta.x : INFINITY;
+    float ucy = delta.y > 0.0f ? ((float)height - p0.y) / delta.y : delta.y < 0.0f ? -p0.y / delta.y : INFINITY;
+    float uc = fmin(ucx, ucy);
+    if (uc < 1.0f) {
+        k1 = k0 + (k1 - k0) * uc;
+        delta *= uc;
+        dq *= uc;
+        clipped = 1;
+    }
+    const float dk = k1 - k0;
+    const float len = fmax(fabs(delta.x), fabs(delta.y));
+    const float eps = 0.01f / len; /* a hundredth of a pixel along the major axis */
+    const float idx = 1.0f / delta.x, idy = 1.0f / delta.y; /* +-inf on an axis-parallel ray */
+
+    int off[HIZ_MAX_LEVELS];
+    int nlev = 0, acc = 0;
+    for (int l = 0; l < HIZ_MAX_LEVELS; ++l) {
+        off[l] = acc;
+        nlev = l + 1;
+        int cw = hiz_cells(width, l), ch = hiz_cells(height, l);
+        if (cw == 1 && ch == 1) break;
+        acc += cw * ch;
+    }
+
+    const int cap = min(max_steps, SSR_MAX_STEPS);
+    const float th0 = thickness;
+    int status = SSR_STEP_CAP;
+    int steps = cap;
+    float u = 0.0f, u_hit = 0.0f, behind = 0.0f, facing = 1.0f;
+    int level = 0;
+    float2 hp = (float2)(-1.0f);
+    for (int s = 1; s <= cap; ++s) {
+        if (u > 1.0f) { status = clipped ? SSR_OFFSCREEN : SSR_MAX_DISTANCE; steps = s - 1; break; }
+        float2 p = p0 + delta * u;
+        if (!ssr_on_screen(p, width, height)) { status = SSR_OFFSCREEN; steps = s; break; }
+        const int ix = (int)p.x, iy = (int)p.y;
+        const int cx = ix >> level, cy = iy >> level;
+        const float size = (float)(1 << level);
+        float ux = ((delta.x > 0.0f ? (float)(cx + 1) : (float)cx) * size - p0.x) * idx;
+        float uy = ((delta.y > 0.0f ? (float)(cy + 1) : (float)cy) * size - p0.y) * idy;
+        ux = delta.x != 0.0f ? ux : INFINITY;
+        uy = delta.y != 0.0f ? uy : INFINITY;
+        const float ue = fmax(fmin(ux, uy), u); /* where the ray leaves the cell */
+        const float ub = fmin(ue, 1.0f);
+        const float za = 1.0f / (k0 + dk * u), zb = 1.0f / (k0 + dk * ub);
+        const float zlo = fmin(za, zb), zhi = fmax(za, zb);
+        const float2 c = vload2(off[level] + cy * hiz_cells(width, level) + cx, ssr_hiz);
+        const int own = level == 0 && ix == x && iy == y; /* the starting pixel: never tested */
+        const int overlap = !own && zhi >= c.x && zlo <= c.y + (th0 + thickness_depth * c.y);
+        if (overlap && level > 0) { --level; continue; }
+        if (overlap) {
+            const int j = iy * width + ix;
+            const float db = ssr_depth[j];
+            float bh, fc;
+            if (!ssr_self_hit(cam, plane, ix, iy, db, self_hit) &&
+                hiz_plane_hit(cam, ix, iy, db, ssr_half_to_float((uint)ssr_normal[j]),
+                              ssr_half_to_float((uint)ssr_normal[npix + j]), p, p0 + delta * ub,
+                              za, zb, th0 + thickness_depth * db, &bh, &fc)) {
+                /* where the ray meets the pixel's depth, kept inside the pixel's part of it */
+                float uh = (1.0f / db - k0) / dk;
+                uh = fmax(u, fmin(uh, ub - eps)); /* NaN (dk = 0) -> u */
+                status = SSR_HIT;
+                steps = s;
+                u_hit = uh;
+                behind = bh;
+                facing = fc;
+                hp = p0 + delta * uh;
+                hp.x = fmin(fmax(hp.x, (float)ix), (float)ix + 0.99990f);
+                hp.y = fmin(fmax(hp.y, (float)iy), (float)iy + 0.99990f);
+                break;
+            }
+        }
+        u = ue + eps;
+        level = level + 1 < nlev ? level + 1 : level;
+    }
+
+    float t_hit = 0.0f;
+    if (status == SSR_HIT) {
+        float kh = k0 + dk * u_hit;
+        float3 ph = (q0 + dq * u_hit) / kh; /* perspective-correct view-space hit point */
+        t_hit = length(ph - o);
+        status = ssr_accept(cam, width, npix, hp, ssr_depth, ssr_normal, r);
+    }
+    /* a ray that passes behind a surface (rather than through its depth span) is a guess
+     * that fades out over the thickness, so that the edge of what rays behind an object
+     * "hit" is a ramp, not a ragged line of pixels */
+    float conf = status == SSR_HIT
+                     ? ssr_confidence(hp, width, height, t_hit, max_distance, edge_fade, distance_fade) *
+                           (1.0f - ssr_smoothstep01(behind)) * facing
+                     : 0.0f;
+    SSR_WRITE(status, hp, conf, steps, t_hit);
 }
 
 #pragma OPENCL FP_CONTRACT OFF
@@ -779,10 +1060,12 @@ __kernel void ssr_linear8(SSR_KERNEL_ARGS) {
             st.a[k] = stat;
             if (stat != SSR_HIT) continue;
             float conf = ssr_confidence(hp, width, height, t_hit, max_distance, edge_fade, distance_fade);
-            int j = (int)hp.y * width + (int)hp.x;
-            cr.a[k] = ssr_half_bits_safe(ssr_color[j]);
-            cg.a[k] = ssr_half_bits_safe(ssr_color[npix + j]);
-            cb.a[k] = ssr_half_bits_safe(ssr_color[2 * npix + j]);
+            ushort3 c = ssr_hit_color(cam, width, height, npix, hp,
+                                      ssr_half_to_float((uint)ssr_material[i0 + k]), t_hit,
+                                      ssr_depth, ssr_color SSR_MIPS_ARG);
+            cr.a[k] = c.x;
+            cg.a[k] = c.y;
+            cb.a[k] = c.z;
             cf.a[k] = ssr_float_to_half(conf);
 #if SSR_WRITE_DEBUG
             hx8.a[k] = hp.x;

@@ -131,14 +131,17 @@ def _ssr_params(ssr):
 
 
 def render(scene, width: int | None = None, height: int | None = None, mode: str = "single",
-           ssr=None, reference: bool = False, ssr_method: str = "linear",
+           ssr=None, reference: bool = False, ssr_method: str | None = None,
+           reference_spp: int = 1,
            main_device: str | None = None, ssr_device: str | None = None, lag: int | None = None,
            frame: int = 0, frames: int = 1, half: bool = False) -> RenderedFrame:
     """Render one frame of ``scene`` (a ``Scene`` or a path for :func:`load_scene`).
 
     ``mode``: ``"single"``, ``"hybrid"`` or ``"auto"`` as ``--mode``; ``ssr``: an ``SsrParams``
     or a dict of its fields (``{"step_length": 0.05}``); ``reference``: add the ray-traced
-    ``ref`` group; ``main_device`` / ``ssr_device``: SPECs as the flags take them. With
+    ``ref`` group (``reference_spp`` > 1: glossy pixels average that many GGX-sampled rays);
+    ``ssr_method``: one of ``ssr_cl.ssr_methods.METHODS`` (None: the default, as the command
+    line's); ``main_device`` / ``ssr_device``: SPECs as the flags take them. With
     ``frames > 1`` the sequence along ``[[camera.path]]`` is rendered in order and frame
     number ``frame`` is returned (a lag-1 hybrid frame needs its predecessors).
     """
@@ -152,7 +155,10 @@ def render(scene, width: int | None = None, height: int | None = None, mode: str
         scene = load_scene(scene)
     if not (isinstance(frames, int) and frames >= 1 and isinstance(frame, int) and 0 <= frame < frames):
         raise UsageError(f"frame {frame!r} of frames {frames!r}: need 0 <= frame < frames")
-    settings = RenderSettings(mode=mode, ssr_method=ssr_method, ssr=_ssr_params(ssr), reference=reference,
+    from ssr_cl.ssr_methods import DEFAULT_METHOD
+
+    settings = RenderSettings(mode=mode, ssr_method=ssr_method or DEFAULT_METHOD, ssr=_ssr_params(ssr),
+                              reference=reference or reference_spp > 1, reference_spp=reference_spp,
                               lag=lag, half=half)
     scene = scene.with_size(width, height)
     for message in scene_warnings(scene):

@@ -18,7 +18,7 @@ from pathlib import Path
 
 from ssr_cl import __version__
 from ssr_cl.errors import SsrError, UsageError
-from ssr_cl.ssr_methods import METHODS
+from ssr_cl.ssr_methods import DEFAULT_METHOD, METHODS
 
 PROG = "ssr-cl"
 
@@ -103,8 +103,10 @@ def build_parser() -> argparse.ArgumentParser:
     ren.add_argument("--max-distance", type=_finite_float, help="MaxDistance, metres")
     ren.add_argument("--max-steps", type=_positive_int, help="hard cap on march steps")
     ren.add_argument("--thickness", type=_finite_float, help="depth-buffer thickness, metres")
-    ren.add_argument("--ssr-method", default="linear", choices=METHODS)
+    ren.add_argument("--ssr-method", default=DEFAULT_METHOD, choices=METHODS)
     ren.add_argument("--reference", action="store_true", help="add the ray-traced reference reflection")
+    ren.add_argument("--reference-spp", type=_positive_int, default=1, metavar="N",
+                     help="with --reference: N GGX-sampled rays a glossy pixel (1: the mirror ray)")
     ren.add_argument("--lag", type=int, choices=(0, 1), help="hybrid: 0 synchronous, 1 pipelined")
     ren.add_argument("--adapt", action="store_true",
                      help="tune step length / max distance / max steps each frame so the SSR device keeps up")
@@ -123,7 +125,7 @@ def build_parser() -> argparse.ArgumentParser:
     pln.add_argument("--mode", default="single", choices=("single", "hybrid"))
     pln.add_argument("--lag", type=int, choices=(0, 1), default=0, help="1: the pipelined plan of a sequence")
     pln.add_argument("--reference", action="store_true", help="with the ray-traced reference pass")
-    pln.add_argument("--ssr-method", default="linear", choices=METHODS)
+    pln.add_argument("--ssr-method", default=DEFAULT_METHOD, choices=METHODS)
     pln.add_argument("--dot", metavar="FILE", help="also write the graph as Graphviz (- for stdout)")
     _add_place(pln)
 
@@ -215,7 +217,8 @@ def cmd_render(args) -> int:
     place, roles = _placement(args, found, roles, hybrid=args.mode != "single")
     settings = RenderSettings(
         mode=args.mode, ssr_method=args.ssr_method, ssr=_ssr_params(args),
-        reference=args.reference, lag=args.lag, half=args.half, adapt=args.adapt, place=place,
+        reference=args.reference or args.reference_spp > 1, reference_spp=args.reference_spp,
+        lag=args.lag, half=args.half, adapt=args.adapt, place=place,
     )
     if args.verbose:
         print(f"main device {roles.main.label}, ssr device {roles.ssr.label}: {roles.reason}",

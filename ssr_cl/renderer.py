@@ -17,12 +17,14 @@ from ssr_cl.features import SceneFeatures, build_options, scene_features
 from ssr_cl.graph import Plan, compile_graph
 from ssr_cl.passes.compact import CompactPass
 from ssr_cl.passes.gbuffer import GBufferPass
+from ssr_cl.passes.hiz import HizPass, MipsPass
 from ssr_cl.passes.lighting import LightingPass
 from ssr_cl.passes.merge import MergePass
 from ssr_cl.passes.pack import PackPass
 from ssr_cl.passes.reference import ReferencePass
 from ssr_cl.passes.ssr import SsrPass
 from ssr_cl.settings import RenderSettings
+from ssr_cl.ssr_methods import method as ssr_method
 from ssr_cl.stage import Frame
 
 # Images read back for the EXR (docs/channels.md); "ref" only with --reference.
@@ -44,10 +46,16 @@ def build_passes(scene, settings: RenderSettings, features: SceneFeatures | None
         passes["pack"] = PackPass()
         if settings.compact:
             passes["compact"] = CompactPass(settings.ssr_method, settings.ssr, scene.camera.far)
+        if ssr_method(settings.ssr_method).pyramid:
+            passes["hiz"] = HizPass()
+        cone = settings.cone and features.glossy
+        if cone:
+            passes["mips"] = MipsPass()
         passes["ssr"] = SsrPass(settings.ssr_method, settings.ssr, debug=settings.ssr_debug,
-                                compact=settings.compact, lanes="auto")
+                                compact=settings.compact, lanes="auto", cone=cone)
     if settings.reference:
-        passes["reference"] = ReferencePass(scene.lights, scene.environment, settings.roughness_cutoff)
+        passes["reference"] = ReferencePass(scene.lights, scene.environment, settings.roughness_cutoff,
+                                            spp=settings.reference_spp)
     return passes
 
 

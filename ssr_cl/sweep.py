@@ -37,7 +37,7 @@ to trace the mirror rays once on the host, where the SSR hit pixel lies more tha
 result says which test ran). ``hit_px_error`` is the median distance of the right hits.
 
 The DDA march has no step length (it steps ``stride`` pixels), so its grid's step axis is the
-stride. ``pareto_front(rows)`` marks, per method, the points no other point beats in both
+stride; hiz visits pyramid cells, so its only axes are ``max_steps`` and ``max_distance``. ``pareto_front(rows)`` marks, per method, the points no other point beats in both
 time and error; ``target_check(rows)`` finds, per method, the fastest point within 1% of the
 converged error against the reference at no more than a quarter of the converged time.
 
@@ -93,6 +93,9 @@ class SweepGrid:
 
     def points(self, method: str) -> list[dict]:
         key = _axis(method)  # the method's cost axis (registry); the grid has one tuple an axis
+        if key in ("max_distance", "max_steps"):  # an axis of its own (hiz: cell visits)
+            return [{"max_distance": float(d), "max_steps": int(n)}
+                    for d in self.max_distance for n in self.max_steps]
         steps = getattr(self, key)
         return [{key: float(s), "max_distance": float(d), "max_steps": int(n)}
                 for s in steps for d in self.max_distance for n in self.max_steps]
@@ -175,11 +178,22 @@ class _SsrRunner:
         from ssr_cl.passes.base import allocate
         from ssr_cl.passes.ssr import SsrPass
 
+        from ssr_cl.passes.hiz import HizPass
+
         self.stage, self.w, self.h = stage, width, height
         self.ctx = dataclasses.replace(stage.ctx, settings=None)
         dbg = SsrPass("linear", debug=True)
-        self.debug_images = {**stage.images, **allocate(stage.device.context, list(dbg.outputs), width, height)}
+        self.hiz = HizPass()  # the pyramid of the methods that march through one
+        extra = [p for p in self.hiz.outputs if p.name not in stage.images]
+        self.images = {**stage.images, **allocate(stage.device.context, extra, width, height)}
+        self.debug_images = {**self.images, **allocate(stage.device.context, list(dbg.outputs), width, height)}
         self.host = {p.name: p.empty(width, height) for p in dbg.outputs}
+
+    def _run(self, p, images) -> list:
+        """The events of one SSR run: the pyramid build first where the method needs one (its
+        time counts: it is part of the method's cost)."""
+        events = [self.hiz.run(self.ctx, images)] if p.entry.pyramid else []
+        return events + [p.run(self.ctx, images, wait_for=events or None)]
 
     def build_seconds(self, method: str) -> dict:
         from ssr_cl.passes.ssr import SsrPass
@@ -188,7 +202,7 @@ class _SsrRunner:
         for debug in (False, True):
             before = dict(self.stage.programs.build_seconds)
             t0 = time.perf_counter()
-            SsrPass(method, debug=debug).run(self.ctx, self.debug_images).wait()
+            self._run(SsrPass(method, debug=debug), self.debug_images)[-1].wait()
             new = {k: v for k, v in self.stage.programs.build_seconds.items() if k not in before}
             out["debug" if debug else "production"] = sum(new.values()) if new else 0.0
             out[("debug" if debug else "production") + "_first_run_s"] = time.perf_counter() - t0
@@ -200,12 +214,12 @@ class _SsrRunner:
 
         p = SsrPass(method, params)
         for _ in range(warmup):
-            p.run(self.ctx, self.stage.images).wait()
+            self._run(p, self.images)[-1].wait()
         samples = []
         for _ in range(max(1, repeats)):
-            ev = p.run(self.ctx, self.stage.images)
-            ev.wait()
-            samples.append(event_ms(ev))
+            events = self._run(p, self.images)
+            events[-1].wait()
+            samples.append(sum(event_ms(ev) for ev in events))
         return samples
 
     def outputs(self, method, params) -> dict[str, np.ndarray]:
@@ -214,7 +228,7 @@ class _SsrRunner:
         from ssr_cl.passes.ssr import SsrPass
 
         p = SsrPass(method, params, debug=True)
-        ev = p.run(self.ctx, self.debug_images)
+        ev = self._run(p, self.debug_images)[-1]
         reads = [cl.enqueue_copy(self.stage.queue, self.host[o.name], self.debug_images[o.name],
                                  wait_for=[ev], is_blocking=False) for o in p.outputs]
         cl.wait_for_events(reads)
@@ -407,10 +421,11 @@ def _brief(r: dict) -> dict:
 
 
 def setting_label(r: dict) -> str:
-    step = (f"step {r['step_length']:g} m" if _axis(r["method"]) == "step_length"
-            else f"stride {r['stride']:g} px")
+    axis = _axis(r["method"])
+    step = (f"step {r['step_length']:g} m, " if axis == "step_length"
+            else f"stride {r['stride']:g} px, " if axis == "stride" else "")
     dist = "inf" if not math.isfinite(r["max_distance"]) else f"{r['max_distance']:g} m"
-    return f"{r['method']}: {step}, max dist {dist}, {r['max_steps']} steps"
+    return f"{r['method']}: {step}max dist {dist}, {r['max_steps']} steps"
 
 
 CSV_COLUMNS = ("method", "step_length", "stride", "max_distance", "max_steps", "converged", "pareto",
@@ -460,7 +475,10 @@ def plot_sweep(rows: Sequence[dict], path, title: str | None = None) -> Path | N
     if plot_unavailable() is not None:
         return None
     import matplotlib.pyplot as plt
-    colours = {"linear": "tab:blue", "dda": "tab:orange"}
+
+    from ssr_cl.ssr_methods import METHODS
+
+    colours = dict(zip(METHODS, ("tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple")))
     fig, axes = plt.subplots(1, 2, figsize=(12, 4.6))
     for ax, against, label in ((axes[0], "ref", "RMSE vs ray-traced reference (tone-mapped)"),
                                (axes[1], "conv", "RMSE vs converged SSR (tracer error, tone-mapped)")):
