@@ -33,7 +33,8 @@ class SceneFeatures:
 
 
 def _has_vertex_normals(triangles: np.ndarray, normals: np.ndarray) -> bool:
-    face = np.cross(triangles[:, 1] - triangles[:, 0], triangles[:, 2] - triangles[:, 0])
+    t = np.asarray(triangles, dtype=np.float64)  # float32 cross products overflow at 1e19 m
+    face = np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0])
     face /= np.maximum(np.linalg.norm(face, axis=1, keepdims=True), 1e-30)
     return bool((np.abs(normals - face[:, None, :]).max(initial=0.0)) > 1e-4)
 

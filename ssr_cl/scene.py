@@ -48,6 +48,7 @@ from typing import Any
 
 import numpy as np
 
+from ssr_cl.camera import CameraMatrices
 from ssr_cl.errors import SceneError
 
 Vec3 = tuple[float, float, float]
@@ -103,6 +104,11 @@ DEFAULT_MATERIAL_NAME = "default"
 # the light of a bare mesh file (and of a TOML scene with no [[lights]]: none; it is dark)
 MESH_FILE_LIGHT = {"type": "directional", "direction": (-0.4, -1.0, -0.6), "intensity": 3.0}
 MAX_SUBDIVISIONS = 8  # 1.3 M triangles
+# Every number of a scene reaches a float32 kernel: it must be 0 or a normal float32 in magnitude
+F32_MAX = float(np.finfo(np.float32).max)  # 3.4e38
+F32_TINY = float(np.finfo(np.float32).tiny)  # 1.2e-38, the smallest normal
+MIN_SCALE = 1e-12  # below it an object collapses (its triangles are dropped as degenerate)
+MIN_VIEW_DISTANCE = 1e-9  # metres between camera position and look_at
 MAX_SECTIONS = 4096
 
 PRIMITIVES = ("box", "sphere", "plane", "cylinder")
@@ -222,8 +228,7 @@ class Scene:
         if np.linalg.norm(up) < 1e-9:
             up = np.asarray(k0.up)
         up = tuple(float(x) for x in up / np.linalg.norm(up))
-        where = f"{self.source}: camera.path (frame {frame} of {n_frames})"
-        _check_view(position, look_at, up, where)
+        _check_view(position, look_at, up, self._path_where(frame, n_frames))
         return dataclasses.replace(
             self.camera,
             position=position,
@@ -231,6 +236,38 @@ class Scene:
             up=up,
             fov_y=float(k0.fov_y + (k1.fov_y - k0.fov_y) * t),
         )
+
+
+    def _path_where(self, frame: int, n_frames: int) -> str:
+        return f"{self.source}: camera.path (frame {frame} of {n_frames})"
+
+    def check_path(self, n_frames: int, chunk: int = 1 << 18) -> None:
+        """Raise the SceneError that ``camera_at`` would raise for the first bad frame of an
+        ``n_frames`` sequence (a path that passes through ``look_at`` between two valid keys),
+        before anything renders. Vectorised over chunks of frames (no allocation sized by
+        ``n_frames``); the frames it flags, with a margin, are confirmed by ``camera_at``."""
+        keys = self.camera_path
+        if len(keys) < 2 or n_frames <= 1:
+            return
+        pos = np.array([k.position for k in keys], dtype=np.float64)
+        at = np.array([k.look_at for k in keys], dtype=np.float64)
+        ups = np.array([k.up for k in keys], dtype=np.float64)
+        for first in range(0, n_frames, chunk):
+            frame = np.arange(first, min(first + chunk, n_frames), dtype=np.float64)
+            s = frame / (n_frames - 1) * (len(keys) - 1)
+            i = np.minimum(np.floor(s), len(keys) - 2).astype(np.intp)
+            t = (s - i)[:, None]
+            view = (at[i] + (at[i + 1] - at[i]) * t) - (pos[i] + (pos[i + 1] - pos[i]) * t)
+            up = ups[i] + (ups[i + 1] - ups[i]) * t
+            up_norm = np.linalg.norm(up, axis=1, keepdims=True)
+            up = np.where(up_norm < 1e-9, ups[i], up)
+            up = up / np.linalg.norm(up, axis=1, keepdims=True)
+            distance = np.linalg.norm(view, axis=1)
+            with np.errstate(all="ignore"):
+                sine = np.linalg.norm(np.cross(view / distance[:, None], up), axis=1)
+            suspect = (distance < MIN_VIEW_DISTANCE * 1.01) | ~(sine >= 1e-6 * 1.01)
+            for k in np.flatnonzero(suspect):
+                self.camera_at(first + int(k), n_frames)  # raises the exact error if it is one
 
 
 # ---------------------------------------------------------------------------------------------
@@ -243,9 +280,16 @@ def _fail(where: str, msg: str) -> SceneError:
 def _number(v: Any, where: str, lo=None, hi=None, lo_open=False, hi_open=False) -> float:
     if isinstance(v, bool) or not isinstance(v, (int, float)):
         raise _fail(where, f"must be a number, got {type(v).__name__}")
-    v = float(v)
+    try:
+        v = float(v)
+    except OverflowError:  # a TOML integer past float64
+        raise _fail(where, f"must be within float32 range (|x| <= {F32_MAX:.3g}), got {v}") from None
     if not math.isfinite(v):
         raise _fail(where, f"must be finite, got {v}")
+    if abs(v) > F32_MAX:
+        raise _fail(where, f"must be within float32 range (|x| <= {F32_MAX:.3g}), got {v:g}")
+    if v != 0.0 and abs(v) < F32_TINY:
+        raise _fail(where, f"must be 0 or at least {F32_TINY:.3g} in magnitude (float32), got {v:g}")
     bad_lo = lo is not None and (v <= lo if lo_open else v < lo)
     bad_hi = hi is not None and (v >= hi if hi_open else v > hi)
     if bad_lo or bad_hi:
@@ -303,11 +347,30 @@ def _array_of_tables(v: Any, where: str) -> list:
 
 def _check_view(position, look_at, up, where: str) -> None:
     view = np.subtract(look_at, position)
-    if np.linalg.norm(view) < 1e-9:
+    distance = float(np.linalg.norm(view))
+    if distance == 0.0:
         raise _fail(where, "position and look_at coincide")
+    if distance < MIN_VIEW_DISTANCE:
+        raise _fail(where, f"position and look_at are {distance:.3g} m apart: too close "
+                    f"(at least {MIN_VIEW_DISTANCE:g} m)")
     cross = np.cross(view / np.linalg.norm(view), np.asarray(up) / np.linalg.norm(up))
     if np.linalg.norm(cross) < 1e-6:
         raise _fail(where, "up is parallel to the view direction")
+
+
+def _check_float32_camera(camera: Camera, where: str) -> None:
+    """The matrices the kernels get (float32) are finite: a tiny fov_y or near plane, or a
+    camera far from the origin, can overflow them although each number is in range."""
+    with np.errstate(all="ignore"):
+        packed = CameraMatrices.from_camera(camera).pack()
+    if not all(np.all(np.isfinite(packed[name])) for name in packed.dtype.names):
+        raise _fail(where, f"the camera's matrices overflow float32 (fov_y {camera.fov_y:g}, near "
+                    f"{camera.near:g}, far {camera.far:g}, position {camera.position}): too extreme")
+
+
+def _check_float32_product(a: float, b: Vec3, where: str, what: str) -> None:
+    if any(abs(a * x) > F32_MAX for x in b):
+        raise _fail(where, f"{what} overflows float32 ({a:g} x {max(b, key=abs):g} > {F32_MAX:.3g})")
 
 
 # ---------------------------------------------------------------------------------------------
@@ -328,6 +391,7 @@ def _parse_camera(data: Any, src: str) -> tuple[Camera, tuple[CameraKey, ...]]:
     height = _integer(get("height"), f"{w}.height", 1)
     _check_view(position, look_at, up, w)
     camera = Camera(position, look_at, up, fov_y, near, far, width, height)
+    _check_float32_camera(camera, w)
 
     keys = []
     for i, k in enumerate(_array_of_tables(c.get("path", []), f"{w}.path")):
@@ -340,6 +404,8 @@ def _parse_camera(data: Any, src: str) -> tuple[Camera, tuple[CameraKey, ...]]:
             fov_y=_number(k.get("fov_y", fov_y), f"{kw}.fov_y", 0.0, 180.0, True, True),
         )
         _check_view(key.position, key.look_at, key.up, kw)
+        _check_float32_camera(dataclasses.replace(camera, position=key.position, look_at=key.look_at,
+                                                  up=key.up, fov_y=key.fov_y), kw)
         keys.append(key)
     return camera, tuple(keys)
 
@@ -362,6 +428,7 @@ def _parse_light(data: dict, where: str) -> Light:
         raise _fail(f"{where}.shadows", "must be true or false")
     color = _vec(get("color"), f"{where}.color", lo=0.0)
     intensity = _number(get("intensity"), f"{where}.intensity", 0.0)
+    _check_float32_product(intensity, color, where, "intensity x color")
     if kind == "point":
         if "direction" in data:
             raise _fail(f"{where}.direction", "only for directional lights")
@@ -519,18 +586,33 @@ def _file_material(mesh, label: str) -> Material | None:
     return Material(name, tuple(clamp(c) for c in base), clamp(rough), clamp(metal), 1.0)
 
 
+def _is_file(path: Path, where: str) -> bool:
+    """``path.is_file()``, with a name the system refuses (too long) as a SceneError."""
+    try:
+        return path.is_file()
+    except OSError as e:
+        raise _fail(where, f"cannot read {str(path)[:80]}...: {e.strerror}") from None
+
+
 def _load_mesh_file(path: Path, where: str):
     """Triangles of every mesh in a file, scene-graph transforms applied.
 
     Returns a list of (corners, normals, Material | None), one per mesh instance."""
     import trimesh
 
-    if not path.is_file():
+    if not _is_file(path, where):
         raise _fail(where, f"file not found: {path}")
     try:
         loaded = trimesh.load(str(path), force="scene", process=False)
+    except (AssertionError, MemoryError, OverflowError, IndexError) as e:
+        # the parser trusted a count or a length the file does not hold (a buffer claimed larger
+        # than the file, an accessor past its buffer)
+        raise _fail(where, f"cannot read {path.name}: the file is inconsistent (its sizes or "
+                    f"indices do not match its data: {type(e).__name__})") from None
     except Exception as e:  # trimesh raises many kinds of errors on bad files
         msg = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+        if isinstance(e, ValueError) and "reshape" in msg:  # an accessor count past its data
+            msg = f"the file is inconsistent (its sizes or indices do not match its data: {msg})"
         raise _fail(where, f"cannot read {path.name}: {msg}") from None
     parts = []
     for node in sorted(loaded.graph.nodes_geometry):  # sorted: a stable material order
@@ -541,7 +623,12 @@ def _load_mesh_file(path: Path, where: str):
         v = np.asarray(mesh.vertices, dtype=np.float64)
         if not np.all(np.isfinite(v)):
             raise _fail(where, f"{path.name}: mesh {geom_name!r} has non-finite vertices")
-        corners = v[np.asarray(mesh.faces, dtype=np.int64)]
+        faces = np.asarray(mesh.faces, dtype=np.int64)
+        if faces.min() < 0 or faces.max() >= len(v):
+            bad = int(faces.max() if faces.max() >= len(v) else faces.min())
+            raise _fail(where, f"{path.name}: mesh {geom_name!r} has a face index {bad} outside its "
+                        f"{len(v)} vertices")
+        corners = v[faces]
         normals = _face_normal_corners(corners)
         if _has_vertex_normals(mesh):
             vn = np.asarray(mesh.vertex_normals, dtype=np.float64)[mesh.faces]
@@ -630,8 +717,11 @@ def _parse_object(obj: dict, where: str, base_dir: Path, table: _MaterialTable):
     if isinstance(s, (int, float)) and not isinstance(s, bool):
         s = [s, s, s]
     scale = _vec(s, f"{where}.scale")
-    if any(abs(x) < 1e-12 for x in scale):
+    if any(x == 0.0 for x in scale):
         raise _fail(f"{where}.scale", "must not be zero")
+    if any(abs(x) < MIN_SCALE for x in scale):
+        raise _fail(f"{where}.scale", f"{min(scale, key=abs):g} is too small (|scale| must be at "
+                    f"least {MIN_SCALE:g})")
     matrix = object_matrix(scale, _vec(get("rotate"), f"{where}.rotate"),
                            _vec(get("translate"), f"{where}.translate"))
     mat_index = None
@@ -733,7 +823,7 @@ def load_scene(path: str | Path) -> Scene:
     default camera, a default light and the default environment."""
     path = Path(path)
     src = str(path)
-    if not path.is_file():
+    if not _is_file(path, src if len(src) <= 200 else src[:80] + "..."):
         raise SceneError(f"{src}: file not found")
     if path.suffix.lower() in MESH_SUFFIXES:
         data = {"objects": [{"mesh": path.name}], "lights": [dict(MESH_FILE_LIGHT)]}
@@ -743,6 +833,8 @@ def load_scene(path: str | Path) -> Scene:
             data = tomllib.load(f)
     except tomllib.TOMLDecodeError as e:
         raise SceneError(f"{src}: invalid TOML: {e}") from None
+    except RecursionError:
+        raise SceneError(f"{src}: invalid TOML: arrays or tables nested too deeply") from None
     except UnicodeDecodeError as e:
         raise SceneError(f"{src}: invalid TOML: not UTF-8 text ({e.reason} at byte {e.start})") from None
     except OSError as e:
