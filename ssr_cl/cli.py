@@ -226,7 +226,10 @@ def main(argv=None) -> int:
     debug = "--debug" in argv
     try:
         args = build_parser().parse_args(argv)
-        return COMMANDS[args.command](args)
+        with warnings.catch_warnings():
+            if not debug:  # numpy's overflow/invalid warnings on extreme input: one line is the contract
+                warnings.simplefilter("ignore", RuntimeWarning)
+            return COMMANDS[args.command](args)
     except SsrError as error:
         if debug:
             raise

@@ -11,8 +11,12 @@ builds each (file, options) pair once.
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
+import os
+import sys
 import tempfile
+import threading
 import time
 import warnings
 from importlib import resources
@@ -82,16 +86,50 @@ class ProgramCache:
         flags = [*options, "-I", str(kernel_dir())]
         start = time.perf_counter()
         try:
-            with warnings.catch_warnings():
+            with warnings.catch_warnings(), _compiler_stderr() as printed:
                 warnings.simplefilter("ignore", cl.CompilerWarning)
                 program = cl.Program(self.context, source).build(options=flags)
         except cl.RuntimeError as error:
-            log = _write_build_log(name, options, self.context, str(error))
+            text = str(error) + (f"\n\ncompiler stderr:\n{printed[0]}" if printed and printed[0] else "")
+            log = _write_build_log(name, options, self.context, text)
             raise KernelBuildError(
                 f"kernels/{name}.cl failed to build on {_device_names(self.context)}; build log: {log}"
             ) from None
         self.build_seconds[(name, options)] = time.perf_counter() - start
         return program
+
+
+_STDERR_LOCK = threading.Lock()
+
+
+@contextlib.contextmanager
+def _compiler_stderr():
+    """Keep what the OpenCL compiler prints on file descriptor 2 (PoCL's clang writes "1 error
+    generated." there itself) out of the terminal: yields a list that holds the text afterwards
+    (the build log keeps it). One build at a time redirects; a concurrent one runs unredirected
+    rather than waiting."""
+    printed: list[str] = []
+    if not _STDERR_LOCK.acquire(blocking=False):
+        yield printed
+        return
+    try:
+        try:
+            sys.stderr.flush()
+            saved = os.dup(2)
+        except (OSError, ValueError):
+            yield printed
+            return
+        with tempfile.TemporaryFile() as sink:
+            os.dup2(sink.fileno(), 2)
+            try:
+                yield printed
+            finally:
+                os.dup2(saved, 2)
+                os.close(saved)
+                sink.seek(0)
+                printed.append(sink.read().decode("utf-8", "replace").strip())
+    finally:
+        _STDERR_LOCK.release()
 
 
 def _device_names(context: cl.Context) -> str:
