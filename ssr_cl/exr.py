@@ -46,6 +46,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import secrets
 from typing import Any, Mapping
 
@@ -247,6 +248,18 @@ def _header_from_spec(spec) -> dict[str, Any]:
 
 def _one_line(text: str) -> str:
     return " ".join(str(text).split()) or "unknown error"
+
+
+# the name _temp_path gives: .NAME.tmp-XXXXXXXX.SUFFIX (8 hex digits)
+_TEMP_NAME = re.compile(r"^\.(?P<target>.+)\.tmp-[0-9a-f]{8}\.[A-Za-z]+$")
+
+
+def temporary_target(name: str) -> str | None:
+    """The file name that the temporary file ``name`` was going to become, or None when
+    ``name`` is not one of this module's temporaries (``.m.0003.exr.tmp-1a2b3c4d.exr`` ->
+    ``m.0003.exr``)."""
+    match = _TEMP_NAME.match(name)
+    return match["target"] if match else None
 
 
 def _temp_path(path: str, suffix: str) -> str:
@@ -464,6 +477,14 @@ def write_preview(path, linear_rgb: np.ndarray) -> None:
 
 
 # --------------------------------------------------------------------------- sequences
+
+
+def frame_name_pattern(pattern_path, n_frames: int) -> re.Pattern:
+    """A regular expression matching the file names (no folder) of every frame that
+    :func:`frame_path` gives for this pattern and length."""
+    root, ext = os.path.splitext(os.path.basename(os.fspath(pattern_path)))
+    digits = max(4, len(str(n_frames - 1)))
+    return re.compile(rf"^{re.escape(root)}\.[0-9]{{{digits}}}{re.escape(ext)}$")
 
 
 def frame_path(pattern_path, frame: int, n_frames: int):

@@ -8,6 +8,7 @@ camera path with a progress bar, writing each file atomically as soon as it is d
 from __future__ import annotations
 
 import dataclasses
+import os
 import queue
 import sys
 import threading
@@ -145,45 +146,131 @@ def frame_complete(path, width: int, height: int) -> bool:
     return "R" in channels and channels["R"].shape == (height, width)
 
 
+def _own_temporaries(output: Path, preview, trace, frames: int) -> list[Path]:
+    """The temporary files that an earlier, killed run of this command left: ``exr``'s
+    ``.NAME.tmp-XXXXXXXX.SUFFIX`` of this run's frame or preview names, and the trace's
+    ``NAME.tmp-PID``. Nothing else in the folders matches."""
+    import re
+
+    from ssr_cl.exr import frame_name_pattern, temporary_target
+    from ssr_cl.trace import Trace
+
+    def names_of(target):
+        if frames == 1:
+            return re.compile(re.escape(Path(target).name) + "$")
+        return frame_name_pattern(target, frames)
+
+    found = []
+    for target in (output, preview):
+        if not target:
+            continue
+        pattern, folder = names_of(target), Path(target).parent
+        try:
+            entries = list(os.scandir(folder))
+        except OSError:
+            continue
+        for entry in entries:
+            name = temporary_target(entry.name)
+            if name and pattern.match(name) and entry.is_file(follow_symlinks=False):
+                found.append(Path(entry.path))
+    if trace:
+        pattern = re.compile(Trace.temporary_pattern(trace))
+        try:
+            found += [Path(e.path) for e in os.scandir(Path(trace).parent)
+                      if pattern.match(e.name) and e.is_file(follow_symlinks=False)]
+        except OSError:
+            pass
+    return found
+
+
+def _complete_frames(output: Path, frames: int, width: int, height: int) -> set[int]:
+    """Indices of the frames already on disk in full: found by listing the folder, so the
+    cost follows the files there, not ``frames``."""
+    from ssr_cl.exr import frame_name_pattern
+
+    if frames == 1:
+        return {0} if frame_complete(output, width, height) else set()
+    pattern = frame_name_pattern(output, frames)
+    suffix = len(output.suffix)
+    done = set()
+    try:
+        entries = list(os.scandir(output.parent))
+    except OSError:
+        return done
+    for entry in entries:
+        if pattern.match(entry.name):
+            stem = entry.name[: len(entry.name) - suffix] if suffix else entry.name
+            index = int(stem.rsplit(".", 1)[1])
+            if index < frames and frame_complete(entry.path, width, height):
+                done.add(index)
+    return done
+
+
 def render_to_files(scene, settings, roles, output: Path, frames: int = 1, preview=None,
                     trace=None, verbose=False, resume=False) -> list:
     """Render ``frames`` frames of ``scene`` to ``output`` (numbered when ``frames > 1``).
 
-    ``resume``: frames whose EXR is already complete (:func:`frame_complete`) are not written
-    again, and the run stops after the last missing one; when none is missing nothing is
-    rendered. Frames before a missing one are still rendered (not written): the schedules
-    render a sequence in order, and a lag-1 hybrid frame needs its predecessor's reflection.
-    Returns the paths written by this call.
+    The whole camera path is checked first (``Scene.check_path``): a bad frame fails before
+    any is written. Frames stream: nothing is sized by ``frames``. A sequence (or a resumed
+    run) holds ``OutputLock(output)`` while it writes, so a second run on the same output is
+    refused instead of mixing its frames in.
+
+    ``resume``: first removes this run's own stale temporaries (``_own_temporaries``: a killed
+    run's half-written frames); then frames whose EXR is already complete
+    (:func:`frame_complete`) are not written again, and the run stops after the last missing
+    one; when none is missing nothing is rendered. Frames before a missing one are still
+    rendered (not written): the schedules render a sequence in order, and a lag-1 hybrid frame
+    needs its predecessor's reflection. Returns the paths written by this call.
     """
     from ssr_cl.errors import SsrError
+    from ssr_cl.output_lock import OutputLock
     from ssr_cl.schedules import make_renderer
+
+    output = Path(output)
 
     def path_of(index):
         return output if frames == 1 else Path(frame_path(output, index, frames))
 
-    missing = list(range(frames))
-    if resume:
-        w, h = scene.camera.width, scene.camera.height
-        missing = [i for i in range(frames) if not frame_complete(path_of(i), w, h)]
-        if verbose:
-            print(f"resume: {frames - len(missing)} of {frames} frames already complete", file=sys.stderr)
-        if not missing:
-            return []
-
+    scene.check_path(frames)
     for target in (output, preview, trace):
         if target:
             try:
                 Path(target).parent.mkdir(parents=True, exist_ok=True)
             except OSError as error:
                 raise SsrError(f"cannot create the folder of {target}: {error.strerror}") from None
+    lock = OutputLock(output).acquire() if frames > 1 or resume else None
+    try:
+        complete: set[int] = set()
+        last = frames - 1  # the last frame to render
+        if resume:
+            for stale in _own_temporaries(output, preview, trace, frames):
+                try:
+                    stale.unlink()
+                except OSError:
+                    pass
+            complete = _complete_frames(output, frames, scene.camera.width, scene.camera.height)
+            while last >= 0 and last in complete:
+                last -= 1
+            if verbose:
+                print(f"resume: {len(complete)} of {frames} frames already complete", file=sys.stderr)
+            if last < 0:
+                return []
+        return _render_frames(scene, settings, roles, frames, path_of, complete, last, preview, trace,
+                              verbose, make_renderer)
+    finally:
+        if lock is not None:
+            lock.release()
+
+
+def _render_frames(scene, settings, roles, frames, path_of, complete, last, preview, trace, verbose,
+                   make_renderer) -> list:
     renderer = make_renderer(scene, settings, roles)
     writer = FrameWriter(settings, roles, renderer.trace)
     written = []
     progress = tqdm(total=frames, desc="frames", unit="frame", disable=frames == 1, file=sys.stderr)
     try:
-        wanted = set(missing)
         for index, frame in renderer.frames(frames):
-            if index in wanted:
+            if index not in complete:
                 path = path_of(index)
                 png = preview if frames == 1 or not preview else frame_path(preview, index, frames)
                 writer.submit(index, path, frame, png)
@@ -191,7 +278,7 @@ def render_to_files(scene, settings, roles, output: Path, frames: int = 1, previ
             if verbose:
                 print_timings(frame)
             progress.update(1)
-            if index >= missing[-1]:
+            if index >= last:
                 break  # the rest is complete already (resume)
     finally:
         progress.close()

@@ -62,6 +62,13 @@ class Trace:
         return {"traceEvents": meta + sorted(self.slices, key=lambda s: s["ts"]),
                 "displayTimeUnit": "ms"}
 
+    @staticmethod
+    def temporary_pattern(path) -> str:
+        """A regular expression of the temporary names ``write`` uses for ``path`` (no folder)."""
+        import re
+
+        return rf"^{re.escape(os.path.basename(os.fspath(path)))}\.tmp-[0-9]+$"
+
     def write(self, path) -> None:
         from ssr_cl.errors import SsrError
 
