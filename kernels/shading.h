@@ -97,11 +97,16 @@ __constant float SHADING_LIGHT_TABLE[LIGHT_FLOATS * N_LIGHTS + 1] = {LIGHT_TABLE
 #define LIGHT_AT(lights, k, j) (lights)[LIGHT_FLOATS * (k) + (j)]
 #endif
 
-/* Everything is force-inlined: a call left in the body stops PoCL's vectoriser. */
+/* Everything is force-inlined: a call left in the body stops PoCL's vectoriser. A build may
+ * define SH_INLINE itself: tests/oclgrind_run.py builds with -DSH_INLINE=inline at
+ * -cl-opt-disable, where Oclgrind 21.10 cannot run force-inlined calls (the inliner leaves
+ * llvm.experimental.noalias.scope.decl, which it does not implement). */
+#ifndef SH_INLINE
 #if defined(__clang__) || defined(__GNUC__)
 #define SH_INLINE inline __attribute__((always_inline))
 #else
 #define SH_INLINE inline
+#endif
 #endif
 
 #if SHADE_LANES == 1

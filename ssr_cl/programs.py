@@ -57,8 +57,11 @@ def define_options(defines: Mapping[str, object] | None) -> tuple[str, ...]:
 class ProgramCache:
     """The built programs of one OpenCL context, keyed by (file stem, build options)."""
 
-    def __init__(self, context: cl.Context, fail_builds: bool = False):
+    def __init__(self, context: cl.Context, fail_builds: bool = False, extra_options: tuple[str, ...] = ()):
+        """``extra_options``: added to every build of this cache (tests/oclgrind_run.py builds
+        with ``-cl-opt-disable`` so that Oclgrind's uninitialised-value check sees every read)."""
         self.context = context
+        self.extra_options = tuple(extra_options)
         self.build_seconds: dict[tuple[str, tuple[str, ...]], float] = {}
         self._programs: dict[tuple[str, tuple[str, ...]], cl.Program] = {}
         self._kernels: dict[tuple[str, str, tuple[str, ...]], cl.Kernel] = {}
@@ -83,7 +86,7 @@ class ProgramCache:
         source = kernel_source(name)
         if self._fail_builds:
             source = "#error injected build failure\n" + source
-        flags = [*options, "-I", str(kernel_dir())]
+        flags = [*options, *self.extra_options, "-I", str(kernel_dir())]
         start = time.perf_counter()
         try:
             with warnings.catch_warnings(), _compiler_stderr() as printed:

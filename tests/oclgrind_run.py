@@ -83,6 +83,13 @@ SSR_KERNELS = (("linear", 8), ("linear", 1), ("dda", 1))
 PASSES = ("gbuffer", "lighting", "pack", "compact", "ssr", "merge", "reference")
 UNINIT_TARGETS = ("gbuffer", "lighting", "pack", "compact", "merge", "reference", "ssr_linear8", "ssr_linear",
                   "ssr_dda")
+# The build of every kernel under the uninitialized-value plugin. -cl-opt-disable: an optimised
+# build folds an uninitialised read into a constant and the plugin reports nothing (the
+# injected kernel, tests/oclgrind_inject.cl, gives 0 reports without it). -DSH_INLINE=inline:
+# at -cl-opt-disable, shading.h's force-inlined functions leave an intrinsic Oclgrind 21.10
+# cannot run (llvm.experimental.noalias.scope.decl); plain inline changes no value.
+UNINIT_OPTIONS = ("-cl-opt-disable", "-DSH_INLINE=inline")
+INJECT_SOURCE = os.path.join(os.path.dirname(os.path.abspath(__file__)), "oclgrind_inject.cl")
 
 # Written into every buffer before a kernel runs; any left afterwards is an element the kernel
 # did not write (a later pass would read it uninitialised). float32/int32: a NaN whose int
@@ -215,10 +222,12 @@ def run_all(device) -> None:
                 f"debug on and off, on the {name} G-buffer ({time.perf_counter() - start:.1f} s)")
 
 
-def run_uninitialized(info, target: str) -> None:
+def run_uninitialized(info, target: str, options: tuple[str, ...] = UNINIT_OPTIONS) -> None:
     """Render once with Oclgrind's uninitialized-value plugin off, then run ``target`` alone in
     a second context with it on (the plugin is chosen per context from the environment),
-    its inputs uploaded: every input is initialised, so any report is the kernel's own."""
+    its inputs uploaded: every input is initialised, so any report is the kernel's own. The
+    kernel is built with ``options`` (``-cl-opt-disable``: an optimised build folds an
+    uninitialised value into a constant and the plugin never sees it)."""
     os.environ.pop("OCLGRIND_UNINITIALIZED", None)
     width, height = SIZES[0]
     scene = scene_of_size(width, height)
@@ -226,14 +235,15 @@ def run_uninitialized(info, target: str) -> None:
     renderer, host = render_variant(Device.open(info), scene, {})
     os.environ["OCLGRIND_UNINITIALIZED"] = "1"
     device = Device.open(info)
-    log(f"{target} with the uninitialized-value plugin on")
+    programs = ProgramCache(device.context, extra_options=options)
+    log(f"{target} with the uninitialized-value plugin on, built with {' '.join(options) or 'no extra options'}")
     if target.startswith("ssr_"):
         method, lanes = {"ssr_linear8": ("linear", 8), "ssr_linear": ("linear", 1),
                          "ssr_dda": ("dda", 1)}[target]
-        run_ssr(device, cam, packed_of(host), method, lanes, True, SSR_PARAMS[0])
+        run_ssr(device, cam, packed_of(host), method, lanes, True, SSR_PARAMS[0], programs)
     else:
         stage = DeviceStage(device, scene, renderer.bvh, renderer.passes, [target], width, height,
-                            renderer.settings)
+                            renderer.settings, programs=programs)
         stage.set_camera(cam).wait()
         obj = renderer.passes[target]
         for port in obj.inputs:
@@ -244,10 +254,29 @@ def run_uninitialized(info, target: str) -> None:
     log(f"{target} done")
 
 
+def run_injected(info, options: tuple[str, ...]) -> None:
+    """tests/oclgrind_inject.cl (two uninitialised reads on purpose) with the plugin on, built
+    with ``options``: Oclgrind must report both (tests/test_oclgrind.py reads its stderr)."""
+    os.environ["OCLGRIND_UNINITIALIZED"] = "1"
+    device = Device.open(info)
+    with open(INJECT_SOURCE, encoding="utf-8") as f:
+        program = cl.Program(device.context, f.read()).build(options=list(options))
+    n = 8
+    values = np.linspace(0.0, 1.0, n, dtype=np.float32)
+    mf = cl.mem_flags
+    src = cl.Buffer(device.context, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=values)
+    outs = [cl.Buffer(device.context, mf.WRITE_ONLY, values.nbytes) for _ in range(2)]
+    log(f"inject with the uninitialized-value plugin on, built with {' '.join(options) or 'no extra options'}")
+    program.inject(device.queue, (n,), (n,), outs[0], outs[1], src, np.int32(n)).wait()
+    log("inject done")
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--uninitialized", metavar="KERNEL", choices=UNINIT_TARGETS,
+    parser.add_argument("--uninitialized", metavar="KERNEL", choices=(*UNINIT_TARGETS, "inject"),
                         help="run only this kernel, in a context with OCLGRIND_UNINITIALIZED=1")
+    parser.add_argument("--build-options", default=" ".join(UNINIT_OPTIONS),
+                        help="with --uninitialized: the extra build options (default: %(default)s)")
     args = parser.parse_args(argv)
     found = devices.list_devices()
     if not found:
@@ -255,7 +284,11 @@ def main(argv=None) -> int:
     info = next((d for d in found if "oclgrind" in d.platform_name.lower()), found[0])
     log(f"device {info.label} ({info.platform_name})")
     if args.uninitialized:
-        run_uninitialized(info, args.uninitialized)
+        options = tuple(args.build_options.split())
+        if args.uninitialized == "inject":
+            run_injected(info, options)
+        else:
+            run_uninitialized(info, args.uninitialized, options)
     else:
         run_all(Device.open(info))
     log("ok")

@@ -12,11 +12,26 @@ uninitialised image element.
 
 The uninitialized-value plugin (``--uninitialized``) runs one kernel a process: the script
 renders with it off, then runs the kernel alone in a second context with
-``OCLGRIND_UNINITIALIZED=1`` (Oclgrind picks plugins per context from the environment).
-Oclgrind 21.10's plugin itself crashes (SIGSEGV in ``Uninitialized::instructionExecuted``) on
-kernels with float4/float8 arithmetic, even a one-line ``(float4)(i) + (float4)(0,1,2,3)``:
-gbuffer, reference and ssr_linear8 today. Such a crash with no report before it is an xfail
-that names the reason; a report is a failure.
+``OCLGRIND_UNINITIALIZED=1`` (Oclgrind picks plugins per context from the environment), built
+with ``oclgrind_run.UNINIT_OPTIONS``:
+
+- ``-cl-opt-disable``: at the default build the optimiser folds an uninitialised read into a
+  constant and the plugin sees nothing (issue 18: a read injected into pack.cl gave 0 reports
+  at the default build, 126 at -cl-opt-disable). ``test_injected_uninitialized_reads_are_reported``
+  keeps the check from going blind again: tests/oclgrind_inject.cl reads an unset private
+  and an unset ``__local`` value on purpose, and both must be reported (at the default build
+  they are not).
+- ``-DSH_INLINE=inline``: at -cl-opt-disable, the force-inlined functions of shading.h
+  (lighting, merge, reference) leave ``llvm.experimental.noalias.scope.decl`` in the IR,
+  which Oclgrind 21.10 cannot run; plain ``inline`` computes the same values.
+
+At that build every kernel runs under the plugin (Oclgrind 21.10's crash on float4/float8
+arithmetic at the default build, which made gbuffer, reference and ssr_linear8 xfails, does not
+happen there). What the plugin does not see: the build options each kernel is checked with
+are those of the 9x7 default render (8-lane gbuffer, shadows, baked lights; SSR linear8,
+linear and dda with the default parameters and debug outputs on), not every variant the
+memory check above runs; the other variants are covered by that check's poisoning of every
+output (no element left unwritten) only.
 
 Skipped when ``oclgrind`` is not installed, unless ``SSR_CL_REQUIRE_OCLGRIND=1`` (.ci/run sets
 it once the package is in), which makes a missing Oclgrind a failure.
@@ -27,7 +42,6 @@ from __future__ import annotations
 import os
 import re
 import shutil
-import signal
 import subprocess
 import sys
 from pathlib import Path
@@ -67,11 +81,6 @@ def reports(stderr: str) -> list[str]:
     return [line for line in stderr.splitlines() if REPORT.search(line)]
 
 
-def _crashed(result) -> bool:
-    return result.returncode in (-signal.SIGSEGV, 128 + signal.SIGSEGV, -signal.SIGABRT,
-                                 128 + signal.SIGABRT)
-
-
 def test_every_kernel_has_no_invalid_access_or_race():
     r = run_oclgrind("--data-races", sys.executable, str(SCRIPT))
     found = reports(r.stderr)
@@ -86,8 +95,24 @@ def test_kernel_reads_no_uninitialized_value(target):
     r = run_oclgrind(sys.executable, str(SCRIPT), "--uninitialized", target)
     found = reports(r.stderr)
     assert not found, "Oclgrind reported:\n" + r.stderr[-6000:]
-    if _crashed(r) and f"{target} with the uninitialized-value plugin on" in r.stdout:
-        pytest.xfail(f"Oclgrind's uninitialized-value plugin crashed on {target} (Oclgrind 21.10 "
-                     "crashes on float4/float8 arithmetic); its outputs are poison-checked instead")
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
+    assert f"{target} with the uninitialized-value plugin on, built with -cl-opt-disable" in r.stdout, r.stdout
     assert r.stdout.rstrip().endswith("oclgrind_run: ok"), r.stdout[-2000:]
+
+
+def _marked_line(marker: str) -> int:
+    lines = (HERE / "oclgrind_inject.cl").read_text().splitlines()
+    return next(i + 1 for i, line in enumerate(lines) if marker in line)
+
+
+def test_injected_uninitialized_reads_are_reported():
+    """The plugin, at the build the kernels are checked with, reports an unset private and an
+    unset __local value (tests/oclgrind_inject.cl): 4 of the 8 items read ``v`` unset, all 8
+    read ``tile[0]`` unset."""
+    r = run_oclgrind(sys.executable, str(SCRIPT), "--uninitialized", "inject")
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
+    assert "inject with the uninitialized-value plugin on, built with -cl-opt-disable" in r.stdout, r.stdout
+    at = re.findall(r"Uninitiali[sz]ed value .*\n(?:\t.*\n)*?\tAt line (\d+) ", r.stderr)
+    private, local = _marked_line("INJECT_PRIVATE"), _marked_line("INJECT_LOCAL")
+    assert at.count(str(private)) == 4, r.stderr[-4000:]
+    assert at.count(str(local)) == 8, r.stderr[-4000:]
