@@ -133,13 +133,14 @@ def _ssr_params(args):
 def _open_roles(args):
     from ssr_cl import devices
 
-    if args.cpu_split:
-        with warnings.catch_warnings(record=True) as caught:
-            warnings.simplefilter("always")
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        if args.cpu_split:
             devices.configure_cpu_split()
-        for w in caught:
+        found = devices.list_devices()  # may move PoCL's kernel cache (a full disk) with a warning
+    for w in caught:
+        if issubclass(w.category, UserWarning):
             print(f"{PROG}: warning: {w.message}", file=sys.stderr)
-    found = devices.list_devices()
     roles = devices.choose_roles(found, args.main_device, args.ssr_device)
     return devices, found, roles
 

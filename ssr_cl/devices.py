@@ -196,6 +196,10 @@ def list_devices() -> list[DeviceInfo]:
     """
     global _platforms_queried
     cl = _import_cl()
+    if not _platforms_queried:
+        from ssr_cl.pocl_cache import ensure_room
+
+        ensure_room()  # PoCL reads POCL_CACHE_DIR as it loads, below
     _platforms_queried = True
     try:
         platforms = cl.get_platforms()

@@ -361,3 +361,33 @@ def test_item9_gltf_claiming_huge_buffers_is_inconsistent(byte_length, count, tm
     write(tmp_path / "bad.glb", glb(byte_length, count))
     with pytest.raises(SceneError, match=r"bad\.glb: the file is inconsistent"):
         load_scene(write(tmp_path / "s.toml", '[[objects]]\nmesh = "bad.glb"\n'))
+
+
+def test_item9_full_kernel_cache_disk_moves_the_cache_or_says_so(tmp_path):
+    """PoCL on a full (or unwritable) kernel-cache file system died with "LLVM ERROR: IO
+    failure on output stream". ``ensure_room`` decides before PoCL loads: room here -> nothing
+    changes; no room here but in the fallback -> the cache moves, with a warning; no room
+    anywhere -> one DeviceError line."""
+    from ssr_cl.errors import DeviceError
+    from ssr_cl.pocl_cache import MIN_FREE_BYTES, PoclCacheWarning, ensure_room, fallback_dir
+
+    env = {"POCL_CACHE_DIR": str(tmp_path / "kcache")}
+    ensure_room(env, free=lambda p: MIN_FREE_BYTES)
+    assert env == {"POCL_CACHE_DIR": str(tmp_path / "kcache")}
+    with pytest.warns(PoclCacheWarning, match=r"kcache has 1 MiB free"):
+        ensure_room(env, free=lambda p: MIN_FREE_BYTES if p == fallback_dir() else 2**20)
+    assert env["POCL_CACHE_DIR"] == str(fallback_dir())
+    env = {"POCL_CACHE_DIR": str(tmp_path / "kcache")}
+    with pytest.raises(DeviceError, match=r"no room for PoCL's kernel cache: .*kcache has 0 MiB free"):
+        ensure_room(env, free=lambda p: 0)
+    ensure_room({"POCL_KERNEL_CACHE": "0"}, free=lambda p: 0)  # no cache, nothing to check
+
+
+def test_item9_unwritable_kernel_cache_still_renders(tmp_path):
+    """The real thing in a process: a cache folder PoCL cannot write (before: "Context failed:
+    INVALID_VALUE") renders, with one warning line naming the folder used instead."""
+    r = subprocess_render([MIRROR, "-o", tmp_path / "o.exr", *TINY], env={"POCL_CACHE_DIR": "/proc/ssr-cl-no-cache"})
+    assert r.returncode == 0, r.stderr
+    lines = [line for line in r.stderr.splitlines() if line.strip()]
+    assert len(lines) == 1 and "ssr-cl: warning: PoCL's kernel cache /proc/ssr-cl-no-cache" in lines[0], r.stderr
+    assert read_exr(tmp_path / "o.exr")[0]["R"].shape == (6, 8)

@@ -233,7 +233,10 @@ def check_loaded(scene) -> None:
     assert all(0.0 <= c <= F32_MAX for c in scene.environment.color)
     for m in scene.materials:
         assert all(0.0 <= v <= 1.0 for v in (*m.base_color, m.roughness, m.metalness, m.occlusion)), m
-    scene.check_path(7)
+    try:  # a path whose keys are valid may still pass through look_at between them:
+        scene.check_path(7)  # refused here, before a render, in one line
+    except SceneError as error:
+        assert "camera.path (frame " in str(error) and "\n" not in str(error), str(error)
 
 
 def load_or_scene_error(load) -> None:
