@@ -147,14 +147,49 @@ def subprocess_render(args, env=None, timeout=240):
                           text=True, timeout=timeout, cwd=ROOT, env={**os.environ, **(env or {})})
 
 
-def test_item6_numpy_warnings_stay_off_stderr(tmp_path, capsys):
-    """Extreme but valid input (a scene scaled by 1e30: float32 cross products overflow on the
-    host) renders with an empty stderr, and its output is finite."""
-    scene = write(tmp_path / "s.toml", '[[objects]]\nmesh = "box"\nscale = 1e30\n')
-    status, _, err = run(["render", scene, "-o", tmp_path / "o.exr", *TINY], capsys)
+def test_item6_extreme_scale_raises_no_numpy_warning(tmp_path, capsys):
+    """A scene scaled by 1e30: the host's face normals (scene_features) were float32 cross
+    products that overflowed with a RuntimeWarning. Now none is raised (warnings as errors),
+    and the render's output is finite."""
+    import warnings
+
+    from ssr_cl.features import scene_features
+
+    scene_file = write(tmp_path / "s.toml", '[[objects]]\nmesh = "box"\nscale = 1e30\n')
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)
+        scene_features(load_scene(scene_file), 0.6)
+    status, _, err = run(["render", scene_file, "-o", tmp_path / "o.exr", *TINY], capsys)
     assert status == 0 and err == "", err
     channels, _ = read_exr(tmp_path / "o.exr")
     assert all(np.isfinite(v).all() for k, v in channels.items() if k != "Z")
+
+
+WARN_THEN_RENDER = """
+import sys, warnings
+import ssr_cl.scene as scene
+from ssr_cl.cli import main
+real = scene.load_scene
+def load(path):
+    warnings.warn("overflow encountered in multiply", RuntimeWarning)
+    return real(path)
+scene.load_scene = load
+sys.exit(main(sys.argv[1:]))
+"""
+
+
+@pytest.mark.parametrize("debug", [False, True])
+def test_item6_runtime_warnings_do_not_reach_stderr(debug, tmp_path):
+    """Any numpy RuntimeWarning raised during a command (one is planted in the scene load)
+    stays off stderr, in a real process (pytest's own warning capture is not there); with
+    --debug it shows."""
+    argv = ["render", str(MIRROR), "-o", str(tmp_path / "o.exr"), *TINY] + (["--debug"] if debug else [])
+    r = subprocess.run([sys.executable, "-c", WARN_THEN_RENDER, *argv], capture_output=True, text=True,
+                       timeout=240, cwd=ROOT)
+    assert r.returncode == 0, r.stderr
+    assert ("RuntimeWarning" in r.stderr) == debug, r.stderr
+    if not debug:
+        assert r.stderr == "", r.stderr
 
 
 def test_item6_compiler_output_stays_off_stderr(tmp_path):
