@@ -621,17 +621,21 @@ def _load_mesh_file(path: Path, where: str):
         if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
             continue  # point clouds, paths
         v = np.asarray(mesh.vertices, dtype=np.float64)
+        faces = np.asarray(mesh.faces, dtype=np.int64)
+        if v.ndim != 2 or v.shape[1] != 3 or faces.ndim != 2 or faces.shape[1] != 3:
+            raise _fail(where, f"{path.name}: mesh {geom_name!r} is inconsistent (vertices of shape "
+                        f"{v.shape}, faces of shape {faces.shape}; 3 coordinates and 3 corners expected)")
         if not np.all(np.isfinite(v)):
             raise _fail(where, f"{path.name}: mesh {geom_name!r} has non-finite vertices")
-        faces = np.asarray(mesh.faces, dtype=np.int64)
         if faces.min() < 0 or faces.max() >= len(v):
             bad = int(faces.max() if faces.max() >= len(v) else faces.min())
             raise _fail(where, f"{path.name}: mesh {geom_name!r} has a face index {bad} outside its "
                         f"{len(v)} vertices")
         corners = v[faces]
         normals = _face_normal_corners(corners)
-        if _has_vertex_normals(mesh):
-            vn = np.asarray(mesh.vertex_normals, dtype=np.float64)[mesh.faces]
+        vn = np.asarray(mesh.vertex_normals, dtype=np.float64) if _has_vertex_normals(mesh) else None
+        if vn is not None and vn.shape == v.shape:  # a file's normals of another shape are ignored
+            vn = vn[faces]
             ok = np.all(np.isfinite(vn), axis=-1) & (np.linalg.norm(vn, axis=-1) > 1e-8)
             normals = np.where(ok[..., None], vn, normals)
         with np.errstate(all="ignore"):

@@ -26,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 from ssr_cl.camera import CameraMatrices
@@ -283,6 +283,7 @@ def test_raw_toml_loads_or_raises_scene_error(text, mesh_dir):
 
 @settings(max_examples=80, **COMMON)
 @given(text=obj_text)
+@example(text="v 0 0\nf 0 0 0\n")  # found by the nightly run: 2-component vertices (IndexError)
 def test_obj_files_load_or_raise_scene_error(text, mesh_dir):
     fuzz_obj(text, mesh_dir)
 
