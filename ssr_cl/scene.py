@@ -237,7 +237,6 @@ class Scene:
             fov_y=float(k0.fov_y + (k1.fov_y - k0.fov_y) * t),
         )
 
-
     def _path_where(self, frame: int, n_frames: int) -> str:
         return f"{self.source}: camera.path (frame {frame} of {n_frames})"
 
@@ -816,6 +815,7 @@ def scene_from_dict(data: dict, source: str = "<scene>", base_dir: Path | str = 
     material_ids = np.ascontiguousarray(np.concatenate([p[2] for p in parts]), dtype=np.int32)
     if not has_camera:
         camera = framed_camera(triangles)
+        _check_float32_camera(camera, f"{src}: the camera framing the scene")
     for a in (triangles, normals, material_ids):
         a.setflags(write=False)
     return Scene(camera, path, environment, lights, tuple(table.materials), triangles, normals,
