@@ -109,6 +109,7 @@ F32_MAX = float(np.finfo(np.float32).max)  # 3.4e38
 F32_TINY = float(np.finfo(np.float32).tiny)  # 1.2e-38, the smallest normal
 MIN_SCALE = 1e-12  # below it an object collapses (its triangles are dropped as degenerate)
 MIN_VIEW_DISTANCE = 1e-9  # metres between camera position and look_at
+PATH_EXACT_FRAMES = 1 << 20  # Scene.check_path tests every frame up to this many
 MAX_SECTIONS = 4096
 
 PRIMITIVES = ("box", "sphere", "plane", "cylinder")
@@ -242,31 +243,77 @@ class Scene:
 
     def check_path(self, n_frames: int, chunk: int = 1 << 18) -> None:
         """Raise the SceneError that ``camera_at`` would raise for the first bad frame of an
-        ``n_frames`` sequence (a path that passes through ``look_at`` between two valid keys),
-        before anything renders. Vectorised over chunks of frames (no allocation sized by
-        ``n_frames``); the frames it flags, with a margin, are confirmed by ``camera_at``."""
+        ``n_frames`` sequence (a path that passes through ``look_at``, or along ``up``, between
+        two valid keys), before anything renders; nothing is allocated by ``n_frames``.
+
+        Up to ``PATH_EXACT_FRAMES`` frames every frame is tested (vectorised in chunks; the
+        frames flagged, with a margin, are confirmed by ``camera_at``). Beyond that, each
+        segment between two keys is searched instead: the distance from position to look_at
+        is convex along a segment (a linear function's norm), so its minimum over the frames
+        lies at one of the two frames around its continuous minimum; the sine between the
+        view and up is searched on a 4096-point grid per segment and refined around each
+        grid minimum, and the frames around each minimum are tested. A dip narrower than a
+        grid cell could be missed there; that frame then fails in ``camera_at`` as it renders.
+        """
         keys = self.camera_path
         if len(keys) < 2 or n_frames <= 1:
             return
         pos = np.array([k.position for k in keys], dtype=np.float64)
         at = np.array([k.look_at for k in keys], dtype=np.float64)
         ups = np.array([k.up for k in keys], dtype=np.float64)
+        if n_frames > PATH_EXACT_FRAMES:
+            self._check_path_segments(n_frames, pos, at, ups)
+            return
         for first in range(0, n_frames, chunk):
             frame = np.arange(first, min(first + chunk, n_frames), dtype=np.float64)
             s = frame / (n_frames - 1) * (len(keys) - 1)
             i = np.minimum(np.floor(s), len(keys) - 2).astype(np.intp)
             t = (s - i)[:, None]
-            view = (at[i] + (at[i + 1] - at[i]) * t) - (pos[i] + (pos[i + 1] - pos[i]) * t)
-            up = ups[i] + (ups[i + 1] - ups[i]) * t
-            up_norm = np.linalg.norm(up, axis=1, keepdims=True)
-            up = np.where(up_norm < 1e-9, ups[i], up)
-            up = up / np.linalg.norm(up, axis=1, keepdims=True)
-            distance = np.linalg.norm(view, axis=1)
-            with np.errstate(all="ignore"):
-                sine = np.linalg.norm(np.cross(view / distance[:, None], up), axis=1)
+            distance, sine = _path_view(pos, at, ups, i, t)
             suspect = (distance < MIN_VIEW_DISTANCE * 1.01) | ~(sine >= 1e-6 * 1.01)
             for k in np.flatnonzero(suspect):
                 self.camera_at(first + int(k), n_frames)  # raises the exact error if it is one
+
+    def _check_path_segments(self, n_frames: int, pos, at, ups) -> None:
+        from scipy.optimize import minimize_scalar
+
+        segments = len(pos) - 1
+        grid = np.linspace(0.0, 1.0, 4097)[:, None]
+        for seg in range(segments):
+            i = np.full(len(grid), seg, dtype=np.intp)
+            a = at[seg] - pos[seg]
+            b = (at[seg + 1] - pos[seg + 1]) - a
+            bb = float(b @ b)
+            candidates = [0.0, 1.0, min(max(-float(a @ b) / bb, 0.0), 1.0) if bb > 0 else 0.0]
+            _, sine = _path_view(pos, at, ups, i, grid)
+            sine = np.nan_to_num(sine, nan=0.0)
+            low = np.flatnonzero((sine <= np.roll(sine, 1)) & (sine <= np.roll(sine, -1)) & (sine < 0.05))
+            for j in low[:64]:
+                lo, hi = grid[max(j - 1, 0), 0], grid[min(j + 1, len(grid) - 1), 0]
+
+                def f(t, seg=seg):
+                    return float(_path_view(pos, at, ups, np.array([seg]), np.array([[t]]))[1][0])
+
+                candidates.append(float(minimize_scalar(f, bounds=(lo, hi), method="bounded",
+                                                        options={"xatol": 1e-12}).x))
+            for t in candidates:
+                centre = (seg + t) * (n_frames - 1) / segments
+                for k in range(int(math.floor(centre)) - 1, int(math.ceil(centre)) + 2):
+                    if 0 <= k < n_frames:
+                        self.camera_at(k, n_frames)
+
+
+def _path_view(pos, at, ups, i, t):
+    """(distance from position to look_at, sine between view and up) at segment ``i``,
+    parameter ``t`` of a camera path, as ``Scene.camera_at`` computes them."""
+    view = (at[i] + (at[i + 1] - at[i]) * t) - (pos[i] + (pos[i + 1] - pos[i]) * t)
+    up = ups[i] + (ups[i + 1] - ups[i]) * t
+    up = np.where(np.linalg.norm(up, axis=1, keepdims=True) < 1e-9, ups[i], up)
+    up = up / np.linalg.norm(up, axis=1, keepdims=True)
+    distance = np.linalg.norm(view, axis=1)
+    with np.errstate(all="ignore"):
+        sine = np.linalg.norm(np.cross(view / distance[:, None], up), axis=1)
+    return distance, sine
 
 
 # ---------------------------------------------------------------------------------------------

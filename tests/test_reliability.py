@@ -373,6 +373,52 @@ def test_item9_path_check_agrees_with_camera_at():
             assert got == expected, (keys, n)
 
 
+def test_item9_path_check_of_long_sequences_agrees_with_camera_at(monkeypatch):
+    """Beyond PATH_EXACT_FRAMES frames, check_path searches each segment for its minima instead
+    of testing every frame; lowered to 4 here, it must refuse the same paths as a loop over
+    every frame with camera_at (the first bad frame may differ: any bad frame is an error)."""
+    import ssr_cl.scene as scene_mod
+
+    monkeypatch.setattr(scene_mod, "PATH_EXACT_FRAMES", 4)
+    rng = np.random.default_rng(9)
+    refused = 0
+    for trial in range(60):
+        keys = [{"position": [float(x) for x in rng.integers(-2, 3, 3)],
+                 "up": [0.0, 1.0, 0.0] if trial % 2 else [float(x) for x in rng.integers(-1, 2, 3)]}
+                for _ in range(rng.integers(2, 5))]
+        data = {"camera": {"position": [0.0, 1.0, 4.0], "look_at": [0.0, 0.0, 0.0], "path": keys},
+                "objects": [{"mesh": "plane"}]}
+        try:
+            scene = scene_from_dict(data)
+        except SceneError:
+            continue
+        for n in (5, 9, 31, 101):
+            bad = []
+            for k in range(n):
+                try:
+                    scene.camera_at(k, n)
+                except SceneError:
+                    bad.append(k)
+            try:
+                scene.check_path(n)
+                assert not bad, (keys, n, bad)
+            except SceneError as e:
+                assert bad, (keys, n, str(e))
+                assert int(str(e).split("(frame ")[1].split(" ")[0]) in bad
+                refused += 1
+    assert refused >= 5  # the random paths do pass through look_at or along up
+
+
+def test_item9_path_check_of_100000000_frames_is_quick():
+    """--frames 100000000 on a scene with a path: the check searches segments, it does not
+    walk 1e8 frames (that took minutes). Bound: generous for a loaded machine."""
+    scene = load_scene(MIRROR)
+    assert len(scene.camera_path) >= 2
+    start = time.perf_counter()
+    scene.check_path(100_000_000)
+    assert time.perf_counter() - start < 20
+
+
 def glb(byte_length: int, count: int) -> bytes:
     """A one-triangle GLB whose buffer claims ``byte_length`` bytes and whose accessor claims
     ``count`` vertices (36 bytes are really there)."""
