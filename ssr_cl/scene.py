@@ -109,7 +109,7 @@ F32_MAX = float(np.finfo(np.float32).max)  # 3.4e38
 F32_TINY = float(np.finfo(np.float32).tiny)  # 1.2e-38, the smallest normal
 MIN_SCALE = 1e-12  # below it an object collapses (its triangles are dropped as degenerate)
 MIN_VIEW_DISTANCE = 1e-9  # metres between camera position and look_at
-PATH_EXACT_FRAMES = 1 << 20  # Scene.check_path tests every frame up to this many
+PATH_EXACT_FRAMES = 1 << 16  # Scene.check_path tests every frame up to this many
 MAX_SECTIONS = 4096
 
 PRIMITIVES = ("box", "sphere", "plane", "cylinder")
