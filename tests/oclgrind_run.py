@@ -240,18 +240,26 @@ def run_uninitialized(info, target: str, options: tuple[str, ...] = UNINIT_OPTIO
     if target.startswith("ssr_"):
         method, lanes = {"ssr_linear8": ("linear", 8), "ssr_linear": ("linear", 1),
                          "ssr_dda": ("dda", 1)}[target]
-        run_ssr(device, cam, packed_of(host), method, lanes, True, SSR_PARAMS[0], programs)
+        for params in SSR_PARAMS:
+            for debug in (False, True):
+                run_ssr(device, cam, packed_of(host), method, lanes, debug, params, programs)
+        log(f"{target}: {len(SSR_PARAMS)} parameter sets, debug outputs on and off")
     else:
         stage = DeviceStage(device, scene, renderer.bvh, renderer.passes, [target], width, height,
                             renderer.settings, programs=programs)
         stage.set_camera(cam).wait()
         obj = renderer.passes[target]
-        for port in obj.inputs:
-            cl.enqueue_copy(stage.queue, stage.images[port.name], host[port.name])
-        poison(stage.queue, stage.images, obj.outputs)
-        stage.run(target).wait()
-        check_written(target, read_back(stage.queue, stage.images, obj.outputs, width, height), obj.outputs)
-    log(f"{target} done")
+        base = dict(stage.ctx.features)
+        for label, features in VARIANTS:  # every build-option variant the memory check runs
+            stage.ctx.features = {**base, **features}
+            for port in obj.inputs:
+                cl.enqueue_copy(stage.queue, stage.images[port.name], host[port.name])
+            poison(stage.queue, stage.images, obj.outputs)
+            stage.run(target).wait()
+            check_written(f"{target} ({label})", read_back(stage.queue, stage.images, obj.outputs, width, height),
+                          obj.outputs)
+            log(f"{target}: {label}")
+    log(f"{target} done ({len(programs.build_seconds)} builds)")
 
 
 def run_injected(info, options: tuple[str, ...]) -> None:

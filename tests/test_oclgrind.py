@@ -25,13 +25,14 @@ with ``oclgrind_run.UNINIT_OPTIONS``:
   (lighting, merge, reference) leave ``llvm.experimental.noalias.scope.decl`` in the IR,
   which Oclgrind 21.10 cannot run; plain ``inline`` computes the same values.
 
-At that build every kernel runs under the plugin (Oclgrind 21.10's crash on float4/float8
-arithmetic at the default build, which made gbuffer, reference and ssr_linear8 xfails, does not
-happen there). What the plugin does not see: the build options each kernel is checked with
-are those of the 9x7 default render (8-lane gbuffer, shadows, baked lights; SSR linear8,
-linear and dda with the default parameters and debug outputs on), not every variant the
-memory check above runs; the other variants are covered by that check's poisoning of every
-output (no element left unwritten) only.
+At that build every kernel runs under the plugin with 0 reports (Oclgrind 21.10's crash on
+float4/float8 arithmetic at the default build, which made gbuffer, reference and ssr_linear8
+xfails, does not happen there): gbuffer, lighting and merge in the three build-option variants
+the memory check runs (8 and 1 lanes, shadows on and off, baked lights and a light table),
+pack, compact, reference, and each SSR kernel with the three parameter sets, debug outputs on
+and off. What the plugin does not see: only the 9x7 image (not 1x1, 3x5 and 17x2) and only
+the frame's own packed G-buffer (not the one with NaN/Inf planted); those are covered by the
+memory check and its poisoning of every output (no element left unwritten) only.
 
 Skipped when ``oclgrind`` is not installed, unless ``SSR_CL_REQUIRE_OCLGRIND=1`` (.ci/run sets
 it once the package is in), which makes a missing Oclgrind a failure.
