@@ -14,8 +14,12 @@ non-editable install: the checkout's ``ssr_cl/`` shadows the installed one and h
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
+import os
+import sys
 import tempfile
+import threading
 import time
 import warnings
 from importlib import resources
@@ -67,8 +71,11 @@ def define_options(defines: Mapping[str, object] | None) -> tuple[str, ...]:
 class ProgramCache:
     """The built programs of one OpenCL context, keyed by (file stem, build options)."""
 
-    def __init__(self, context: cl.Context, fail_builds: bool = False):
+    def __init__(self, context: cl.Context, fail_builds: bool = False, extra_options: tuple[str, ...] = ()):
+        """``extra_options``: added to every build of this cache (tests/oclgrind_run.py builds
+        with ``-cl-opt-disable`` so that Oclgrind's uninitialised-value check sees every read)."""
         self.context = context
+        self.extra_options = tuple(extra_options)
         self.build_seconds: dict[tuple[str, tuple[str, ...]], float] = {}
         self._programs: dict[tuple[str, tuple[str, ...]], cl.Program] = {}
         self._kernels: dict[tuple[str, str, tuple[str, ...]], cl.Kernel] = {}
@@ -93,19 +100,53 @@ class ProgramCache:
         source = kernel_source(name)
         if self._fail_builds:
             source = "#error injected build failure\n" + source
-        flags = [*options, "-I", str(kernel_dir())]
+        flags = [*options, *self.extra_options, "-I", str(kernel_dir())]
         start = time.perf_counter()
         try:
-            with warnings.catch_warnings():
+            with warnings.catch_warnings(), _compiler_stderr() as printed:
                 warnings.simplefilter("ignore", cl.CompilerWarning)
                 program = cl.Program(self.context, source).build(options=flags)
         except cl.RuntimeError as error:
-            log = _write_build_log(name, options, self.context, str(error))
+            text = str(error) + (f"\n\ncompiler stderr:\n{printed[0]}" if printed and printed[0] else "")
+            log = _write_build_log(name, options, self.context, text)
             raise KernelBuildError(
                 f"kernels/{name}.cl failed to build on {_device_names(self.context)}; build log: {log}"
             ) from None
         self.build_seconds[(name, options)] = time.perf_counter() - start
         return program
+
+
+_STDERR_LOCK = threading.Lock()
+
+
+@contextlib.contextmanager
+def _compiler_stderr():
+    """Keep what the OpenCL compiler prints on file descriptor 2 (PoCL's clang writes "1 error
+    generated." there itself) out of the terminal: yields a list that holds the text afterwards
+    (the build log keeps it). One build at a time redirects; a concurrent one runs unredirected
+    rather than waiting."""
+    printed: list[str] = []
+    if not _STDERR_LOCK.acquire(blocking=False):
+        yield printed
+        return
+    try:
+        try:
+            sys.stderr.flush()
+            saved = os.dup(2)
+        except (OSError, ValueError):
+            yield printed
+            return
+        with tempfile.TemporaryFile() as sink:
+            os.dup2(sink.fileno(), 2)
+            try:
+                yield printed
+            finally:
+                os.dup2(saved, 2)
+                os.close(saved)
+                sink.seek(0)
+                printed.append(sink.read().decode("utf-8", "replace").strip())
+    finally:
+        _STDERR_LOCK.release()
 
 
 def _device_names(context: cl.Context) -> str:

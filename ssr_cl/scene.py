@@ -48,6 +48,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
+from ssr_cl.camera import CameraMatrices
 from ssr_cl.errors import SceneError
 
 Vec3 = tuple[float, float, float]
@@ -103,6 +104,12 @@ DEFAULT_MATERIAL_NAME = "default"
 # the light of a bare mesh file (and of a TOML scene with no [[lights]]: none; it is dark)
 MESH_FILE_LIGHT = {"type": "directional", "direction": (-0.4, -1.0, -0.6), "intensity": 3.0}
 MAX_SUBDIVISIONS = 8  # 1.3 M triangles
+# Every number of a scene reaches a float32 kernel: it must be 0 or a normal float32 in magnitude
+F32_MAX = float(np.finfo(np.float32).max)  # 3.4e38
+F32_TINY = float(np.finfo(np.float32).tiny)  # 1.2e-38, the smallest normal
+MIN_SCALE = 1e-12  # below it an object collapses (its triangles are dropped as degenerate)
+MIN_VIEW_DISTANCE = 1e-9  # metres between camera position and look_at
+PATH_EXACT_FRAMES = 1 << 16  # Scene.check_path tests every frame up to this many
 MAX_SECTIONS = 4096
 
 PRIMITIVES = ("box", "sphere", "plane", "cylinder")
@@ -223,8 +230,7 @@ class Scene:
         if np.linalg.norm(up) < 1e-9:
             up = np.asarray(k0.up)
         up = tuple(float(x) for x in up / np.linalg.norm(up))
-        where = f"{self.source}: camera.path (frame {frame} of {n_frames})"
-        _check_view(position, look_at, up, where)
+        _check_view(position, look_at, up, self._path_where(frame, n_frames))
         return dataclasses.replace(
             self.camera,
             position=position,
@@ -232,6 +238,83 @@ class Scene:
             up=up,
             fov_y=float(k0.fov_y + (k1.fov_y - k0.fov_y) * t),
         )
+
+    def _path_where(self, frame: int, n_frames: int) -> str:
+        return f"{self.source}: camera.path (frame {frame} of {n_frames})"
+
+    def check_path(self, n_frames: int, chunk: int = 1 << 18) -> None:
+        """Raise the SceneError that ``camera_at`` would raise for the first bad frame of an
+        ``n_frames`` sequence (a path that passes through ``look_at``, or along ``up``, between
+        two valid keys), before anything renders; nothing is allocated by ``n_frames``.
+
+        Up to ``PATH_EXACT_FRAMES`` frames every frame is tested (vectorised in chunks; the
+        frames flagged, with a margin, are confirmed by ``camera_at``). Beyond that, each
+        segment between two keys is searched instead: the distance from position to look_at
+        is convex along a segment (a linear function's norm), so its minimum over the frames
+        lies at one of the two frames around its continuous minimum; the sine between the
+        view and up is searched on a 4096-point grid per segment and refined around each
+        grid minimum, and the frames around each minimum are tested. A dip narrower than a
+        grid cell could be missed there; that frame then fails in ``camera_at`` as it renders.
+        """
+        keys = self.camera_path
+        if len(keys) < 2 or n_frames <= 1:
+            return
+        pos = np.array([k.position for k in keys], dtype=np.float64)
+        at = np.array([k.look_at for k in keys], dtype=np.float64)
+        ups = np.array([k.up for k in keys], dtype=np.float64)
+        if n_frames > PATH_EXACT_FRAMES:
+            self._check_path_segments(n_frames, pos, at, ups)
+            return
+        for first in range(0, n_frames, chunk):
+            frame = np.arange(first, min(first + chunk, n_frames), dtype=np.float64)
+            s = frame / (n_frames - 1) * (len(keys) - 1)
+            i = np.minimum(np.floor(s), len(keys) - 2).astype(np.intp)
+            t = (s - i)[:, None]
+            distance, sine = _path_view(pos, at, ups, i, t)
+            suspect = (distance < MIN_VIEW_DISTANCE * 1.01) | ~(sine >= 1e-6 * 1.01)
+            for k in np.flatnonzero(suspect):
+                self.camera_at(first + int(k), n_frames)  # raises the exact error if it is one
+
+    def _check_path_segments(self, n_frames: int, pos, at, ups) -> None:
+        from scipy.optimize import minimize_scalar
+
+        segments = len(pos) - 1
+        grid = np.linspace(0.0, 1.0, 4097)[:, None]
+        for seg in range(segments):
+            i = np.full(len(grid), seg, dtype=np.intp)
+            a = at[seg] - pos[seg]
+            b = (at[seg + 1] - pos[seg + 1]) - a
+            bb = float(b @ b)
+            candidates = [0.0, 1.0, min(max(-float(a @ b) / bb, 0.0), 1.0) if bb > 0 else 0.0]
+            _, sine = _path_view(pos, at, ups, i, grid)
+            sine = np.nan_to_num(sine, nan=0.0)
+            low = np.flatnonzero((sine <= np.roll(sine, 1)) & (sine <= np.roll(sine, -1)) & (sine < 0.05))
+            for j in low[:64]:
+                lo, hi = grid[max(j - 1, 0), 0], grid[min(j + 1, len(grid) - 1), 0]
+
+                def f(t, seg=seg):
+                    return float(_path_view(pos, at, ups, np.array([seg]), np.array([[t]]))[1][0])
+
+                candidates.append(float(minimize_scalar(f, bounds=(lo, hi), method="bounded",
+                                                        options={"xatol": 1e-12}).x))
+            for t in candidates:
+                centre = (seg + t) * (n_frames - 1) / segments
+                for k in range(int(math.floor(centre)) - 1, int(math.ceil(centre)) + 2):
+                    if 0 <= k < n_frames:
+                        self.camera_at(k, n_frames)
+
+
+def _path_view(pos, at, ups, i, t):
+    """(distance from position to look_at, sine between view and up) at segment ``i``,
+    parameter ``t`` of a camera path, as ``Scene.camera_at`` computes them."""
+    view = (at[i] + (at[i + 1] - at[i]) * t) - (pos[i] + (pos[i + 1] - pos[i]) * t)
+    up = ups[i] + (ups[i + 1] - ups[i]) * t
+    up = np.where(np.linalg.norm(up, axis=1, keepdims=True) < 1e-9, ups[i], up)
+    up = up / np.linalg.norm(up, axis=1, keepdims=True)
+    distance = np.linalg.norm(view, axis=1)
+    with np.errstate(all="ignore"):
+        sine = np.linalg.norm(np.cross(view / distance[:, None], up), axis=1)
+    return distance, sine
 
 
 # ---------------------------------------------------------------------------------------------
@@ -244,9 +327,16 @@ def _fail(where: str, msg: str) -> SceneError:
 def _number(v: Any, where: str, lo=None, hi=None, lo_open=False, hi_open=False) -> float:
     if isinstance(v, bool) or not isinstance(v, (int, float)):
         raise _fail(where, f"must be a number, got {type(v).__name__}")
-    v = float(v)
+    try:
+        v = float(v)
+    except OverflowError:  # a TOML integer past float64
+        raise _fail(where, f"must be within float32 range (|x| <= {F32_MAX:.3g}), got {v}") from None
     if not math.isfinite(v):
         raise _fail(where, f"must be finite, got {v}")
+    if abs(v) > F32_MAX:
+        raise _fail(where, f"must be within float32 range (|x| <= {F32_MAX:.3g}), got {v:g}")
+    if v != 0.0 and abs(v) < F32_TINY:
+        raise _fail(where, f"must be 0 or at least {F32_TINY:.3g} in magnitude (float32), got {v:g}")
     bad_lo = lo is not None and (v <= lo if lo_open else v < lo)
     bad_hi = hi is not None and (v >= hi if hi_open else v > hi)
     if bad_lo or bad_hi:
@@ -304,11 +394,30 @@ def _array_of_tables(v: Any, where: str) -> list:
 
 def _check_view(position, look_at, up, where: str) -> None:
     view = np.subtract(look_at, position)
-    if np.linalg.norm(view) < 1e-9:
+    distance = float(np.linalg.norm(view))
+    if distance == 0.0:
         raise _fail(where, "position and look_at coincide")
+    if distance < MIN_VIEW_DISTANCE:
+        raise _fail(where, f"position and look_at are {distance:.3g} m apart: too close "
+                    f"(at least {MIN_VIEW_DISTANCE:g} m)")
     cross = np.cross(view / np.linalg.norm(view), np.asarray(up) / np.linalg.norm(up))
     if np.linalg.norm(cross) < 1e-6:
         raise _fail(where, "up is parallel to the view direction")
+
+
+def _check_float32_camera(camera: Camera, where: str) -> None:
+    """The matrices the kernels get (float32) are finite: a tiny fov_y or near plane, or a
+    camera far from the origin, can overflow them although each number is in range."""
+    with np.errstate(all="ignore"):
+        packed = CameraMatrices.from_camera(camera).pack()
+    if not all(np.all(np.isfinite(packed[name])) for name in packed.dtype.names):
+        raise _fail(where, f"the camera's matrices overflow float32 (fov_y {camera.fov_y:g}, near "
+                    f"{camera.near:g}, far {camera.far:g}, position {camera.position}): too extreme")
+
+
+def _check_float32_product(a: float, b: Vec3, where: str, what: str) -> None:
+    if any(abs(a * x) > F32_MAX for x in b):
+        raise _fail(where, f"{what} overflows float32 ({a:g} x {max(b, key=abs):g} > {F32_MAX:.3g})")
 
 
 # ---------------------------------------------------------------------------------------------
@@ -329,6 +438,7 @@ def _parse_camera(data: Any, src: str) -> tuple[Camera, tuple[CameraKey, ...]]:
     height = _integer(get("height"), f"{w}.height", 1)
     _check_view(position, look_at, up, w)
     camera = Camera(position, look_at, up, fov_y, near, far, width, height)
+    _check_float32_camera(camera, w)
 
     keys = []
     for i, k in enumerate(_array_of_tables(c.get("path", []), f"{w}.path")):
@@ -341,6 +451,8 @@ def _parse_camera(data: Any, src: str) -> tuple[Camera, tuple[CameraKey, ...]]:
             fov_y=_number(k.get("fov_y", fov_y), f"{kw}.fov_y", 0.0, 180.0, True, True),
         )
         _check_view(key.position, key.look_at, key.up, kw)
+        _check_float32_camera(dataclasses.replace(camera, position=key.position, look_at=key.look_at,
+                                                  up=key.up, fov_y=key.fov_y), kw)
         keys.append(key)
     return camera, tuple(keys)
 
@@ -363,6 +475,7 @@ def _parse_light(data: dict, where: str) -> Light:
         raise _fail(f"{where}.shadows", "must be true or false")
     color = _vec(get("color"), f"{where}.color", lo=0.0)
     intensity = _number(get("intensity"), f"{where}.intensity", 0.0)
+    _check_float32_product(intensity, color, where, "intensity x color")
     if kind == "point":
         if "direction" in data:
             raise _fail(f"{where}.direction", "only for directional lights")
@@ -520,18 +633,33 @@ def _file_material(mesh, label: str) -> Material | None:
     return Material(name, tuple(clamp(c) for c in base), clamp(rough), clamp(metal), 1.0)
 
 
+def _is_file(path: Path, where: str) -> bool:
+    """``path.is_file()``, with a name the system refuses (too long) as a SceneError."""
+    try:
+        return path.is_file()
+    except OSError as e:
+        raise _fail(where, f"cannot read {str(path)[:80]}...: {e.strerror}") from None
+
+
 def _load_mesh_file(path: Path, where: str):
     """Triangles of every mesh in a file, scene-graph transforms applied.
 
     Returns a list of (corners, normals, Material | None), one per mesh instance."""
     import trimesh
 
-    if not path.is_file():
+    if not _is_file(path, where):
         raise _fail(where, f"file not found: {path}")
     try:
         loaded = trimesh.load(str(path), force="scene", process=False)
+    except (AssertionError, MemoryError, OverflowError, IndexError) as e:
+        # the parser trusted a count or a length the file does not hold (a buffer claimed larger
+        # than the file, an accessor past its buffer)
+        raise _fail(where, f"cannot read {path.name}: the file is inconsistent (its sizes or "
+                    f"indices do not match its data: {type(e).__name__})") from None
     except Exception as e:  # trimesh raises many kinds of errors on bad files
         msg = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+        if isinstance(e, ValueError) and "reshape" in msg:  # an accessor count past its data
+            msg = f"the file is inconsistent (its sizes or indices do not match its data: {msg})"
         kind = path.suffix.lstrip(".").upper() or "mesh"
         raise _fail(where, f"{path.name}: not a readable {kind} file (corrupt or truncated?): {msg}") from None
     parts = []
@@ -541,12 +669,21 @@ def _load_mesh_file(path: Path, where: str):
         if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
             continue  # point clouds, paths
         v = np.asarray(mesh.vertices, dtype=np.float64)
+        faces = np.asarray(mesh.faces, dtype=np.int64)
+        if v.ndim != 2 or v.shape[1] != 3 or faces.ndim != 2 or faces.shape[1] != 3:
+            raise _fail(where, f"{path.name}: mesh {geom_name!r} is inconsistent (vertices of shape "
+                        f"{v.shape}, faces of shape {faces.shape}; 3 coordinates and 3 corners expected)")
         if not np.all(np.isfinite(v)):
             raise _fail(where, f"{path.name}: mesh {geom_name!r} has non-finite vertices")
-        corners = v[np.asarray(mesh.faces, dtype=np.int64)]
+        if faces.min() < 0 or faces.max() >= len(v):
+            bad = int(faces.max() if faces.max() >= len(v) else faces.min())
+            raise _fail(where, f"{path.name}: mesh {geom_name!r} has a face index {bad} outside its "
+                        f"{len(v)} vertices")
+        corners = v[faces]
         normals = _face_normal_corners(corners)
-        if _has_vertex_normals(mesh):
-            vn = np.asarray(mesh.vertex_normals, dtype=np.float64)[mesh.faces]
+        vn = np.asarray(mesh.vertex_normals, dtype=np.float64) if _has_vertex_normals(mesh) else None
+        if vn is not None and vn.shape == v.shape:  # a file's normals of another shape are ignored
+            vn = vn[faces]
             ok = np.all(np.isfinite(vn), axis=-1) & (np.linalg.norm(vn, axis=-1) > 1e-8)
             normals = np.where(ok[..., None], vn, normals)
         with np.errstate(all="ignore"):
@@ -632,8 +769,11 @@ def _parse_object(obj: dict, where: str, base_dir: Path, table: _MaterialTable):
     if isinstance(s, (int, float)) and not isinstance(s, bool):
         s = [s, s, s]
     scale = _vec(s, f"{where}.scale")
-    if any(abs(x) < 1e-12 for x in scale):
+    if any(x == 0.0 for x in scale):
         raise _fail(f"{where}.scale", "must not be zero")
+    if any(abs(x) < MIN_SCALE for x in scale):
+        raise _fail(f"{where}.scale", f"{min(scale, key=abs):g} is too small (|scale| must be at "
+                    f"least {MIN_SCALE:g})")
     matrix = object_matrix(scale, _vec(get("rotate"), f"{where}.rotate"),
                            _vec(get("translate"), f"{where}.translate"))
     mat_index = None
@@ -736,6 +876,7 @@ def scene_from_dict(data: dict, source: str = "<scene>", base_dir: Path | str = 
     material_ids = np.ascontiguousarray(np.concatenate([p[2] for p in parts]), dtype=np.int32)
     if not has_camera:
         camera = framed_camera(triangles)
+        _check_float32_camera(camera, f"{src}: the camera framing the scene")
     for a in (triangles, normals, material_ids):
         a.setflags(write=False)
     return Scene(camera, path, environment, lights, tuple(table.materials), triangles, normals,
@@ -752,10 +893,10 @@ def load_scene(path: str | Path, overrides: Mapping[str, Any] | None = None) -> 
     overrides = dict(overrides or {})
     path = Path(path)
     src = str(path)
-    if path.is_dir():
-        raise SceneError(f"{src}: is a directory; give a scene file (.toml) or a mesh file "
-                         f"({', '.join(MESH_SUFFIXES)})")
-    if not path.is_file():
+    if not _is_file(path, src if len(src) <= 200 else src[:80] + "..."):  # a name too long: one line
+        if path.is_dir():
+            raise SceneError(f"{src}: is a directory; give a scene file (.toml) or a mesh file "
+                             f"({', '.join(MESH_SUFFIXES)})")
         raise SceneError(f"{src}: file not found")
     if path.suffix.lower() in MESH_SUFFIXES:
         data = {"objects": [{"mesh": path.name}], "lights": [dict(MESH_FILE_LIGHT)]}
@@ -774,6 +915,8 @@ def load_scene(path: str | Path, overrides: Mapping[str, Any] | None = None) -> 
             data = tomllib.load(f)
     except tomllib.TOMLDecodeError as e:
         raise SceneError(f"{src}: invalid TOML: {e}") from None
+    except RecursionError:
+        raise SceneError(f"{src}: invalid TOML: arrays or tables nested too deeply") from None
     except UnicodeDecodeError as e:
         raise SceneError(f"{src}: invalid TOML: not UTF-8 text ({e.reason} at byte {e.start})") from None
     except OSError as e:
