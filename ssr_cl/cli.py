@@ -213,7 +213,7 @@ def cmd_render(args) -> int:
     if args.lag == 1 and args.mode == "single":
         RenderSettings(mode=args.mode, lag=args.lag)  # the one-line error, before any loading
     scene = load_scene(args.scene, parse_set(args.overrides)).with_size(args.width, args.height)
-    _warn_about(scene)
+    scene.check_path(args.frames)  # an error, if any, is the one line: warnings come after it
     devices, found, roles = _open_roles(args)
     place, roles = _placement(args, found, roles, hybrid=args.mode != "single")
     settings = RenderSettings(
@@ -221,6 +221,7 @@ def cmd_render(args) -> int:
         reference=args.reference or args.reference_spp > 1, reference_spp=args.reference_spp,
         lag=args.lag, half=args.half, adapt=args.adapt, place=place,
     )
+    _warn_about(scene)
     if args.verbose:
         print(f"main device {roles.main.label}, ssr device {roles.ssr.label}: {roles.reason}",
               file=sys.stderr)

@@ -659,7 +659,8 @@ def _load_mesh_file(path: Path, where: str):
     except Exception as e:  # trimesh raises many kinds of errors on bad files
         msg = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
         if isinstance(e, ValueError) and "reshape" in msg:  # an accessor count past its data
-            msg = f"the file is inconsistent (its sizes or indices do not match its data: {msg})"
+            raise _fail(where, f"{path.name}: the file is inconsistent (its sizes or indices do not "
+                               f"match its data: {msg})") from None
         kind = path.suffix.lstrip(".").upper() or "mesh"
         raise _fail(where, f"{path.name}: not a readable {kind} file (corrupt or truncated?): {msg}") from None
     parts = []

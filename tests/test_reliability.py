@@ -155,7 +155,8 @@ def test_item6_extreme_scale_raises_no_numpy_warning(tmp_path, capsys):
 
     from ssr_cl.features import scene_features
 
-    scene_file = write(tmp_path / "s.toml", '[[objects]]\nmesh = "box"\nscale = 1e30\n')
+    scene_file = write(tmp_path / "s.toml", '[[lights]]\ntype = "directional"\ndirection = [0.0, -1.0, 0.0]\n'
+                                            '[[objects]]\nmesh = "box"\nscale = 1e30\n')  # a light: no warning
     with warnings.catch_warnings():
         warnings.simplefilter("error", RuntimeWarning)
         scene_features(load_scene(scene_file), 0.6)
@@ -170,9 +171,9 @@ import sys, warnings
 import ssr_cl.scene as scene
 from ssr_cl.cli import main
 real = scene.load_scene
-def load(path):
+def load(path, *args, **kwargs):
     warnings.warn("overflow encountered in multiply", RuntimeWarning)
-    return real(path)
+    return real(path, *args, **kwargs)
 scene.load_scene = load
 sys.exit(main(sys.argv[1:]))
 """
