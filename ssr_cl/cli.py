@@ -14,7 +14,10 @@ from pathlib import Path
 
 from ssr_cl import __version__
 from ssr_cl.errors import SsrError, UsageError
+from ssr_cl.settings import COMPRESSIONS, RenderSettings
 from ssr_cl.ssr_methods import METHODS
+
+DEFAULT_WRITERS = 2  # frames written at once (docs/results.md "Output path")
 
 PROG = "ssr-cl"
 
@@ -44,6 +47,15 @@ def _finite_float(text: str) -> float:
     if value != value or value in (float("inf"), float("-inf")):
         raise argparse.ArgumentTypeError(f"{text} is not finite")
     return value
+
+
+def _aov_list(text: str) -> tuple[str, ...]:
+    from ssr_cl.aov import parse_aov
+
+    try:
+        return parse_aov(text)
+    except UsageError as error:
+        raise argparse.ArgumentTypeError(str(error).removeprefix("--aov: ")) from None
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -81,7 +93,14 @@ def build_parser() -> argparse.ArgumentParser:
                      help="skip writing frames whose EXR is already complete (an interrupted sequence)")
     ren.add_argument("--preview", metavar="PNG", help="also write a tone-mapped PNG of the beauty")
     ren.add_argument("--trace", metavar="JSON", help="write a Chrome/Perfetto trace of both devices")
-    ren.add_argument("--half", action="store_true", help="store EXR channels as half floats (Z and id stay float)")
+    ren.add_argument("--half", action="store_true", help="store EXR channels as half floats (Z, P and id stay float)")
+    ren.add_argument("--aov", metavar="LIST", type=_aov_list,
+                     help="output groups written and read back, a comma list of "
+                          "beauty,Z,N,P,albedo,orm,id,direct,ssr,ref (default: all)")
+    ren.add_argument("--compression", default=None, choices=COMPRESSIONS, metavar="NAME",
+                     help=f"EXR compression: {'|'.join(COMPRESSIONS)} (default {RenderSettings.compression})")
+    ren.add_argument("--writers", type=_positive_int, default=None,
+                     help=f"EXR files written at once by a sequence (default {DEFAULT_WRITERS})")
     _add_place(ren)
 
     pln = sub.add_parser("plan", parents=[common], help="print the compiled frame graph: passes, devices, copies")
@@ -172,12 +191,16 @@ def cmd_render(args) -> int:
     settings = RenderSettings(
         mode=args.mode, ssr_method=args.ssr_method, ssr=_ssr_params(args),
         reference=args.reference, lag=args.lag, half=args.half, adapt=args.adapt, place=place,
+        aov=args.aov, **({"compression": args.compression} if args.compression else {}),
     )
+    if args.preview and "beauty" not in settings.output_groups:
+        raise UsageError(f"--preview {args.preview}: needs the beauty group in --aov")
     if args.verbose:
         print(f"main device {roles.main.label}, ssr device {roles.ssr.label}: {roles.reason}",
               file=sys.stderr)
     render_to_files(scene, settings, roles, output, frames=args.frames, preview=args.preview,
-                    trace=args.trace, verbose=args.verbose, resume=args.resume)
+                    trace=args.trace, verbose=args.verbose, resume=args.resume,
+                    writers=args.writers or DEFAULT_WRITERS)
     return 0
 
 

@@ -12,7 +12,10 @@ one ``transfer.Staging`` a crossing edge, and runs any ``Plan`` whose devices it
   or a PoCL ``basic`` device (which must never wait on a user event, PoCL issue 1177), on the
   host. ``lag`` 1 (a history edge) uploads the previous frame's slot instead, so that the
   source device works on frame N while the home device merges frame N-1's result;
-- ``ReadBack``: the wanted images into the home stage's reused host arrays.
+- ``ReadBack``: the images read back (the ``--aov`` groups) into the home stage's reused host
+  arrays, then copied into the frame; or, after ``read_into_ring`` (sequences), non-blocking
+  into a slot of pinned host images on a queue of their own, handed over without a copy. The
+  bytes of every read-back are counted in ``ledger`` (direction ``"readback"``).
 
 No pass is special here: what a pass reads, writes and how its images cross is the plan's.
 Single, hybrid, ``--place``, ``--adapt`` and ``--mode auto`` are policies that choose which plan
@@ -164,6 +167,20 @@ class FrameExecutor:
                                                   if (i.src, i.dst) == edge], self.width, self.height)
         for key, stage in self.stages.items():
             self.trace.add_device(f"{key} device", stage.queue)
+        self.ring = None  # a ReadbackRing once ``read_into_ring`` is called (sequences)
+        self._reading: dict[str, list] = {}  # read-back image -> its last read's events (ring)
+
+    def read_into_ring(self, n_slots: int) -> None:
+        """Read the outputs of every frame from now on into a ring of ``n_slots`` pinned host
+        images on a queue of their own, without waiting: frames come back with their reads
+        pending (``Frame.wait``) and must be released (``Frame.release``)."""
+        from ssr_cl.readback import ReadbackRing
+
+        home = self.stages[self.home]
+        names = dict.fromkeys(n for plan in self.plans for n in plan.read_back)
+        self.ring = ReadbackRing(home.device, {n: home.ports[n] for n in names}, self.width,
+                                 self.height, n_slots)
+        self.trace.add_device("read-back", self.ring.queue)
 
     # ------------------------------------------------------------------ set-up
 
@@ -215,6 +232,7 @@ class FrameExecutor:
             state.keep.append(ev)
         extra: dict = {"copies": []}
         reads: list[cl.Event] = []
+        slot = None
         waited_slots: set[tuple[str, str]] = set()
         source = k
         for step in plan.steps:
@@ -224,6 +242,9 @@ class FrameExecutor:
                 waits = [cameras[step.device]]
                 for p in obj.inputs:
                     waits += ready.get((p.name, step.device), [])
+                if step.device == plan.home:  # a read-back image is overwritten after its read
+                    for p in obj.outputs:
+                        waits += self._reading.get(p.name, [])
                 ev = self._guard(step.device, lambda: stage.run(step.pass_name, waits))
                 for p in obj.outputs:
                     ready[(p.name, step.device)] = [ev]
@@ -250,8 +271,18 @@ class FrameExecutor:
                 if step.lag:
                     source = came
             elif isinstance(step, ReadBack):
-                reads += home.read([step.image], ready.get((step.image, step.device)))
-        _wait(reads)
+                waits = ready.get((step.image, step.device))
+                if self.ring is None:
+                    reads += home.read([step.image], waits)
+                else:
+                    if slot is None:
+                        slot = self.ring.acquire()  # back-pressure: the writer holds them all
+                    got = home.read([step.image], waits, into=slot.arrays, queue=self.ring.queue)
+                    self._reading[step.image] = got
+                    reads += got
+                self.ledger.count(k, "readback", plan.home, home.host[step.image].nbytes)
+        if self.ring is None:
+            _wait(reads)
         wall = (time.perf_counter() - start) * 1e3
 
         timings: dict[str, float] = {}
@@ -266,10 +297,14 @@ class FrameExecutor:
             for device in lagged_devices:
                 for key, ms in self._remote.get(source, {}).get(device, {}).items():
                     timings[key] = timings.get(key, 0.0) + ms
-        timings["readback"] = sum(event_ms(e) for e in reads)
+        if self.ring is None:
+            timings["readback"] = sum(event_ms(e) for e in reads)
         timings["frame_wall"] = wall
         self._retire(k)
-        images = {n: home.host[n].copy() for n in plan.wanted}
+        if self.ring is None:
+            images = {n: home.host[n].copy() for n in plan.read_back}
+        else:  # the ring's pinned arrays themselves, filled when ``reads`` complete
+            images = {n: slot.arrays[n] for n in plan.read_back} if slot is not None else {}
         if plan.transfers:
             others = [key for key in plan.device_keys if key != plan.home]
             extra.update({
@@ -282,7 +317,9 @@ class FrameExecutor:
         else:
             del extra["copies"]
         extra["placement"] = dict(plan.devices)
-        return Frame(images, timings, plan.passes, cam, extra)
+        extra["readback_bytes"] = self.ledger.bytes_moved(k, "readback", plan.home)
+        return Frame(images, timings, plan.passes, cam, extra,
+                     pending=reads if self.ring is not None else [], slot=slot)
 
     def _guard(self, device: str, enqueue):
         """Run an enqueue on ``device``; an OpenCL error of a device other than home is that
@@ -410,11 +447,15 @@ class FrameExecutor:
                     pass
         self._frames.clear()
         self._downloads.clear()
-        for stage in self.stages.values():
+        queues = [stage.queue for stage in self.stages.values()]
+        if self.ring is not None:
+            queues.append(self.ring.queue)
+        for q in queues:
             try:
-                stage.queue.finish()
+                q.finish()
             except cl.Error:
                 pass
+        self._reading.clear()
 
     def describe(self, plan: Plan) -> dict:
         """Features and build options of the passes ``plan`` runs, for the EXR header and -v."""

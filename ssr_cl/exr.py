@@ -69,8 +69,8 @@ CHANNEL_LAYOUT: tuple[str, ...] = (
 )  # fmt: skip
 
 #: Channels that stay float32 when writing with ``half=True`` (depth needs range and +inf
-#: where nothing was hit; material indices must be exact).
-FLOAT32_CHANNELS: frozenset[str] = frozenset({"Z", "id"})
+#: where nothing was hit, positions range far from the origin; material indices must be exact).
+FLOAT32_CHANNELS: frozenset[str] = frozenset({"Z", "P.X", "P.Y", "P.Z", "id"})
 
 #: Planar groups of the renderer and the channels they map to, in order.
 GROUPS: dict[str, tuple[str, ...]] = {
@@ -338,13 +338,17 @@ def write_exr(
     channels: Mapping[str, np.ndarray],
     header: Mapping[str, Any] | None = None,
     half: bool = False,
+    compression: str = "zip",
+    threads: int = 0,
 ) -> None:
     """Write ``channels`` (``name -> (H, W)`` array) and ``header`` to the EXR file ``path``.
 
     Channels are written in :data:`CHANNEL_LAYOUT` order, unknown names appended after,
-    sorted; any name is allowed. Pixels are float32, ZIP-compressed, scanline. With
-    ``half=True`` every channel is stored as half float **except** ``Z`` and ``id``
-    (:data:`FLOAT32_CHANNELS`), which stay float32; half keeps ~3 significant digits
+    sorted; any name is allowed. Pixels are float32, ``compression``-compressed (an OpenEXR
+    name: ``zip``, ``piz``, ``dwaa``, ``none``...), scanline; ``threads`` is OpenImageIO's
+    thread count for this file (0: its default, every core). With ``half=True`` every channel
+    is stored as half float **except** ``Z``, ``P.*`` and ``id`` (:data:`FLOAT32_CHANNELS`),
+    which stay float32; half keeps ~3 significant digits
     (relative error <= 2**-11) and overflows to inf above 65504. ``header`` is described in the
     module docstring (camera matrices in our column-vector convention, the rest under
     ``ssrcl:``). Atomic: the file appears complete or not at all.
@@ -369,7 +373,9 @@ def write_exr(
         spec.channelformats = tuple(
             oiio.TypeFloat if n in FLOAT32_CHANNELS else oiio.TypeHalf for n in names
         )
-    spec.attribute("compression", "zip")
+    spec.attribute("compression", compression)
+    if threads:
+        spec.attribute("oiio:threads", int(threads))
     for name, typedesc, value in attrs:
         spec.attribute(name, typedesc, value)
     pixels = np.stack(planes, axis=-1).astype(np.float32, copy=False)  # (H, W, C)

@@ -17,20 +17,28 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from ssr_cl.errors import SsrError
+from ssr_cl.aov import AOV_GROUPS, resolve
 from ssr_cl.exr import GROUPS, channels_from_planes, frame_path, write_exr, write_preview
 
-# render image name -> EXR channel group (exr.GROUPS)
-_GROUP_OF = {"material": "id"}
 
-
-def frame_channels(frame) -> dict[str, np.ndarray]:
-    """Every contract channel of one frame; SSR channels are zero where no SSR pass ran."""
-    images = dict(frame.images)
-    h, w = images["depth"].shape
-    if "ssr" not in images:
-        images["ssr"] = np.zeros((4, h, w), np.float32)
-    planes = {_GROUP_OF.get(k, k): v.astype(np.float32) for k, v in images.items()
-              if _GROUP_OF.get(k, k) in GROUPS}  # debug images (prim, ssr_status...) stay out
+def frame_channels(frame, groups=None) -> dict[str, np.ndarray]:
+    """The EXR channels of the ``--aov`` groups ``groups`` (default: every contract group but
+    ``ref``, and ``ref`` when the frame has it); SSR channels are zero where no SSR pass ran.
+    Float32 images are passed on as they are (views, no copy); debug images stay out."""
+    images = frame.images
+    if groups is None:
+        groups = resolve(None, "ref" in images)
+    h, w = frame.camera.height, frame.camera.width
+    planes = {}
+    for group in groups:
+        image, exr_group = AOV_GROUPS[group]
+        if image in images:
+            planes[exr_group] = np.asarray(images[image]).astype(np.float32, copy=False)
+        elif group == "ssr":
+            planes[exr_group] = np.zeros((4, h, w), np.float32)
+        else:
+            raise ValueError(f"frame has no {image!r} image for the output group {group!r}")
     return channels_from_planes(planes)
 
 
@@ -73,44 +81,62 @@ def frame_header(frame, settings, roles) -> dict:
         "mode": settings.mode,
         **placed,
         "passes": ",".join(frame.passes),
+        "aov": ",".join(settings.output_groups),
         "time_ms": {k: float(v) for k, v in frame.timings_ms.items()},
         **extra,
     })
 
 
 def write_frame(path, frame, settings, roles, preview=None) -> None:
-    write_exr(path, frame_channels(frame), frame_header(frame, settings, roles), half=settings.half)
+    frame.wait()
+    write_exr(path, frame_channels(frame, settings.output_groups), frame_header(frame, settings, roles),
+              half=settings.half, compression=settings.compression)
     if preview:
+        if "beauty" not in frame.images:
+            raise SsrError(f"--preview {preview}: the beauty is not an --aov group of this render")
         write_preview(preview, frame.images["beauty"][:3])
 
 
 class FrameWriter:
-    """Writes frames on a background thread, in order, so that file I/O overlaps rendering.
+    """Writes frames on ``writers`` background threads, so that file I/O overlaps rendering
+    and several files are compressed at once (OpenImageIO releases the GIL while it writes).
 
-    At most ``depth`` frames wait in the queue (the renderer blocks beyond that); the first
-    error stops the writer and is raised again by ``submit`` or ``close``.
+    A frame may come with its read-back still pending (``Frame.wait``) and its images in a
+    read-back ring slot: the writer waits, writes and gives the slot back (``Frame.release``),
+    also after a failure. At most ``depth`` frames wait in the queue (the renderer blocks
+    beyond that; the ring's slots bound memory too). The first error stops the writers (what
+    is queued is released, not written) and is raised again by ``submit`` or ``close``.
+    ``writers`` threads finish files in any order; each file is still atomic.
     """
 
-    def __init__(self, settings, roles, trace=None, depth: int = 2):
+    def __init__(self, settings, roles, trace=None, depth: int = 2, writers: int = 1):
         self.settings, self.roles, self.trace = settings, roles, trace
         self._queue: queue.Queue = queue.Queue(maxsize=depth)
         self._error: BaseException | None = None
-        self._thread = threading.Thread(target=self._work, name="ssr-cl-writer", daemon=True)
-        self._thread.start()
+        self._threads = [threading.Thread(target=self._work, name=f"ssr-cl-writer-{i}", daemon=True)
+                         for i in range(max(1, writers))]
+        for thread in self._threads:
+            thread.start()
 
     def _work(self) -> None:
         while (job := self._queue.get()) is not None:
-            if self._error is not None:
-                continue  # drain after a failure; nothing more is written
             index, path, frame, preview = job
-            start = time.perf_counter_ns()
             try:
-                write_frame(path, frame, self.settings, self.roles, preview)
-            except BaseException as error:  # re-raised on the rendering thread
-                self._error = error
-            if self.trace is not None:
-                self.trace.add_span("host", f"write {Path(path).name}", start, time.perf_counter_ns(),
-                                    frame=index)
+                if self._error is not None:
+                    continue  # drain after a failure; nothing more is written
+                start = time.perf_counter_ns()
+                try:
+                    write_frame(path, frame, self.settings, self.roles, preview)
+                except BaseException as error:  # re-raised on the rendering thread
+                    self._error = self._error or error
+                if self.trace is not None:
+                    self.trace.add_span("host", f"write {Path(path).name}", start, time.perf_counter_ns(),
+                                        frame=index)
+            finally:
+                try:
+                    frame.release()
+                except BaseException as error:
+                    self._error = self._error or error
 
     def _check(self) -> None:
         if self._error is not None:
@@ -121,9 +147,17 @@ class FrameWriter:
         self._queue.put((index, path, frame, preview))
 
     def close(self) -> None:
-        self._queue.put(None)
-        self._thread.join()
+        for _ in self._threads:
+            self._queue.put(None)
+        for thread in self._threads:
+            thread.join()
         self._check()
+
+
+def ring_slots(writers: int, depth: int) -> int:
+    """Read-back slots a sequence needs so that only the writers hold the renderer back: one
+    a writer, one a queued frame, one for the frame being rendered."""
+    return writers + depth + 1
 
 
 def print_timings(frame, file=sys.stderr) -> None:
@@ -146,13 +180,15 @@ def frame_complete(path, width: int, height: int) -> bool:
 
 
 def render_to_files(scene, settings, roles, output: Path, frames: int = 1, preview=None,
-                    trace=None, verbose=False, resume=False) -> list:
+                    trace=None, verbose=False, resume=False, writers: int = 1, depth: int = 1) -> list:
     """Render ``frames`` frames of ``scene`` to ``output`` (numbered when ``frames > 1``).
 
     ``resume``: frames whose EXR is already complete (:func:`frame_complete`) are not written
     again, and the run stops after the last missing one; when none is missing nothing is
     rendered. Frames before a missing one are still rendered (not written): the schedules
     render a sequence in order, and a lag-1 hybrid frame needs its predecessor's reflection.
+    Frames are read back into a ring of pinned host images (``ring_slots(writers, depth)``)
+    and written by ``writers`` threads, ``depth`` frames queued between them and the renderer.
     Returns the paths written by this call.
     """
     from ssr_cl.errors import SsrError
@@ -177,7 +213,8 @@ def render_to_files(scene, settings, roles, output: Path, frames: int = 1, previ
             except OSError as error:
                 raise SsrError(f"cannot create the folder of {target}: {error.strerror}") from None
     renderer = make_renderer(scene, settings, roles)
-    writer = FrameWriter(settings, roles, renderer.trace)
+    renderer.read_into_ring(ring_slots(writers, depth))
+    writer = FrameWriter(settings, roles, renderer.trace, depth=depth, writers=writers)
     written = []
     progress = tqdm(total=frames, desc="frames", unit="frame", disable=frames == 1, file=sys.stderr)
     try:
@@ -186,10 +223,13 @@ def render_to_files(scene, settings, roles, output: Path, frames: int = 1, previ
             if index in wanted:
                 path = path_of(index)
                 png = preview if frames == 1 or not preview else frame_path(preview, index, frames)
+                if verbose:
+                    frame.wait()
+                    print_timings(frame)
                 writer.submit(index, path, frame, png)
                 written.append(path)
-            if verbose:
-                print_timings(frame)
+            else:
+                frame.release()
             progress.update(1)
             if index >= missing[-1]:
                 break  # the rest is complete already (resume)

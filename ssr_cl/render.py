@@ -11,6 +11,7 @@ from __future__ import annotations
 import dataclasses
 from typing import Mapping
 
+from ssr_cl.aov import images_of
 from ssr_cl.bvh import build_bvh
 from ssr_cl.executor import FrameExecutor
 from ssr_cl.features import SceneFeatures, build_options, scene_features
@@ -27,6 +28,7 @@ from ssr_cl.stage import Frame
 
 # Images read back for the EXR (DESIGN.md "EXR channels"); "ref" only with --reference.
 OUTPUT_IMAGES = ("beauty", "depth", "normal", "position", "albedo", "orm", "material", "direct", "ssr")
+NO_OUTPUT_IMAGES = ("beauty",)  # --aov with no group: the frame is made, nothing read back
 
 
 def build_passes(scene, settings: RenderSettings, features: SceneFeatures | None = None) -> dict[str, object]:
@@ -57,20 +59,28 @@ def port_table(passes: Mapping[str, object]) -> dict[str, tuple[tuple, tuple]]:
     return {name: (tuple(obj.inputs), tuple(obj.outputs)) for name, obj in passes.items()}
 
 
-def wanted_images(passes: Mapping[str, object], settings: RenderSettings) -> tuple[str, ...]:
+def read_back_images(passes: Mapping[str, object], settings: RenderSettings) -> tuple[str, ...]:
+    """The images read back to the host: those of the ``--aov`` groups that a pass here
+    makes (the SSR group of a scene with no SSR pass is written as zeros, nothing to read),
+    and the SSR debug images when asked for."""
     produced = {p.name for obj in passes.values() for p in obj.outputs}
-    wanted = [w for w in OUTPUT_IMAGES if w in produced]
-    if settings.reference:
-        wanted.append("ref")
+    wanted = [w for w in images_of(settings.output_groups) if w in produced]
     if settings.ssr_debug and "ssr" in passes:
         wanted += [p.name for p in passes["ssr"].debug_outputs]
     return tuple(wanted)
 
 
+def wanted_images(passes: Mapping[str, object], settings: RenderSettings) -> tuple[str, ...]:
+    """The images the plan must make (they drive culling): those read back, or the beauty
+    alone when nothing is (a benchmark's "no output" mode still renders the frame)."""
+    return read_back_images(passes, settings) or NO_OUTPUT_IMAGES
+
+
 def compile_for(passes: Mapping[str, object], settings: RenderSettings,
                 placement: Mapping[str, str] | None = None, lag: int = 0) -> Plan:
     """The plan of ``passes`` for the images ``settings`` reads back, placed and lagged."""
-    return compile_graph(port_table(passes), wanted_images(passes, settings), placement, lag=lag)
+    return compile_graph(port_table(passes), wanted_images(passes, settings), placement, lag=lag,
+                         read_back=read_back_images(passes, settings))
 
 
 class SingleDeviceRenderer:

@@ -6,11 +6,15 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from ssr_cl import aov as _aov
 from ssr_cl.errors import UsageError
 from ssr_cl.ssr_methods import METHODS
 from ssr_cl.ssr_params import SsrParams
 
 MODES = ("single", "hybrid", "auto")
+#: OpenEXR compressions OpenImageIO writes (``--compression``); the default is measured in
+#: docs/results.md "Output path"
+COMPRESSIONS = ("none", "rle", "zips", "zip", "piz", "pxr24", "b44", "b44a", "dwaa", "dwab")
 
 
 @dataclass(frozen=True)
@@ -25,6 +29,8 @@ class RenderSettings:
     adapt: bool = False  # tune SSR parameters at run time to balance the devices (--adapt)
     ssr_debug: bool = False  # SSR also writes ssr_status, ssr_hit_px, ssr_steps (tests, sweeps)
     place: tuple[tuple[str, str], ...] = ()  # (pass, device key) of --place; the rest on main
+    aov: tuple[str, ...] | None = None  # output groups written and read back (--aov); None: all
+    compression: str = "zip"  # EXR compression (--compression)
 
     def __post_init__(self):
         if self.mode not in MODES:
@@ -33,6 +39,16 @@ class RenderSettings:
             raise UsageError(f"--ssr-method {self.ssr_method!r}: choose {' or '.join(METHODS)}")
         if self.lag not in (None, 0, 1):
             raise UsageError(f"--lag {self.lag}: choose 0 or 1")
+        if self.aov is not None:
+            object.__setattr__(self, "aov", tuple(self.aov))
+        _aov.check(self.aov, self.reference)
+        if self.compression not in COMPRESSIONS:
+            raise UsageError(f"--compression {self.compression!r}: choose one of {', '.join(COMPRESSIONS)}")
+
+    @property
+    def output_groups(self) -> tuple[str, ...]:
+        """The ``--aov`` groups this render writes (all of them by default)."""
+        return _aov.resolve(self.aov, self.reference)
 
     @property
     def placement(self) -> dict[str, str]:

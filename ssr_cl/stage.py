@@ -27,13 +27,36 @@ def event_ms(event: cl.Event) -> float:
 
 @dataclass
 class Frame:
-    """What one rendered frame hands back: host images by port name, and its timings."""
+    """What one rendered frame hands back: host images by port name, and its timings.
+
+    A frame of a sequence read into a ``readback.ReadbackRing`` comes back before its images
+    have arrived: ``pending`` holds the read events. ``wait()`` waits for them (and adds the
+    ``readback`` time); ``release()`` gives the host images back to the ring, after which
+    ``images`` is empty. A frame read the ordinary way owns copies and has nothing pending."""
 
     images: dict[str, np.ndarray]
     timings_ms: dict[str, float]
     passes: tuple[str, ...]
     camera: CameraMatrices
     extra: dict = field(default_factory=dict)
+    pending: list = field(default_factory=list, repr=False)
+    slot: object = field(default=None, repr=False)  # the ring slot that holds ``images``
+
+    def wait(self) -> "Frame":
+        if self.pending:
+            events, self.pending = self.pending, []
+            cl.wait_for_events(events)
+            self.timings_ms["readback"] = sum(event_ms(e) for e in events)
+        return self
+
+    def release(self) -> None:
+        try:
+            self.wait()
+        finally:
+            if self.slot is not None:
+                slot, self.slot = self.slot, None
+                self.images = {}
+                slot.release()
 
 
 class DeviceStage:
@@ -72,9 +95,11 @@ class DeviceStage:
     def run(self, name: str, wait_for=None) -> cl.Event:
         return self.passes[name].run(self.ctx, self.images, wait_for)
 
-    def read(self, names: Sequence[str], wait_for=None) -> list[cl.Event]:
-        """Non-blocking read-back of images into this stage's reused host arrays."""
-        return [cl.enqueue_copy(self.queue, self.host[n], self.images[n], is_blocking=False,
+    def read(self, names: Sequence[str], wait_for=None, into=None, queue=None) -> list[cl.Event]:
+        """Non-blocking read-back of images into this stage's reused host arrays, or into
+        ``into`` (name -> host array, a read-back ring slot) on ``queue``."""
+        host = self.host if into is None else into
+        return [cl.enqueue_copy(queue or self.queue, host[n], self.images[n], is_blocking=False,
                                 wait_for=wait_for) for n in names]
 
     def build_all(self) -> None:

@@ -96,6 +96,6 @@ def plan_dot(plan: Plan, width: int, height: int, devices: Mapping[str, str] | N
                 lag = ", lag 1" if c.lag else ""
                 out.append(f'  "{producer}" -> "{consumer}" [label="{image}\\n{size}{lag}", style=dashed];')
     out.append('  "read back" [shape=ellipse];')
-    out += [f'  "{plan.producers[w]}" -> "read back" [label="{w}", color=grey];' for w in plan.wanted]
+    out += [f'  "{plan.producers[w]}" -> "read back" [label="{w}", color=grey];' for w in plan.read_back]
     out.append("}")
     return "\n".join(out) + "\n"

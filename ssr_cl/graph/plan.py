@@ -113,6 +113,11 @@ class Plan:
     inputs: Mapping[str, tuple[str, ...]] = field(default_factory=dict)  # pass -> images it reads
 
     @property
+    def read_back(self) -> tuple[str, ...]:
+        """The images this plan reads back to the host (its ``ReadBack`` steps)."""
+        return tuple(s.image for s in self.steps if isinstance(s, ReadBack))
+
+    @property
     def passes(self) -> tuple[str, ...]:
         return tuple(s.pass_name for s in self.steps if isinstance(s, RunPass))
 
@@ -160,6 +165,7 @@ def compile_graph(
     *,
     lag: int = 0,
     home: str | None = None,
+    read_back: Sequence[str] | None = None,
 ) -> Plan:
     """Compile ``graph`` for one frame.
 
@@ -169,7 +175,9 @@ def compile_graph(
     are the images the caller reads back, on the home device. ``placement`` maps a pass name
     or a role to a device key (a pass name wins; default: everything on the home device, whose
     key is ``home``, else ``placement["main"]``, else ``"main"``). ``lag`` 1 turns the history
-    inputs that cross devices into copies of the previous frame.
+    inputs that cross devices into copies of the previous frame. ``read_back`` (default: all
+    of ``wanted``) are the wanted images that get a ``ReadBack`` step; the others are still
+    made (and copied home) but stay on the device (a benchmark's "no output" mode).
     """
     if lag not in (0, 1):
         raise GraphError(f"lag must be 0 or 1, got {lag!r}")
@@ -263,7 +271,11 @@ def compile_graph(
         if home not in resident[w]:
             steps.append(copy(w, device_of[producers[w]], home, producers[w] in lagged))
             resident[w].add(home)
-    steps.extend(ReadBack(w, home) for w in wanted)
+    read_back = tuple(wanted) if read_back is None else tuple(read_back)
+    stray = [r for r in read_back if r not in wanted]
+    if stray:
+        raise GraphError(f"read-back images {stray} are not wanted")
+    steps.extend(ReadBack(w, home) for w in wanted if w in read_back)
 
     culled = tuple(n.pass_name for n in nodes if n.pass_name not in needed)
     reasons = {}

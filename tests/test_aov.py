@@ -1,0 +1,192 @@
+"""--aov: the groups written equal the groups asked, their values equal the all-AOV render bit
+for bit, only they are read back (counted in the executor's ledger), and the read-back ring of
+sequences hands over the same pixels without a host copy, with back-pressure."""
+
+from __future__ import annotations
+
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from ssr_cl import aov
+from ssr_cl.errors import SsrError, UsageError
+from ssr_cl.exr import GROUPS, read_exr
+from ssr_cl.graph.plan import ReadBack
+from ssr_cl.render import build_passes, compile_for
+from ssr_cl.scene import load_scene
+from ssr_cl.settings import RenderSettings
+
+ROOT = Path(__file__).resolve().parent.parent
+SCENE = ROOT / "scenes" / "mirror_floor.toml"
+W, H = 48, 32
+
+
+# ----------------------------------------------------------------------------- no device
+
+
+def test_parse_keeps_file_order_and_rejects_unknown_names():
+    assert aov.parse_aov("Z,beauty") == ("beauty", "Z")
+    assert aov.parse_aov("all") == tuple(aov.AOV_GROUPS)
+    for bad in ("beauty,foo", "", "beauty,,Z", "z"):
+        with pytest.raises(UsageError, match="--aov"):
+            aov.parse_aov(bad)
+
+
+def test_settings_default_is_every_group_and_ref_needs_the_reference():
+    assert RenderSettings().output_groups == tuple(g for g in aov.AOV_GROUPS if g != "ref")
+    assert RenderSettings(reference=True).output_groups == tuple(aov.AOV_GROUPS)
+    with pytest.raises(UsageError, match="--reference"):
+        RenderSettings(aov=("ref",))
+    with pytest.raises(UsageError, match="compression"):
+        RenderSettings(compression="lzma")
+
+
+def test_every_group_names_an_exr_group():
+    assert {e for _, e in aov.AOV_GROUPS.values()} == set(GROUPS)
+
+
+def _plan(groups, **kw):
+    scene = load_scene(SCENE).with_size(W, H)
+    settings = RenderSettings(aov=groups, **kw)
+    return compile_for(build_passes(scene, settings), settings)
+
+
+def test_only_the_groups_asked_are_read_back_and_they_drive_culling():
+    plan = _plan(("beauty",))
+    assert [s.image for s in plan.steps if isinstance(s, ReadBack)] == ["beauty"]
+    geometry = _plan(("Z", "N"))
+    assert geometry.read_back == ("depth", "normal")
+    assert geometry.passes == ("gbuffer",)  # no lighting, SSR or merge for a depth and normal pass
+    assert "merge" in geometry.culled
+    none = _plan(())  # the benchmark's "no output": the frame is made, nothing comes back
+    assert none.read_back == () and "merge" in none.passes and "ssr" in none.passes
+
+
+# ----------------------------------------------------------------------------- on a device
+
+
+@pytest.fixture(scope="module")
+def roles():
+    from ssr_cl import devices
+
+    found = devices.list_devices()
+    if not found:
+        pytest.skip("no OpenCL device")
+    return devices.choose_roles(found, None, None)
+
+
+@pytest.fixture(scope="module")
+def scene():
+    return load_scene(SCENE).with_size(W, H)
+
+
+def _render(scene, roles, groups, ring=0, frames=1):
+    from ssr_cl.pipeline import SingleSchedule
+
+    schedule = SingleSchedule(scene, RenderSettings(aov=groups), roles)
+    if ring:
+        schedule.read_into_ring(ring)
+    out = []
+    for k, frame in schedule.frames(frames):
+        frame.wait()
+        out.append(({n: a.copy() for n, a in frame.images.items()},
+                    schedule.executor.ledger.bytes_moved(k, "readback", "main"), frame))
+        frame.release()
+    return out
+
+
+def test_groups_written_equal_the_groups_asked_bit_for_bit(scene, roles):
+    from ssr_cl.frames import frame_channels
+
+    (full, full_bytes, _), = _render(scene, roles, None)
+    for groups in [("beauty",), ("Z", "id"), ("N", "P", "orm"), ("direct", "ssr")]:
+        (images, nbytes, frame), = _render(scene, roles, groups)
+        want = {aov.AOV_GROUPS[g][0] for g in groups}
+        assert set(images) == want
+        for name in want:
+            assert images[name].tobytes() == full[name].tobytes(), (groups, name)  # bit for bit
+        frame.images = images
+        channels = frame_channels(frame, groups)
+        assert list(channels) == [c for g in groups for c in GROUPS[aov.AOV_GROUPS[g][1]]]
+        assert nbytes == sum(full[n].nbytes for n in want) < full_bytes
+    assert full_bytes == sum(a.nbytes for a in full.values())
+    (_, beauty_bytes, _), = _render(scene, roles, ("beauty",))
+    assert beauty_bytes == 4 * 4 * W * H  # RGBA float32 and nothing else
+
+
+def test_nothing_is_read_back_in_the_no_output_mode(scene, roles):
+    (images, nbytes, frame), = _render(scene, roles, ())
+    assert images == {} and nbytes == 0 and "merge" in frame.passes
+
+
+def test_the_ring_hands_over_the_same_pixels_without_a_copy(scene, roles):
+    plain = _render(scene, roles, ("beauty", "Z"), frames=3)
+    ringed = _render(scene, roles, ("beauty", "Z"), ring=2, frames=3)
+    for (a, _, _), (b, _, _) in zip(plain, ringed):
+        for name in a:
+            assert a[name].tobytes() == b[name].tobytes(), name
+    assert all("readback" in f.timings_ms for _, _, f in ringed)
+    assert all(f.images == {} and f.slot is None for _, _, f in ringed)  # released
+
+
+def test_ring_back_pressure_blocks_until_a_slot_is_released(scene, roles):
+    from ssr_cl.pipeline import SingleSchedule
+
+    schedule = SingleSchedule(scene, RenderSettings(aov=("beauty",)), roles)
+    schedule.read_into_ring(1)
+    ring = schedule.executor.ring
+    ring.acquire_timeout_s = 0.2
+    gen = schedule.frames(3)
+    _, first = next(gen)
+    first.wait()
+    assert first.images["beauty"] is first.slot.arrays["beauty"]  # the pinned array itself, no copy
+    with pytest.raises(SsrError, match="read-back slot"):  # the one slot is held: no wait forever
+        next(gen)
+    gen.close()
+    first.release()
+    ring.acquire_timeout_s = 5.0
+    schedule = SingleSchedule(scene, RenderSettings(aov=("beauty",)), roles)
+    schedule.read_into_ring(1)
+    gen = schedule.frames(2)
+    _, first = next(gen)
+    released = []
+    threading.Timer(0.3, lambda: (released.append(time.perf_counter()), first.release())).start()
+    _, second = next(gen)  # blocks until the timer gives the slot back
+    assert released and time.perf_counter() >= released[0]
+    second.release()
+    gen.close()
+
+
+def test_cli_writes_the_groups_asked_and_names_them_in_the_header(tmp_path):
+    from ssr_cl.cli import main
+
+    out = tmp_path / "b.exr"
+    assert main(["render", str(SCENE), "-o", str(out), "--width", "32", "--height", "24",
+                 "--aov", "beauty,Z", "--half", "--compression", "piz"]) == 0
+    channels, header = read_exr(out)
+    assert list(channels) == ["R", "G", "B", "A", "Z"]
+    assert header["aov"] == "beauty,Z" and header["readback_bytes"] == (16 + 4) * 32 * 24
+    import OpenImageIO as oiio
+
+    spec = oiio.ImageInput.open(str(out)).spec()
+    assert spec.getattribute("compression") == "piz"
+    formats = dict(zip(spec.channelnames, spec.channelformats))
+    assert formats["Z"] == oiio.TypeFloat and formats["R"] == oiio.TypeHalf
+
+
+@pytest.mark.parametrize("args, fragment", [
+    (["--aov", "beauty,foo"], "foo"),
+    (["--aov", "ref"], "--reference"),
+    (["--aov", "Z", "--preview", "p.png"], "beauty"),
+    (["--compression", "lzma"], "compression"),
+])
+def test_bad_aov_is_one_line_and_status_2(tmp_path, capsys, args, fragment):
+    from ssr_cl.cli import main
+
+    status = main(["render", str(SCENE), "-o", str(tmp_path / "x.exr"), "--width", "8", "--height", "8", *args])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert status == 2 and len(err) == 1 and fragment in err[0], err
+    assert not (tmp_path / "x.exr").exists()
