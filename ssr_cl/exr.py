@@ -1,6 +1,7 @@
 """Multi-channel EXR files of a rendered frame, tone-mapped previews and sequence names.
 
-Writes and reads the channel layout of DESIGN.md "EXR channels" through OpenImageIO. Every
+Writes the channel layout of DESIGN.md "EXR channels" with OpenEXR's own Python binding (planar
+channels, no conversion) and reads it, and writes PNG previews, through OpenImageIO. Every
 file is written atomically: to ``.NAME.tmp-XXXXXXXX.SUFFIX`` in the destination's directory,
 then renamed over the destination with ``os.replace``; on any failure the temporary file is
 removed and an :class:`~ssr_cl.errors.SsrError` with a one-line message naming the path is
@@ -50,6 +51,7 @@ import secrets
 from typing import Any, Mapping
 
 import numpy as np
+import OpenEXR
 import OpenImageIO as oiio
 
 from ssr_cl.errors import SsrError
@@ -84,6 +86,14 @@ GROUPS: dict[str, tuple[str, ...]] = {
     "direct": ("direct.R", "direct.G", "direct.B"),
     "ssr": ("ssr.R", "ssr.G", "ssr.B", "ssr.A"),
     "ref": ("ref.R", "ref.G", "ref.B", "ref.A"),
+}
+
+#: ``--compression`` names -> OpenEXR's compressions
+_COMPRESSIONS = {
+    "none": OpenEXR.NO_COMPRESSION, "rle": OpenEXR.RLE_COMPRESSION, "zips": OpenEXR.ZIPS_COMPRESSION,
+    "zip": OpenEXR.ZIP_COMPRESSION, "piz": OpenEXR.PIZ_COMPRESSION, "pxr24": OpenEXR.PXR24_COMPRESSION,
+    "b44": OpenEXR.B44_COMPRESSION, "b44a": OpenEXR.B44A_COMPRESSION, "dwaa": OpenEXR.DWAA_COMPRESSION,
+    "dwab": OpenEXR.DWAB_COMPRESSION,
 }
 
 NAMESPACE = "ssrcl"
@@ -345,8 +355,11 @@ def write_exr(
 
     Channels are written in :data:`CHANNEL_LAYOUT` order, unknown names appended after,
     sorted; any name is allowed. Pixels are float32, ``compression``-compressed (an OpenEXR
-    name: ``zip``, ``piz``, ``dwaa``, ``none``...), scanline; ``threads`` is OpenImageIO's
-    thread count for this file (0: its default, every core). With ``half=True`` every channel
+    name: ``zip``, ``piz``, ``dwaa``, ``none``...), scanline, written by OpenEXR's own Python
+    binding from the planar arrays (OpenImageIO's writer interleaves them into one buffer
+    and, with mixed half/float channels, converts each channel pixel by pixel: 2-3x slower,
+    docs/results.md "Output path"); ``threads`` > 0 sets OpenEXR's thread pool (process-wide)
+    to that many threads, 0 leaves it. With ``half=True`` every channel
     is stored as half float **except** ``Z``, ``P.*`` and ``id`` (:data:`FLOAT32_CHANNELS`),
     which stay float32; half keeps ~3 significant digits
     (relative error <= 2**-11) and overflows to inf above 65504. ``header`` is described in the
@@ -364,22 +377,58 @@ def write_exr(
     for name, plane in zip(names, planes):
         if plane.ndim != 2 or plane.shape != shape or 0 in plane.shape:
             raise ValueError(f"channel {name!r} is {plane.shape}, expected (H, W) = {shape}")
+    if compression not in _COMPRESSIONS:
+        raise ValueError(f"unknown EXR compression {compression!r} (known: {', '.join(_COMPRESSIONS)})")
     attrs = _header_attributes(header)  # validate before touching the disk
 
-    height, width = shape
-    spec = oiio.ImageSpec(width, height, len(names), oiio.TypeFloat)
-    spec.channelnames = tuple(names)
-    if half:
-        spec.channelformats = tuple(
-            oiio.TypeFloat if n in FLOAT32_CHANNELS else oiio.TypeHalf for n in names
-        )
-    spec.attribute("compression", compression)
-    if threads:
-        spec.attribute("oiio:threads", int(threads))
+    # planar channels as they are (float32 views, no interleaving copy); half channels from
+    # float16 arrays, so that no per-channel format conversion runs in the library
+    pixels = {}
+    for name, plane in zip(names, planes):
+        dtype = np.float16 if half and name not in FLOAT32_CHANNELS else np.float32
+        pixels[name] = np.ascontiguousarray(plane, dtype=dtype)
+    exr_header = {"compression": _COMPRESSIONS[compression], "type": OpenEXR.scanlineimage}
     for name, typedesc, value in attrs:
-        spec.attribute(name, typedesc, value)
-    pixels = np.stack(planes, axis=-1).astype(np.float32, copy=False)  # (H, W, C)
-    _atomic_write(path, ".exr", spec, np.ascontiguousarray(pixels), "EXR")
+        if typedesc == oiio.TypeMatrix44:
+            exr_header[name] = np.asarray(value, dtype=np.float32).reshape(4, 4)
+        elif typedesc == oiio.TypeInt:
+            exr_header[name] = int(value)
+        elif typedesc == oiio.TypeFloat:
+            exr_header[name] = float(value)
+        else:
+            exr_header[name] = str(value)
+    _atomic_write_exr(path, exr_header, pixels, threads)
+
+
+def _openexr_write(tmp: str, header: dict, pixels: dict, threads: int) -> None:
+    """OpenEXR's own writer: one scanline part of planar numpy channels (their dtypes are the
+    file's pixel types). ``threads`` > 0 sets OpenEXR's (process-wide) thread pool."""
+    if threads and OpenEXR.global_thread_count() != threads:
+        OpenEXR.set_global_thread_count(int(threads))
+    with OpenEXR.File(header, pixels) as f:
+        f.write(tmp)
+
+
+def _atomic_write_exr(path, header: dict, pixels: dict, threads: int) -> None:
+    path = os.fspath(path)
+    if os.path.isdir(path):
+        raise SsrError(f"cannot write EXR {path}: it is a directory")
+    tmp = None
+    try:
+        tmp = _temp_path(path, ".exr")
+        _openexr_write(tmp, header, pixels, threads)
+        os.replace(tmp, path)
+        tmp = None
+    except OSError as e:
+        raise SsrError(f"cannot write EXR {path}: {_one_line(e.strerror or e)}") from e
+    except Exception as e:  # an OpenEXR error (a full disk, a bad attribute)
+        raise SsrError(f"cannot write EXR {path}: {_one_line(e)}") from e
+    finally:  # also on KeyboardInterrupt: remove what is half-written
+        if tmp is not None:
+            try:
+                os.remove(tmp)
+            except OSError:
+                pass
 
 
 def read_exr(path) -> tuple[dict[str, np.ndarray], dict[str, Any]]:

@@ -168,31 +168,16 @@ def test_bad_channels_raise():
 def test_failed_write_leaves_existing_file_untouched(tmp_path, monkeypatch):
     path = tmp_path / "frame.exr"
     path.write_bytes(b"previous frame")
+    real_write = exr._openexr_write
 
-    class FailingOutput:
-        """Writes half a file, then fails, as a full disk would."""
+    def failing_write(tmp, header, pixels, threads):
+        """Writes the file, then more of it, then fails, as a full disk would."""
+        real_write(tmp, header, pixels, threads)
+        with open(tmp, "ab") as f:
+            f.write(b"\0" * 1000)
+        raise RuntimeError("No space left on device")
 
-        def __init__(self, real):
-            self.real = real
-
-        def open(self, name, spec):
-            self.name = name
-            return self.real.open(name, spec)
-
-        def write_image(self, pixels):
-            self.real.write_scanline(0, 0, pixels[0])
-            with open(self.name, "ab") as f:
-                f.write(b"\0" * 1000)
-            raise RuntimeError("No space left on device")
-
-        def geterror(self):
-            return self.real.geterror()
-
-        def close(self):
-            return self.real.close()
-
-    real_create = oiio.ImageOutput.create
-    monkeypatch.setattr(oiio.ImageOutput, "create", lambda name: FailingOutput(real_create(name)))
+    monkeypatch.setattr(exr, "_openexr_write", failing_write)
     with pytest.raises(SsrError) as info:
         exr.write_exr(path, random_channels())
     message = str(info.value)
@@ -202,20 +187,34 @@ def test_failed_write_leaves_existing_file_untouched(tmp_path, monkeypatch):
 
 
 def test_open_failure_reported_and_cleaned(tmp_path, monkeypatch):
-    class RefusingOutput:
-        def open(self, name, spec):
-            return False
+    def refusing_write(tmp, header, pixels, threads):
+        raise RuntimeError("could not open\nfor reasons")
 
-        def geterror(self):
-            return "could not open\nfor reasons"
-
-        def close(self):
-            return True
-
-    monkeypatch.setattr(oiio.ImageOutput, "create", lambda name: RefusingOutput())
+    monkeypatch.setattr(exr, "_openexr_write", refusing_write)
     with pytest.raises(SsrError, match="could not open for reasons"):
         exr.write_exr(tmp_path / "a.exr", random_channels(names=("R",)))
     assert list(tmp_path.iterdir()) == []
+
+
+def test_every_compression_round_trips_and_is_recorded(tmp_path):
+    from ssr_cl.settings import COMPRESSIONS
+
+    assert set(COMPRESSIONS) == set(exr._COMPRESSIONS)
+    ch = random_channels(3)
+    for name in COMPRESSIONS:
+        path = tmp_path / f"{name}.exr"
+        exr.write_exr(path, ch, compression=name)
+        got, _ = exr.read_exr(path)
+        inp = oiio.ImageInput.open(str(path))
+        assert inp.spec().getattribute("compression").startswith(name), name
+        inp.close()
+        if name in ("none", "rle", "zips", "zip", "piz"):  # lossless
+            for c, plane in ch.items():
+                assert got[c].tobytes() == plane.astype(np.float32).tobytes(), (name, c)
+        else:  # lossy codecs of OpenEXR: still finite, same channels and size
+            assert set(got) == set(ch) and all(np.isfinite(got[c]).all() for c in ("R", "G"))
+    with pytest.raises(ValueError, match="compression"):
+        exr.write_exr(tmp_path / "x.exr", ch, compression="lzma")
 
 
 def test_missing_directory_is_one_line(tmp_path):
