@@ -1,54 +1,92 @@
-"""Whole-frame times: single against hybrid (lag 0 and lag 1) on chosen devices, side by side.
+"""Frame period: single against hybrid (lag 0 and lag 1), in three output modes, side by side.
 
     python -m bench.frames [--scene scenes/mirror_floor.toml] [--width 1280 --height 720]
-                           [--frames 30] [--main SPEC] [--ssr SPEC] [--cpu-split] [--json OUT]
+                           [--frames 30] [--outputs none,beauty,all] [--schedules single,lag0,lag1]
+                           [--main-device SPEC] [--ssr-device SPEC] [--device SPEC] [--cpu-split]
+                           [--writers N] [--compression NAME] [--quick] [--json OUT]
 
-Each schedule renders the scene's camera path; the first frames (warm-up: kernel JIT, page
-faults) are left out and the median period between frames of the rest is reported, with the stage times that the
-pipelined bound is made of: main stage (passes + its copies) and SSR stage (upload + SSR +
-download). ``ideal`` is max(main stage, SSR stage); the hybrid's lag-1 frame time is compared
-with it. The schedules run one after another in one process, so their ratio is measured side
-by side on the same machine state.
+Output modes: ``none`` renders every pass and copy but reads nothing back; ``beauty`` and
+``all`` run the output path of ``ssr-cl render --frames`` (``--aov beauty`` / every group):
+non-blocking read-back into the ring of pinned host images, the EXR writers (``--writers``,
+``--compression``), files into a temporary folder. Each (output, schedule) renders the
+scene's camera path; the period is the median time between frames arriving at the renderer's
+loop (after the hand-over to the writers, which blocks under back-pressure, so in a steady
+state it is the sequence's throughput), the first ``WARMUP`` periods left out; ``total_ms``
+is the whole sequence, writers drained, over the frames.
+
+The pipelined ideal of a run is max(main stage, SSR stage): main stage = its passes and its
+halves of the copies (``MAIN_KEYS``: no read-back, no writing), SSR stage = upload, SSR,
+download (``SSR_KEYS``), medians of the run's own profiling times; a single run has one
+stage, all of its passes. ``over_ideal`` is the
+period over that bound. Every run happens in one process, one after another, on the same
+machine state.
+
+``--device SPEC`` puts both roles on one device (two contexts: the GPU alone); JSON keeps the
+devices (``bench.common.device_info``), the host and every figure.
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import statistics
 import sys
+import tempfile
 import time
+from pathlib import Path
 
 WARMUP = 3
-MAIN_KEYS = ("gbuffer", "lighting", "pack", "compact", "merge", "readback", "download_to_shared",
-             "upload_from_shared")
+MAIN_KEYS = ("gbuffer", "lighting", "pack", "compact", "merge", "download_to_shared", "upload_from_shared")
 SSR_KEYS = ("upload_to_ssr", "ssr", "download_from_ssr")
+OTHER_KEYS = ("readback", "frame_wall")
+OUTPUTS = {"none": (), "beauty": ("beauty",), "all": None}  # --aov groups of each mode
+SCHEDULES = {"single": ("single", 0), "lag0": ("hybrid", 0), "lag1": ("hybrid", 1)}
 
 
 def _median(frames, key):
-    values = [f.timings_ms.get(key) for f in frames[WARMUP:]]
+    values = [f.timings_ms.get(key) for f in frames[WARMUP:]] or [f.timings_ms.get(key) for f in frames]
     values = [v for v in values if v is not None]
     return statistics.median(values) if values else None
 
 
-def run_schedule(make, n):
-    """Frame time is the period between frames arriving (a pipelined schedule returns a frame
-    while the second device still works on the next reflection, so a frame's own wall time
-    would leave that out)."""
-    schedule = make()
+def run_schedule(scene, settings, roles, n, folder=None, writers=2):
+    """One sequence: the period between frame arrivals, the stage times and the ideal."""
+    from ssr_cl.frames import FrameWriter, ring_slots
+    from ssr_cl.schedules import make_renderer
+
+    schedule = make_renderer(scene, settings, roles)
+    writer = None
+    if settings.output_groups:
+        depth = 1
+        schedule.read_into_ring(ring_slots(writers, depth))
+        writer = FrameWriter(settings, roles, None, depth=depth, writers=writers)
     frames, arrivals = [], [time.perf_counter()]
-    for _, frame in schedule.frames(n):
-        frames.append(frame)
-        arrivals.append(time.perf_counter())
+    try:
+        for k, frame in schedule.frames(n):
+            if writer is not None:
+                writer.submit(k, Path(folder) / f"f{k:04d}.exr", frame)
+            frames.append(frame)
+            arrivals.append(time.perf_counter())
+    finally:
+        if writer is not None:
+            writer.close()
+    end = time.perf_counter()
     periods = [(b - a) * 1e3 for a, b in zip(arrivals, arrivals[1:])]
     body = periods[WARMUP:] if len(periods) > WARMUP else periods
-    out = {"frame_ms": statistics.median(body)}
-    for key in set(MAIN_KEYS) | set(SSR_KEYS):
+    out = {"period_ms": statistics.median(body), "total_ms": (end - arrivals[0]) * 1e3 / n,
+           "periods_ms": periods}
+    for key in (*MAIN_KEYS, *SSR_KEYS, *OTHER_KEYS):
         value = _median(frames, key)
         if value is not None:
             out[key] = value
-    out["main_stage_ms"] = sum(out.get(k, 0.0) for k in MAIN_KEYS)
-    out["ssr_stage_ms"] = sum(out.get(k, 0.0) for k in SSR_KEYS)
+    if settings.mode == "single":  # every pass on main, one after another: no second stage
+        out["main_stage_ms"] = sum(out.get(k, 0.0) for k in (*MAIN_KEYS, *SSR_KEYS))
+        out["ssr_stage_ms"] = 0.0
+    else:
+        out["main_stage_ms"] = sum(out.get(k, 0.0) for k in MAIN_KEYS)
+        out["ssr_stage_ms"] = sum(out.get(k, 0.0) for k in SSR_KEYS)
+    out["ideal_ms"] = max(out["main_stage_ms"], out["ssr_stage_ms"])
+    out["over_ideal"] = out["period_ms"] / out["ideal_ms"] if out["ideal_ms"] else None
+    out["readback_bytes"] = frames[-1].extra.get("readback_bytes", 0) if frames else 0
     return out
 
 
@@ -58,51 +96,74 @@ def main(argv=None) -> int:
     ap.add_argument("--width", type=int, default=1280)
     ap.add_argument("--height", type=int, default=720)
     ap.add_argument("--frames", type=int, default=30)
-    ap.add_argument("--main", help="main device SPEC (default: auto)")
-    ap.add_argument("--ssr", help="SSR device SPEC (default: auto)")
+    ap.add_argument("--outputs", default=",".join(OUTPUTS), help="comma list of none, beauty, all")
+    ap.add_argument("--schedules", default=",".join(SCHEDULES), help="comma list of single, lag0, lag1")
+    ap.add_argument("--main-device", "--main", dest="main", help="main device SPEC (default: auto)")
+    ap.add_argument("--ssr-device", "--ssr", dest="ssr", help="SSR device SPEC (default: auto)")
+    ap.add_argument("--device", help="both roles on this one device SPEC (two contexts)")
     ap.add_argument("--cpu-split", action="store_true")
+    ap.add_argument("--writers", type=int, default=None, help="EXR writer threads (default: ssr-cl's)")
+    ap.add_argument("--compression", default=None, help="EXR compression (default: ssr-cl's)")
+    ap.add_argument("--quick", action="store_true", help="CI: 96x54, 6 frames")
     ap.add_argument("--json")
     args = ap.parse_args(argv)
+    if args.quick:
+        args.width, args.height, args.frames = 96, 54, 6
+    if args.device:
+        args.main = args.ssr = args.device
+    outputs = [o for o in args.outputs.split(",") if o]
+    schedules = [s for s in args.schedules.split(",") if s]
+    for name in outputs:
+        if name not in OUTPUTS:
+            ap.error(f"--outputs: unknown mode {name!r} (choose from {', '.join(OUTPUTS)})")
+    for name in schedules:
+        if name not in SCHEDULES:
+            ap.error(f"--schedules: unknown schedule {name!r} (choose from {', '.join(SCHEDULES)})")
 
     from ssr_cl import devices
 
     if args.cpu_split:
         devices.configure_cpu_split()
-    from ssr_cl.pipeline import HybridSchedule, SingleSchedule
+    from bench.common import device_info, host_info, write_json
+    from ssr_cl.cli import DEFAULT_WRITERS
     from ssr_cl.scene import load_scene
     from ssr_cl.settings import RenderSettings
 
+    writers = args.writers or DEFAULT_WRITERS
+    compression = args.compression or RenderSettings.compression
     found = devices.list_devices()
     roles = devices.choose_roles(found, args.main, args.ssr)
     scene = load_scene(args.scene).with_size(args.width, args.height)
     print(f"main {roles.main.label}, ssr {roles.ssr.label}; {scene.n_triangles} triangles, "
-          f"{args.width}x{args.height}, {args.frames} frames", file=sys.stderr)
+          f"{args.width}x{args.height}, {args.frames} frames, {writers} writers, {compression}", file=sys.stderr)
     start = time.perf_counter()
-    results = {
-        "single": run_schedule(lambda: SingleSchedule(scene, RenderSettings(), roles), args.frames),
-        "hybrid_lag0": run_schedule(lambda: HybridSchedule(scene, RenderSettings(mode="hybrid", lag=0), roles), args.frames),
-        "hybrid_lag1": run_schedule(lambda: HybridSchedule(scene, RenderSettings(mode="hybrid", lag=1), roles), args.frames),
-    }
-    lag1 = results["hybrid_lag1"]
-    ideal = max(lag1["main_stage_ms"], lag1["ssr_stage_ms"])
+    results: dict = {}
+    with tempfile.TemporaryDirectory(prefix="bench_frames") as folder:
+        for output in outputs:
+            for name in schedules:
+                mode, lag = SCHEDULES[name]
+                settings = RenderSettings(mode=mode, lag=lag, aov=OUTPUTS[output], compression=compression)
+                results[f"{output} {name}"] = run_schedule(scene, settings, roles, args.frames, folder, writers)
+    info = {}
+    for role, dev in (("main", roles.main), ("ssr", roles.ssr)):
+        try:
+            info[role] = device_info(devices.Device.open(dev))
+        except Exception as error:  # a description is not worth failing a run
+            info[role] = {"label": dev.label, "error": str(error)}
     summary = {
         "devices": {"main": roles.main.label, "ssr": roles.ssr.label, "reason": roles.reason},
+        "device_info": info, "cpu_split": args.cpu_split,
         "scene": args.scene, "size": [args.width, args.height], "frames": args.frames, "warmup": WARMUP,
-        "results": results,
-        "ideal_pipelined_ms": ideal,
-        "lag1_over_ideal": lag1["frame_ms"] / ideal if ideal else None,
-        "speedup_lag1_vs_single": results["single"]["frame_ms"] / lag1["frame_ms"],
-        "ideal_speedup": results["single"]["frame_ms"] / ideal if ideal else None,
-        "seconds": time.perf_counter() - start,
+        "writers": writers, "compression": compression, "results": results,
+        "seconds": time.perf_counter() - start, "host": host_info(),
     }
-    print(f"{'schedule':<12} {'frame ms':>9} {'main stage':>11} {'ssr stage':>10}")
+    print(f"{'run':<14} {'period':>8} {'total':>8} {'main':>8} {'ssr':>8} {'readback':>9} {'ideal':>8} {'/ideal':>7}")
     for name, r in results.items():
-        print(f"{name:<12} {r['frame_ms']:9.2f} {r['main_stage_ms']:11.2f} {r['ssr_stage_ms']:10.2f}")
-    print(f"ideal pipelined max(main, ssr stage) = {ideal:.2f} ms; lag 1 / ideal = {summary['lag1_over_ideal']:.3f}; "
-          f"speed-up over single {summary['speedup_lag1_vs_single']:.3f} (ideal {summary['ideal_speedup']:.3f})")
+        print(f"{name:<14} {r['period_ms']:8.2f} {r['total_ms']:8.2f} {r['main_stage_ms']:8.2f} "
+              f"{r['ssr_stage_ms']:8.2f} {r.get('readback', 0.0):9.2f} {r['ideal_ms']:8.2f} "
+              f"{(r['over_ideal'] or float('nan')):7.3f}")
     if args.json:
-        with open(args.json, "w", encoding="utf-8") as f:
-            json.dump(summary, f, indent=1)
+        write_json(args.json, summary)
     return 0
 
 

@@ -370,6 +370,7 @@ def write_report(data: dict, out_dir, json_path=None) -> Path:
         if "error" in e:
             md += [e["error"], ""]
     md += ramp_section(out)
+    md += output_section(out)
     md += ["## Elsewhere", "",
            "- SSR time and bytes copied against the reflective fraction of the screen (0 to 100 %): "
            "`python -m bench.reflective`.",
@@ -385,6 +386,15 @@ def write_report(data: dict, out_dir, json_path=None) -> Path:
 
 RAMP_COLUMNS = ("step", "load", "single_ms", "single_pthread_ms", "hybrid_ms", "adapt_ms", "auto_ms", "auto_mode",
                 "hybrid_err", "adapt_err", "auto_err")
+
+
+def output_section(out: Path) -> list[str]:
+    """The output path (issue 15), measured apart with ``bench.frames`` and ``bench.exr_anchor``
+    (not part of the suite's run): ``output_path.md`` beside the page, if it is there."""
+    path = Path(out) / "output_path.md"
+    if not path.is_file():
+        return []
+    return [path.read_text(encoding="utf-8").rstrip(), ""]
 
 
 def ramp_section(out: Path) -> list[str]:

@@ -42,6 +42,22 @@ def frame_channels(frame, groups=None) -> dict[str, np.ndarray]:
     return channels_from_planes(planes)
 
 
+def render_channels(scene, settings=None, roles=None) -> dict[str, np.ndarray]:
+    """One frame of ``scene`` as the EXR would hold it: channel name -> ``(H, W)`` float32, the
+    ``--aov`` groups of ``settings`` only (read back only those). ``roles``: the devices
+    (default: the auto choice)."""
+    from ssr_cl import devices
+    from ssr_cl.schedules import make_renderer
+    from ssr_cl.settings import RenderSettings
+
+    settings = settings or RenderSettings()
+    roles = roles or devices.choose_roles(devices.list_devices(), None, None)
+    renderer = make_renderer(scene, settings, roles)
+    for _, frame in renderer.frames(1):
+        return frame_channels(frame.wait(), settings.output_groups)
+    raise SsrError("the renderer returned no frame")
+
+
 def _without_none(value):
     """EXR attributes have no null: leave unmeasured values (None) out of the header."""
     if isinstance(value, dict):

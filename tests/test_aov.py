@@ -117,6 +117,16 @@ def test_groups_written_equal_the_groups_asked_bit_for_bit(scene, roles):
     assert beauty_bytes == 4 * 4 * W * H  # RGBA float32 and nothing else
 
 
+def test_python_api_returns_the_exr_channels_of_the_groups(scene, roles):
+    from ssr_cl.frames import render_channels
+
+    full = render_channels(scene, RenderSettings(), roles)
+    some = render_channels(scene, RenderSettings(aov=("Z", "albedo")), roles)
+    assert list(some) == ["Z", "albedo.R", "albedo.G", "albedo.B"]
+    for name, plane in some.items():
+        assert plane.shape == (H, W) and plane.tobytes() == full[name].tobytes(), name
+
+
 def test_nothing_is_read_back_in_the_no_output_mode(scene, roles):
     (images, nbytes, frame), = _render(scene, roles, ())
     assert images == {} and nbytes == 0 and "merge" in frame.passes
