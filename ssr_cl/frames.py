@@ -181,8 +181,9 @@ def print_timings(frame, file=sys.stderr) -> None:
     print(f"times: {parts}", file=file)
 
 
-def frame_complete(path, width: int, height: int) -> bool:
-    """Whether ``path`` is a finished EXR of this size: it exists and reads back in full."""
+def frame_complete(path, width: int, height: int, groups=None) -> bool:
+    """Whether ``path`` is a finished EXR of this size: it exists, reads back in full and holds
+    the channels of the ``--aov`` groups ``groups`` (default: the beauty)."""
     from ssr_cl.errors import SsrError
     from ssr_cl.exr import read_exr
 
@@ -192,7 +193,8 @@ def frame_complete(path, width: int, height: int) -> bool:
         channels, _ = read_exr(path)
     except SsrError:
         return False
-    return "R" in channels and channels["R"].shape == (height, width)
+    names = [c for g in (groups or ("beauty",)) for c in GROUPS[AOV_GROUPS[g][1]]]
+    return bool(names) and all(n in channels and channels[n].shape == (height, width) for n in names)
 
 
 def render_to_files(scene, settings, roles, output: Path, frames: int = 1, preview=None,
@@ -216,7 +218,8 @@ def render_to_files(scene, settings, roles, output: Path, frames: int = 1, previ
     missing = list(range(frames))
     if resume:
         w, h = scene.camera.width, scene.camera.height
-        missing = [i for i in range(frames) if not frame_complete(path_of(i), w, h)]
+        missing = [i for i in range(frames)
+                   if not frame_complete(path_of(i), w, h, settings.output_groups)]
         if verbose:
             print(f"resume: {frames - len(missing)} of {frames} frames already complete", file=sys.stderr)
         if not missing:

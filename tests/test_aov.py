@@ -200,3 +200,17 @@ def test_bad_aov_is_one_line_and_status_2(tmp_path, capsys, args, fragment):
     err = capsys.readouterr().err.strip().splitlines()
     assert status == 2 and len(err) == 1 and fragment in err[0], err
     assert not (tmp_path / "x.exr").exists()
+
+
+def test_resume_knows_a_frame_without_beauty_is_complete(tmp_path, capsys):
+    from ssr_cl.cli import main
+
+    args = ["render", str(SCENE), "-o", str(tmp_path / "s.exr"), "--width", "32", "--height", "24",
+            "--frames", "2", "--aov", "Z,N", "--writers", "2"]
+    assert main(args) == 0
+    assert sorted(p.name for p in tmp_path.glob("*.exr")) == ["s.0000.exr", "s.0001.exr"]
+    channels, _ = read_exr(tmp_path / "s.0001.exr")
+    assert list(channels) == ["Z", "N.X", "N.Y", "N.Z"]
+    capsys.readouterr()
+    assert main([*args, "--resume", "-v"]) == 0
+    assert "2 of 2 frames already complete" in capsys.readouterr().err
