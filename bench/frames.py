@@ -50,14 +50,14 @@ def _median(frames, key):
 
 def run_schedule(scene, settings, roles, n, folder=None, writers=2):
     """One sequence: the period between frame arrivals, the stage times and the ideal."""
-    from ssr_cl.frames import FrameWriter, ring_slots
+    from ssr_cl.frames import FrameWriter, half_images, ring_slots
     from ssr_cl.schedules import make_renderer
 
     schedule = make_renderer(scene, settings, roles)
     writer = None
     if settings.output_groups:
         depth = 1
-        schedule.read_into_ring(ring_slots(writers, depth))
+        schedule.read_into_ring(ring_slots(writers, depth), half_images(settings))
         writer = FrameWriter(settings, roles, None, depth=depth, writers=writers)
     frames, arrivals = [], [time.perf_counter()]
     try:

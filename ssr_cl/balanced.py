@@ -120,8 +120,8 @@ class BalancedSchedule:
             return 8 * int(region["segments"])
         return reflective_pixels(frame.images["depth"], frame.images["orm"], self.settings.roughness_cutoff)
 
-    def read_into_ring(self, n_slots: int) -> None:
-        self.hybrid.read_into_ring(n_slots)
+    def read_into_ring(self, n_slots: int, half=()) -> None:
+        self.hybrid.read_into_ring(n_slots, half)
 
     def set_lights(self, lights) -> None:
         """Lights for the next frames, forwarded to the hybrid (both of its main-device paths)."""

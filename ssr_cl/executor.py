@@ -38,6 +38,7 @@ import time
 from dataclasses import dataclass, field
 from typing import Callable, Mapping, Sequence
 
+import numpy as np
 import pyopencl as cl
 
 from ssr_cl.camera import CameraMatrices
@@ -168,19 +169,46 @@ class FrameExecutor:
         for key, stage in self.stages.items():
             self.trace.add_device(f"{key} device", stage.queue)
         self.ring = None  # a ReadbackRing once ``read_into_ring`` is called (sequences)
+        self._half: dict[str, cl.Buffer] = {}  # image -> its device half buffer (--half read-back)
         self._reading: dict[str, list] = {}  # read-back image -> its last read's events (ring)
 
-    def read_into_ring(self, n_slots: int) -> None:
+    def read_into_ring(self, n_slots: int, half: Sequence[str] = ()) -> None:
         """Read the outputs of every frame from now on into a ring of ``n_slots`` pinned host
         images on a queue of their own, without waiting: frames come back with their reads
-        pending (``Frame.wait``) and must be released (``Frame.release``)."""
+        pending (``Frame.wait``) and must be released (``Frame.release``). The float32 images
+        named in ``half`` are converted to float16 on the home device first
+        (``kernels/readback.cl``): half the bytes cross, and the host converts nothing."""
+        import dataclasses
+
         from ssr_cl.readback import ReadbackRing
 
         home = self.stages[self.home]
         names = dict.fromkeys(n for plan in self.plans for n in plan.read_back)
-        self.ring = ReadbackRing(home.device, {n: home.ports[n] for n in names}, self.width,
-                                 self.height, n_slots)
+        ports = {n: home.ports[n] for n in names}
+        self._half = {}
+        for n in names:
+            if n in half and np.dtype(ports[n].dtype) == np.float32:
+                ports[n] = dataclasses.replace(ports[n], dtype=np.float16)
+                self._half[n] = cl.Buffer(home.device.context, cl.mem_flags.READ_WRITE,
+                                          ports[n].nbytes(self.width, self.height))
+        if self._half:
+            self._to_half = home.programs.kernel("readback", "to_half")
+        self.ring = ReadbackRing(home.device, ports, self.width, self.height, n_slots)
         self.trace.add_device("read-back", self.ring.queue)
+
+    def _read_ring(self, home, image: str, waits, slot) -> list:
+        """Enqueue the read of ``image`` into ``slot`` (through its half buffer, if it has one)."""
+        source = home.images[image]
+        if image in self._half:
+            n = slot.arrays[image].size
+            buffer = self._half[image]
+            self._to_half.set_args(np.uint32(n), source, buffer)
+            convert = cl.enqueue_nd_range_kernel(  # after this half buffer's previous read
+                home.queue, self._to_half, (-(-n // 256) * 256,), (256,),
+                wait_for=[*(waits or []), *self._reading.get(image, [])] or None)
+            waits, source = [convert], buffer
+        return [cl.enqueue_copy(self.ring.queue, slot.arrays[image], source, is_blocking=False,
+                                wait_for=list(waits) if waits else None)]
 
     # ------------------------------------------------------------------ set-up
 
@@ -277,10 +305,11 @@ class FrameExecutor:
                 else:
                     if slot is None:
                         slot = self.ring.acquire()  # back-pressure: the writer holds them all
-                    got = home.read([step.image], waits, into=slot.arrays, queue=self.ring.queue)
+                    got = self._read_ring(home, step.image, waits, slot)
                     self._reading[step.image] = got
                     reads += got
-                self.ledger.count(k, "readback", plan.home, home.host[step.image].nbytes)
+                nbytes = (slot.arrays if slot is not None else home.host)[step.image].nbytes
+                self.ledger.count(k, "readback", plan.home, nbytes)
         if self.ring is None:
             _wait(reads)
         wall = (time.perf_counter() - start) * 1e3

@@ -107,7 +107,8 @@ _INT32 = (-(2**31), 2**31 - 1)
 
 
 def channels_from_planes(planes: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
-    """Split planar groups into named ``(H, W)`` float32 channels.
+    """Split planar groups into named ``(H, W)`` float32 channels (float16 groups stay float16:
+    a ``--half`` read-back, written as they are).
 
     ``planes`` maps a group of :data:`GROUPS` to an array ``(C, H, W)``, or ``(H, W)`` for the
     one-channel groups ``depth`` and ``id``. C is the group's channel count; the four-channel
@@ -134,8 +135,9 @@ def channels_from_planes(planes: Mapping[str, np.ndarray]) -> dict[str, np.ndarr
             shape = a.shape[1:]
         elif a.shape[1:] != shape:
             raise ValueError(f"channel group {group!r} is {a.shape[1:]}, others are {shape}")
+        keep = a.dtype if a.dtype in (np.float16, np.float32) else np.float32  # half stays half
         for name, plane in zip(names, a):
-            out[name] = np.ascontiguousarray(plane, dtype=np.float32)
+            out[name] = np.ascontiguousarray(plane, dtype=keep)
     return out
 
 

@@ -19,7 +19,7 @@ from tqdm import tqdm
 
 from ssr_cl.errors import SsrError
 from ssr_cl.aov import AOV_GROUPS, resolve
-from ssr_cl.exr import GROUPS, channels_from_planes, frame_path, write_exr, write_preview
+from ssr_cl.exr import FLOAT32_CHANNELS, GROUPS, channels_from_planes, frame_path, write_exr, write_preview
 
 
 def frame_channels(frame, groups=None) -> dict[str, np.ndarray]:
@@ -34,12 +34,22 @@ def frame_channels(frame, groups=None) -> dict[str, np.ndarray]:
     for group in groups:
         image, exr_group = AOV_GROUPS[group]
         if image in images:
-            planes[exr_group] = np.asarray(images[image]).astype(np.float32, copy=False)
+            a = np.asarray(images[image])  # float32, or float16 read back for --half: as it is
+            planes[exr_group] = a if a.dtype in (np.float16, np.float32) else a.astype(np.float32)
         elif group == "ssr":
             planes[exr_group] = np.zeros((4, h, w), np.float32)
         else:
             raise ValueError(f"frame has no {image!r} image for the output group {group!r}")
     return channels_from_planes(planes)
+
+
+def half_images(settings) -> tuple[str, ...]:
+    """The images a ``--half`` render reads back as float16 (converted on the device): those of
+    its groups with no channel that stays float32 (``exr.FLOAT32_CHANNELS``)."""
+    if not settings.half:
+        return ()
+    return tuple(AOV_GROUPS[g][0] for g in settings.output_groups
+                 if not FLOAT32_CHANNELS & set(GROUPS[AOV_GROUPS[g][1]]))
 
 
 def render_channels(scene, settings=None, roles=None) -> dict[str, np.ndarray]:
@@ -232,7 +242,7 @@ def render_to_files(scene, settings, roles, output: Path, frames: int = 1, previ
             except OSError as error:
                 raise SsrError(f"cannot create the folder of {target}: {error.strerror}") from None
     renderer = make_renderer(scene, settings, roles)
-    renderer.read_into_ring(ring_slots(writers, depth))
+    renderer.read_into_ring(ring_slots(writers, depth), half_images(settings))
     writer = FrameWriter(settings, roles, renderer.trace, depth=depth, writers=writers)
     written = []
     progress = tqdm(total=frames, desc="frames", unit="frame", disable=frames == 1, file=sys.stderr)

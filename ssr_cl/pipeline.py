@@ -115,10 +115,11 @@ class Schedule:
     def drain(self) -> None:
         self.executor.drain()
 
-    def read_into_ring(self, n_slots: int) -> None:
+    def read_into_ring(self, n_slots: int, half=()) -> None:
         """Frames from now on come back with their read-back pending, in a ring of
-        ``n_slots`` pinned host images (``FrameExecutor.read_into_ring``)."""
-        self.executor.read_into_ring(n_slots)
+        ``n_slots`` pinned host images, ``half`` converted on the device
+        (``FrameExecutor.read_into_ring``)."""
+        self.executor.read_into_ring(n_slots, half)
 
     def set_ssr_params(self, params) -> None:
         """SSR parameters for the frames enqueued from now on (``--adapt``)."""

@@ -142,6 +142,22 @@ def test_the_ring_hands_over_the_same_pixels_without_a_copy(scene, roles):
     assert all(f.images == {} and f.slot is None for _, _, f in ringed)  # released
 
 
+def test_half_read_back_is_numpys_float16_of_the_float_render_bit_for_bit(scene, roles):
+    from ssr_cl.pipeline import SingleSchedule
+
+    plain = _render(scene, roles, ("beauty", "N", "Z"), frames=2)
+    schedule = SingleSchedule(scene, RenderSettings(aov=("beauty", "N", "Z"), half=True), roles)
+    schedule.read_into_ring(2, half=("beauty", "normal"))
+    for (k, frame), (want, _, _) in zip(schedule.frames(2), plain):
+        frame.wait()
+        assert frame.images["beauty"].dtype == np.float16 and frame.images["depth"].dtype == np.float32
+        for name in ("beauty", "normal"):  # vstore_half_rte rounds as numpy does
+            assert frame.images[name].tobytes() == want[name].astype(np.float16).tobytes(), name
+        assert frame.images["depth"].tobytes() == want["depth"].tobytes()
+        assert schedule.executor.ledger.bytes_moved(k, "readback", "main") == (8 + 6 + 4) * W * H
+        frame.release()
+
+
 def test_ring_back_pressure_blocks_until_a_slot_is_released(scene, roles):
     from ssr_cl.pipeline import SingleSchedule
 
@@ -178,7 +194,8 @@ def test_cli_writes_the_groups_asked_and_names_them_in_the_header(tmp_path):
                  "--aov", "beauty,Z", "--half", "--compression", "piz"]) == 0
     channels, header = read_exr(out)
     assert list(channels) == ["R", "G", "B", "A", "Z"]
-    assert header["aov"] == "beauty,Z" and header["readback_bytes"] == (16 + 4) * 32 * 24
+    # the beauty read back as half (converted on the device), depth as float32
+    assert header["aov"] == "beauty,Z" and header["readback_bytes"] == (8 + 4) * 32 * 24
     import OpenImageIO as oiio
 
     spec = oiio.ImageInput.open(str(out)).spec()
