@@ -112,6 +112,7 @@ def build_parser() -> argparse.ArgumentParser:
     pln.add_argument("--reference", action="store_true", help="with the ray-traced reference pass")
     pln.add_argument("--ssr-method", default="linear", choices=METHODS)
     pln.add_argument("--dot", metavar="FILE", help="also write the graph as Graphviz (- for stdout)")
+    pln.add_argument("--aov", metavar="LIST", type=_aov_list, help="the output groups read back (default: all)")
     _add_place(pln)
 
     from ssr_cl.sweep import add_sweep_parser
@@ -217,7 +218,7 @@ def cmd_plan(args) -> int:
     hybrid = args.mode == "hybrid"
     place, roles = _placement(args, found, roles, hybrid=hybrid)
     settings = RenderSettings(mode=args.mode, ssr_method=args.ssr_method, reference=args.reference,
-                              lag=args.lag, place=place)
+                              lag=args.lag, place=place, aov=args.aov)
     passes = build_passes(scene, settings)
     plan = compile_for(passes, settings, policy_placement(hybrid, settings.placement), args.lag)
     labels = {key: roles.device_of(key).label for key in plan.device_keys}

@@ -231,3 +231,12 @@ def test_resume_knows_a_frame_without_beauty_is_complete(tmp_path, capsys):
     capsys.readouterr()
     assert main([*args, "--resume", "-v"]) == 0
     assert "2 of 2 frames already complete" in capsys.readouterr().err
+
+
+def test_plan_lists_only_the_groups_read_back(capsys):
+    from ssr_cl.cli import main
+
+    assert main(["plan", str(SCENE), "--aov", "Z,N", "--width", "16", "--height", "8"]) == 0
+    text = capsys.readouterr().out
+    assert "read back depth" in text and "read back normal" in text and "read back beauty" not in text
+    assert "merge" in text.split("culled:")[1]
