@@ -238,5 +238,5 @@ def test_plan_lists_only_the_groups_read_back(capsys):
 
     assert main(["plan", str(SCENE), "--aov", "Z,N", "--width", "16", "--height", "8"]) == 0
     text = capsys.readouterr().out
-    assert "read back depth" in text and "read back normal" in text and "read back beauty" not in text
+    assert "read back on main: depth, normal (" in text
     assert "merge" in text.split("culled:")[1]
