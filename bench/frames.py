@@ -3,7 +3,8 @@
     python -m bench.frames [--scene scenes/mirror_floor.toml] [--width 1280 --height 720]
                            [--frames 30] [--outputs none,beauty,all] [--schedules single,lag0,lag1]
                            [--main-device SPEC] [--ssr-device SPEC] [--device SPEC] [--cpu-split]
-                           [--writers N] [--compression NAME] [--quick] [--json OUT]
+                           [--writers N] [--compression NAME] [--half] [--exr-threads N]
+                           [--quick] [--json OUT]
 
 Output modes: ``none`` renders every pass and copy but reads nothing back; ``beauty`` and
 ``all`` run the output path of ``ssr-cl render --frames`` (``--aov beauty`` / every group):
@@ -48,7 +49,7 @@ def _median(frames, key):
     return statistics.median(values) if values else None
 
 
-def run_schedule(scene, settings, roles, n, folder=None, writers=2):
+def run_schedule(scene, settings, roles, n, folder=None, writers=2, exr_threads=0):
     """One sequence: the period between frame arrivals, the stage times and the ideal."""
     from ssr_cl.frames import FrameWriter, half_images, ring_slots
     from ssr_cl.schedules import make_renderer
@@ -58,7 +59,7 @@ def run_schedule(scene, settings, roles, n, folder=None, writers=2):
     if settings.output_groups:
         depth = 1
         schedule.read_into_ring(ring_slots(writers, depth), half_images(settings))
-        writer = FrameWriter(settings, roles, None, depth=depth, writers=writers)
+        writer = FrameWriter(settings, roles, None, depth=depth, writers=writers, exr_threads=exr_threads)
     frames, arrivals = [], [time.perf_counter()]
     try:
         for k, frame in schedule.frames(n):
@@ -104,6 +105,8 @@ def main(argv=None) -> int:
     ap.add_argument("--cpu-split", action="store_true")
     ap.add_argument("--writers", type=int, default=None, help="EXR writer threads (default: ssr-cl's)")
     ap.add_argument("--compression", default=None, help="EXR compression (default: ssr-cl's)")
+    ap.add_argument("--half", action="store_true", help="EXR colour groups as half (converted on the device)")
+    ap.add_argument("--exr-threads", type=int, default=0, help="OpenEXR's thread pool (0: none)")
     ap.add_argument("--quick", action="store_true", help="CI: 96x54, 6 frames")
     ap.add_argument("--json")
     args = ap.parse_args(argv)
@@ -142,8 +145,10 @@ def main(argv=None) -> int:
         for output in outputs:
             for name in schedules:
                 mode, lag = SCHEDULES[name]
-                settings = RenderSettings(mode=mode, lag=lag, aov=OUTPUTS[output], compression=compression)
-                results[f"{output} {name}"] = run_schedule(scene, settings, roles, args.frames, folder, writers)
+                settings = RenderSettings(mode=mode, lag=lag, aov=OUTPUTS[output], compression=compression,
+                                          half=args.half)
+                results[f"{output} {name}"] = run_schedule(scene, settings, roles, args.frames, folder, writers,
+                                                           args.exr_threads)
     info = {}
     for role, dev in (("main", roles.main), ("ssr", roles.ssr)):
         try:
@@ -154,7 +159,8 @@ def main(argv=None) -> int:
         "devices": {"main": roles.main.label, "ssr": roles.ssr.label, "reason": roles.reason},
         "device_info": info, "cpu_split": args.cpu_split,
         "scene": args.scene, "size": [args.width, args.height], "frames": args.frames, "warmup": WARMUP,
-        "writers": writers, "compression": compression, "results": results,
+        "writers": writers, "compression": compression, "half": args.half, "exr_threads": args.exr_threads,
+        "results": results,
         "seconds": time.perf_counter() - start, "host": host_info(),
     }
     print(f"{'run':<14} {'period':>8} {'total':>8} {'main':>8} {'ssr':>8} {'readback':>9} {'ideal':>8} {'/ideal':>7}")

@@ -113,10 +113,10 @@ def frame_header(frame, settings, roles) -> dict:
     })
 
 
-def write_frame(path, frame, settings, roles, preview=None) -> None:
+def write_frame(path, frame, settings, roles, preview=None, exr_threads: int = 0) -> None:
     frame.wait()
     write_exr(path, frame_channels(frame, settings.output_groups), frame_header(frame, settings, roles),
-              half=settings.half, compression=settings.compression)
+              half=settings.half, compression=settings.compression, threads=exr_threads)
     if preview:
         if "beauty" not in frame.images:
             raise SsrError(f"--preview {preview}: the beauty is not an --aov group of this render")
@@ -135,8 +135,10 @@ class FrameWriter:
     ``writers`` threads finish files in any order; each file is still atomic.
     """
 
-    def __init__(self, settings, roles, trace=None, depth: int = 2, writers: int = 1):
+    def __init__(self, settings, roles, trace=None, depth: int = 2, writers: int = 1, exr_threads: int = 0):
+        """``exr_threads`` > 0: OpenEXR's (process-wide) thread pool for the encoding."""
         self.settings, self.roles, self.trace = settings, roles, trace
+        self.exr_threads = exr_threads
         self._queue: queue.Queue = queue.Queue(maxsize=depth)
         self._error: BaseException | None = None
         self._threads = [threading.Thread(target=self._work, name=f"ssr-cl-writer-{i}", daemon=True)
@@ -152,7 +154,7 @@ class FrameWriter:
                     continue  # drain after a failure; nothing more is written
                 start = time.perf_counter_ns()
                 try:
-                    write_frame(path, frame, self.settings, self.roles, preview)
+                    write_frame(path, frame, self.settings, self.roles, preview, self.exr_threads)
                 except BaseException as error:  # re-raised on the rendering thread
                     self._error = self._error or error
                 if self.trace is not None:
