@@ -246,7 +246,21 @@ class FrameExecutor:
 
     def render(self, k: int, camera, plan: Plan) -> Frame:
         """Frame ``k`` by ``plan``; raises ``DeviceFailure`` when a device other than home
-        fails (the caller falls back and renders the frame again)."""
+        fails (the caller falls back and renders the frame again). A read-back slot the
+        failed frame took goes back to the ring, after its reads."""
+        held: list = []
+        try:
+            return self._render(k, camera, plan, held)
+        except BaseException:
+            for slot, reads in held:
+                try:
+                    _wait(reads)
+                except cl.Error:
+                    pass
+                slot.release()
+            raise
+
+    def _render(self, k: int, camera, plan: Plan, held: list) -> Frame:
         start = time.perf_counter()
         cam = CameraMatrices.from_camera(camera, self.width, self.height)
         home = self.stages[plan.home]
@@ -305,6 +319,7 @@ class FrameExecutor:
                 else:
                     if slot is None:
                         slot = self.ring.acquire()  # back-pressure: the writer holds them all
+                        held.append((slot, reads))
                     got = self._read_ring(home, step.image, waits, slot)
                     self._reading[step.image] = got
                     reads += got

@@ -240,3 +240,30 @@ def test_plan_lists_only_the_groups_read_back(capsys):
     text = capsys.readouterr().out
     assert "read back on main: depth, normal (" in text
     assert "merge" in text.split("culled:")[1]
+
+
+def test_a_frame_that_fails_after_its_read_back_gives_its_slot_back(scene, roles, monkeypatch):
+    from ssr_cl.executor import DeviceFailure
+    from ssr_cl.pipeline import SingleSchedule
+
+    schedule = SingleSchedule(scene, RenderSettings(aov=("beauty",)), roles)
+    schedule.read_into_ring(1)
+    executor = schedule.executor
+    executor.ring.acquire_timeout_s = 2.0
+    real = executor._report
+    calls = []
+
+    def fail_once(*args):
+        calls.append(1)
+        if len(calls) == 1:
+            raise DeviceFailure("ssr", "injected after the read-back")
+        return real(*args)
+
+    monkeypatch.setattr(executor, "_report", fail_once)
+    plan = schedule.plan("single", 0)
+    with pytest.raises(DeviceFailure):
+        executor.render(0, scene.camera, plan)
+    assert executor.ring.free_slots() == 1
+    frame = executor.render(0, scene.camera, plan)  # the one slot is free again: no wait
+    frame.release()
+    schedule.drain()
