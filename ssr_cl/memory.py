@@ -10,8 +10,8 @@ size, per role:
   and original index per triangle, 32 bytes a material, and at most ``2T - 1`` BVH nodes of
   32 bytes: the node count is only known after the build, so this is its bound);
 - host memory: the stage's reused read-back array per port, the staging slots of a hybrid run
-  (2 slots of every crossing image), and up to 3 copies of the images a frame hands back (the
-  frame, and the 2 frames the background writer may hold).
+  (2 slots of every crossing image), and 4 sets of the images read back (the ``--aov``
+  groups: the read-back ring of a sequence, ``frames.ring_slots`` for the default 2 writers).
 
 ``check_fits(device_info, estimate, role=None)`` raises ``DeviceError`` ("needs X GiB on
 <device>, which has Y GiB (max allocation Z GiB)") when the device's global memory cannot hold
@@ -32,7 +32,7 @@ from ssr_cl.geometry import MATERIAL_FLOATS
 GIB = float(2**30)
 MAX_ELEMENTS = 2**31 - 1  # kernels index buffers with int
 STAGING_SLOTS = 2  # transfer.Staging
-FRAME_COPIES = 3  # the frame handed back + frames.FrameWriter's queue depth of 2
+FRAME_COPIES = 4  # the read-back ring of a sequence: frames.ring_slots(2 writers, queue depth 1)
 NODE_BYTES = 32  # bvh.NODE_DTYPE
 
 
@@ -64,12 +64,12 @@ def estimate_bytes(scene, settings, width: int, height: int, mode: str | None = 
     "largest_buffer", "largest_name", "max_elements"}``.
     """
     from ssr_cl.graph.placement import policy_placement
-    from ssr_cl.render import build_passes, compile_for, wanted_images
+    from ssr_cl.render import build_passes, compile_for, read_back_images
 
     mode = mode or _mode(settings)
     width, height = int(width), int(height)
     passes = build_passes(scene, settings)
-    wanted = wanted_images(passes, settings)
+    wanted = read_back_images(passes, settings)
     plan = compile_for(passes, settings, policy_placement(mode == "hybrid", getattr(settings, "placement", {})))
     ports = {}
     for obj in passes.values():
