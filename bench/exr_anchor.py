@@ -11,8 +11,8 @@ One frame of the scene is rendered once (every output group), then, with no rend
    ``--repeats``, the variants interleaved round-robin so that a neighbour's load hits them
    alike) and the file size;
 2. the writer this project used before (OpenImageIO: channels interleaved into one float32
-   buffer, half channels converted by the library), float and half, zip: why ``--half`` was
-   slower than float;
+   buffer, half channels converted by the library), float and half, zip, with its
+   ``oiio:threads`` at 0 (its default), 1 and 2: why ``--half`` was slower than float;
 3. the anchor a sequence is held against: ``N`` files at once (``--jobs``), as ``N`` threads
    (what ``--writers N`` does; the bindings release the GIL), as ``N`` processes (forked, the
    channels inherited, nothing shipped: an upper bound for a process pool), and as one file at
@@ -51,7 +51,7 @@ def render_channels(scene_path, width, height, main=None):
     return frame_channels(frame), roles.main.label
 
 
-def oiio_write(path, channels, half, compression="zip"):
+def oiio_write(path, channels, half, compression="zip", threads=0):
     """The writer of earlier releases: interleave into float32, let OpenImageIO convert."""
     import OpenImageIO as oiio
 
@@ -64,6 +64,8 @@ def oiio_write(path, channels, half, compression="zip"):
     if half:
         spec.channelformats = tuple(oiio.TypeFloat if n in FLOAT32_CHANNELS else oiio.TypeHalf for n in names)
     spec.attribute("compression", compression)
+    if threads:
+        spec.attribute("oiio:threads", threads)
     pixels = np.ascontiguousarray(np.stack([channels[n] for n in names], axis=-1))
     out = oiio.ImageOutput.create(str(path))
     assert out.open(str(path), spec) and out.write_image(pixels), out.geterror()
@@ -152,16 +154,17 @@ def main(argv=None) -> int:
                     variants[name] = (lambda p=files[name], c=chans, cm=comp, h=half:
                                       write_exr(p, c, half=h, compression=cm))
         for half in (False, True):
-            name = f"all zip {'half' if half else 'float'} (OpenImageIO, before)"
-            files[name] = path(f"oiio_{half}")
-            variants[name] = lambda p=files[name], h=half: oiio_write(p, channels, h)
+            for threads in (0, 1, 2):
+                name = f"all zip {'half' if half else 'float'} (OpenImageIO, before, oiio:threads {threads})"
+                files[name] = path(f"oiio_{half}_{threads}")
+                variants[name] = lambda p=files[name], h=half, t=threads: oiio_write(p, channels, h, threads=t)
         results = round_robin(variants, args.repeats)
         rows = []
         for name, r in results.items():
             r["bytes"] = files[name].stat().st_size
             groups, comp, fmt = name.split(" ")[:3]
             rows.append({"groups": groups, "compression": comp, "format": fmt,
-                         "writer": "OpenImageIO (before)" if "before" in name else "OpenEXR",
+                         "writer": name.split("(")[1].rstrip(")") if "before" in name else "OpenEXR",
                          "wall ms": r["wall_ms"], "cpu ms": r["cpu_ms"], "MB": r["bytes"] / 1e6})
         print_table(rows, ["groups", "compression", "format", "writer", "wall ms", "cpu ms", "MB"])
 

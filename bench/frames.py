@@ -4,7 +4,7 @@
                            [--frames 30] [--outputs none,beauty,all] [--schedules single,lag0,lag1]
                            [--main-device SPEC] [--ssr-device SPEC] [--device SPEC] [--cpu-split]
                            [--writers N] [--compression NAME] [--half] [--exr-threads N]
-                           [--quick] [--json OUT]
+                           [--rounds R] [--quick] [--json OUT]
 
 Output modes: ``none`` renders every pass and copy but reads nothing back; ``beauty`` and
 ``all`` run the output path of ``ssr-cl render --frames`` (``--aov beauty`` / every group):
@@ -13,7 +13,8 @@ non-blocking read-back into the ring of pinned host images, the EXR writers (``-
 scene's camera path; the period is the median time between frames arriving at the renderer's
 loop (after the hand-over to the writers, which blocks under back-pressure, so in a steady
 state it is the sequence's throughput), the first ``WARMUP`` periods left out; ``total_ms``
-is the whole sequence, writers drained, over the frames.
+is the whole sequence, writers drained, over the frames. ``--rounds R`` repeats every run R
+times, interleaved, and reports medians across the rounds (a loaded machine drifts).
 
 The pipelined ideal of a run is max(main stage, SSR stage): main stage = its passes and its
 halves of the copies (``MAIN_KEYS``: no read-back, no writing), SSR stage = upload, SSR,
@@ -107,6 +108,8 @@ def main(argv=None) -> int:
     ap.add_argument("--compression", default=None, help="EXR compression (default: ssr-cl's)")
     ap.add_argument("--half", action="store_true", help="EXR colour groups as half (converted on the device)")
     ap.add_argument("--exr-threads", type=int, default=0, help="OpenEXR's thread pool (0: none)")
+    ap.add_argument("--rounds", type=int, default=1,
+                    help="run every (output, schedule) this many times, interleaved; medians across rounds")
     ap.add_argument("--quick", action="store_true", help="CI: 96x54, 6 frames")
     ap.add_argument("--json")
     args = ap.parse_args(argv)
@@ -141,14 +144,23 @@ def main(argv=None) -> int:
           f"{args.width}x{args.height}, {args.frames} frames, {writers} writers, {compression}", file=sys.stderr)
     start = time.perf_counter()
     results: dict = {}
+    rounds: dict = {}
     with tempfile.TemporaryDirectory(prefix="bench_frames") as folder:
-        for output in outputs:
-            for name in schedules:
-                mode, lag = SCHEDULES[name]
-                settings = RenderSettings(mode=mode, lag=lag, aov=OUTPUTS[output], compression=compression,
-                                          half=args.half)
-                results[f"{output} {name}"] = run_schedule(scene, settings, roles, args.frames, folder, writers,
-                                                           args.exr_threads)
+        for _ in range(max(1, args.rounds)):
+            for output in outputs:
+                for name in schedules:
+                    mode, lag = SCHEDULES[name]
+                    settings = RenderSettings(mode=mode, lag=lag, aov=OUTPUTS[output], compression=compression,
+                                              half=args.half)
+                    rounds.setdefault(f"{output} {name}", []).append(
+                        run_schedule(scene, settings, roles, args.frames, folder, writers, args.exr_threads))
+    for key, runs in rounds.items():  # medians across rounds; the ratio of the medians
+        r = dict(runs[0])
+        for field in [f for f, v in runs[0].items() if isinstance(v, (int, float)) and f != "over_ideal"]:
+            r[field] = statistics.median(run[field] for run in runs)
+        r["over_ideal"] = r["period_ms"] / r["ideal_ms"] if r["ideal_ms"] else None
+        r["rounds_over_ideal"] = [run["over_ideal"] for run in runs]
+        results[key] = r
     info = {}
     for role, dev in (("main", roles.main), ("ssr", roles.ssr)):
         try:
@@ -159,7 +171,7 @@ def main(argv=None) -> int:
         "devices": {"main": roles.main.label, "ssr": roles.ssr.label, "reason": roles.reason},
         "device_info": info, "cpu_split": args.cpu_split,
         "scene": args.scene, "size": [args.width, args.height], "frames": args.frames, "warmup": WARMUP,
-        "writers": writers, "compression": compression, "half": args.half, "exr_threads": args.exr_threads,
+        "rounds": max(1, args.rounds), "writers": writers, "compression": compression, "half": args.half, "exr_threads": args.exr_threads,
         "results": results,
         "seconds": time.perf_counter() - start, "host": host_info(),
     }
