@@ -244,7 +244,7 @@ def render_to_files(scene, settings, roles, output: Path, frames: int = 1, previ
             except OSError as error:
                 raise SsrError(f"cannot create the folder of {target}: {error.strerror}") from None
     renderer = make_renderer(scene, settings, roles)
-    renderer.read_into_ring(ring_slots(writers, depth), half_images(settings))
+    renderer.read_into_ring(min(frames, ring_slots(writers, depth)), half_images(settings))  # a still: 1
     writer = FrameWriter(settings, roles, renderer.trace, depth=depth, writers=writers)
     written = []
     progress = tqdm(total=frames, desc="frames", unit="frame", disable=frames == 1, file=sys.stderr)
