@@ -141,12 +141,13 @@ class FrameWriter:
         self.exr_threads = exr_threads
         self._queue: queue.Queue = queue.Queue(maxsize=depth)
         self._error: BaseException | None = None
-        self._threads = [threading.Thread(target=self._work, name=f"ssr-cl-writer-{i}", daemon=True)
+        self._threads = [threading.Thread(target=self._work, args=(i,), name=f"ssr-cl-writer-{i}", daemon=True)
                          for i in range(max(1, writers))]
         for thread in self._threads:
             thread.start()
 
-    def _work(self) -> None:
+    def _work(self, number: int) -> None:
+        track = "host" if len(self._threads) == 1 else f"writer {number}"  # one trace track a thread
         while (job := self._queue.get()) is not None:
             index, path, frame, preview = job
             try:
@@ -158,7 +159,7 @@ class FrameWriter:
                 except BaseException as error:  # re-raised on the rendering thread
                     self._error = self._error or error
                 if self.trace is not None:
-                    self.trace.add_span("host", f"write {Path(path).name}", start, time.perf_counter_ns(),
+                    self.trace.add_span(track, f"write {Path(path).name}", start, time.perf_counter_ns(),
                                         frame=index)
             finally:
                 try:

@@ -267,3 +267,21 @@ def test_a_frame_that_fails_after_its_read_back_gives_its_slot_back(scene, roles
     frame = executor.render(0, scene.camera, plan)  # the one slot is free again: no wait
     frame.release()
     schedule.drain()
+
+
+def test_two_writers_write_every_frame_once_on_tracks_of_their_own(tmp_path):
+    import json
+
+    from ssr_cl.cli import main
+
+    trace = tmp_path / "t.json"
+    assert main(["render", str(SCENE), "-o", str(tmp_path / "s.exr"), "--width", "32", "--height", "24",
+                 "--frames", "4", "--aov", "beauty", "--writers", "2", "--trace", str(trace)]) == 0
+    events = json.loads(trace.read_text())["traceEvents"]
+    names = {e["tid"]: e["args"]["name"] for e in events if e.get("name") == "thread_name"}
+    writes = [e for e in events if e.get("name", "").startswith("write ")]
+    assert sorted(e["name"] for e in writes) == [f"write s.000{i}.exr" for i in range(4)]
+    assert {names[e["tid"]] for e in writes} <= {"writer 0", "writer 1"}
+    for i in range(4):
+        channels, _ = read_exr(tmp_path / f"s.000{i}.exr")
+        assert list(channels) == ["R", "G", "B", "A"]
