@@ -397,8 +397,10 @@ def write_exr(
             exr_header[name] = int(value)
         elif typedesc == oiio.TypeFloat:
             exr_header[name] = float(value)
-        else:
+        elif typedesc == oiio.TypeString:
             exr_header[name] = str(value)
+        else:  # a type _header_attributes learnt later: say so rather than write it wrong
+            raise ValueError(f"header {name!r}: no OpenEXR attribute for {typedesc}")
     _atomic_write_exr(path, exr_header, pixels, threads)
 
 
