@@ -14,7 +14,9 @@ shadows and a directional light. Kernels run, by variant of the build options:
 - pack, compact (the reflective segments; SSR then marches only those), merge (SHADE_LANES 8
   and 1), reference;
 - ssr: ssr_linear8, ssr_linear and ssr_dda, each with and without SSR_WRITE_DEBUG, on the packed
-  G-buffer of the frame and on one with NaN/Inf/garbage planted in it.
+  G-buffer of the frame and on one with NaN/Inf/garbage planted in it;
+- readback's to_half (the --half read-back) over a length that is not a multiple of its
+  work-group, values beyond the half range included, against numpy's float16.
 
 Prints one line per kernel run and ``oclgrind_run: ok`` at the end; exit status 0.
 """
@@ -194,8 +196,31 @@ def packed_of(host) -> dict[str, np.ndarray]:
     return {p.name: host[p.name] for p in SsrPass.inputs}
 
 
+def run_to_half(device, programs, n: int = 1000) -> None:
+    """to_half over ``n`` values in work-groups of 256 (the tail guarded), bit for bit numpy's."""
+    src = np.linspace(-7.0e4, 7.0e4, n, dtype=np.float32)
+    src[:4] = (np.inf, -np.inf, 1e-8, -0.0)
+    ctx, queue = device.context, device.queue
+    mf = cl.mem_flags
+    a = cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=src)
+    out = np.full(n + 8, 0x7E01, np.uint16)  # poison, and a guard past the end
+    b = cl.Buffer(ctx, mf.READ_WRITE | mf.COPY_HOST_PTR, hostbuf=out)
+    kernel = programs.kernel("readback", "to_half")
+    kernel.set_args(np.uint32(n), a, b)
+    cl.enqueue_nd_range_kernel(queue, kernel, (-(-n // 256) * 256,), (256,)).wait()
+    cl.enqueue_copy(queue, out, b)
+    with np.errstate(over="ignore"):  # beyond 65504 both give inf
+        want = src.astype(np.float16)
+    if out[:n].tobytes() != want.tobytes():
+        fail("to_half differs from numpy's float16")
+    if not (out[n:] == 0x7E01).all():
+        fail("to_half wrote past its n values")
+    log(f"readback to_half over {n} values")
+
+
 def run_all(device) -> None:
     programs = ProgramCache(device.context)
+    run_to_half(device, programs)
     for width, height in SIZES:
         scene = scene_of_size(width, height)
         cam = CameraMatrices.from_camera(scene.camera)
