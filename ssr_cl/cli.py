@@ -18,7 +18,10 @@ from pathlib import Path
 
 from ssr_cl import __version__
 from ssr_cl.errors import SsrError, UsageError
+from ssr_cl.settings import COMPRESSIONS, RenderSettings
 from ssr_cl.ssr_methods import DEFAULT_METHOD, METHODS
+
+DEFAULT_WRITERS = 2  # frames written at once (docs/results.md "Output path")
 
 PROG = "ssr-cl"
 
@@ -74,6 +77,15 @@ def _finite_float(text: str) -> float:
     return value
 
 
+def _aov_list(text: str) -> tuple[str, ...]:
+    from ssr_cl.aov import parse_aov
+
+    try:
+        return parse_aov(text)
+    except UsageError as error:
+        raise argparse.ArgumentTypeError(str(error).removeprefix("--aov: ")) from None
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog=PROG, description="Two-device OpenCL renderer with screen-space reflections.")
     parser.add_argument("--version", action="version", version=f"{PROG} {__version__}")
@@ -115,7 +127,14 @@ def build_parser() -> argparse.ArgumentParser:
                      help="skip writing frames whose EXR is already complete (an interrupted sequence)")
     ren.add_argument("--preview", metavar="PNG", help="also write a tone-mapped PNG of the beauty")
     ren.add_argument("--trace", metavar="JSON", help="write a Chrome/Perfetto trace of both devices")
-    ren.add_argument("--half", action="store_true", help="store EXR channels as half floats (Z and id stay float)")
+    ren.add_argument("--half", action="store_true", help="store EXR channels as half floats (Z, P and id stay float)")
+    ren.add_argument("--aov", metavar="LIST", type=_aov_list,
+                     help="output groups written and read back, a comma list of "
+                          "beauty,Z,N,P,albedo,orm,id,direct,ssr,ref (default: all)")
+    ren.add_argument("--compression", default=None, choices=COMPRESSIONS, metavar="NAME",
+                     help=f"EXR compression: {'|'.join(COMPRESSIONS)} (default {RenderSettings.compression})")
+    ren.add_argument("--writers", type=_positive_int, default=None,
+                     help=f"EXR files written at once by a sequence (default {DEFAULT_WRITERS})")
     _add_place(ren)
 
     pln = sub.add_parser("plan", parents=[common, scene_opts], help="print the compiled frame graph: passes, devices, copies")
@@ -127,6 +146,7 @@ def build_parser() -> argparse.ArgumentParser:
     pln.add_argument("--reference", action="store_true", help="with the ray-traced reference pass")
     pln.add_argument("--ssr-method", default=DEFAULT_METHOD, choices=METHODS)
     pln.add_argument("--dot", metavar="FILE", help="also write the graph as Graphviz (- for stdout)")
+    pln.add_argument("--aov", metavar="LIST", type=_aov_list, help="the output groups read back (default: all)")
     _add_place(pln)
 
     from ssr_cl.sweep import add_sweep_parser
@@ -220,13 +240,17 @@ def cmd_render(args) -> int:
         mode=args.mode, ssr_method=args.ssr_method, ssr=_ssr_params(args),
         reference=args.reference or args.reference_spp > 1, reference_spp=args.reference_spp,
         lag=args.lag, half=args.half, adapt=args.adapt, place=place,
+        aov=args.aov, **({"compression": args.compression} if args.compression else {}),
     )
+    if args.preview and "beauty" not in settings.output_groups:
+        raise UsageError(f"--preview {args.preview}: needs the beauty group in --aov")
     _warn_about(scene)
     if args.verbose:
         print(f"main device {roles.main.label}, ssr device {roles.ssr.label}: {roles.reason}",
               file=sys.stderr)
     render_to_files(scene, settings, roles, output, frames=args.frames, preview=args.preview,
-                    trace=args.trace, verbose=args.verbose, resume=args.resume)
+                    trace=args.trace, verbose=args.verbose, resume=args.resume,
+                    writers=args.writers or DEFAULT_WRITERS)
     return 0
 
 
@@ -244,7 +268,7 @@ def cmd_plan(args) -> int:
     hybrid = args.mode == "hybrid"
     place, roles = _placement(args, found, roles, hybrid=hybrid)
     settings = RenderSettings(mode=args.mode, ssr_method=args.ssr_method, reference=args.reference,
-                              lag=args.lag, place=place)
+                              lag=args.lag, place=place, aov=args.aov)
     passes = build_passes(scene, settings)
     plan = compile_for(passes, settings, policy_placement(hybrid, settings.placement), args.lag)
     labels = {key: roles.device_of(key).label for key in plan.device_keys}

@@ -1,6 +1,7 @@
 """Multi-channel EXR files of a rendered frame, tone-mapped previews and sequence names.
 
-Writes and reads the channel layout of docs/channels.md through OpenImageIO. Every
+Writes the channel layout of docs/channels.md with OpenEXR's own Python binding (planar
+channels, no conversion) and reads it, and writes PNG previews, through OpenImageIO. Every
 file is written atomically: to ``.NAME.tmp-XXXXXXXX.SUFFIX`` in the destination's directory,
 then renamed over the destination with ``os.replace``; on any failure the temporary file is
 removed and an :class:`~ssr_cl.errors.SsrError` with a one-line message naming the path is
@@ -56,6 +57,7 @@ import secrets
 from typing import Any, Mapping
 
 import numpy as np
+import OpenEXR
 import OpenImageIO as oiio
 
 from ssr_cl.errors import SsrError
@@ -75,8 +77,8 @@ CHANNEL_LAYOUT: tuple[str, ...] = (
 )  # fmt: skip
 
 #: Channels that stay float32 when writing with ``half=True`` (depth needs range and +inf
-#: where nothing was hit; material indices must be exact).
-FLOAT32_CHANNELS: frozenset[str] = frozenset({"Z", "id"})
+#: where nothing was hit, positions range far from the origin; material indices must be exact).
+FLOAT32_CHANNELS: frozenset[str] = frozenset({"Z", "P.X", "P.Y", "P.Z", "id"})
 
 #: Planar groups of the renderer and the channels they map to, in order.
 GROUPS: dict[str, tuple[str, ...]] = {
@@ -92,6 +94,14 @@ GROUPS: dict[str, tuple[str, ...]] = {
     "ref": ("ref.R", "ref.G", "ref.B", "ref.A"),
 }
 
+#: ``--compression`` names -> OpenEXR's compressions
+_COMPRESSIONS = {
+    "none": OpenEXR.NO_COMPRESSION, "rle": OpenEXR.RLE_COMPRESSION, "zips": OpenEXR.ZIPS_COMPRESSION,
+    "zip": OpenEXR.ZIP_COMPRESSION, "piz": OpenEXR.PIZ_COMPRESSION, "pxr24": OpenEXR.PXR24_COMPRESSION,
+    "b44": OpenEXR.B44_COMPRESSION, "b44a": OpenEXR.B44A_COMPRESSION, "dwaa": OpenEXR.DWAA_COMPRESSION,
+    "dwab": OpenEXR.DWAB_COMPRESSION,
+}
+
 NAMESPACE = "ssrcl"
 CAMERA_MATRICES = ("worldToCamera", "worldToNDC")
 
@@ -103,7 +113,8 @@ _INT32 = (-(2**31), 2**31 - 1)
 
 
 def channels_from_planes(planes: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
-    """Split planar groups into named ``(H, W)`` float32 channels.
+    """Split planar groups into named ``(H, W)`` float32 channels (float16 groups stay float16:
+    a ``--half`` read-back, written as they are).
 
     ``planes`` maps a group of :data:`GROUPS` to an array ``(C, H, W)``, or ``(H, W)`` for the
     one-channel groups ``depth`` and ``id``. C is the group's channel count; the four-channel
@@ -130,8 +141,9 @@ def channels_from_planes(planes: Mapping[str, np.ndarray]) -> dict[str, np.ndarr
             shape = a.shape[1:]
         elif a.shape[1:] != shape:
             raise ValueError(f"channel group {group!r} is {a.shape[1:]}, others are {shape}")
+        keep = a.dtype if a.dtype in (np.float16, np.float32) else np.float32  # half stays half
         for name, plane in zip(names, a):
-            out[name] = np.ascontiguousarray(plane, dtype=np.float32)
+            out[name] = np.ascontiguousarray(plane, dtype=keep)
     return out
 
 
@@ -356,13 +368,20 @@ def write_exr(
     channels: Mapping[str, np.ndarray],
     header: Mapping[str, Any] | None = None,
     half: bool = False,
+    compression: str = "zip",
+    threads: int = 0,
 ) -> None:
     """Write ``channels`` (``name -> (H, W)`` array) and ``header`` to the EXR file ``path``.
 
     Channels are written in :data:`CHANNEL_LAYOUT` order, unknown names appended after,
-    sorted; any name is allowed. Pixels are float32, ZIP-compressed, scanline. With
-    ``half=True`` every channel is stored as half float **except** ``Z`` and ``id``
-    (:data:`FLOAT32_CHANNELS`), which stay float32; half keeps ~3 significant digits
+    sorted; any name is allowed. Pixels are float32, ``compression``-compressed (an OpenEXR
+    name: ``zip``, ``piz``, ``dwaa``, ``none``...), scanline, written by OpenEXR's own Python
+    binding from the planar arrays (OpenImageIO's writer interleaves them into one buffer
+    and, with mixed half/float channels, converts each channel pixel by pixel: 2-3x slower,
+    docs/results.md "Output path"); ``threads`` > 0 sets OpenEXR's thread pool (process-wide)
+    to that many threads, 0 leaves it. With ``half=True`` every channel
+    is stored as half float **except** ``Z``, ``P.*`` and ``id`` (:data:`FLOAT32_CHANNELS`),
+    which stay float32; half keeps ~3 significant digits
     (relative error <= 2**-11) and overflows to inf above 65504. ``header`` is described in the
     module docstring (camera matrices in our column-vector convention, the rest under
     ``ssrcl:``). Atomic: the file appears complete or not at all.
@@ -378,20 +397,60 @@ def write_exr(
     for name, plane in zip(names, planes):
         if plane.ndim != 2 or plane.shape != shape or 0 in plane.shape:
             raise ValueError(f"channel {name!r} is {plane.shape}, expected (H, W) = {shape}")
+    if compression not in _COMPRESSIONS:
+        raise ValueError(f"unknown EXR compression {compression!r} (known: {', '.join(_COMPRESSIONS)})")
     attrs = _header_attributes(header)  # validate before touching the disk
 
-    height, width = shape
-    spec = oiio.ImageSpec(width, height, len(names), oiio.TypeFloat)
-    spec.channelnames = tuple(names)
-    if half:
-        spec.channelformats = tuple(
-            oiio.TypeFloat if n in FLOAT32_CHANNELS else oiio.TypeHalf for n in names
-        )
-    spec.attribute("compression", "zip")
+    # planar channels as they are (float32 views, no interleaving copy); half channels from
+    # float16 arrays, so that no per-channel format conversion runs in the library
+    pixels = {}
+    for name, plane in zip(names, planes):
+        dtype = np.float16 if half and name not in FLOAT32_CHANNELS else np.float32
+        pixels[name] = np.ascontiguousarray(plane, dtype=dtype)
+    exr_header = {"compression": _COMPRESSIONS[compression], "type": OpenEXR.scanlineimage}
     for name, typedesc, value in attrs:
-        spec.attribute(name, typedesc, value)
-    pixels = np.stack(planes, axis=-1).astype(np.float32, copy=False)  # (H, W, C)
-    _atomic_write(path, ".exr", spec, np.ascontiguousarray(pixels), "EXR")
+        if typedesc == oiio.TypeMatrix44:
+            exr_header[name] = np.asarray(value, dtype=np.float32).reshape(4, 4)
+        elif typedesc == oiio.TypeInt:
+            exr_header[name] = int(value)
+        elif typedesc == oiio.TypeFloat:
+            exr_header[name] = float(value)
+        elif typedesc == oiio.TypeString:
+            exr_header[name] = str(value)
+        else:  # a type _header_attributes learnt later: say so rather than write it wrong
+            raise ValueError(f"header {name!r}: no OpenEXR attribute for {typedesc}")
+    _atomic_write_exr(path, exr_header, pixels, threads)
+
+
+def _openexr_write(tmp: str, header: dict, pixels: dict, threads: int) -> None:
+    """OpenEXR's own writer: one scanline part of planar numpy channels (their dtypes are the
+    file's pixel types). ``threads`` > 0 sets OpenEXR's (process-wide) thread pool."""
+    if threads and OpenEXR.global_thread_count() != threads:
+        OpenEXR.set_global_thread_count(int(threads))
+    with OpenEXR.File(header, pixels) as f:
+        f.write(tmp)
+
+
+def _atomic_write_exr(path, header: dict, pixels: dict, threads: int) -> None:
+    path = os.fspath(path)
+    if os.path.isdir(path):
+        raise SsrError(f"cannot write EXR {path}: it is a directory")
+    tmp = None
+    try:
+        tmp = _temp_path(path, ".exr")
+        _openexr_write(tmp, header, pixels, threads)
+        os.replace(tmp, path)
+        tmp = None
+    except OSError as e:
+        raise SsrError(f"cannot write EXR {path}: {_one_line(e.strerror or e)}") from e
+    except Exception as e:  # an OpenEXR error (a full disk, a bad attribute)
+        raise SsrError(f"cannot write EXR {path}: {_one_line(e)}") from e
+    finally:  # also on KeyboardInterrupt: remove what is half-written
+        if tmp is not None:
+            try:
+                os.remove(tmp)
+            except OSError:
+                pass
 
 
 def read_exr(path) -> tuple[dict[str, np.ndarray], dict[str, Any]]:

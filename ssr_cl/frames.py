@@ -18,21 +18,55 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from ssr_cl.exr import GROUPS, channels_from_planes, frame_path, write_exr, write_preview
+from ssr_cl.errors import SsrError
+from ssr_cl.aov import AOV_GROUPS, resolve
+from ssr_cl.exr import FLOAT32_CHANNELS, GROUPS, channels_from_planes, frame_path, write_exr, write_preview
 
-# render image name -> EXR channel group (exr.GROUPS)
-_GROUP_OF = {"material": "id"}
 
-
-def frame_channels(frame) -> dict[str, np.ndarray]:
-    """Every contract channel of one frame; SSR channels are zero where no SSR pass ran."""
-    images = dict(frame.images)
-    h, w = images["depth"].shape
-    if "ssr" not in images:
-        images["ssr"] = np.zeros((4, h, w), np.float32)
-    planes = {_GROUP_OF.get(k, k): v.astype(np.float32) for k, v in images.items()
-              if _GROUP_OF.get(k, k) in GROUPS}  # debug images (prim, ssr_status...) stay out
+def frame_channels(frame, groups=None) -> dict[str, np.ndarray]:
+    """The EXR channels of the ``--aov`` groups ``groups`` (default: every contract group but
+    ``ref``, and ``ref`` when the frame has it); SSR channels are zero where no SSR pass ran.
+    Float32 images are passed on as they are (views, no copy); debug images stay out."""
+    images = frame.images
+    if groups is None:
+        groups = resolve(None, "ref" in images)
+    h, w = frame.camera.height, frame.camera.width
+    planes = {}
+    for group in groups:
+        image, exr_group = AOV_GROUPS[group]
+        if image in images:
+            a = np.asarray(images[image])  # float32, or float16 read back for --half: as it is
+            planes[exr_group] = a if a.dtype in (np.float16, np.float32) else a.astype(np.float32)
+        elif group == "ssr":
+            planes[exr_group] = np.zeros((4, h, w), np.float32)
+        else:
+            raise ValueError(f"frame has no {image!r} image for the output group {group!r}")
     return channels_from_planes(planes)
+
+
+def half_images(settings) -> tuple[str, ...]:
+    """The images a ``--half`` render reads back as float16 (converted on the device): those of
+    its groups with no channel that stays float32 (``exr.FLOAT32_CHANNELS``)."""
+    if not settings.half:
+        return ()
+    return tuple(AOV_GROUPS[g][0] for g in settings.output_groups
+                 if not FLOAT32_CHANNELS & set(GROUPS[AOV_GROUPS[g][1]]))
+
+
+def render_channels(scene, settings=None, roles=None) -> dict[str, np.ndarray]:
+    """One frame of ``scene`` as the EXR would hold it: channel name -> ``(H, W)`` float32, the
+    ``--aov`` groups of ``settings`` only (read back only those). ``roles``: the devices
+    (default: the auto choice)."""
+    from ssr_cl import devices
+    from ssr_cl.schedules import make_renderer
+    from ssr_cl.settings import RenderSettings
+
+    settings = settings or RenderSettings()
+    roles = roles or devices.choose_roles(devices.list_devices(), None, None)
+    renderer = make_renderer(scene, settings, roles)
+    for _, frame in renderer.frames(1):
+        return frame_channels(frame.wait(), settings.output_groups)
+    raise SsrError("the renderer returned no frame")
 
 
 def _without_none(value):
@@ -75,44 +109,65 @@ def frame_header(frame, settings, roles) -> dict:
         "mode": settings.mode,
         **placed,
         "passes": ",".join(frame.passes),
+        "aov": ",".join(settings.output_groups),
         "time_ms": {k: float(v) for k, v in frame.timings_ms.items()},
         **extra,
     })
 
 
-def write_frame(path, frame, settings, roles, preview=None) -> None:
-    write_exr(path, frame_channels(frame), frame_header(frame, settings, roles), half=settings.half)
+def write_frame(path, frame, settings, roles, preview=None, exr_threads: int = 0) -> None:
+    frame.wait()
+    write_exr(path, frame_channels(frame, settings.output_groups), frame_header(frame, settings, roles),
+              half=settings.half, compression=settings.compression, threads=exr_threads)
     if preview:
+        if "beauty" not in frame.images:
+            raise SsrError(f"--preview {preview}: the beauty is not an --aov group of this render")
         write_preview(preview, frame.images["beauty"][:3])
 
 
 class FrameWriter:
-    """Writes frames on a background thread, in order, so that file I/O overlaps rendering.
+    """Writes frames on ``writers`` background threads, so that file I/O overlaps rendering
+    and several files are compressed at once (OpenImageIO releases the GIL while it writes).
 
-    At most ``depth`` frames wait in the queue (the renderer blocks beyond that); the first
-    error stops the writer and is raised again by ``submit`` or ``close``.
+    A frame may come with its read-back still pending (``Frame.wait``) and its images in a
+    read-back ring slot: the writer waits, writes and gives the slot back (``Frame.release``),
+    also after a failure. At most ``depth`` frames wait in the queue (the renderer blocks
+    beyond that; the ring's slots bound memory too). The first error stops the writers (what
+    is queued is released, not written) and is raised again by ``submit`` or ``close``.
+    ``writers`` threads finish files in any order; each file is still atomic.
     """
 
-    def __init__(self, settings, roles, trace=None, depth: int = 2):
+    def __init__(self, settings, roles, trace=None, depth: int = 2, writers: int = 1, exr_threads: int = 0):
+        """``exr_threads`` > 0: OpenEXR's (process-wide) thread pool for the encoding."""
         self.settings, self.roles, self.trace = settings, roles, trace
+        self.exr_threads = exr_threads
         self._queue: queue.Queue = queue.Queue(maxsize=depth)
         self._error: BaseException | None = None
-        self._thread = threading.Thread(target=self._work, name="ssr-cl-writer", daemon=True)
-        self._thread.start()
+        self._threads = [threading.Thread(target=self._work, args=(i,), name=f"ssr-cl-writer-{i}", daemon=True)
+                         for i in range(max(1, writers))]
+        for thread in self._threads:
+            thread.start()
 
-    def _work(self) -> None:
+    def _work(self, number: int) -> None:
+        track = "host" if len(self._threads) == 1 else f"writer {number}"  # one trace track a thread
         while (job := self._queue.get()) is not None:
-            if self._error is not None:
-                continue  # drain after a failure; nothing more is written
             index, path, frame, preview = job
-            start = time.perf_counter_ns()
             try:
-                write_frame(path, frame, self.settings, self.roles, preview)
-            except BaseException as error:  # re-raised on the rendering thread
-                self._error = error
-            if self.trace is not None:
-                self.trace.add_span("host", f"write {Path(path).name}", start, time.perf_counter_ns(),
-                                    frame=index)
+                if self._error is not None:
+                    continue  # drain after a failure; nothing more is written
+                start = time.perf_counter_ns()
+                try:
+                    write_frame(path, frame, self.settings, self.roles, preview, self.exr_threads)
+                except BaseException as error:  # re-raised on the rendering thread
+                    self._error = self._error or error
+                if self.trace is not None:
+                    self.trace.add_span(track, f"write {Path(path).name}", start, time.perf_counter_ns(),
+                                        frame=index)
+            finally:
+                try:
+                    frame.release()
+                except BaseException as error:
+                    self._error = self._error or error
 
     def _check(self) -> None:
         if self._error is not None:
@@ -123,9 +178,17 @@ class FrameWriter:
         self._queue.put((index, path, frame, preview))
 
     def close(self) -> None:
-        self._queue.put(None)
-        self._thread.join()
+        for _ in self._threads:
+            self._queue.put(None)
+        for thread in self._threads:
+            thread.join()
         self._check()
+
+
+def ring_slots(writers: int, depth: int) -> int:
+    """Read-back slots a sequence needs so that only the writers hold the renderer back: one
+    a writer, one a queued frame, one for the frame being rendered."""
+    return writers + depth + 1
 
 
 def print_timings(frame, file=sys.stderr) -> None:
@@ -135,8 +198,9 @@ def print_timings(frame, file=sys.stderr) -> None:
     tqdm.write(f"times: {parts}", file=file)
 
 
-def frame_complete(path, width: int, height: int) -> bool:
-    """Whether ``path`` is a finished EXR of this size: it exists and reads back in full."""
+def frame_complete(path, width: int, height: int, groups=None) -> bool:
+    """Whether ``path`` is a finished EXR of this size: it exists, reads back in full and holds
+    the channels of the ``--aov`` groups ``groups`` (default: the beauty)."""
     from ssr_cl.errors import SsrError
     from ssr_cl.exr import read_exr
 
@@ -146,7 +210,8 @@ def frame_complete(path, width: int, height: int) -> bool:
         channels, _ = read_exr(path)
     except SsrError:
         return False
-    return "R" in channels and channels["R"].shape == (height, width)
+    names = [c for g in (groups or ("beauty",)) for c in GROUPS[AOV_GROUPS[g][1]]]
+    return bool(names) and all(n in channels and channels[n].shape == (height, width) for n in names)
 
 
 def _own_temporaries(output: Path, preview, trace, frames: int) -> list[Path]:
@@ -186,13 +251,13 @@ def _own_temporaries(output: Path, preview, trace, frames: int) -> list[Path]:
     return found
 
 
-def _complete_frames(output: Path, frames: int, width: int, height: int) -> set[int]:
-    """Indices of the frames already on disk in full: found by listing the folder, so the
-    cost follows the files there, not ``frames``."""
+def _complete_frames(output: Path, frames: int, width: int, height: int, groups=None) -> set[int]:
+    """Indices of the frames already on disk in full (with the ``--aov`` groups ``groups``):
+    found by listing the folder, so the cost follows the files there, not ``frames``."""
     from ssr_cl.exr import frame_name_pattern
 
     if frames == 1:
-        return {0} if frame_complete(output, width, height) else set()
+        return {0} if frame_complete(output, width, height, groups) else set()
     pattern = frame_name_pattern(output, frames)
     suffix = len(output.suffix)
     done = set()
@@ -204,13 +269,13 @@ def _complete_frames(output: Path, frames: int, width: int, height: int) -> set[
         if pattern.match(entry.name):
             stem = entry.name[: len(entry.name) - suffix] if suffix else entry.name
             index = int(stem.rsplit(".", 1)[1])
-            if index < frames and frame_complete(entry.path, width, height):
+            if index < frames and frame_complete(entry.path, width, height, groups):
                 done.add(index)
     return done
 
 
 def render_to_files(scene, settings, roles, output: Path, frames: int = 1, preview=None,
-                    trace=None, verbose=False, resume=False) -> list:
+                    trace=None, verbose=False, resume=False, writers: int = 1, depth: int = 1) -> list:
     """Render ``frames`` frames of ``scene`` to ``output`` (numbered when ``frames > 1``).
 
     The whole camera path is checked first (``Scene.check_path``): a bad frame fails before
@@ -224,6 +289,9 @@ def render_to_files(scene, settings, roles, output: Path, frames: int = 1, previ
     one; when none is missing nothing is rendered. Frames before a missing one are still
     rendered (not written): the schedules render a sequence in order, and a lag-1 hybrid frame
     needs its predecessor's reflection. Returns the paths written by this call.
+
+    Frames are read back into a ring of pinned host images (``ring_slots(writers, depth)``)
+    and written by ``writers`` threads, ``depth`` frames queued between them and the renderer.
     """
     from ssr_cl.errors import SsrError
     from ssr_cl.output_lock import OutputLock
@@ -251,7 +319,8 @@ def render_to_files(scene, settings, roles, output: Path, frames: int = 1, previ
                     stale.unlink()
                 except OSError:
                     pass
-            complete = _complete_frames(output, frames, scene.camera.width, scene.camera.height)
+            complete = _complete_frames(output, frames, scene.camera.width, scene.camera.height,
+                                        settings.output_groups)
             while last >= 0 and last in complete:
                 last -= 1
             if verbose:
@@ -259,16 +328,17 @@ def render_to_files(scene, settings, roles, output: Path, frames: int = 1, previ
             if last < 0:
                 return []
         return _render_frames(scene, settings, roles, frames, path_of, complete, last, preview, trace,
-                              verbose, make_renderer)
+                              verbose, make_renderer, writers, depth)
     finally:
         if lock is not None:
             lock.release()
 
 
 def _render_frames(scene, settings, roles, frames, path_of, complete, last, preview, trace, verbose,
-                   make_renderer) -> list:
+                   make_renderer, writers: int, depth: int) -> list:
     renderer = make_renderer(scene, settings, roles)
-    writer = FrameWriter(settings, roles, renderer.trace)
+    renderer.read_into_ring(min(frames, ring_slots(writers, depth)), half_images(settings))  # a still: 1
+    writer = FrameWriter(settings, roles, renderer.trace, depth=depth, writers=writers)
     written = []
     progress = tqdm(total=frames, desc="frames", unit="frame", disable=frames == 1, file=sys.stderr)
     try:
@@ -276,10 +346,13 @@ def _render_frames(scene, settings, roles, frames, path_of, complete, last, prev
             if index not in complete:
                 path = path_of(index)
                 png = preview if frames == 1 or not preview else frame_path(preview, index, frames)
+                if verbose:
+                    frame.wait()
+                    print_timings(frame)
                 writer.submit(index, path, frame, png)
                 written.append(path)
-            if verbose:
-                print_timings(frame)
+            else:
+                frame.release()
             progress.update(1)
             if index >= last:
                 break  # the rest is complete already (resume)
