@@ -14,6 +14,7 @@ from pathlib import Path
 
 from ssr_cl import __version__
 from ssr_cl.errors import SsrError, UsageError
+from ssr_cl.farm import FarmOptions
 from ssr_cl.ssr_methods import METHODS
 
 PROG = "ssr-cl"
@@ -56,12 +57,19 @@ def build_parser() -> argparse.ArgumentParser:
                         help="on a CPU-only machine, run the two devices on separate cores (PoCL basic + pthread)")
     common.add_argument("--main-device", metavar="SPEC", help="P:D, a name substring, gpu, cpu, igpu or dgpu")
     common.add_argument("--ssr-device", metavar="SPEC", help="the device of the SSR pass (same SPEC forms)")
+    farm = _Parser(add_help=False)
+    farm.add_argument("--workers", type=_positive_int, metavar="N",
+                      help="spread the frames (or sweep points) over a local Dask cluster of N worker processes")
+    farm.add_argument("--scheduler", metavar="ADDRESS",
+                      help="use the Dask cluster of this scheduler (tcp://HOST:8786) instead")
+    farm.add_argument("--chunk", type=_positive_int, metavar="N",
+                      help="with --workers/--scheduler: frames a task (default: about two tasks a worker, at most 16)")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
     dev = sub.add_parser("devices", parents=[common], help="list OpenCL devices and the auto roles")
     dev.add_argument("--json", action="store_true", help="machine-readable output")
 
-    ren = sub.add_parser("render", parents=[common], help="render a scene to a multi-channel EXR")
+    ren = sub.add_parser("render", parents=[common, farm], help="render a scene to a multi-channel EXR")
     ren.add_argument("scene", help="a scene .toml, or a .glb/.gltf/.obj/.ply mesh")
     ren.add_argument("-o", "--output", required=True, help="output .exr path")
     ren.add_argument("--width", type=_positive_int)
@@ -97,7 +105,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     from ssr_cl.sweep import add_sweep_parser
 
-    add_sweep_parser(sub, parents=[common])
+    add_sweep_parser(sub, parents=[common, farm])
     return parser
 
 
@@ -166,6 +174,9 @@ def cmd_render(args) -> int:
     from ssr_cl.graph.placement import parse_place
 
     parse_place(args.place)  # a malformed --place fails before anything is loaded
+    farm = FarmOptions.from_args(args)
+    if farm is not None:
+        return _render_on_cluster(args, output, farm)
     scene = load_scene(args.scene).with_size(args.width, args.height)
     devices, found, roles = _open_roles(args)
     place, roles = _placement(args, found, roles, hybrid=args.mode != "single")
@@ -178,6 +189,25 @@ def cmd_render(args) -> int:
               file=sys.stderr)
     render_to_files(scene, settings, roles, output, frames=args.frames, preview=args.preview,
                     trace=args.trace, verbose=args.verbose, resume=args.resume)
+    return 0
+
+
+def _render_on_cluster(args, output: Path, farm) -> int:
+    """``render --frames N --workers/--scheduler``: the devices are opened on the workers."""
+    from ssr_cl import farm as dask_farm
+    from ssr_cl.scene import load_scene
+    from ssr_cl.settings import RenderSettings
+
+    if args.trace:
+        raise UsageError("--trace: not with --workers/--scheduler (each worker has its own clock)")
+    settings = RenderSettings(
+        mode=args.mode, ssr_method=args.ssr_method, ssr=_ssr_params(args),
+        reference=args.reference, lag=args.lag, half=args.half, adapt=args.adapt,
+    )
+    dask_farm.check_sequence_settings(settings, args.frames)
+    scene = load_scene(args.scene).with_size(args.width, args.height)
+    dask_farm.render_sequence(scene, settings, dask_farm.DeviceFlags.from_args(args), output, args.frames,
+                              farm, preview=args.preview, resume=args.resume)
     return 0
 
 
@@ -215,7 +245,13 @@ def cmd_plan(args) -> int:
 def cmd_sweep(args) -> int:
     from ssr_cl.sweep import cmd_sweep as run
 
-    return run(args)
+    farm = FarmOptions.from_args(args)
+    if farm is None:
+        return run(args)
+    from ssr_cl import farm as dask_farm
+
+    flags = dask_farm.DeviceFlags.from_args(args)
+    return run(args, lambda scene, grid, methods: dask_farm.sweep_on_cluster(scene, flags, grid, methods, farm))
 
 
 COMMANDS = {"devices": cmd_devices, "render": cmd_render, "plan": cmd_plan, "sweep": cmd_sweep}

@@ -151,10 +151,12 @@ class SingleSchedule(Schedule):
     def render(self, camera=None, k: int = -1) -> Frame:
         return self._render(k, camera or self.scene.camera, "single", 0)
 
-    def frames(self, n: int):
+    def frames(self, n: int, start: int = 0, stop: int | None = None):
+        """Frames ``start .. stop - 1`` (default all) of an ``n``-frame sequence, in order; a
+        farm chunk (``ssr_cl.farm``) renders a part of the sequence this way."""
         lag = self.settings.lag if self.settings.lag is not None else (0 if n == 1 else 1)
         try:
-            for index in range(n):
+            for index in range(start, n if stop is None else stop):
                 frame = self._render(index, self.scene.camera_at(index, n), "single", lag)
                 self.frame_ms.append(frame.timings_ms["frame_wall"])
                 yield index, frame
@@ -201,12 +203,13 @@ class HybridSchedule(Schedule):
 
     # ------------------------------------------------------------------ frames
 
-    def frames(self, n: int, lag: int | None = None):
-        """Render ``n`` frames along the camera path; yields (index, Frame) in order."""
+    def frames(self, n: int, lag: int | None = None, start: int = 0, stop: int | None = None):
+        """Render frames ``start .. stop - 1`` (default all) of an ``n``-frame sequence along the
+        camera path; yields (index, Frame) in order. At lag 1 frame ``start`` has no reflection."""
         lag = self.settings.lag if lag is None else lag
         self.lag = (0 if n == 1 else 1) if lag is None else lag
         try:
-            for k in range(n):
+            for k in range(start, n if stop is None else stop):
                 yield k, self.render_frame(k, self.scene.camera_at(k, n), self.lag)
         finally:
             self.drain()

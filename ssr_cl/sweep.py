@@ -268,6 +268,92 @@ def _point_row(method, point, samples, out, env, mask, ref_rgb, ref_vis, ref_px,
     return row, refl
 
 
+class SweepSession:
+    """What a sweep renders once on one device (G-buffer, lighting, pack, the ray-traced
+    reference, the masks), and the row of any grid point from it. ``run_sweep`` makes one; on
+    Dask (``ssr_cl.farm``) each worker keeps one for the whole sweep."""
+
+    def __init__(self, scene, device, base=None):
+        from ssr_cl.render import SingleDeviceRenderer
+        from ssr_cl.settings import RenderSettings
+        from ssr_cl.ssr_params import SsrParams
+
+        self.scene = scene
+        self.base = base = base or SsrParams()
+        self.dev = dev = _open(device)
+        self.settings = settings = RenderSettings(reference=True, ssr=base)
+        t0 = time.perf_counter()
+        renderer = SingleDeviceRenderer(dev, scene, settings)
+        self.frame = frame = renderer.render()
+        self.setup_s = time.perf_counter() - t0
+        self.w, self.h = renderer.width, renderer.height
+        images = frame.images
+        self.env = np.asarray(scene.environment.color, np.float64)
+        depth, orm = images["depth"], images["orm"]
+        geometry = np.isfinite(depth) & (depth > 0)
+        self.mask = geometry & (orm[1] < settings.roughness_cutoff)
+        self.ref_linear = images["ref"][:3].astype(np.float64)
+        self.ref_rgb = tonemap(self.ref_linear)
+        self.ref_vis = images["ref"][3] > 0.5
+        t0 = time.perf_counter()
+        self.ref_px = _reference_hits(scene, images, frame.camera, self.mask)
+        self.ref_hits_s = time.perf_counter() - t0
+        self.runner = _SsrRunner(renderer.stage, self.w, self.h)
+
+    def build_seconds(self, method: str) -> dict:
+        return self.runner.build_seconds(method)
+
+    def _row(self, method, point, grid, conv_refl):
+        params = self.base.replace(**{k: v for k, v in point.items() if k != "converged"})
+        samples = self.runner.time(method, params, grid.warmup, grid.repeats)
+        out = self.runner.outputs(method, params)
+        return _point_row(method, point, samples, out, self.env, self.mask, self.ref_rgb, self.ref_vis,
+                          self.ref_px, conv_refl, self.ref_linear)
+
+    def converged(self, method: str, grid: "SweepGrid") -> tuple[dict, np.ndarray]:
+        """The converged point's row and its tone-mapped reflection (every other point of the
+        method is compared with it)."""
+        row, conv_refl = self._row(method, dict(_converged(method), converged=True), grid, None)
+        row["conv"] = {"rmse": 0.0, "psnr": INF, "ssim": 1.0, "pixels": int(self.mask.sum())}
+        return row, conv_refl
+
+    def point(self, method: str, point: dict, grid: "SweepGrid", conv_refl) -> dict:
+        return self._row(method, point, grid, conv_refl)[0]
+
+    def meta(self, grid: "SweepGrid", builds: dict) -> dict:
+        from ssr_cl.metrics import flip
+
+        dev, mask, ref_vis = self.dev, self.mask, self.ref_vis
+        return {
+            "scene": str(self.scene.source),
+            "width": self.w, "height": self.h,
+            "device": dev.info.label if hasattr(dev, "info") else str(dev),
+            "platform_version": dev.info.cl_device.platform.version.strip() if hasattr(dev, "info") else None,
+            "reflective_pixels": int(mask.sum()),
+            "visible_rate": float(ref_vis[mask].mean()) if mask.any() else 0.0,
+            "roughness_cutoff": self.settings.roughness_cutoff,
+            "metric_space": "tonemap x/(1+x), data range 1",
+            "false_hit_test": (f"ref.A == 0 or > {FALSE_HIT_PX:g} px from the Embree hit"
+                               if self.ref_px is not None else "ref.A == 0 (Embree not installed)"),
+            "flip": flip(np.zeros((3, 3, 3)), np.zeros((3, 3, 3))) is not None,
+            "base_params": self.base.as_dict(),
+            "setup_s": self.setup_s,
+            "reference_hits_s": self.ref_hits_s,
+            "build_s": builds,
+            "grid": dataclasses.asdict(grid),
+            "frame_timings_ms": dict(self.frame.timings_ms),
+        }
+
+
+def finish_rows(rows: list[dict], meta: dict) -> list[dict]:
+    """Mark the Pareto front and put ``meta`` on the first row (the rows in sweep order)."""
+    front = pareto_front(rows)
+    for i, row in enumerate(rows):
+        row["pareto"] = i in front
+    rows[0]["meta"] = meta
+    return rows
+
+
 def run_sweep(scene, device, grid: SweepGrid | None = None, methods: Sequence[str] = ("linear", "dda"),
               base=None, progress: Callable[[str], None] | None = None) -> list[dict]:
     """Rows of the sweep (module docstring), the converged point of each method first.
@@ -276,81 +362,22 @@ def run_sweep(scene, device, grid: SweepGrid | None = None, methods: Sequence[st
     the grid varies (other fields: thickness, fades, refinement...), default ``SsrParams()``.
     Each row carries ``meta`` only on the first row: scene, size, device, masks, build times.
     """
-    from ssr_cl.ssr_params import SsrParams
-    from ssr_cl.render import SingleDeviceRenderer
-    from ssr_cl.settings import RenderSettings
-
     grid = grid or SweepGrid()
-    base = base or SsrParams()
     say = progress or (lambda s: None)
-    dev = _open(device)
-    settings = RenderSettings(reference=True, ssr=base)
-    t0 = time.perf_counter()
-    renderer = SingleDeviceRenderer(dev, scene, settings)
-    frame = renderer.render()
-    setup_s = time.perf_counter() - t0
-    w, h = renderer.width, renderer.height
-    images = frame.images
-    env = np.asarray(scene.environment.color, np.float64)
-    depth, orm = images["depth"], images["orm"]
-    geometry = np.isfinite(depth) & (depth > 0)
-    mask = geometry & (orm[1] < settings.roughness_cutoff)
-    ref_linear = images["ref"][:3].astype(np.float64)
-    ref_rgb = tonemap(ref_linear)
-    ref_vis = images["ref"][3] > 0.5
-    t0 = time.perf_counter()
-    ref_px = _reference_hits(scene, images, frame.camera, mask)
-    ref_hits_s = time.perf_counter() - t0
-    runner = _SsrRunner(renderer.stage, w, h)
-
+    session = SweepSession(scene, device, base)
     rows: list[dict] = []
     builds = {}
     for method in methods:
-        builds[method] = runner.build_seconds(method)
-        conv_point = dict(_converged(method), converged=True)
-        params = base.replace(**{k: v for k, v in conv_point.items() if k != "converged"})
-        samples = runner.time(method, params, grid.warmup, grid.repeats)
-        out = runner.outputs(method, params)
-        row, conv_refl = _point_row(method, conv_point, samples, out, env, mask, ref_rgb, ref_vis,
-                                    ref_px, None, ref_linear)
-        row["conv"] = {"rmse": 0.0, "psnr": INF, "ssim": 1.0, "pixels": int(mask.sum())}
+        builds[method] = session.build_seconds(method)
+        row, conv_refl = session.converged(method, grid)
         rows.append(row)
         say(f"{method} converged: {row['time_ms']:.1f} ms, rmse vs ref {row['ref']['rmse']:.4f}")
         points = grid.points(method)
         for i, point in enumerate(points):
-            params = base.replace(**point)
-            samples = runner.time(method, params, grid.warmup, grid.repeats)
-            out = runner.outputs(method, params)
-            row, _ = _point_row(method, point, samples, out, env, mask, ref_rgb, ref_vis, ref_px,
-                                conv_refl, ref_linear)
-            rows.append(row)
+            rows.append(session.point(method, point, grid, conv_refl))
             if (i + 1) % 10 == 0 or i + 1 == len(points):
                 say(f"{method}: {i + 1}/{len(points)} points")
-    front = pareto_front(rows)
-    for i, row in enumerate(rows):
-        row["pareto"] = i in front
-    from ssr_cl.metrics import flip
-
-    rows[0]["meta"] = {
-        "scene": str(scene.source),
-        "width": w, "height": h,
-        "device": dev.info.label if hasattr(dev, "info") else str(dev),
-        "platform_version": dev.info.cl_device.platform.version.strip() if hasattr(dev, "info") else None,
-        "reflective_pixels": int(mask.sum()),
-        "visible_rate": float(ref_vis[mask].mean()) if mask.any() else 0.0,
-        "roughness_cutoff": settings.roughness_cutoff,
-        "metric_space": "tonemap x/(1+x), data range 1",
-        "false_hit_test": (f"ref.A == 0 or > {FALSE_HIT_PX:g} px from the Embree hit"
-                           if ref_px is not None else "ref.A == 0 (Embree not installed)"),
-        "flip": flip(np.zeros((3, 3, 3)), np.zeros((3, 3, 3))) is not None,
-        "base_params": base.as_dict(),
-        "setup_s": setup_s,
-        "reference_hits_s": ref_hits_s,
-        "build_s": builds,
-        "grid": dataclasses.asdict(grid),
-        "frame_timings_ms": dict(frame.timings_ms),
-    }
-    return rows
+    return finish_rows(rows, session.meta(grid, builds))
 
 
 # --------------------------------------------------------------------------------------------
@@ -520,7 +547,9 @@ def _pick_device(args):
     return devices.Device.open(info)
 
 
-def cmd_sweep(args) -> int:
+def cmd_sweep(args, rows_of: Callable | None = None) -> int:
+    """``ssr-cl sweep``; ``rows_of(scene, grid, methods)``, when given, computes the rows instead
+    of ``run_sweep`` on one device (``cli`` passes ``farm.sweep_on_cluster`` for Dask)."""
     from ssr_cl.errors import UsageError
     from ssr_cl.ssr_methods import METHODS
     from ssr_cl.scene import load_scene
@@ -537,8 +566,11 @@ def cmd_sweep(args) -> int:
     if args.repeats:
         grid = dataclasses.replace(grid, repeats=max(1, args.repeats))
     scene = load_scene(args.scene).with_size(w, h)
-    device = _pick_device(args)
-    rows = run_sweep(scene, device, grid, methods, progress=lambda s: print(f"sweep: {s}", file=sys.stderr))
+    if rows_of is not None:  # --workers/--scheduler: the rows come from a Dask cluster
+        rows = rows_of(scene, grid, methods)
+    else:
+        device = _pick_device(args)
+        rows = run_sweep(scene, device, grid, methods, progress=lambda s: print(f"sweep: {s}", file=sys.stderr))
     stem = Path(args.output)
     stem.parent.mkdir(parents=True, exist_ok=True)
     data = {"rows": rows, "targets": target_check(rows)}
