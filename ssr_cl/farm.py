@@ -167,7 +167,8 @@ def local_cluster(workers: int, cpu_split: bool = False, dashboard: bool = False
     distributed = _import_distributed()
     return distributed.LocalCluster(
         n_workers=workers, threads_per_worker=1, processes=True,
-        dashboard_address=":0" if dashboard else None,
+        dashboard_address=":0",  # the scheduler's HTTP server always runs: on a free port
+        scheduler_kwargs={"dashboard": dashboard},  # the bokeh pages only when asked for
         env=pocl_thread_env(workers, cpu_split=cpu_split),
         silence_logs=logging.ERROR)
 
@@ -200,8 +201,10 @@ def connect(options: FarmOptions, cpu_split: bool = False, say=None):
                                f"{NO_WORKER_TIMEOUT_S:g} s") from None
         if options.verbose:
             n = len(client.scheduler_info().get("workers", {}))
-            served = "dashboard" in (client.scheduler_info().get("services") or {})
-            where = client.dashboard_link if served else "not served (pip install bokeh)"
+            import importlib.util
+
+            local_without_bokeh = options.scheduler is None and importlib.util.find_spec("bokeh") is None
+            where = "not served (pip install bokeh)" if local_without_bokeh else client.dashboard_link
             say(f"dask: {n} worker{'s' if n != 1 else ''} at {client.scheduler.address}, dashboard {where}")
         yield client
 
@@ -453,9 +456,7 @@ def render_sequence(scene, settings, flags: DeviceFlags, output, frames: int, op
     if lost:
         raise SsrError(f"frames {lost[:5]}{'...' if len(lost) > 5 else ''} were not written by any worker")
     if note:
-        from ssr_cl.log import warn
-
-        warn(note)
+        say(f"warning: {note}")
     written = sorted(i for r in results for i in r["written"])
     return [Path(frame_path(output, i, frames)) for i in written]
 
@@ -542,9 +543,7 @@ def sweep_on_cluster(scene, flags: DeviceFlags, grid, methods, options: FarmOpti
                 raise SsrError(f"sweep: a task of {method} returned {len(batch)} rows for {len(points)} points")
             rows.extend(batch)
     if note:
-        from ssr_cl.log import warn
-
-        warn(note)
+        say(f"warning: {note}")
     meta = dict(meta, build_s=builds,
                 farm={"workers": workers, "scheduler": options.scheduler or "local",
                       "note": "times are each worker's own"})
