@@ -355,8 +355,10 @@ def _make_renderer(job: SequenceJob, scene, bvh):
 
 def render_chunk(token: str, job: SequenceJob, shipped, start: int, stop: int) -> dict:
     """Task: write frames ``start .. stop - 1`` of the sequence (those not complete already),
-    rendering the frame before the first of them first at lag 1. Returns what it did."""
-    from ssr_cl.frames import frame_complete, write_frame
+    rendering the frame before the first of them first at lag 1. Returns what it did.
+    Files are written by ``frames.FrameWriter`` (a background thread), as in one process: an
+    EXR write takes longer than rendering the frame at small sizes."""
+    from ssr_cl.frames import FrameWriter, frame_complete
 
     scene, bvh = shipped
     renderer, settings, roles = _session(token, lambda: _make_renderer(job, scene, bvh))
@@ -370,12 +372,16 @@ def render_chunk(token: str, job: SequenceJob, shipped, start: int, stop: int) -
         first = todo[0]
         lead = first - 1 if job.lag == 1 and first > 0 else first
         wanted = set(todo)
-        for index, frame in renderer.frames(job.frames, start=lead, stop=todo[-1] + 1):
-            rendered += 1
-            if index in wanted:
-                png = None if not job.preview else str(_frame_preview(job, index))
-                write_frame(job.path(index), frame, settings, roles, png)
-                written.append(index)
+        writer = FrameWriter(settings, roles)
+        try:
+            for index, frame in renderer.frames(job.frames, start=lead, stop=todo[-1] + 1):
+                rendered += 1
+                if index in wanted:
+                    png = None if not job.preview else str(_frame_preview(job, index))
+                    writer.submit(index, job.path(index), frame, png)
+                    written.append(index)
+        finally:
+            writer.close()  # every submitted frame is on disk (or its error is raised) here
     return {"start": start, "stop": stop, "written": written, "found": found, "rendered": rendered,
             "seconds": time.perf_counter() - t0}
 
