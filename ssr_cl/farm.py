@@ -34,6 +34,7 @@ import logging
 import math
 import os
 import sys
+import threading
 import time
 import uuid
 from dataclasses import dataclass
@@ -289,19 +290,29 @@ def _sessions(worker) -> dict:
     return worker.__dict__.setdefault("_ssr_cl_sessions", {})
 
 
+_SESSIONS_LOCK = threading.Lock()
+
+
+@contextlib.contextmanager
 def _session(token: str, make):
-    """This worker's object for run ``token``, made by ``make()`` at its first task."""
+    """This worker's object for run ``token``, made by ``make()`` at its first task, held by
+    one task at a time: a worker started with several threads (``dask worker --nthreads 4``)
+    runs tasks side by side, and a renderer is not to be shared by two of them."""
     from distributed import get_worker
 
-    cache = _sessions(get_worker())
-    if token not in cache:
-        cache[token] = make()
-    return cache[token]
+    worker = get_worker()
+    with _SESSIONS_LOCK:
+        entry = _sessions(worker).setdefault(token, [None, threading.Lock()])
+    with entry[1]:
+        if entry[0] is None:
+            entry[0] = make()
+        yield entry[0]
 
 
 def _forget(token: str, dask_worker=None) -> bool:
     """Drop run ``token``'s renderer or sweep session (its OpenCL contexts) on a worker."""
-    return _sessions(dask_worker).pop(token, None) is not None
+    with _SESSIONS_LOCK:
+        return _sessions(dask_worker).pop(token, None) is not None
 
 
 def _open_roles(flags: DeviceFlags, hybrid: bool):
@@ -358,10 +369,14 @@ def render_chunk(token: str, job: SequenceJob, shipped, start: int, stop: int) -
     rendering the frame before the first of them first at lag 1. Returns what it did.
     Files are written by ``frames.FrameWriter`` (a background thread), as in one process: an
     EXR write takes longer than rendering the frame at small sizes."""
+    scene, bvh = shipped
+    with _session(token, lambda: _make_renderer(job, scene, bvh)) as (renderer, settings, roles):
+        return _render_chunk(job, renderer, settings, roles, scene, start, stop)
+
+
+def _render_chunk(job, renderer, settings, roles, scene, start, stop) -> dict:
     from ssr_cl.frames import FrameWriter, frame_complete
 
-    scene, bvh = shipped
-    renderer, settings, roles = _session(token, lambda: _make_renderer(job, scene, bvh))
     w, h = scene.camera.width, scene.camera.height
     found = [i for i in range(start, stop) if frame_complete(job.path(i), w, h)]
     todo = [i for i in range(start, stop) if i not in set(found)]
@@ -483,16 +498,16 @@ def _sweep_session(flags: DeviceFlags, scene):
 def sweep_converged(token: str, flags: DeviceFlags, scene, method: str, grid) -> dict:
     """Task: the converged row of ``method`` and its reflection (the other points' reference);
     the first task of a method on a worker also times its kernel builds."""
-    session = _session(token, lambda: _sweep_session(flags, scene))
-    builds = session.build_seconds(method)
-    row, refl = session.converged(method, grid)
-    return {"row": row, "refl": refl, "builds": builds, "meta": session.meta(grid, {})}
+    with _session(token, lambda: _sweep_session(flags, scene)) as session:
+        builds = session.build_seconds(method)
+        row, refl = session.converged(method, grid)
+        return {"row": row, "refl": refl, "builds": builds, "meta": session.meta(grid, {})}
 
 
 def sweep_points(token: str, flags: DeviceFlags, scene, method: str, points, grid, converged) -> list[dict]:
     """Task: the rows of ``points`` of ``method``, compared with the converged reflection."""
-    session = _session(token, lambda: _sweep_session(flags, scene))
-    return [session.point(method, p, grid, converged["refl"]) for p in points]
+    with _session(token, lambda: _sweep_session(flags, scene)) as session:
+        return [session.point(method, p, grid, converged["refl"]) for p in points]
 
 
 def sweep_on_cluster(scene, flags: DeviceFlags, grid, methods, options: FarmOptions, say=None) -> list[dict]:

@@ -182,6 +182,17 @@ def test_sequence_on_two_workers_equals_one_process(cluster, tmp_path, mode):
         assert header["ssr_source_frame"] == 1 and channels["ssr.A"].max() > 0
 
 
+def test_a_bad_device_flag_fails_on_the_worker_as_one_error(cluster, tmp_path):
+    from ssr_cl.errors import SsrError
+    from ssr_cl.settings import RenderSettings
+
+    opts = farm.FarmOptions(scheduler=cluster.scheduler_address)
+    with pytest.raises(SsrError, match="--main-device 'no-such-device'"):
+        farm.render_sequence(_scene(16, 16), RenderSettings(), farm.DeviceFlags(main_device="no-such-device"),
+                             tmp_path / "f.exr", 4, opts, say=lambda s: None)
+    assert not list(tmp_path.glob("*.exr"))
+
+
 def test_sweep_rows_on_two_workers_equal_one_process(cluster):
     import dataclasses
 
