@@ -7,9 +7,10 @@ one renderer (or one ``SweepSession``) a run, made at its first task and dropped
 so neither the scene nor the programs are rebuilt a task.
 
 - ``render --frames N``: the frames still to write go out in chunks of consecutive frames.
-  At lag 1 (the default of a sequence) a chunk first renders, and does not write, the frame
-  before it, so frame ``a`` merges the reflection of frame ``a - 1`` as in the one-process run
-  and every written frame equals that run's bit for bit. Workers write the EXRs themselves
+  At lag 1 (the default of a sequence) a chunk whose plan has a history edge (hybrid) first
+  renders, and does not write, the frame before it, so frame ``a`` merges the reflection of
+  frame ``a - 1`` as in the one-process run and every written frame equals that run's bit for
+  bit; a single-device plan has no history edge and no lead frame. Workers write the EXRs themselves
   (``frames.write_frame``: temporary file, then rename) to the output path, which must be
   storage every worker sees. A task skips the frames of its chunk that are complete already
   (``frames.frame_complete``), so a chunk retried after its worker was lost writes only what
@@ -385,7 +386,7 @@ def _render_chunk(job, renderer, settings, roles, scene, start, stop) -> dict:
     t0 = time.perf_counter()
     if todo:
         first = todo[0]
-        lead = first - 1 if job.lag == 1 and first > 0 else first
+        lead = first - 1 if first > 0 and _takes_history(renderer, job.lag) else first
         wanted = set(todo)
         writer = FrameWriter(settings, roles)
         try:
@@ -399,6 +400,12 @@ def _render_chunk(job, renderer, settings, roles, scene, start, stop) -> dict:
             writer.close()  # every submitted frame is on disk (or its error is raised) here
     return {"start": start, "stop": stop, "written": written, "found": found, "rendered": rendered,
             "seconds": time.perf_counter() - t0}
+
+
+def _takes_history(renderer, lag: int) -> bool:
+    """Whether a frame at ``lag`` reads the previous frame (its plan has a history edge): a
+    lag-1 hybrid does; a single-device plan has no crossing, so no edge, and needs no lead."""
+    return lag == 1 and bool(renderer.plan(renderer.mode, 1).lagged_passes)
 
 
 def _frame_preview(job: SequenceJob, index: int):

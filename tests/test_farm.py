@@ -182,6 +182,19 @@ def test_sequence_on_two_workers_equals_one_process(cluster, tmp_path, mode):
         assert header["ssr_source_frame"] == 1 and channels["ssr.A"].max() > 0
 
 
+def test_only_a_plan_with_a_history_edge_needs_a_lead_frame():
+    from ssr_cl import devices
+    from ssr_cl.schedules import make_renderer
+    from ssr_cl.settings import RenderSettings
+
+    roles = devices.choose_roles(devices.list_devices())
+    scene = _scene(16, 16)
+    single = make_renderer(scene, RenderSettings(mode="single"), roles)
+    hybrid = make_renderer(scene, RenderSettings(mode="hybrid"), roles)
+    assert not farm._takes_history(single, 1)
+    assert farm._takes_history(hybrid, 1) and not farm._takes_history(hybrid, 0)
+
+
 def test_a_bad_device_flag_fails_on_the_worker_as_one_error(cluster, tmp_path):
     from ssr_cl.errors import SsrError
     from ssr_cl.settings import RenderSettings
