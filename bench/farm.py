@@ -12,7 +12,8 @@ what a run costs on a running cluster: scatter, the workers' renderers (devices 
 programs built from PoCL's kernel cache), the frames and their files. A warm-up round comes
 first (fresh workers import ssr_cl, skimage...: ~1.5 s here), kept apart; medians over rounds.
 
-Also measured, as the base of docs/farm.md: the bytes a run scatters (scene + BVH, pickled)
+``2x32x24 s``: a 2-frame 32x24 sequence, the cost of a run besides its frames (connect,
+scatter, renderers, files). Also measured, as the base of docs/farm.md: the bytes a run scatters (scene + BVH, pickled)
 for the scene and for scenes/heavy.toml, and the scheduler's overhead on trivial tasks
 (tasks/s on the 2-worker cluster).
 """
@@ -94,6 +95,8 @@ def main(argv=None) -> int:
     clusters, start_s, overhead = {}, {}, None
     seq = {k: [] for k in ("one process", "1 worker", "2 workers")}
     swp = {k: [] for k in seq}
+    fixed = {k: [] for k in seq}  # a 2-frame 32x24 sequence: what a run costs besides its frames
+    tiny = load_scene(args.scene).with_size(32, 24)
     try:
         for n in (1, 2):
             t0 = time.perf_counter()
@@ -108,12 +111,16 @@ def main(argv=None) -> int:
             for name in seq:
                 target = out / name.replace(" ", "_") / "f.exr"
                 shutil.rmtree(target.parent, ignore_errors=True)
+                small = target.with_name("small.exr")
                 if name == "one process":
+                    fixed[name].append(_timed(lambda: render_to_files(tiny, settings, roles, small, 2)))
                     seq[name].append(_timed(lambda: render_to_files(scene, settings, roles, target, args.frames)))
                     dev = devices.Device.open(roles.main)
                     swp[name].append(_timed(lambda: run_sweep(sweep_scene, dev, grid, methods)))
                 else:
                     opts = farm.FarmOptions(scheduler=clusters[int(name[0])].scheduler_address)
+                    fixed[name].append(_timed(lambda: farm.render_sequence(
+                        tiny, settings, farm.DeviceFlags(), small, 2, opts, say=quiet)))
                     seq[name].append(_timed(lambda: farm.render_sequence(
                         scene, settings, farm.DeviceFlags(), target, args.frames, opts, say=quiet)))
                     swp[name].append(_timed(lambda: farm.sweep_on_cluster(
@@ -123,18 +130,19 @@ def main(argv=None) -> int:
             c.close()
         shutil.rmtree(out, ignore_errors=True)
 
-    first = {"sequence_s": {k: v.pop(0) for k, v in seq.items()}, "sweep_s": {k: v.pop(0) for k, v in swp.items()}}
+    first = {"sequence_s": {k: v.pop(0) for k, v in seq.items()}, "sweep_s": {k: v.pop(0) for k, v in swp.items()},
+             "fixed_s": {k: v.pop(0) for k, v in fixed.items()}}
     rows = []
     base_seq, base_swp = statistics.median(seq["one process"]), statistics.median(swp["one process"])
     for name in seq:
         s, p = statistics.median(seq[name]), statistics.median(swp[name])
-        rows.append({"run": name, "sequence s": s, "frames/s": args.frames / s, "vs one": base_seq / s,
+        rows.append({"run": name, "2x32x24 s": statistics.median(fixed[name]), "sequence s": s, "frames/s": args.frames / s, "vs one": base_seq / s,
                      "sweep s": p, "points/s": points / p, "sweep vs one": base_swp / p})
     print(f"{args.scene} {args.width}x{args.height} {args.mode}, {args.frames} frames; sweep {sw}x{sh} quick grid "
           f"({points} points); median of {args.rounds} rounds; cluster start 1 worker {start_s[1]:.2f} s, "
           f"2 workers {start_s[2]:.2f} s; first run on fresh workers (imports): sequence "
           f"{first['sequence_s']['2 workers']:.2f} s, sweep {first['sweep_s']['2 workers']:.2f} s (2 workers); scheduler {overhead['ms_per_task']:.2f} ms a trivial task")
-    print_table(rows, ["run", "sequence s", "frames/s", "vs one", "sweep s", "points/s", "sweep vs one"])
+    print_table(rows, ["run", "2x32x24 s", "sequence s", "frames/s", "vs one", "sweep s", "points/s", "sweep vs one"])
     payloads = [payload_bytes(args.scene, args.width, args.height), payload_bytes("scenes/heavy.toml", 1280, 720)]
     for p in payloads:
         print(f"scatter {p['scene']}: {p['triangles']} triangles, scene {p['scene_bytes'] / 1e6:.2f} MB + "
@@ -144,7 +152,7 @@ def main(argv=None) -> int:
             "host": host_info(), "args": vars(args), "devices": {"main": roles.main.label},
             "pocl_threads_per_worker": {n: farm.pocl_thread_env(n) for n in (1, 2)},
             "cluster_start_s": start_s, "scheduler_overhead": overhead, "payloads": payloads,
-            "sequence_s": seq, "sweep_s": swp, "warm_up_round": first, "sweep_points": points, "table": rows,
+            "sequence_s": seq, "sweep_s": swp, "fixed_s": fixed, "warm_up_round": first, "sweep_points": points, "table": rows,
             "grid": dataclasses.asdict(grid),
         })
     return 0
