@@ -11,10 +11,11 @@ so neither the scene nor the programs are rebuilt a task.
   renders, and does not write, the frame before it, so frame ``a`` merges the reflection of
   frame ``a - 1`` as in the one-process run and every written frame equals that run's bit for
   bit; a single-device plan has no history edge and no lead frame. Workers write the EXRs themselves
-  (``frames.write_frame``: temporary file, then rename) to the output path, which must be
-  storage every worker sees. A task skips the frames of its chunk that are complete already
-  (``frames.frame_complete``), so a chunk retried after its worker was lost writes only what
-  that worker had not, and a frame is never written twice.
+  (``frames.FrameWriter``: temporary file, then rename) to the output path, which must be
+  storage every worker sees. A task skips the frames of its chunk that this run has written
+  already (complete, ``frames.frame_complete``, and not the file that was there before the
+  run: ``file_stamp``), so a chunk retried after its worker was lost writes only what that
+  worker had not, and a frame is never written twice.
 - ``sweep``: per SSR method, one task renders the converged point, then batches of the grid's
   points run on any worker against its reflection; the rows come back to the client, which
   writes the CSV, JSON and plot as the one-process sweep does. Times in the rows are the
@@ -365,21 +366,38 @@ def _make_renderer(job: SequenceJob, scene, bvh):
     return make_renderer(scene, settings, roles, bvh), settings, roles
 
 
-def render_chunk(token: str, job: SequenceJob, shipped, start: int, stop: int) -> dict:
-    """Task: write frames ``start .. stop - 1`` of the sequence (those not complete already),
-    rendering the frame before the first of them first at lag 1. Returns what it did.
+def file_stamp(path) -> tuple | None:
+    """(inode, mtime, size) of a file, None when there is none: a file replaced by a rename
+    gets a new inode, so a changed stamp means that the file was written since."""
+    try:
+        st = os.stat(path)
+    except OSError:
+        return None
+    return (st.st_ino, st.st_mtime_ns, st.st_size)
+
+
+def render_chunk(token: str, job: SequenceJob, shipped, start: int, stop: int, before=None) -> dict:
+    """Task: write frames ``start .. stop - 1`` of the sequence, but those written already in
+    this run (complete, and not the file that was there when the run began: ``before`` maps a
+    frame to the ``file_stamp`` its file had then), rendering the frame before the first
+    of them first where the plan has a history edge. Returns what it did.
     Files are written by ``frames.FrameWriter`` (a background thread), as in one process: an
     EXR write takes longer than rendering the frame at small sizes."""
     scene, bvh = shipped
     with _session(token, lambda: _make_renderer(job, scene, bvh)) as (renderer, settings, roles):
-        return _render_chunk(job, renderer, settings, roles, scene, start, stop)
+        return _render_chunk(job, renderer, settings, roles, scene, start, stop, before or {})
 
 
-def _render_chunk(job, renderer, settings, roles, scene, start, stop) -> dict:
+def _render_chunk(job, renderer, settings, roles, scene, start, stop, before) -> dict:
     from ssr_cl.frames import FrameWriter, frame_complete
 
     w, h = scene.camera.width, scene.camera.height
-    found = [i for i in range(start, stop) if frame_complete(job.path(i), w, h)]
+
+    def done_in_this_run(i):  # a retried chunk: its lost worker wrote frame i
+        stamp = file_stamp(job.path(i))
+        return stamp is not None and stamp != before.get(i) and frame_complete(job.path(i), w, h)
+
+    found = [i for i in range(start, stop) if done_in_this_run(i)]
     todo = [i for i in range(start, stop) if i not in set(found)]
     written: list[int] = []
     rendered = 0
@@ -453,6 +471,8 @@ def render_sequence(scene, settings, flags: DeviceFlags, output, frames: int, op
                 raise SsrError(f"cannot create the folder of {target}: {error.strerror}") from None
     lag = settings.lag if settings.lag is not None else 1
     job = SequenceJob(settings, flags, str(output), frames, preview, lag)
+    # files there before the run are written again (as one process does), not taken as done
+    before = {i: stamp for i in missing if (stamp := file_stamp(job.path(i))) is not None}
     bvh = build_bvh(scene.triangles)
     token = uuid.uuid4().hex[:12]
     with connect(options, flags.cpu_split, say) as client:
@@ -460,7 +480,8 @@ def render_sequence(scene, settings, flags: DeviceFlags, output, frames: int, op
         shipped = client.scatter((scene, bvh), broadcast=True, hash=False)
         size = options.chunk or default_chunk(len(missing), _workers(client))
         ranges = chunk_ranges(missing, size)
-        futures = [client.submit(render_chunk, token, job, shipped, a, b, pure=False,
+        futures = [client.submit(render_chunk, token, job, shipped, a, b,
+                                 {i: before[i] for i in range(a, b) if i in before}, pure=False,
                                  key=f"ssr-cl-frames-{a}-{b}-{token}") for a, b in ranges]
         progress = tqdm(total=len(missing), desc="frames", unit="frame", file=sys.stderr)
         results = []

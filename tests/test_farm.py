@@ -168,6 +168,8 @@ def test_sequence_on_two_workers_equals_one_process(cluster, tmp_path, mode):
     scene, n = _scene(48, 32), 6
     settings = RenderSettings(mode=mode)
     one = _one_process(scene, settings, tmp_path / "one" / "f.exr", n)
+    # complete frames of other settings already in the output: rewritten, as one process does
+    _one_process(scene, RenderSettings(mode=mode, ssr_method="dda"), tmp_path / "two" / "f.exr", n)
     said = []
     opts = farm.FarmOptions(scheduler=cluster.scheduler_address, chunk=2)
     two = farm.render_sequence(scene, settings, farm.DeviceFlags(), tmp_path / "two" / "f.exr", n, opts,
