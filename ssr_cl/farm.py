@@ -296,10 +296,11 @@ _SESSIONS_LOCK = threading.Lock()
 
 
 @contextlib.contextmanager
-def _session(token: str, make):
-    """This worker's object for run ``token``, made by ``make()`` at its first task, held by
-    one task at a time: a worker started with several threads (``dask worker --nthreads 4``)
-    runs tasks side by side, and a renderer is not to be shared by two of them."""
+def _session(token: str, make, made: list | None = None):
+    """This worker's object for run ``token``, made by ``make()`` at its first task (then
+    ``made`` gets the worker's address), held by one task at a time: a worker started with
+    several threads (``dask worker --nthreads 4``) runs tasks side by side, and a renderer
+    is not to be shared by two of them."""
     from distributed import get_worker
 
     worker = get_worker()
@@ -308,6 +309,8 @@ def _session(token: str, make):
     with entry[1]:
         if entry[0] is None:
             entry[0] = make()
+            if made is not None:
+                made.append(worker.address)
         yield entry[0]
 
 
@@ -384,8 +387,10 @@ def render_chunk(token: str, job: SequenceJob, shipped, start: int, stop: int, b
     Files are written by ``frames.FrameWriter`` (a background thread), as in one process: an
     EXR write takes longer than rendering the frame at small sizes."""
     scene, bvh = shipped
-    with _session(token, lambda: _make_renderer(job, scene, bvh)) as (renderer, settings, roles):
-        return _render_chunk(job, renderer, settings, roles, scene, start, stop, before or {})
+    made: list[str] = []
+    with _session(token, lambda: _make_renderer(job, scene, bvh), made) as (renderer, settings, roles):
+        result = _render_chunk(job, renderer, settings, roles, scene, start, stop, before or {})
+    return {**result, "renderer_made_on": made}
 
 
 def _render_chunk(job, renderer, settings, roles, scene, start, stop, before) -> dict:
@@ -500,6 +505,11 @@ def render_sequence(scene, settings, flags: DeviceFlags, output, frames: int, op
             progress.close()
             _forget_everywhere(client, token)
         note = lost_worker_note(_removed_workers(client, since), since)
+    if options.verbose:
+        made = [a for r in results for a in r["renderer_made_on"]]
+        extra = sum(r["rendered"] - len(r["written"]) for r in results)
+        say(f"dask: {len(ranges)} chunks of up to {size} frames; {len(made)} renderers made, on "
+            f"{len(set(made))} workers; {extra} frames rendered and not written (lead frames)")
     accounted = {i for r in results for i in (*r["written"], *r["found"])}
     lost = sorted(set(missing) - accounted)
     if lost:

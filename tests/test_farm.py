@@ -171,12 +171,18 @@ def test_sequence_on_two_workers_equals_one_process(cluster, tmp_path, mode):
     # complete frames of other settings already in the output: rewritten, as one process does
     _one_process(scene, RenderSettings(mode=mode, ssr_method="dda"), tmp_path / "two" / "f.exr", n)
     said = []
-    opts = farm.FarmOptions(scheduler=cluster.scheduler_address, chunk=2)
+    opts = farm.FarmOptions(scheduler=cluster.scheduler_address, chunk=2, verbose=True)
     two = farm.render_sequence(scene, settings, farm.DeviceFlags(), tmp_path / "two" / "f.exr", n, opts,
                                say=said.append)
     assert [p.name for p in two] == [Path(p).name for p in one]
     _same_frames(one, two)
     assert not any("warning" in s for s in said)
+    # 3 chunks on 2 workers: a renderer a worker at most (scene and BVH shipped, not rebuilt a
+    # task); a lead frame for each chunk but the first where the plan has a history edge
+    summary = next(s for s in said if "renderers made" in s)
+    made = int(summary.split("; ")[1].split()[0])
+    assert 1 <= made <= 2, summary
+    assert summary.endswith(f"{2 if mode == 'hybrid' else 0} frames rendered and not written (lead frames)")
     if mode == "hybrid":
         # frame 2 opens the second chunk: at lag 1 it merges frame 1's reflection, which that
         # chunk rendered first and did not write (without it, its confidence would be all 0)
