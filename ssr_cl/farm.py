@@ -52,6 +52,8 @@ POCL_THREAD_VARS = ("POCL_MAX_PTHREAD_COUNT", "POCL_CPU_MAX_CU_NUM")
 #: How long the client waits for a scheduler to answer, and for a cluster with no worker.
 CONNECT_TIMEOUT_S = 30.0
 NO_WORKER_TIMEOUT_S = 120.0
+#: How often the client looks at the cluster while it waits for tasks.
+WAIT_POLL_S = 5.0
 #: Frames a task when neither --chunk nor anything else says: at most this many.
 MAX_CHUNK = 16
 
@@ -231,7 +233,7 @@ def _wait_all(client, futures, on_done, label: str) -> None:
     alone_since = None
     while pending:
         try:
-            done, pending = wait(pending, timeout=5.0, return_when="FIRST_COMPLETED")
+            done, pending = wait(pending, timeout=WAIT_POLL_S, return_when="FIRST_COMPLETED")
         except TimeoutError:
             done = set()
         for future in done:
@@ -259,6 +261,17 @@ def _result(future):
         if isinstance(error, KilledWorker):
             raise SsrError(f"Dask task {future.key} lost its worker on every try: {error}") from None
         raise
+
+
+def _scheduler_time(client) -> float:
+    """The scheduler's clock (its events carry its own time stamps, not the client's)."""
+
+    def now(dask_scheduler=None):
+        import time as clock
+
+        return clock.time()
+
+    return client.run_on_scheduler(now)
 
 
 def _removed_workers(client, since: float) -> list:
@@ -481,7 +494,7 @@ def render_sequence(scene, settings, flags: DeviceFlags, output, frames: int, op
     bvh = build_bvh(scene.triangles)
     token = uuid.uuid4().hex[:12]
     with connect(options, flags.cpu_split, say) as client:
-        since = time.time()
+        since = _scheduler_time(client)
         shipped = client.scatter((scene, bvh), broadcast=True, hash=False)
         size = options.chunk or default_chunk(len(missing), _workers(client))
         ranges = chunk_ranges(missing, size)
@@ -557,7 +570,7 @@ def sweep_on_cluster(scene, flags: DeviceFlags, grid, methods, options: FarmOpti
     say = say or _say
     token = uuid.uuid4().hex[:12]
     with connect(options, flags.cpu_split, say) as client:
-        since = time.time()
+        since = _scheduler_time(client)
         shipped = client.scatter(scene, broadcast=True, hash=False)
         workers = _workers(client)
         plan: list[tuple[str, object, list]] = []  # method, converged future, [(points, future)]

@@ -203,6 +203,27 @@ def test_only_a_plan_with_a_history_edge_needs_a_lead_frame():
     assert farm._takes_history(hybrid, 1) and not farm._takes_history(hybrid, 0)
 
 
+def test_waiting_is_bounded_when_the_cluster_has_no_worker(cluster, monkeypatch):
+    from types import SimpleNamespace
+
+    from ssr_cl.errors import SsrError
+
+    monkeypatch.setattr(farm, "WAIT_POLL_S", 0.1)
+    monkeypatch.setattr(farm, "NO_WORKER_TIMEOUT_S", 0.5)
+    with distributed.Client(cluster) as client:
+        done = []
+        quick = client.submit(time.sleep, 0.3, pure=False)  # outlasts a few polls, then arrives
+        farm._wait_all(client, [quick], done.append, "render")
+        assert done == [quick]
+        never = client.submit(time.sleep, 0, resources={"no-such-resource": 1}, pure=False)
+        nobody = SimpleNamespace(scheduler_info=lambda: {"workers": {}})  # as after the last one died
+        t0 = time.monotonic()
+        with pytest.raises(SsrError, match="no worker for 0.5 s"):
+            farm._wait_all(nobody, [never], done.append, "render")
+        assert time.monotonic() - t0 < 10
+        client.cancel([never])
+
+
 def test_a_bad_device_flag_fails_on_the_worker_as_one_error(cluster, tmp_path):
     from ssr_cl.errors import SsrError
     from ssr_cl.settings import RenderSettings
