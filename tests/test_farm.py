@@ -268,6 +268,28 @@ def test_cli_workers_two_writes_the_sequence_and_prints_the_dashboard(tmp_path):
     _same_frames(one, [out.parent / Path(p).name for p in one])
 
 
+def test_cli_sweep_on_the_cluster_writes_the_same_files(cluster, tmp_path):
+    import csv
+
+    from ssr_cl.cli import main
+
+    stem = tmp_path / "sw"
+    status = main(["sweep", str(SCENE), "--quick", "--width", "40", "--height", "24", "--repeats", "1",
+                   "--methods", "linear", "-o", str(stem), "--scheduler", cluster.scheduler_address])
+    assert status == 0
+    data = json.loads(stem.with_suffix(".json").read_text())
+    with open(stem.with_suffix(".csv"), newline="") as f:
+        rows = list(csv.DictReader(f))
+    assert len(data["rows"]) == len(rows) == 9 and data["rows"][0]["converged"]
+    assert "linear" in data["targets"] and stem.with_suffix(".png").is_file()
+
+
+def test_without_dask_the_flags_say_what_to_install(monkeypatch):
+    monkeypatch.setitem(sys.modules, "distributed", None)  # import distributed -> ImportError
+    with pytest.raises(UsageError, match=r"pip install 'ssr-cl\[dask\]'"):
+        farm.local_cluster(2)
+
+
 def test_unreachable_scheduler_is_one_line(tmp_path, monkeypatch):
     monkeypatch.setattr(farm, "CONNECT_TIMEOUT_S", 2.0)
     from ssr_cl.cli import main
