@@ -246,6 +246,8 @@ def cmd_sweep(args) -> int:
     from ssr_cl.sweep import cmd_sweep as run
 
     farm = FarmOptions.from_args(args)
+    if farm is not None and farm.chunk is not None:
+        raise UsageError("--chunk: frames a task, for render --frames (a sweep batches its points itself)")
     if farm is None:
         return run(args)
     from ssr_cl import farm as dask_farm

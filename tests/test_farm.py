@@ -103,6 +103,19 @@ def test_bad_farm_flags_are_one_line_usage_errors(tmp_path, argv, message):
     assert not list(tmp_path.iterdir())
 
 
+def test_sweep_refuses_chunk(tmp_path):
+    import contextlib
+    import io
+
+    from ssr_cl.cli import main
+
+    err = io.StringIO()
+    with contextlib.redirect_stderr(err):
+        status = main(["sweep", str(SCENE), "--quick", "-o", str(tmp_path / "sw"), "--workers", "2", "--chunk", "3"])
+    assert status == 2 and "--chunk: frames a task" in err.getvalue()
+    assert not list(tmp_path.iterdir())
+
+
 def test_without_the_flags_dask_is_not_imported(tmp_path):
     code = (
         "import sys\n"
