@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ssr_cl import farm
+from ssr_cl import farm, farm_tasks
 from ssr_cl.errors import UsageError
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -212,8 +212,8 @@ def test_only_a_plan_with_a_history_edge_needs_a_lead_frame():
     scene = _scene(16, 16)
     single = make_renderer(scene, RenderSettings(mode="single"), roles)
     hybrid = make_renderer(scene, RenderSettings(mode="hybrid"), roles)
-    assert not farm._takes_history(single, 1)
-    assert farm._takes_history(hybrid, 1) and not farm._takes_history(hybrid, 0)
+    assert not farm_tasks._takes_history(single, 1)
+    assert farm_tasks._takes_history(hybrid, 1) and not farm_tasks._takes_history(hybrid, 0)
 
 
 def test_waiting_is_bounded_when_the_cluster_has_no_worker(cluster, monkeypatch):
