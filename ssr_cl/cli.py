@@ -18,6 +18,7 @@ from pathlib import Path
 
 from ssr_cl import __version__
 from ssr_cl.errors import SsrError, UsageError
+from ssr_cl.farm import FarmOptions
 from ssr_cl.settings import COMPRESSIONS, RenderSettings
 from ssr_cl.ssr_methods import DEFAULT_METHOD, METHODS
 
@@ -100,12 +101,19 @@ def build_parser() -> argparse.ArgumentParser:
     scene_opts.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", dest="overrides",
                             help="override a scene value (repeatable): camera.fov_y=40, "
                                  "materials.floor.roughness=0.1, lights.0.intensity=20 (docs/scenes.md)")
+    farm = _Parser(add_help=False)
+    farm.add_argument("--workers", type=_positive_int, metavar="N",
+                      help="spread the frames (or sweep points) over a local Dask cluster of N worker processes")
+    farm.add_argument("--scheduler", metavar="ADDRESS",
+                      help="use the Dask cluster of this scheduler (tcp://HOST:8786) instead")
+    farm.add_argument("--chunk", type=_positive_int, metavar="N",
+                      help="with --workers/--scheduler: frames a task (default: about two tasks a worker, at most 16)")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
     dev = sub.add_parser("devices", parents=[common], help="list OpenCL devices and the auto roles")
     dev.add_argument("--json", action="store_true", help="machine-readable output")
 
-    ren = sub.add_parser("render", parents=[common, scene_opts], help="render a scene to a multi-channel EXR")
+    ren = sub.add_parser("render", parents=[common, scene_opts, farm], help="render a scene to a multi-channel EXR")
     ren.add_argument("scene", help="a scene .toml, or a .glb/.gltf/.obj/.ply mesh")
     ren.add_argument("-o", "--output", required=True, help="output .exr path")
     ren.add_argument("--width", type=_positive_int)
@@ -151,7 +159,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     from ssr_cl.sweep import add_sweep_parser
 
-    add_sweep_parser(sub, parents=[common, scene_opts])
+    add_sweep_parser(sub, parents=[common, scene_opts, farm])
     return parser
 
 
@@ -232,6 +240,9 @@ def cmd_render(args) -> int:
     parse_place(args.place)  # a malformed --place fails before anything is loaded
     if args.lag == 1 and args.mode == "single":
         RenderSettings(mode=args.mode, lag=args.lag)  # the one-line error, before any loading
+    farm = FarmOptions.from_args(args)
+    if farm is not None:
+        return _render_on_cluster(args, output, farm)
     scene = load_scene(args.scene, parse_set(args.overrides)).with_size(args.width, args.height)
     scene.check_path(args.frames)  # an error, if any, is the one line: warnings come after it
     devices, found, roles = _open_roles(args)
@@ -251,6 +262,30 @@ def cmd_render(args) -> int:
     render_to_files(scene, settings, roles, output, frames=args.frames, preview=args.preview,
                     trace=args.trace, verbose=args.verbose, resume=args.resume,
                     writers=args.writers or DEFAULT_WRITERS)
+    return 0
+
+
+def _render_on_cluster(args, output: Path, farm) -> int:
+    """``render --frames N --workers/--scheduler``: the devices are opened on the workers."""
+    from ssr_cl import farm as dask_farm
+    from ssr_cl.scene import load_scene
+    from ssr_cl.settings import RenderSettings
+
+    if args.trace:
+        raise UsageError("--trace: not with --workers/--scheduler (each worker has its own clock)")
+    from ssr_cl.overrides import parse_set
+
+    settings = RenderSettings(
+        mode=args.mode, ssr_method=args.ssr_method, ssr=_ssr_params(args),
+        reference=args.reference or args.reference_spp > 1, reference_spp=args.reference_spp,
+        lag=args.lag, half=args.half, adapt=args.adapt,
+        aov=args.aov, **({"compression": args.compression} if args.compression else {}),
+    )
+    dask_farm.check_sequence_settings(settings, args.frames)
+    scene = load_scene(args.scene, parse_set(args.overrides)).with_size(args.width, args.height)
+    scene.check_path(args.frames)
+    dask_farm.render_sequence(scene, settings, dask_farm.DeviceFlags.from_args(args), output, args.frames,
+                              farm, preview=args.preview, resume=args.resume)
     return 0
 
 
@@ -289,7 +324,15 @@ def cmd_plan(args) -> int:
 def cmd_sweep(args) -> int:
     from ssr_cl.sweep import cmd_sweep as run
 
-    return run(args)
+    farm = FarmOptions.from_args(args)
+    if farm is not None and farm.chunk is not None:
+        raise UsageError("--chunk: frames a task, for render --frames (a sweep batches its points itself)")
+    if farm is None:
+        return run(args)
+    from ssr_cl import farm as dask_farm
+
+    flags = dask_farm.DeviceFlags.from_args(args)
+    return run(args, lambda scene, grid, methods: dask_farm.sweep_on_cluster(scene, flags, grid, methods, farm))
 
 
 COMMANDS = {"devices": cmd_devices, "render": cmd_render, "plan": cmd_plan, "sweep": cmd_sweep}
