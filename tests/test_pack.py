@@ -141,3 +141,26 @@ def test_pack_bad_values(cl_env):
     assert got["ssr_material"][:, 2, :4].tolist() == [[1.0, 0.0, 1.0, np.float16(0.3)],
                                                       [0.0, 0.0, 1.0, np.float16(0.3)]]
     assert got["ssr_color"][0, 3, :6].tolist() == [0.0, HALF_MAX, -HALF_MAX, HALF_MAX, -1.0, HALF_MAX]
+
+
+def test_pack_picks_the_best_half_code(cl_env):
+    """The kernel's choice among the 4 half codes is numpy's float64 choice almost everywhere:
+    it compares the angles through |m x n|^2 / |m|^2 (the cosine of ~1e-4 rad rounds to 1 in
+    float32 and cannot tell the candidates apart: the previous kernel disagreed on 36 % of
+    random normals, with up to 8.3e-4 rad). Where they still differ, the two candidates' angles
+    are within float32 rounding of each other (a tie), so the error is the same."""
+    width, height = 96, 64
+    rng = np.random.default_rng(11)
+    g = gbuffer(rng, width, height)
+    got = run_pack(cl_env, g, width, height)["ssr_normal"].astype(np.float64)
+    ref = pack_reference(**g)["ssr_normal"].astype(np.float64)
+    differ = (got != ref).any(axis=0)
+    assert differ.mean() < 1e-3  # 0.008 % measured (6 of 76,800 on another seed)
+    n_in = np.moveaxis(g["normal"].astype(np.float64), 0, -1)
+    n_in /= np.linalg.norm(n_in, axis=-1, keepdims=True)
+    a_got = angle(oct_decode(np.moveaxis(got, 0, -1)), n_in)
+    a_ref = angle(oct_decode(np.moveaxis(ref, 0, -1)), n_in)
+    # a tie: the kernel's candidate is as good as numpy's to float32 rounding of sin^2 (the
+    # cross product of O(1) terms carries an absolute error ~1e-7 on a sine ~1e-4)
+    assert np.all(a_got <= a_ref + 2e-6)
+    assert a_got.max() < 7e-4

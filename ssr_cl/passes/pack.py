@@ -12,19 +12,22 @@ ssr_material 2    float16 roughness, metalness, clamped to [0, 1] (NaN roughness
 ssr_color  3      float16 lit colour clamped to [-65504, 65504], NaN -> 0
 ========== ====== ======= ====================================================================
 
-Half planes are stored by the kernel with ``vstore_half_rte`` into ushort buffers; on the host
-they are plain ``np.float16`` arrays. :func:`oct_encode` / :func:`oct_decode` are the numpy
+The kernel packs 8 consecutive pixels of a row per work-item (float8 lanes) and makes the half
+bits in integer arithmetic, rounded to nearest even (as ``vstore_half_rte`` and numpy), into
+ushort buffers; on the host they are plain ``np.float16`` arrays. :func:`oct_encode` / :func:`oct_decode` are the numpy
 mirrors of the functions in ``kernels/common.h``.
 """
 
 from __future__ import annotations
 
 import numpy as np
+import pyopencl as cl
 
 from ssr_cl.graph.images import ports
-from ssr_cl.passes.base import PassContext, launch
+from ssr_cl.passes.base import LOCAL_SIZE, PassContext, global_size
 
 HALF_MAX = 65504.0
+LANES = 8  # pixels of a row per work-item (kernels/pack.cl)
 
 
 class PackPass:
@@ -42,7 +45,9 @@ class PackPass:
             *(images[p.name] for p in self.inputs),
             *(images[p.name] for p in self.outputs),
         ]
-        return launch(kernel, ctx, args, wait_for)
+        kernel.set_args(*args)
+        return cl.enqueue_nd_range_kernel(ctx.queue, kernel, global_size(-(-ctx.width // LANES), ctx.height),
+                                          LOCAL_SIZE, wait_for=list(wait_for) if wait_for else None)
 
 
 PACKED_BYTES_PER_PIXEL = sum(p.channels * np.dtype(p.dtype).itemsize for p in PackPass.outputs)
