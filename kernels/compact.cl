@@ -1,14 +1,25 @@
 /* compact.cl: which parts of the frame the SSR pass needs (leave out what a frame does not).
  *
- * One work-item per 8-pixel row segment (the unit ssr_linear8 marches). A pixel is reflective
- * when its depth is finite and its roughness is under the cut-off. Reads the packed SSR inputs
- * (ssr_depth, ssr_normal, ssr_material) and the camera; writes
- *   segments[k]  index y * ceil(width / 8) + x / 8 of each segment with a reflective pixel,
- *                in no particular order (each segment is marched independently);
+ * One work-item per 8-pixel row segment (the unit ssr_linear8 marches), its 8 pixels in float8
+ * lanes (lanes.h); work-groups of 16 x 4 segments (COMPACT_GROUP_X x COMPACT_GROUP_Y, the
+ * host's LOCAL_SIZE). A pixel is reflective when its depth is finite and its roughness is under
+ * the cut-off. Reads the packed SSR inputs (ssr_depth, ssr_normal, ssr_material) and the
+ * camera; writes
+ *   segments[k]  index y * ceil(width / 8) + x / 8 of each segment with a reflective pixel;
+ *                a group's segments are contiguous and in local-id order (row-major within
+ *                the group), the groups in the order they finish: no order is promised (each
+ *                segment is marched independently);
  *   region[0]    the number of such segments,
  *   region[1,2]  first and last row holding a reflective pixel,
  *   region[3,4]  first and last row the reflected rays can reach on screen.
  * The host resets region to {0, INT_MAX, -1, INT_MAX, -1} before the launch.
+ *
+ * Work-group reduction: each group scans its reflective flags in local memory (Hillis-Steele
+ * inclusive scan, the row bounds min/max-reduced in the same steps); its last work-item takes
+ * the group's place in the list with one atomic_add on region[0] and folds the group's row
+ * bounds in with one atomic_min / atomic_max each (groups with no reflective segment do
+ * nothing global); then every reflective segment writes its index at base + its exclusive
+ * prefix. Every work-item reaches every barrier (those past the image hold no segment).
  *
  * Reach: a ray from view-space P along R is marched at most `reach` metres (the host passes
  * min(MaxDistance, max_steps * RayStepLength) for the linear march, MaxDistance for the DDA,
@@ -18,52 +29,139 @@
  * hold every depth and colour texel the march can read.
  */
 #include "common.h"
+#include "lanes.h"
 
 #define ROW_MARGIN 2
+#define COMPACT_GROUP_X 16
+#define COMPACT_GROUP_Y 4
+#define COMPACT_GROUP (COMPACT_GROUP_X * COMPACT_GROUP_Y)
 
-__kernel void ssr_compact(__constant const Camera *cam, const int width, const int height,
-                          const float roughness_cutoff, const float reach,
-                          __global const float *ssr_depth, __global const ushort *ssr_normal,
-                          __global const ushort *ssr_material, __global int *segments,
-                          __global int *region) {
-    const int sx = get_global_id(0), y = get_global_id(1);
-    const int segs_per_row = (width + 7) / 8;
-    if (sx >= segs_per_row || y >= height) return;
-    const int npix = width * height;
-    __global const half *nrm = (__global const half *)ssr_normal;
-    __global const half *mat = (__global const half *)ssr_material;
+/* The rows [*lo, *hi] (float, unclipped) that the reflected rays of the reflective lanes of a
+ * segment can reach, with the expressions of the scalar functions of common.h
+ * (reconstruct_view_pos, oct_decode, mat4_dir, view_to_pixel) lane by lane. */
+LANES_INLINE void compact_reach_rows(__constant const Camera *cam, float8 pxc, float pyc, float8 d,
+                                     float8 ex, float8 ey, int8 refl, float reach, float *lo,
+                                     float *hi) {
     const float near = cam->near_plane;
+    /* p = pixel_view_dir * d */
+    float8 ndc_x = 2.0f * pxc / cam->width - 1.0f;
+    float ndc_y = 1.0f - 2.0f * pyc / cam->height;
+    float8 px = ndc_x * cam->tan_half_fov_y * cam->aspect * d;
+    float8 py = ndc_y * cam->tan_half_fov_y * d;
+    float8 pz = -1.0f * d;
+    /* oct_decode, then to view space */
+    float8 wz = 1.0f - lanes_abs(ex) - lanes_abs(ey);
+    float8 t = -wz > 0.0f ? -wz : 0.0f;
+    float8 wx = ex >= 0.0f ? ex - t : ex + t;
+    float8 wy = ey >= 0.0f ? ey - t : ey + t;
+    float8 il = 1.0f / sqrt(wx * wx + wy * wy + wz * wz);
+    wx *= il;
+    wy *= il;
+    wz *= il;
+    __constant const float *m = cam->world_to_view;
+    float8 nx = m[0] * wx + m[1] * wy + m[2] * wz;
+    float8 ny = m[4] * wx + m[5] * wy + m[6] * wz;
+    float8 nz = m[8] * wx + m[9] * wy + m[10] * wz;
+    float8 lp = sqrt(px * px + py * py + pz * pz);
+    lp = lp > 1e-30f ? lp : 1e-30f;
+    float8 vx = px / lp, vy = py / lp, vz = pz / lp;
+    float8 vn2 = 2.0f * (vx * nx + vy * ny + vz * nz);
+    float8 rx = vx - vn2 * nx, ry = vy - vn2 * ny, rz = vz - vn2 * nz;
+    float8 len = reach;
+    float8 to_near = (-near - pz) / rz * 0.999f; /* stop at the near plane */
+    len = rz > 1e-12f && to_near < len ? to_near : len;
+    len = len > 0.0f ? len : 0.0f;
+    float8 qy = py + ry * len, qz = pz + rz * len;
+    /* view_to_pixel(.).y of p and of the end q */
+    float8 y0 = (1.0f - py * (1.0f / -pz) / cam->tan_half_fov_y) * 0.5f * cam->height;
+    float8 y1 = (1.0f - qy * (1.0f / -qz) / cam->tan_half_fov_y) * 0.5f * cam->height;
+    int8 fin = (y1 == y1) & (lanes_abs(y1) < INFINITY);
+    y1 = fin ? y1 : ry > 0.0f ? (float8)(-INFINITY) : (float8)(INFINITY); /* be conservative */
+    float8 a = y0 < y1 ? y0 : y1, b = y0 < y1 ? y1 : y0;
+    a = refl ? a : INFINITY;
+    b = refl ? b : -INFINITY;
+    float4 a4 = a.lo < a.hi ? a.lo : a.hi, b4 = b.lo > b.hi ? b.lo : b.hi;
+    float2 a2 = a4.lo < a4.hi ? a4.lo : a4.hi, b2 = b4.lo > b4.hi ? b4.lo : b4.hi;
+    *lo = a2.x < a2.y ? a2.x : a2.y;
+    *hi = b2.x > b2.y ? b2.x : b2.y;
+}
 
-    int any = 0;
-    float row_lo = INFINITY, row_hi = -INFINITY;
-    for (int k = 0; k < 8; ++k) {
-        const int x = sx * 8 + k;
-        if (x >= width) break;
-        const int i = y * width + x;
-        const float d = ssr_depth[i];
-        const float rough = vload_half(i, mat);
-        if (!(isfinite(d) && d > 0.0f && rough < roughness_cutoff)) continue;
-        any = 1;
-        float3 p = reconstruct_view_pos(cam, x, y, d);
-        float3 n = mat4_dir(cam->world_to_view, oct_decode((float2)(vload_half(i, nrm), vload_half(npix + i, nrm))));
-        float3 v = p / fmax(length(p), 1e-30f);
-        float3 r = v - 2.0f * dot(v, n) * n;
-        float len = reach;
-        if (r.z > 1e-12f) len = fmin(len, (-near - p.z) / r.z * 0.999f); /* stop at the near plane */
-        len = fmax(len, 0.0f);
-        float3 e = p + r * len;
-        float y0 = view_to_pixel(cam, p).y, y1 = view_to_pixel(cam, e).y;
-        if (!isfinite(y1)) y1 = r.y > 0.0f ? -INFINITY : INFINITY; /* degenerate end: be conservative */
-        row_lo = fmin(row_lo, fmin(y0, y1));
-        row_hi = fmax(row_hi, fmax(y0, y1));
+__kernel __attribute__((reqd_work_group_size(COMPACT_GROUP_X, COMPACT_GROUP_Y, 1)))
+void ssr_compact(__constant const Camera *cam, const int width, const int height,
+                 const float roughness_cutoff, const float reach,
+                 __global const float *ssr_depth, __global const ushort *ssr_normal,
+                 __global const ushort *ssr_material, __global int *segments,
+                 __global int *region) {
+    const int sx = get_global_id(0), y = get_global_id(1);
+    const int lid = get_local_id(1) * COMPACT_GROUP_X + get_local_id(0);
+    const int segs_per_row = (width + 7) / 8;
+    const int npix = width * height;
+
+    /* this work-item's segment: reflective or not, and its row bounds */
+    int flag = 0, y_lo = INT_MAX, y_hi = -1, r_lo = INT_MAX, r_hi = -1;
+    if (sx < segs_per_row && y < height) {
+        const int x0 = sx * 8, i0 = y * width + x0;
+        const int nl = width - x0 < 8 ? width - x0 : 8;
+        const int8 lane = (int8)(0, 1, 2, 3, 4, 5, 6, 7);
+        float8 d = LANES_LOAD(float8, ssr_depth + i0, nl);
+        float8 rough = lanes_half_to_float(LANES_LOAD(uint8, ssr_material + i0, nl));
+        int8 refl = (lane < nl) & (d > 0.0f) & (d < INFINITY) & (rough < roughness_cutoff);
+        if (lanes_any(refl)) {
+            float8 ex = lanes_half_to_float(LANES_LOAD(uint8, ssr_normal + i0, nl));
+            float8 ey = lanes_half_to_float(LANES_LOAD(uint8, ssr_normal + npix + i0, nl));
+            const float8 pxc = (float8)((float)x0) + (float8)(0.5f, 1.5f, 2.5f, 3.5f, 4.5f, 5.5f, 6.5f, 7.5f);
+            float row_lo, row_hi;
+            compact_reach_rows(cam, pxc, (float)y + 0.5f, d, ex, ey, refl, reach, &row_lo, &row_hi);
+            int lo = (int)clamp(floor(row_lo) - ROW_MARGIN, 0.0f, (float)(height - 1));
+            int hi = (int)clamp(ceil(row_hi) + ROW_MARGIN, 0.0f, (float)(height - 1));
+            flag = 1;
+            y_lo = y_hi = y;
+            r_lo = min(lo, y);
+            r_hi = max(hi, y);
+        }
     }
-    if (!any) return;
-    const int k = atomic_inc(&region[0]);
-    segments[k] = y * segs_per_row + sx;
-    atomic_min(&region[1], y);
-    atomic_max(&region[2], y);
-    int lo = (int)clamp(floor(row_lo) - ROW_MARGIN, 0.0f, (float)(height - 1));
-    int hi = (int)clamp(ceil(row_hi) + ROW_MARGIN, 0.0f, (float)(height - 1));
-    atomic_min(&region[3], min(lo, y));
-    atomic_max(&region[4], max(hi, y));
+
+    /* the group's scan of the flags and min/max of the bounds, in local memory */
+    __local int s_cnt[2][COMPACT_GROUP], s_ylo[2][COMPACT_GROUP], s_yhi[2][COMPACT_GROUP];
+    __local int s_rlo[2][COMPACT_GROUP], s_rhi[2][COMPACT_GROUP];
+    __local int s_base;
+    s_cnt[0][lid] = flag;
+    s_ylo[0][lid] = y_lo;
+    s_yhi[0][lid] = y_hi;
+    s_rlo[0][lid] = r_lo;
+    s_rhi[0][lid] = r_hi;
+    barrier(CLK_LOCAL_MEM_FENCE);
+    int src = 0;
+    for (int off = 1; off < COMPACT_GROUP; off <<= 1) {
+        const int dst = 1 - src;
+        int c = s_cnt[src][lid], a = s_ylo[src][lid], b = s_yhi[src][lid];
+        int e = s_rlo[src][lid], f = s_rhi[src][lid];
+        if (lid >= off) {
+            const int j = lid - off;
+            c += s_cnt[src][j];
+            a = min(a, s_ylo[src][j]);
+            b = max(b, s_yhi[src][j]);
+            e = min(e, s_rlo[src][j]);
+            f = max(f, s_rhi[src][j]);
+        }
+        s_cnt[dst][lid] = c;
+        s_ylo[dst][lid] = a;
+        s_yhi[dst][lid] = b;
+        s_rlo[dst][lid] = e;
+        s_rhi[dst][lid] = f;
+        barrier(CLK_LOCAL_MEM_FENCE);
+        src = dst;
+    }
+    const int last = COMPACT_GROUP - 1;
+    const int total = s_cnt[src][last];
+    if (total == 0) return; /* uniform across the group: no barrier follows for anyone */
+    if (lid == last) {
+        s_base = atomic_add(&region[0], total);
+        atomic_min(&region[1], s_ylo[src][last]);
+        atomic_max(&region[2], s_yhi[src][last]);
+        atomic_min(&region[3], s_rlo[src][last]);
+        atomic_max(&region[4], s_rhi[src][last]);
+    }
+    barrier(CLK_LOCAL_MEM_FENCE);
+    if (flag) segments[s_base + s_cnt[src][lid] - 1] = y * segs_per_row + sx;
 }

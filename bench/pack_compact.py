@@ -1,0 +1,229 @@
+"""Pack and compact, before and after their rewrite, side by side, with the bandwidth floor.
+
+    python -m bench.pack_compact [--quick] [--json OUT] [--scene S] [--sizes 640x360,1280x720]
+                                 [--device SPEC ...|all] [--before REV] [--repeats 9] [--warmup 2]
+
+On each device (default: every device listed, so both PoCL builds where both are installed)
+and frame size: one frame of the scene is rendered (``SingleDeviceRenderer``), then on its
+G-buffer the pack and compact kernels of this checkout and those of revision ``--before``
+(the kernels' text from ``git show REV:kernels/pack.cl`` and ``compact.cl``, built here, for
+this comparison only) run in turns: each round times one launch of each of the four, from
+profiling events, after ``--warmup`` untimed rounds; the figure is the median of the rounds
+(interleaving keeps a shared machine's load changes out of the ratios).
+
+Floor: the bytes each kernel must move (pack: depth 4 + normal 12 + roughness, metalness 8 +
+colour 12 read, 18 written = 54 B a pixel; compact: depth 4 + normal 4 + roughness 2 read =
+10 B a pixel, the segment list apart) at the device's measured stream-copy bandwidth
+(``bench.limits``, in the same run): ``after / floor`` is how far a kernel is from it.
+
+Outputs are compared too: pack's depth, material and colour planes bit for bit, its normal
+codes (the share that differ, and by how many half ulps at most); compact's region record and
+its segment list as a set, at the scene's reach and at a short one (0.25 m), where the
+reachable rows are not the whole frame.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from bench.common import all_device_specs, device_info, host_info, open_device, print_table, write_json
+
+ROOT = Path(__file__).resolve().parent.parent
+DEFAULT_SCENE = ROOT / "scenes" / "mirror_floor.toml"
+DEFAULT_BEFORE = "7f1127c"  # the last revision with the scalar pack and the per-segment atomics
+PACK_BYTES_PER_PIXEL = 54
+COMPACT_BYTES_PER_PIXEL = 10
+SHORT_REACH = 0.25
+
+
+def old_source(rev: str, name: str) -> str:
+    """kernels/NAME.cl as revision ``rev`` had it."""
+    try:
+        return subprocess.run(["git", "show", f"{rev}:kernels/{name}.cl"], cwd=ROOT, check=True,
+                              capture_output=True, text=True).stdout
+    except (OSError, subprocess.CalledProcessError) as e:
+        raise SystemExit(f"bench.pack_compact: cannot read kernels/{name}.cl at {rev!r}: {e}") from None
+
+
+def _parse_sizes(text: str) -> list[tuple[int, int]]:
+    out = []
+    for part in text.split(","):
+        try:
+            w, h = (int(v) for v in part.lower().split("x"))
+        except ValueError:
+            raise SystemExit(f"bench.pack_compact: --sizes: {part!r} is not WIDTHxHEIGHT") from None
+        if w < 1 or h < 1:
+            raise SystemExit(f"bench.pack_compact: --sizes: {part!r} is not a positive size")
+        out.append((w, h))
+    return out
+
+
+def bench_one(device, scene, before: str, warmup: int, repeats: int, stream_gb_s: float) -> dict:
+    """Before/after pack and compact on one device at the scene's size (module docstring)."""
+    import pyopencl as cl
+
+    from ssr_cl.graph.region import REGION_RESET
+    from ssr_cl.passes.base import LOCAL_SIZE, allocate, global_size
+    from ssr_cl.programs import kernel_dir
+    from ssr_cl.render import SingleDeviceRenderer
+    from ssr_cl.settings import RenderSettings
+
+    settings = RenderSettings()
+    r = SingleDeviceRenderer(device, scene, settings)
+    r.render()
+    stage, ctx = r.stage, r.stage.ctx
+    if "pack" not in stage.passes or "compact" not in stage.passes:
+        raise SystemExit(f"bench.pack_compact: {scene.source} has no reflective surface: no pack or compact pass")
+    q, w, h = ctx.queue, ctx.width, ctx.height
+    npix = w * h
+    img = stage.images
+    pack, compact = stage.passes["pack"], stage.passes["compact"]
+    reach = compact.reach(ctx)
+    cutoff = settings.roughness_cutoff
+
+    flags = ["-I", str(kernel_dir())]
+    old_pack = cl.Kernel(cl.Program(ctx.context, old_source(before, "pack")).build(options=flags), "pack")
+    old_comp = cl.Kernel(cl.Program(ctx.context, old_source(before, "compact")).build(options=flags), "ssr_compact")
+    new_comp = cl.Kernel(ctx.programs.program("compact"), "ssr_compact")
+    outs_old = allocate(ctx.context, pack.outputs, w, h)
+    old_pack.set_args(np.int32(w), np.int32(h), *(img[p.name] for p in pack.inputs),
+                      *(outs_old[p.name] for p in pack.outputs))
+    spr = -(-w // 8)
+    seg = {k: cl.Buffer(ctx.context, cl.mem_flags.READ_WRITE, spr * h * 4) for k in ("before", "after")}
+    reg = {k: cl.Buffer(ctx.context, cl.mem_flags.READ_WRITE, REGION_RESET.nbytes) for k in ("before", "after")}
+    comp_in = [img["ssr_depth"], img["ssr_normal"], img["ssr_material"]]
+
+    def set_compact(k, kernel, rch):
+        kernel.set_args(ctx.camera, np.int32(w), np.int32(h), np.float32(cutoff), np.float32(rch),
+                        *comp_in, seg[k], reg[k])
+
+    def run_compact(k, kernel):
+        cl.enqueue_copy(q, reg[k], REGION_RESET, is_blocking=False)
+        return cl.enqueue_nd_range_kernel(q, kernel, global_size(spr, h), LOCAL_SIZE)
+
+    variants = {
+        ("pack", "before"): lambda: cl.enqueue_nd_range_kernel(q, old_pack, global_size(w, h), LOCAL_SIZE),
+        ("pack", "after"): lambda: pack.run(ctx, img),
+        ("compact", "before"): lambda: run_compact("before", old_comp),
+        ("compact", "after"): lambda: run_compact("after", new_comp),
+    }
+    set_compact("before", old_comp, reach)
+    set_compact("after", new_comp, reach)
+    for _ in range(max(0, warmup)):
+        for fn in variants.values():
+            fn().wait()
+    samples = {k: [] for k in variants}
+    for _ in range(max(1, repeats)):
+        for k, fn in variants.items():
+            ev = fn()
+            ev.wait()
+            samples[k].append((ev.profile.end - ev.profile.start) * 1e-6)
+
+    # outputs, before against after
+    q.finish()
+    checks = {}
+    for p in pack.outputs:
+        a, b = p.empty(w, h), p.empty(w, h)
+        cl.enqueue_copy(q, a, outs_old[p.name])
+        cl.enqueue_copy(q, b, img[p.name])
+        bits = np.uint32 if a.dtype == np.float32 else np.uint16
+        ua, ub = a.view(bits), b.view(bits)
+        if p.name == "ssr_normal":
+            differ = (ua != ub).any(axis=0)
+            checks["pack_normal_codes_differ"] = float(differ.mean())
+            checks["pack_normal_max_diff_half_ulps"] = int(np.abs(ua.astype(np.int64) - ub.astype(np.int64)).max())
+        else:
+            checks[f"pack_{p.name}_bit_identical"] = bool(np.array_equal(ua, ub))
+
+    def compact_result(k):
+        rr = np.empty(8, np.int32)
+        cl.enqueue_copy(q, rr, reg[k])
+        ss = np.empty(spr * h, np.int32)
+        cl.enqueue_copy(q, ss, seg[k])
+        return rr, np.sort(ss[: max(0, int(rr[0]))])
+
+    for label, rch in (("scene_reach", reach), ("short_reach", SHORT_REACH)):
+        for k, kernel in (("before", old_comp), ("after", new_comp)):
+            set_compact(k, kernel, rch)
+            run_compact(k, kernel).wait()
+        (ra, sa), (rb, sb) = compact_result("before"), compact_result("after")
+        checks[f"compact_{label}_region_before"] = ra[:5].tolist()
+        checks[f"compact_{label}_region_identical"] = bool(np.array_equal(ra, rb))
+        checks[f"compact_{label}_segments_identical"] = bool(np.array_equal(sa, sb))
+
+    rows = []
+    for kernel, bpp in (("pack", PACK_BYTES_PER_PIXEL), ("compact", COMPACT_BYTES_PER_PIXEL)):
+        floor_ms = bpp * npix / (stream_gb_s * 1e9) * 1e3
+        b, a = statistics.median(samples[(kernel, "before")]), statistics.median(samples[(kernel, "after")])
+        rows.append({"kernel": kernel, "before_ms": b, "after_ms": a, "speed_up": b / a,
+                     "floor_ms": floor_ms, "before_of_floor": b / floor_ms, "after_of_floor": a / floor_ms,
+                     "bytes": bpp * npix, "samples_before_ms": samples[(kernel, "before")],
+                     "samples_after_ms": samples[(kernel, "after")]})
+    total = {"kernel": "pack + compact",
+             **{k: rows[0][k] + rows[1][k] for k in ("before_ms", "after_ms", "floor_ms", "bytes")}}
+    total.update(speed_up=total["before_ms"] / total["after_ms"],
+                 before_of_floor=total["before_ms"] / total["floor_ms"],
+                 after_of_floor=total["after_ms"] / total["floor_ms"])
+    rows.append(total)
+    return {"width": w, "height": h, "pixels": npix, "reach_m": reach, "rows": rows, "checks": checks}
+
+
+def run(scene_path=DEFAULT_SCENE, sizes=((640, 360), (1280, 720)), specs=None, before=DEFAULT_BEFORE,
+        warmup: int = 2, repeats: int = 9, limit_mib: int = 32) -> dict:
+    from bench.limits import measure_limits
+    from ssr_cl.scene import load_scene
+
+    scene = load_scene(str(scene_path))
+    out = []
+    for spec in specs or all_device_specs():
+        dev = open_device(spec)
+        lim = measure_limits(dev, limit_mib, 1, 5)
+        stream = lim["stream_copy"]["gb_s"]
+        res = [bench_one(dev, scene.with_size(w, h), before, warmup, repeats, stream) for w, h in sizes]
+        out.append({"device": device_info(dev), "stream_copy_gb_s": stream, "limits": lim, "sizes": res})
+    return {"scene": str(scene_path), "before": before, "devices": out}
+
+
+def print_results(res: dict, file=None) -> None:
+    for d in res["devices"]:
+        dev = d["device"]
+        print(f"{dev['index']} {dev['name']} (PoCL {dev['pocl_version']}), stream copy "
+              f"{d['stream_copy_gb_s']:.1f} GB/s; before = {res['before']}", file=file)
+        for s in d["sizes"]:
+            print(f"  {s['width']}x{s['height']}", file=file)
+            print_table(s["rows"], ["kernel", "before_ms", "after_ms", "speed_up", "floor_ms",
+                                    "before_of_floor", "after_of_floor"], file=file)
+            print("  checks: " + ", ".join(f"{k}={v}" for k, v in s["checks"].items()), file=file)
+        print(file=file)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m bench.pack_compact", description=__doc__.splitlines()[0])
+    ap.add_argument("--scene", default=str(DEFAULT_SCENE))
+    ap.add_argument("--sizes", help="comma-separated WxH (default 640x360,1280x720; 160x90 with --quick)")
+    ap.add_argument("--device", metavar="SPEC", action="append",
+                    help="P:D, a name substring, cpu..., repeatable; all (the default): every device")
+    ap.add_argument("--before", default=DEFAULT_BEFORE, help="git revision of the kernels compared against")
+    ap.add_argument("--repeats", type=int)
+    ap.add_argument("--warmup", type=int)
+    ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--json", metavar="OUT")
+    a = ap.parse_args(argv)
+    sizes = _parse_sizes(a.sizes or ("160x90" if a.quick else "640x360,1280x720"))
+    specs = None if not a.device or "all" in a.device else a.device
+    res = run(a.scene, sizes, specs, a.before, a.warmup if a.warmup is not None else (1 if a.quick else 2),
+              a.repeats or (3 if a.quick else 9), 8 if a.quick else 32)
+    print_results(res)
+    if a.json:
+        write_json(a.json, {"benchmark": "pack_compact", "host": host_info(), **res})
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
