@@ -13,8 +13,9 @@ profiling events, after ``--warmup`` untimed rounds; the figure is the median of
 
 Floor: the bytes each kernel must move (pack: depth 4 + normal 12 + roughness, metalness 8 +
 colour 12 read, 18 written = 54 B a pixel; compact: depth 4 + normal 4 + roughness 2 read =
-10 B a pixel, the segment list apart) at the device's measured stream-copy bandwidth
-(``bench.limits``, in the same run): ``after / floor`` is how far a kernel is from it.
+10 B a pixel, the segment list apart), moved by ``stream_copy`` of ``kernels/bench_limits.cl``
+(float4 read + write, the anchor of ``bench.limits``), timed in the same rounds as the kernels
+so that it sees the same load: ``after / floor`` is how far a kernel is from it.
 
 Outputs are compared too: pack's depth, material and colour planes bit for bit, its normal
 codes (the share that differ, and by how many half ulps at most); compact's region record and
@@ -25,6 +26,7 @@ reachable rows are not the whole frame.
 from __future__ import annotations
 
 import argparse
+import os
 import statistics
 import subprocess
 import sys
@@ -64,7 +66,7 @@ def _parse_sizes(text: str) -> list[tuple[int, int]]:
     return out
 
 
-def bench_one(device, scene, before: str, warmup: int, repeats: int, stream_gb_s: float) -> dict:
+def bench_one(device, scene, before: str, warmup: int, repeats: int) -> dict:
     """Before/after pack and compact on one device at the scene's size (module docstring)."""
     import pyopencl as cl
 
@@ -107,7 +109,24 @@ def bench_one(device, scene, before: str, warmup: int, repeats: int, stream_gb_s
         cl.enqueue_copy(q, reg[k], REGION_RESET, is_blocking=False)
         return cl.enqueue_nd_range_kernel(q, kernel, global_size(spr, h), LOCAL_SIZE)
 
+    limits = cl.Program(ctx.context, (ROOT / "kernels" / "bench_limits.cl").read_text(encoding="utf-8")).build()
+    anchors = {}
+    for kernel, bpp in (("pack", PACK_BYTES_PER_PIXEL), ("compact", COMPACT_BYTES_PER_PIXEL)):
+        n_f4 = bpp * npix // 32  # 16 bytes read + 16 written a work-item
+        src = cl.Buffer(ctx.context, cl.mem_flags.READ_WRITE, n_f4 * 16)
+        dst = cl.Buffer(ctx.context, cl.mem_flags.READ_WRITE, n_f4 * 16)
+        cl.enqueue_fill_buffer(q, src, np.float32(1.0), 0, n_f4 * 16)
+        k = cl.Kernel(limits, "stream_copy")
+        k.set_args(src, dst, np.int32(n_f4))
+        anchors[kernel] = (k, -(-n_f4 // 64) * 64, src, dst)
+
+    def run_anchor(kernel):
+        k, gsize = anchors[kernel][:2]
+        return cl.enqueue_nd_range_kernel(q, k, (gsize,), (64,))
+
     variants = {
+        ("pack", "floor"): lambda: run_anchor("pack"),
+        ("compact", "floor"): lambda: run_anchor("compact"),
         ("pack", "before"): lambda: cl.enqueue_nd_range_kernel(q, old_pack, global_size(w, h), LOCAL_SIZE),
         ("pack", "after"): lambda: pack.run(ctx, img),
         ("compact", "before"): lambda: run_compact("before", old_comp),
@@ -159,14 +178,17 @@ def bench_one(device, scene, before: str, warmup: int, repeats: int, stream_gb_s
 
     rows = []
     for kernel, bpp in (("pack", PACK_BYTES_PER_PIXEL), ("compact", COMPACT_BYTES_PER_PIXEL)):
-        floor_ms = bpp * npix / (stream_gb_s * 1e9) * 1e3
+        floor_ms = statistics.median(samples[(kernel, "floor")])
         b, a = statistics.median(samples[(kernel, "before")]), statistics.median(samples[(kernel, "after")])
         rows.append({"kernel": kernel, "before_ms": b, "after_ms": a, "speed_up": b / a,
                      "floor_ms": floor_ms, "before_of_floor": b / floor_ms, "after_of_floor": a / floor_ms,
+                     "after_min_ms": min(samples[(kernel, "after")]), "floor_min_ms": min(samples[(kernel, "floor")]),
+                     "floor_gb_s": bpp * npix / (floor_ms * 1e-3) / 1e9,
                      "bytes": bpp * npix, "samples_before_ms": samples[(kernel, "before")],
-                     "samples_after_ms": samples[(kernel, "after")]})
+                     "samples_after_ms": samples[(kernel, "after")], "samples_floor_ms": samples[(kernel, "floor")]})
     total = {"kernel": "pack + compact",
-             **{k: rows[0][k] + rows[1][k] for k in ("before_ms", "after_ms", "floor_ms", "bytes")}}
+             **{k: rows[0][k] + rows[1][k] for k in ("before_ms", "after_ms", "floor_ms", "bytes",
+                                                     "after_min_ms", "floor_min_ms")}}
     total.update(speed_up=total["before_ms"] / total["after_ms"],
                  before_of_floor=total["before_ms"] / total["floor_ms"],
                  after_of_floor=total["after_ms"] / total["floor_ms"])
@@ -174,31 +196,36 @@ def bench_one(device, scene, before: str, warmup: int, repeats: int, stream_gb_s
     return {"width": w, "height": h, "pixels": npix, "reach_m": reach, "rows": rows, "checks": checks}
 
 
+def _load():
+    try:
+        return [round(v, 2) for v in os.getloadavg()]
+    except OSError:
+        return None
+
+
 def run(scene_path=DEFAULT_SCENE, sizes=((640, 360), (1280, 720)), specs=None, before=DEFAULT_BEFORE,
-        warmup: int = 2, repeats: int = 9, limit_mib: int = 32) -> dict:
-    from bench.limits import measure_limits
+        warmup: int = 2, repeats: int = 9) -> dict:
     from ssr_cl.scene import load_scene
 
     scene = load_scene(str(scene_path))
     out = []
     for spec in specs or all_device_specs():
         dev = open_device(spec)
-        lim = measure_limits(dev, limit_mib, 1, 5)
-        stream = lim["stream_copy"]["gb_s"]
-        res = [bench_one(dev, scene.with_size(w, h), before, warmup, repeats, stream) for w, h in sizes]
-        out.append({"device": device_info(dev), "stream_copy_gb_s": stream, "limits": lim, "sizes": res})
+        res = [bench_one(dev, scene.with_size(w, h), before, warmup, repeats) for w, h in sizes]
+        out.append({"device": device_info(dev), "load_average_after": _load(), "sizes": res})
     return {"scene": str(scene_path), "before": before, "devices": out}
 
 
 def print_results(res: dict, file=None) -> None:
     for d in res["devices"]:
         dev = d["device"]
-        print(f"{dev['index']} {dev['name']} (PoCL {dev['pocl_version']}), stream copy "
-              f"{d['stream_copy_gb_s']:.1f} GB/s; before = {res['before']}", file=file)
+        print(f"{dev['index']} {dev['name']} (PoCL {dev['pocl_version']}); before = {res['before']}; "
+              f"load average after: {d['load_average_after']}", file=file)
         for s in d["sizes"]:
             print(f"  {s['width']}x{s['height']}", file=file)
             print_table(s["rows"], ["kernel", "before_ms", "after_ms", "speed_up", "floor_ms",
-                                    "before_of_floor", "after_of_floor"], file=file)
+                                    "before_of_floor", "after_of_floor", "after_min_ms", "floor_min_ms"],
+                        file=file)
             print("  checks: " + ", ".join(f"{k}={v}" for k, v in s["checks"].items()), file=file)
         print(file=file)
 
@@ -218,7 +245,7 @@ def main(argv=None) -> int:
     sizes = _parse_sizes(a.sizes or ("160x90" if a.quick else "640x360,1280x720"))
     specs = None if not a.device or "all" in a.device else a.device
     res = run(a.scene, sizes, specs, a.before, a.warmup if a.warmup is not None else (1 if a.quick else 2),
-              a.repeats or (3 if a.quick else 9), 8 if a.quick else 32)
+              a.repeats or (3 if a.quick else 9))
     print_results(res)
     if a.json:
         write_json(a.json, {"benchmark": "pack_compact", "host": host_info(), **res})

@@ -14,12 +14,12 @@
  *   region[3,4]  first and last row the reflected rays can reach on screen.
  * The host resets region to {0, INT_MAX, -1, INT_MAX, -1} before the launch.
  *
- * Work-group reduction: each group scans its reflective flags in local memory (Hillis-Steele
- * inclusive scan, the row bounds min/max-reduced in the same steps); its last work-item takes
+ * Work-group reduction: each group's flags and row bounds go to local memory; its first
+ * work-item turns the flags into an exclusive prefix sum and min/max-reduces the bounds, takes
  * the group's place in the list with one atomic_add on region[0] and folds the group's row
- * bounds in with one atomic_min / atomic_max each (groups with no reflective segment do
- * nothing global); then every reflective segment writes its index at base + its exclusive
- * prefix. Every work-item reaches every barrier (those past the image hold no segment).
+ * bounds in with one atomic_min / atomic_max each (a group with no reflective segment does
+ * nothing global); then every reflective segment writes its index at base + its prefix.
+ * Every work-item reaches both barriers (those past the image hold no segment).
  *
  * Reach: a ray from view-space P along R is marched at most `reach` metres (the host passes
  * min(MaxDistance, max_steps * RayStepLength) for the linear march, MaxDistance for the DDA,
@@ -121,47 +121,37 @@ void ssr_compact(__constant const Camera *cam, const int width, const int height
         }
     }
 
-    /* the group's scan of the flags and min/max of the bounds, in local memory */
-    __local int s_cnt[2][COMPACT_GROUP], s_ylo[2][COMPACT_GROUP], s_yhi[2][COMPACT_GROUP];
-    __local int s_rlo[2][COMPACT_GROUP], s_rhi[2][COMPACT_GROUP];
+    /* the group's exclusive prefix sum of the flags and min / max of the bounds, in local
+     * memory: one work-item walks the group's 64 entries (a serial walk of 64 costs less on a
+     * CPU device than the 6 barrier rounds of a tree scan, and is short on a GPU) */
+    __local int s_cnt[COMPACT_GROUP], s_ylo[COMPACT_GROUP], s_yhi[COMPACT_GROUP];
+    __local int s_rlo[COMPACT_GROUP], s_rhi[COMPACT_GROUP];
     __local int s_base;
-    s_cnt[0][lid] = flag;
-    s_ylo[0][lid] = y_lo;
-    s_yhi[0][lid] = y_hi;
-    s_rlo[0][lid] = r_lo;
-    s_rhi[0][lid] = r_hi;
+    s_cnt[lid] = flag;
+    s_ylo[lid] = y_lo;
+    s_yhi[lid] = y_hi;
+    s_rlo[lid] = r_lo;
+    s_rhi[lid] = r_hi;
     barrier(CLK_LOCAL_MEM_FENCE);
-    int src = 0;
-    for (int off = 1; off < COMPACT_GROUP; off <<= 1) {
-        const int dst = 1 - src;
-        int c = s_cnt[src][lid], a = s_ylo[src][lid], b = s_yhi[src][lid];
-        int e = s_rlo[src][lid], f = s_rhi[src][lid];
-        if (lid >= off) {
-            const int j = lid - off;
-            c += s_cnt[src][j];
-            a = min(a, s_ylo[src][j]);
-            b = max(b, s_yhi[src][j]);
-            e = min(e, s_rlo[src][j]);
-            f = max(f, s_rhi[src][j]);
+    if (lid == 0) {
+        int c = 0, a = INT_MAX, b = -1, e = INT_MAX, f = -1;
+        for (int k = 0; k < COMPACT_GROUP; ++k) {
+            const int fk = s_cnt[k];
+            s_cnt[k] = c; /* exclusive prefix */
+            c += fk;
+            a = min(a, s_ylo[k]);
+            b = max(b, s_yhi[k]);
+            e = min(e, s_rlo[k]);
+            f = max(f, s_rhi[k]);
         }
-        s_cnt[dst][lid] = c;
-        s_ylo[dst][lid] = a;
-        s_yhi[dst][lid] = b;
-        s_rlo[dst][lid] = e;
-        s_rhi[dst][lid] = f;
-        barrier(CLK_LOCAL_MEM_FENCE);
-        src = dst;
-    }
-    const int last = COMPACT_GROUP - 1;
-    const int total = s_cnt[src][last];
-    if (total == 0) return; /* uniform across the group: no barrier follows for anyone */
-    if (lid == last) {
-        s_base = atomic_add(&region[0], total);
-        atomic_min(&region[1], s_ylo[src][last]);
-        atomic_max(&region[2], s_yhi[src][last]);
-        atomic_min(&region[3], s_rlo[src][last]);
-        atomic_max(&region[4], s_rhi[src][last]);
+        if (c > 0) { /* the group's place in the list, and its row bounds folded in */
+            s_base = atomic_add(&region[0], c);
+            atomic_min(&region[1], a);
+            atomic_max(&region[2], b);
+            atomic_min(&region[3], e);
+            atomic_max(&region[4], f);
+        }
     }
     barrier(CLK_LOCAL_MEM_FENCE);
-    if (flag) segments[s_base + s_cnt[src][lid] - 1] = y * segs_per_row + sx;
+    if (flag) segments[s_base + s_cnt[lid]] = y * segs_per_row + sx;
 }

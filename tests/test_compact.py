@@ -69,3 +69,76 @@ def test_work_and_bytes_follow_the_reflective_area(device):
     assert to_ssr == sorted(to_ssr) and to_ssr[1] < to_ssr[-1]
     full = 18.5 * 64 * 48
     assert to_ssr[1] < 0.5 * full  # a small mirror copies a fraction of the full frame's bytes
+
+
+def _run_compact(env, cam, packed, params):
+    """The compact pass alone on numpy planes: (region record, segment list)."""
+    import pyopencl as cl
+
+    from ssr_cl.passes.base import PassContext, allocate
+    from ssr_cl.passes.compact import CompactPass
+
+    w, h = cam.width, cam.height
+    p = CompactPass("linear", params, cam.far)
+    cbuf = cl.Buffer(env.context, cl.mem_flags.READ_ONLY | cl.mem_flags.COPY_HOST_PTR, hostbuf=cam.pack())
+    ctx = PassContext(env.queue, env.programs, w, h, cbuf)
+    images = allocate(env.context, p.inputs + p.outputs, w, h)
+    for port in p.inputs:
+        cl.enqueue_copy(env.queue, images[port.name], np.ascontiguousarray(packed[port.name]))
+    p.run(ctx, images).wait()
+    region = np.empty(8, np.int32)
+    cl.enqueue_copy(env.queue, region, images["ssr_region"])
+    seg = np.empty(h * -(-w // 8), np.int32)
+    cl.enqueue_copy(env.queue, seg, images["ssr_segments"])
+    return region, seg[: region[0]], p.reach(ctx)
+
+
+@pytest.mark.parametrize("size", [(61, 37), (96, 64)])  # 61x37: partial segments and groups
+def test_compact_kernel_against_numpy(cl_env, size):
+    """The work-group reduction's list and region record against the float64 numpy mirror:
+    the segment set and the reflective rows exactly; the reachable rows within one row (float32
+    against float64 projection can fall on either side of a floor/ceil boundary). A short
+    reach (0.3 m), so that those rows are not the whole frame."""
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).parent))
+    from test_pack import gbuffer
+
+    from ssr_cl.camera import CameraMatrices
+    from ssr_cl.graph.region import REGION_RESET
+    from ssr_cl.passes.compact import compact_reference
+    from ssr_cl.passes.pack import pack_reference
+    from types import SimpleNamespace
+
+    w, h = size
+    rng = np.random.default_rng(17)
+    g = gbuffer(rng, w, h)
+    g["depth"] = rng.uniform(4.0, 6.0, (h, w)).astype(np.float32)
+    g["depth"][rng.random((h, w)) < 0.2] = np.inf  # misses
+    # smooth pixels only in a band of rows, right of a rough third: 0.3 m at >= 4 m moves a
+    # reflected ray by at most ~0.1 h rows, so the reachable rows are a band too
+    band = slice(h // 2 - 2, h // 2 + 3)
+    smooth = g["orm"][1][band].copy()
+    g["orm"][1][:] = 0.9
+    g["orm"][1][band] = smooth
+    g["orm"][1][:, : w // 3] = 0.9
+    packed = pack_reference(**g)
+    cam = CameraMatrices.from_camera(SimpleNamespace(position=[0.0, 1.5, 5.0], look_at=[0.0, 0.5, 0.0],
+                                                     up=[0.0, 1.0, 0.0], fov_y=45.0, near=0.05, far=100.0), w, h)
+    params = SsrParams(step_length=0.01, max_distance=0.3, max_steps=64)
+    region, seg, reach = _run_compact(cl_env, cam, packed, params)
+    assert reach == pytest.approx(0.3)
+    ref = compact_reference(cam, packed["ssr_depth"], packed["ssr_normal"], packed["ssr_material"],
+                            params.roughness_cutoff, reach)
+    assert len(seg) == len(set(seg.tolist()))  # each segment once
+    assert set(seg.tolist()) == ref["segments"]
+    assert region[:3].tolist() == ref["region"][:3]
+    assert abs(region[3] - ref["region"][3]) <= 1 and abs(region[4] - ref["region"][4]) <= 1
+    assert 0 < region[3] and region[4] < h - 1  # the short reach bounds the rows
+    assert region[5:].tolist() == [0, 0, 0]
+
+    # nothing reflective: the record stays as the host reset it, no segment
+    g["orm"][1][:] = 1.0
+    region, seg, _ = _run_compact(cl_env, cam, pack_reference(**g), params)
+    assert region.tolist() == REGION_RESET.tolist() and len(seg) == 0

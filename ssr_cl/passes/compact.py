@@ -47,3 +47,60 @@ class CompactPass:
     def reach(self, ctx: PassContext) -> float:
         params = getattr(ctx.settings, "ssr", None) or self.params
         return march_reach(params, self.method, self.far)
+
+
+# ---------------------------------------------------------------------------------------------
+# numpy mirror (tests)
+
+
+def compact_reference(cam, ssr_depth, ssr_normal, ssr_material, roughness_cutoff: float,
+                      reach: float) -> dict:
+    """What the compact kernel finds, in float64 numpy: the set of reflective segment indices
+    and the region record's five values (``REGION_RESET`` where nothing reflects). ``cam`` is a
+    ``camera.CameraMatrices``; the inputs are the pack's planes (float32 depth, float16 normal
+    and material planes)."""
+    from ssr_cl.passes.pack import oct_decode  # numpy only
+
+    h, w = np.shape(ssr_depth)
+    spr = -(-w // 8)
+    d = np.asarray(ssr_depth, np.float64)
+    rough = np.asarray(ssr_material, np.float16)[0].astype(np.float64)
+    with np.errstate(invalid="ignore"):
+        refl = np.isfinite(d) & (d > 0) & (rough < roughness_cutoff)
+    ys, xs = np.nonzero(refl)
+    if ys.size == 0:
+        return {"segments": set(), "region": REGION_RESET[:5].tolist()}
+    seg = ys * spr + xs // 8
+    t = cam.tan_half_fov_y
+    dz = d[ys, xs]
+    p = np.stack([(2.0 * (xs + 0.5) / w - 1.0) * t * (w / h), (1.0 - 2.0 * (ys + 0.5) / h) * t,
+                  -np.ones_like(dz)], axis=-1) * dz[:, None]
+    e = np.moveaxis(np.asarray(ssr_normal, np.float16).astype(np.float64), 0, -1)[ys, xs]
+    n = oct_decode(e) @ cam.world_to_view[:3, :3].T
+    v = p / np.linalg.norm(p, axis=-1, keepdims=True)
+    r = v - 2.0 * (v * n).sum(axis=-1, keepdims=True) * n
+    length = np.full(dz.shape, float(reach))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        to_near = (-cam.near - p[:, 2]) / r[:, 2] * 0.999
+        length = np.where(r[:, 2] > 1e-12, np.minimum(length, to_near), length)
+        length = np.maximum(length, 0.0)
+        q = p + r * length[:, None]
+
+        def row(a):
+            return (1.0 - a[:, 1] / -a[:, 2] / t) * 0.5 * h
+
+        y0, y1 = row(p), row(q)
+    y1 = np.where(np.isfinite(y1), y1, np.where(r[:, 1] > 0, -np.inf, np.inf))
+    lo_px, hi_px = np.minimum(y0, y1), np.maximum(y0, y1)
+    # per segment: the min / max over its reflective pixels, then the margin and the clip
+    lo = np.full(spr * h, np.inf)
+    hi = np.full(spr * h, -np.inf)
+    np.minimum.at(lo, seg, lo_px)
+    np.maximum.at(hi, seg, hi_px)
+    used = np.unique(seg)
+    seg_y = used // spr
+    lo_row = np.clip(np.floor(lo[used]) - 2, 0, h - 1).astype(int)
+    hi_row = np.clip(np.ceil(hi[used]) + 2, 0, h - 1).astype(int)
+    return {"segments": set(used.tolist()),
+            "region": [int(used.size), int(ys.min()), int(ys.max()),
+                       int(np.minimum(lo_row, seg_y).min()), int(np.maximum(hi_row, seg_y).max())]}
