@@ -72,6 +72,7 @@ def bench_one(device, scene, before: str, warmup: int, repeats: int) -> dict:
 
     from ssr_cl.graph.region import REGION_RESET
     from ssr_cl.passes.base import LOCAL_SIZE, allocate, global_size
+    from ssr_cl.passes.compact import LOCAL as compact_local
     from ssr_cl.programs import kernel_dir
     from ssr_cl.render import SingleDeviceRenderer
     from ssr_cl.settings import RenderSettings
@@ -106,8 +107,9 @@ def bench_one(device, scene, before: str, warmup: int, repeats: int) -> dict:
                         *comp_in, seg[k], reg[k])
 
     def run_compact(k, kernel):
+        local = LOCAL_SIZE if k == "before" else compact_local  # the size each revision launched with
         cl.enqueue_copy(q, reg[k], REGION_RESET, is_blocking=False)
-        return cl.enqueue_nd_range_kernel(q, kernel, global_size(spr, h), LOCAL_SIZE)
+        return cl.enqueue_nd_range_kernel(q, kernel, global_size(spr, h, local), local)
 
     limits = cl.Program(ctx.context, (ROOT / "kernels" / "bench_limits.cl").read_text(encoding="utf-8")).build()
     anchors = {}

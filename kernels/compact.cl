@@ -1,8 +1,8 @@
 /* compact.cl: which parts of the frame the SSR pass needs (leave out what a frame does not).
  *
  * One work-item per 8-pixel row segment (the unit ssr_linear8 marches), its 8 pixels in float8
- * lanes (lanes.h); work-groups of 16 x 4 segments (COMPACT_GROUP_X x COMPACT_GROUP_Y, the
- * host's LOCAL_SIZE). A pixel is reflective when its depth is finite and its roughness is under
+ * lanes (lanes.h); work-groups of 64 segments of a row (COMPACT_GROUP_X x COMPACT_GROUP_Y, the
+ * host's LOCAL). A pixel is reflective when its depth is finite and its roughness is under
  * the cut-off. Reads the packed SSR inputs (ssr_depth, ssr_normal, ssr_material) and the
  * camera; writes
  *   segments[k]  index y * ceil(width / 8) + x / 8 of each segment with a reflective pixel;
@@ -32,8 +32,8 @@
 #include "lanes.h"
 
 #define ROW_MARGIN 2
-#define COMPACT_GROUP_X 16
-#define COMPACT_GROUP_Y 4
+#define COMPACT_GROUP_X 64 /* the host's LOCAL (ssr_cl/passes/compact.py) */
+#define COMPACT_GROUP_Y 1
 #define COMPACT_GROUP (COMPACT_GROUP_X * COMPACT_GROUP_Y)
 
 /* The rows [*lo, *hi] (float, unclipped) that the reflected rays of the reflective lanes of a

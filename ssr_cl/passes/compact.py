@@ -14,9 +14,14 @@ import pyopencl as cl
 
 from ssr_cl.graph.images import ports
 from ssr_cl.graph.region import INT_MAX, REGION_RESET, Region  # noqa: F401 - re-exported
-from ssr_cl.passes.base import LOCAL_SIZE, PassContext, global_size
+from ssr_cl.passes.base import PassContext, global_size
 from ssr_cl.ssr_methods import march_reach  # noqa: F401 - re-exported (tests, bench)
 
+
+
+# Work-groups of 64 segments of one row (COMPACT_GROUP_X x COMPACT_GROUP_Y of kernels/compact.cl,
+# which requires this size): one place in each of the 4 planes it reads, as pack's groups.
+LOCAL = (64, 1)
 
 
 class CompactPass:
@@ -41,8 +46,8 @@ class CompactPass:
         kernel.set_args(ctx.camera, np.int32(ctx.width), np.int32(ctx.height),
                         np.float32(params.roughness_cutoff), np.float32(self.reach(ctx)),
                         *(images[p.name] for p in self.inputs), images["ssr_segments"], images["ssr_region"])
-        return cl.enqueue_nd_range_kernel(ctx.queue, kernel, global_size(-(-ctx.width // 8), ctx.height),
-                                          LOCAL_SIZE, wait_for=[reset])
+        return cl.enqueue_nd_range_kernel(ctx.queue, kernel, global_size(-(-ctx.width // 8), ctx.height, LOCAL),
+                                          LOCAL, wait_for=[reset])
 
     def reach(self, ctx: PassContext) -> float:
         params = getattr(ctx.settings, "ssr", None) or self.params

@@ -24,10 +24,14 @@ import numpy as np
 import pyopencl as cl
 
 from ssr_cl.graph.images import ports
-from ssr_cl.passes.base import LOCAL_SIZE, PassContext, global_size
+from ssr_cl.passes.base import PassContext, global_size
 
 HALF_MAX = 65504.0
 LANES = 8  # pixels of a row per work-item (kernels/pack.cl)
+# Work-groups of one row: each work-group then streams each of the 18 planes it reads or writes
+# from one place; with 16 x 4 groups (4 rows, 72 streams) pack ran 1.5-3x slower at 1280x720
+# on PoCL (bench.pack_compact), where the planes no longer fit in the cache.
+LOCAL = (64, 1)
 
 
 class PackPass:
@@ -46,8 +50,8 @@ class PackPass:
             *(images[p.name] for p in self.outputs),
         ]
         kernel.set_args(*args)
-        return cl.enqueue_nd_range_kernel(ctx.queue, kernel, global_size(-(-ctx.width // LANES), ctx.height),
-                                          LOCAL_SIZE, wait_for=list(wait_for) if wait_for else None)
+        return cl.enqueue_nd_range_kernel(ctx.queue, kernel, global_size(-(-ctx.width // LANES), ctx.height, LOCAL),
+                                          LOCAL, wait_for=list(wait_for) if wait_for else None)
 
 
 PACKED_BYTES_PER_PIXEL = sum(p.channels * np.dtype(p.dtype).itemsize for p in PackPass.outputs)
