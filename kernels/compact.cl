@@ -14,11 +14,12 @@
  *   region[3,4]  first and last row the reflected rays can reach on screen.
  * The host resets region to {0, INT_MAX, -1, INT_MAX, -1} before the launch.
  *
- * Work-group reduction: each group's flags and row bounds go to local memory; its first
- * work-item turns the flags into an exclusive prefix sum and min/max-reduces the bounds, takes
+ * Work-group reduction: each group's flags and reachable rows go to local memory; its first
+ * work-item turns the flags into an exclusive prefix sum and min/max-reduces the rows, takes
  * the group's place in the list with one atomic_add on region[0] and folds the group's row
- * bounds in with one atomic_min / atomic_max each (a group with no reflective segment does
- * nothing global); then every reflective segment writes its index at base + its prefix.
+ * (it is one row) and reachable rows in with one atomic_min / atomic_max each (a group with no
+ * reflective segment does nothing global); then every reflective segment writes its index at
+ * base + its prefix.
  * Every work-item reaches both barriers (those past the image hold no segment).
  *
  * Reach: a ray from view-space P along R is marched at most `reach` metres (the host passes
@@ -35,6 +36,9 @@
 #define COMPACT_GROUP_X 64 /* the host's LOCAL (ssr_cl/passes/compact.py) */
 #define COMPACT_GROUP_Y 1
 #define COMPACT_GROUP (COMPACT_GROUP_X * COMPACT_GROUP_Y)
+#if COMPACT_GROUP_Y != 1 || COMPACT_GROUP_X % 8 != 0
+#error "compact.cl: a work-group is one row of a multiple of 8 segments"
+#endif
 
 /* The rows [*lo, *hi] (float, unclipped) that the reflected rays of the reflective lanes of a
  * segment can reach, with the expressions of the scalar functions of common.h
@@ -93,12 +97,12 @@ void ssr_compact(__constant const Camera *cam, const int width, const int height
                  __global const ushort *ssr_material, __global int *segments,
                  __global int *region) {
     const int sx = get_global_id(0), y = get_global_id(1);
-    const int lid = get_local_id(1) * COMPACT_GROUP_X + get_local_id(0);
+    const int lid = get_local_id(0);
     const int segs_per_row = (width + 7) / 8;
     const int npix = width * height;
 
     /* this work-item's segment: reflective or not, and its row bounds */
-    int flag = 0, y_lo = INT_MAX, y_hi = -1, r_lo = INT_MAX, r_hi = -1;
+    int flag = 0, r_lo = INT_MAX, r_hi = -1;
     if (sx < segs_per_row && y < height) {
         const int x0 = sx * 8, i0 = y * width + x0;
         const int nl = width - x0 < 8 ? width - x0 : 8;
@@ -115,41 +119,42 @@ void ssr_compact(__constant const Camera *cam, const int width, const int height
             int lo = (int)clamp(floor(row_lo) - ROW_MARGIN, 0.0f, (float)(height - 1));
             int hi = (int)clamp(ceil(row_hi) + ROW_MARGIN, 0.0f, (float)(height - 1));
             flag = 1;
-            y_lo = y_hi = y;
             r_lo = min(lo, y);
             r_hi = max(hi, y);
         }
     }
 
-    /* the group's exclusive prefix sum of the flags and min / max of the bounds, in local
-     * memory: one work-item walks the group's 64 entries (a serial walk of 64 costs less on a
-     * CPU device than the 6 barrier rounds of a tree scan, and is short on a GPU) */
-    __local int s_cnt[COMPACT_GROUP], s_ylo[COMPACT_GROUP], s_yhi[COMPACT_GROUP];
-    __local int s_rlo[COMPACT_GROUP], s_rhi[COMPACT_GROUP];
+    /* the group's exclusive prefix sum of the flags and min / max of the reachable rows, in
+     * local memory: one work-item walks the group's 64 flags (a serial walk of 64 costs less
+     * on a CPU device than the 6 barrier rounds of a tree scan, and is short on a GPU) and
+     * reduces the bounds 8 at a time; the group is one row, so its reflective rows are y. */
+    __local int s_cnt[COMPACT_GROUP];
+    __local int8 s_rlo[COMPACT_GROUP / 8], s_rhi[COMPACT_GROUP / 8];
     __local int s_base;
     s_cnt[lid] = flag;
-    s_ylo[lid] = y_lo;
-    s_yhi[lid] = y_hi;
-    s_rlo[lid] = r_lo;
-    s_rhi[lid] = r_hi;
+    ((__local int *)s_rlo)[lid] = r_lo;
+    ((__local int *)s_rhi)[lid] = r_hi;
     barrier(CLK_LOCAL_MEM_FENCE);
     if (lid == 0) {
-        int c = 0, a = INT_MAX, b = -1, e = INT_MAX, f = -1;
+        int c = 0;
         for (int k = 0; k < COMPACT_GROUP; ++k) {
             const int fk = s_cnt[k];
             s_cnt[k] = c; /* exclusive prefix */
             c += fk;
-            a = min(a, s_ylo[k]);
-            b = max(b, s_yhi[k]);
-            e = min(e, s_rlo[k]);
-            f = max(f, s_rhi[k]);
         }
-        if (c > 0) { /* the group's place in the list, and its row bounds folded in */
+        if (c > 0) { /* the group's place in the list, and its rows folded in */
+            int8 lo8 = s_rlo[0], hi8 = s_rhi[0];
+            for (int k = 1; k < COMPACT_GROUP / 8; ++k) {
+                lo8 = s_rlo[k] < lo8 ? s_rlo[k] : lo8;
+                hi8 = s_rhi[k] > hi8 ? s_rhi[k] : hi8;
+            }
+            int4 lo4 = lo8.lo < lo8.hi ? lo8.lo : lo8.hi, hi4 = hi8.lo > hi8.hi ? hi8.lo : hi8.hi;
+            int2 lo2 = lo4.lo < lo4.hi ? lo4.lo : lo4.hi, hi2 = hi4.lo > hi4.hi ? hi4.lo : hi4.hi;
             s_base = atomic_add(&region[0], c);
-            atomic_min(&region[1], a);
-            atomic_max(&region[2], b);
-            atomic_min(&region[3], e);
-            atomic_max(&region[4], f);
+            atomic_min(&region[1], y);
+            atomic_max(&region[2], y);
+            atomic_min(&region[3], lo2.x < lo2.y ? lo2.x : lo2.y);
+            atomic_max(&region[4], hi2.x > hi2.y ? hi2.x : hi2.y);
         }
     }
     barrier(CLK_LOCAL_MEM_FENCE);
