@@ -256,3 +256,50 @@ def main(argv=None) -> int:
 
 if __name__ == "__main__":
     sys.exit(main())
+
+
+def _f(v) -> str:
+    return "-" if v is None else (f"{v:.3g}" if abs(v) < 1000 else f"{v:.0f}")
+
+
+def report_section(out_dir) -> list[str]:
+    """The "Pack and compact" section of docs/results.md from ``pack_compact.json`` beside the
+    page (written by ``python -m bench.pack_compact --json docs/pack_compact.json``), if there."""
+    import json
+
+    path = Path(out_dir) / "pack_compact.json"
+    if not path.is_file():
+        return []
+    data = json.loads(path.read_text(encoding="utf-8"))
+    host = data.get("host", {})
+    load = ", ".join(f"{x:.2f}" for x in host.get("load_average") or [])
+    md = ["## Pack and compact", "",
+          f"`python -m bench.pack_compact --json docs/pack_compact.json` at {host.get('time', '?')} on "
+          f"{host.get('cpu', '?')} ({host.get('cpu_count', '?')} logical cores, shared: load average "
+          f"{load} at the start), {Path(data['scene']).name}. Before = the kernels of revision "
+          f"`{data['before']}` (scalar pack with `vstore_half` builtins and a 4-candidate search in float3; "
+          "compact with 5 global atomics a segment), built from `git show` in the same process; after = "
+          "this checkout (float8 lanes, integer half conversion; work-group reduction). Each round times "
+          "one launch of each kernel and of the anchor (`stream_copy` of `kernels/bench_limits.cl` moving "
+          "the bytes the kernel must move: pack 54 B a pixel, compact 10 B), from profiling events; "
+          "medians of the rounds, minima beside them. `of floor` = kernel / anchor.", ""]
+    for d in data["devices"]:
+        dev = d["device"]
+        for s in d["sizes"]:
+            md += [f"**{dev['index']} {dev['name']}** (PoCL {dev['pocl_version']}), {s['width']}x{s['height']}", "",
+                   "| kernel | before ms | after ms | speed-up | floor ms | before / floor | after / floor | "
+                   "after min ms | floor min ms |", "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+            for r in s["rows"]:
+                md.append("| " + " | ".join([r["kernel"]] + [_f(r.get(k)) for k in (
+                    "before_ms", "after_ms", "speed_up", "floor_ms", "before_of_floor", "after_of_floor",
+                    "after_min_ms", "floor_min_ms")]) + " |")
+            c = s["checks"]
+            md += ["", f"Outputs, before against after: depth, material and colour planes bit-identical: "
+                   f"{c['pack_ssr_depth_bit_identical'] and c['pack_ssr_material_bit_identical'] and c['pack_ssr_color_bit_identical']}; "
+                   f"normal codes that differ: {100 * c['pack_normal_codes_differ']:.2f} % of pixels, by at most "
+                   f"{c['pack_normal_max_diff_half_ulps']} half ulp (the search now tells the candidates apart: "
+                   "tests/test_pack.py); compact's region record and segment set identical at the scene's reach: "
+                   f"{c['compact_scene_reach_region_identical'] and c['compact_scene_reach_segments_identical']}, "
+                   f"at {SHORT_REACH} m: {c['compact_short_reach_region_identical'] and c['compact_short_reach_segments_identical']} "
+                   f"(record {c['compact_short_reach_region_before']}).", ""]
+    return md

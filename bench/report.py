@@ -369,6 +369,9 @@ def write_report(data: dict, out_dir, json_path=None) -> Path:
                             ("same", "same triangle"), ("build", "build s")]), ""]
         if "error" in e:
             md += [e["error"], ""]
+    from bench.pack_compact import report_section as pack_compact_section
+
+    md += pack_compact_section(out)
     md += ramp_section(out)
     md += ["## Elsewhere", "",
            "- SSR time and bytes copied against the reflective fraction of the screen (0 to 100 %): "
