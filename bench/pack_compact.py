@@ -42,6 +42,7 @@ DEFAULT_BEFORE = "7f1127c"  # the last revision with the scalar pack and the per
 PACK_BYTES_PER_PIXEL = 54
 COMPACT_BYTES_PER_PIXEL = 10
 SHORT_REACH = 0.25
+BUDGET_MS = 4.0  # issue 13: pack + compact at 1280x720
 
 
 def old_source(rev: str, name: str) -> str:
@@ -302,4 +303,21 @@ def report_section(out_dir) -> list[str]:
                    f"{c['compact_scene_reach_region_identical'] and c['compact_scene_reach_segments_identical']}, "
                    f"at {SHORT_REACH} m: {c['compact_short_reach_region_identical'] and c['compact_short_reach_segments_identical']} "
                    f"(record {c['compact_short_reach_region_before']}).", ""]
+    budget = []
+    for d in data["devices"]:
+        for s in d["sizes"]:
+            if (s["width"], s["height"]) == (1280, 720):
+                t = s["rows"][-1]
+                budget.append(f"PoCL {d['device']['pocl_version']}: {_f(t['after_ms'])} ms median, "
+                              f"{_f(t['after_min_ms'])} ms min (anchor {_f(t['floor_ms'])} / {_f(t['floor_min_ms'])} ms, "
+                              f"{_f(t['after_of_floor'])}x of it)")
+    if budget:
+        md += [f"Budget (issue 13): pack + compact <= {BUDGET_MS:g} ms at 1280x720. Here: " + "; ".join(budget)
+               + f". {'Met' if all(_met(d) for d in data['devices']) else 'Not met'} on this shared machine: the "
+               "anchor alone (the bytes at stream-copy speed) is close to the budget, so the budget needs the "
+               "kernels within ~1.2x of it, or fewer bytes (pack fused into lighting's tail).", ""]
     return md
+
+
+def _met(d) -> bool:
+    return all(s["rows"][-1]["after_ms"] <= BUDGET_MS for s in d["sizes"] if (s["width"], s["height"]) == (1280, 720))
