@@ -117,3 +117,30 @@ def test_report_and_compare(suite, tmp_path):
     assert h and all(isinstance(v, (int, float)) for v in h.values())
     rows = compare(data, data, file=open(os.devnull, "w"))
     assert rows and all(r["new/old"] == pytest.approx(1.0) for r in rows)
+
+
+def test_pack_compact_bench_runs_and_compares(tmp_path):
+    """bench.pack_compact at a tiny size on one device: before and after both ran, the outputs
+    it compares agree where they must (no timing asserted), and the report section renders."""
+    if subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--verify", "-q", "7f1127c^{commit}"],
+                      capture_output=True).returncode != 0:
+        pytest.skip("not a git checkout with the revision the bench compares against")
+    from ssr_cl.devices import list_devices
+
+    pocl = [d for d in list_devices() if d.is_pocl]
+    if not pocl:
+        pytest.skip("no PoCL device")
+    from bench import pack_compact
+
+    res = pack_compact.run(sizes=[(40, 24)], specs=[pocl[0].index], warmup=0, repeats=1)
+    s = res["devices"][0]["sizes"][0]
+    c = s["checks"]
+    assert c["pack_ssr_depth_bit_identical"] and c["pack_ssr_material_bit_identical"]
+    assert c["pack_ssr_color_bit_identical"] and c["pack_normal_max_diff_half_ulps"] <= 1
+    assert c["compact_scene_reach_region_identical"] and c["compact_scene_reach_segments_identical"]
+    assert c["compact_short_reach_region_identical"] and c["compact_short_reach_segments_identical"]
+    assert [r["kernel"] for r in s["rows"]] == ["pack", "compact", "pack + compact"]
+    assert all(r["before_ms"] > 0 and r["after_ms"] > 0 and r["floor_ms"] > 0 for r in s["rows"])
+    (tmp_path / "pack_compact.json").write_text(json.dumps({"host": {}, **res}), encoding="utf-8")
+    md = "\n".join(pack_compact.report_section(tmp_path))
+    assert md.startswith("## Pack and compact") and "| pack + compact |" in md
