@@ -4,7 +4,9 @@
 The SSR pass then marches only the listed segments, so its time grows with the reflective
 area, and a hybrid run copies only the rows the rays can reach (``Region.reach_rows``) and
 brings back only the reflective rows (``Region.rows``). A frame with no reflective pixel
-runs no SSR at all.
+runs no SSR at all. The kernel is a work-group reduction (64 segments of a row a group, one
+``atomic_add`` a group for its place in the list), so the list comes in no fixed order; the SSR
+pass and the copies need none. ``compact_reference`` is its numpy mirror.
 """
 
 from __future__ import annotations
