@@ -275,9 +275,9 @@ def report_section(out_dir) -> list[str]:
     host = data.get("host", {})
     load = ", ".join(f"{x:.2f}" for x in host.get("load_average") or [])
     md = ["## Pack and compact", "",
-          f"`python -m bench.pack_compact --json docs/pack_compact.json` at {host.get('time', '?')} on "
-          f"{host.get('cpu', '?')} ({host.get('cpu_count', '?')} logical cores, shared: load average "
-          f"{load} at the start), {Path(data['scene']).name}. Before = the kernels of revision "
+          f"`python -m bench.pack_compact --json docs/pack_compact.json`, finished at {host.get('time', '?')}, on "
+          f"{host.get('cpu', '?')} ({host.get('cpu_count', '?')} logical cores, shared with other work: load "
+          f"average {load} at the end of the run), {Path(data['scene']).name}. Before = the kernels of revision "
           f"`{data['before']}` (scalar pack with `vstore_half` builtins and a 4-candidate search in float3; "
           "compact with 5 global atomics a segment), built from `git show` in the same process; after = "
           "this checkout (float8 lanes, integer half conversion; work-group reduction). Each round times "
