@@ -75,7 +75,7 @@ def bench_one(device, scene, before: str, warmup: int, repeats: int) -> dict:
     from ssr_cl.passes.base import LOCAL_SIZE, allocate, global_size
     from ssr_cl.passes.compact import LOCAL as compact_local
     from ssr_cl.programs import kernel_dir
-    from ssr_cl.render import SingleDeviceRenderer
+    from ssr_cl.renderer import SingleDeviceRenderer
     from ssr_cl.settings import RenderSettings
 
     settings = RenderSettings()
