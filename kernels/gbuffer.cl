@@ -8,6 +8,16 @@
  *         (world, interpolated, as the mesh orients it), position (world), albedo, orm,
  *         material (-1 on a miss), prim (original triangle index, -1 on a miss).
  *
+ * Textures (HAS_TEXTURES=1, only for scenes that have any; kernels/texture.h): per-triangle
+ *         UVs and ray-cone LOD bias (8 floats: uv0, uv1, uv2, bias, 0), tangents (tangent.xyz,
+ *         handedness), the texture store and a map table of MAPS_FLOATS floats a material
+ *         (ssr_cl.geometry.pack_maps). The textured values replace the constants: albedo =
+ *         base colour x baseColorTexture, roughness x G and metalness x B of the
+ *         metallic-roughness map, occlusion x (1 + strength (R - 1)), and the normal tilted
+ *         by the normal map in the triangle's tangent frame. The mip level comes from the
+ *         primary ray's cone (ssr_cl.textures.ray_cone_lod). Textured tiles are shaded one
+ *         pixel at a time.
+ *
  * GBUFFER_LANES (build option, ssr_cl.passes.gbuffer):
  *   8 (default; CPU devices): one work-item traces a 4x2 tile of pixels, pixel
  *     (4*gx + l % 4, 2*gy + l / 4) in lane l, as one packet (bvh_trace8_origin); the global
@@ -17,6 +27,14 @@
 #include "common.h"
 #include "bvh.h"
 
+#ifndef HAS_TEXTURES
+#define HAS_TEXTURES 0
+#endif
+#if HAS_TEXTURES
+#include "texture.h"
+#endif
+#define MAPS_FLOATS 16
+
 /* The arguments of both variants of the kernel (passes/gbuffer.py sets them in this order). */
 #define GBUFFER_KERNEL_ARGS                                                                \
     __constant const Camera *cam, __global const BvhNode *nodes, __global const float4 *tris, \
@@ -24,21 +42,88 @@
         __global const int *tri_prim, __global const float *materials, const int width,    \
         const int height, __global float *depth, __global float *normal,                   \
         __global float *position, __global float *albedo, __global float *orm,             \
-        __global int *material, __global int *prim
+        __global int *material, __global int *prim, __global const float *tri_uv,           \
+        __global const float4 *tri_tangent, __global const half *texels,                   \
+        __global const int *tex_info, __global const float *mat_maps
+
+/* The texture arguments handed on to gbuffer_write. */
+#define GBUFFER_TEX_ARGS tri_uv, tri_tangent, texels, tex_info, mat_maps
 
 
 #ifndef GBUFFER_LANES
 #define GBUFFER_LANES 8
 #endif
 
+#if HAS_TEXTURES
+/* Textured albedo, orm and normal of the hit (s, u, v) at ray parameter t along o + t d
+ * (d with view z = -1); `mat` is the material row, `maps` its map row. */
+inline void gbuffer_textures(int s, float u, float v, float t, float3 d, __constant const Camera *cam,
+                             __global const float4 *tris, __global const float *tri_uv,
+                             __global const float4 *tri_tangent, __global const half *texels,
+                             __global const int *tex_info, __global const float *maps,
+                             float3 *albedo, float3 *orm, float3 *n) {
+    __global const float *tuv = tri_uv + 8 * s;
+    const float w0 = 1.0f - u - v;
+    const float tu = w0 * tuv[0] + u * tuv[2] + v * tuv[4];
+    const float tv = w0 * tuv[1] + u * tuv[3] + v * tuv[5];
+    /* ray cone (RT Gems 2019, ch. 20): width 2 dist tan(spread / 2) at the hit, spread one
+     * pixel's angle; the level grows as the cone meets the triangle's plane more obliquely */
+    const float3 v0 = tris[3 * s].xyz;
+    float3 ng = cross(tris[3 * s + 1].xyz - v0, tris[3 * s + 2].xyz - v0);
+    const float dlen = length(d);
+    const float ng_len = length(ng);
+    const float cos_t = ng_len > 0.0f ? fabs(dot(ng, d)) / (ng_len * dlen) : 1.0f;
+    const float spread = atan(2.0f * cam->tan_half_fov_y / cam->height);
+    const float cone = 2.0f * t * dlen * tan(0.5f * spread);
+    const float lod = tuv[6] + log2(fmax(cone, 1e-30f)) - log2(fmax(cos_t, 1e-6f));
+
+    const int base_tex = (int)maps[0], mr_tex = (int)maps[1], normal_tex = (int)maps[2];
+    const int occl_tex = (int)maps[3];
+    if (base_tex >= 0) {
+        float4 c = tex_sample(texels, tex_info, base_tex, tu, tv, lod + tex_lod_size(tex_info, base_tex));
+        *albedo *= c.xyz;
+    }
+    if (mr_tex >= 0) {
+        float4 c = tex_sample(texels, tex_info, mr_tex, tu, tv, lod + tex_lod_size(tex_info, mr_tex));
+        (*orm).y *= c.y;
+        (*orm).z *= c.z;
+    }
+    if (occl_tex >= 0) {
+        float4 c = tex_sample(texels, tex_info, occl_tex, tu, tv, lod + tex_lod_size(tex_info, occl_tex));
+        (*orm).x *= 1.0f + maps[6] * (c.x - 1.0f);
+    }
+    if (normal_tex >= 0) {
+        float4 c = tex_sample(texels, tex_info, normal_tex, tu, tv,
+                              lod + tex_lod_size(tex_info, normal_tex));
+        float4 tg = tri_tangent[s];
+        float3 tt = tg.xyz - *n * dot(*n, tg.xyz);
+        float tl = length(tt);
+        if (tl > 1e-12f) { /* a tangent along the normal: keep the interpolated normal */
+            tt /= tl;
+            float3 b = tg.w * cross(*n, tt);
+            float3 m = 2.0f * c.xyz - 1.0f;
+            float3 p = tt * (m.x * maps[5]) + b * (m.y * maps[5]) + *n * m.z;
+            float pl = length(p);
+            if (pl > 1e-12f && isfinite(pl)) *n = p / pl;
+        }
+    }
+    *albedo = clamp(*albedo, 0.0f, 1.0f);
+    *orm = clamp(*orm, 0.0f, 1.0f);
+}
+#endif
+
 /* Shading of one pixel from its hit: shared by both paths (the packet path uses it only for
  * tiles that overhang the image and for lanes whose corner normals cancel). */
 inline void gbuffer_write(int i, int npix, int s, float t, float u, float v, float3 o, float3 d,
+                          __constant const Camera *cam,
                           __global const float4 *tris, __global const float4 *tri_normals,
                           __global const int *tri_material, __global const int *tri_prim,
                           __global const float *materials, __global float *depth,
                           __global float *normal, __global float *position, __global float *albedo,
-                          __global float *orm, __global int *material, __global int *prim) {
+                          __global float *orm, __global int *material, __global int *prim,
+                          __global const float *tri_uv, __global const float4 *tri_tangent,
+                          __global const half *texels, __global const int *tex_info,
+                          __global const float *mat_maps) {
     if (s < 0) {
         depth[i] = INFINITY;
         for (int c = 0; c < 3; ++c) {
@@ -64,6 +149,12 @@ inline void gbuffer_write(int i, int npix, int s, float t, float u, float v, flo
     float3 p = o + t * d;
     const int m = tri_material[s];
     __global const float *mat = materials + 8 * m;
+    float3 base = (float3)(mat[0], mat[1], mat[2]);
+    float3 om = (float3)(mat[5], mat[3], mat[4]); /* occlusion, roughness, metalness */
+#if HAS_TEXTURES
+    gbuffer_textures(s, u, v, t, d, cam, tris, tri_uv, tri_tangent, texels, tex_info,
+                     mat_maps + MAPS_FLOATS * m, &base, &om, &n);
+#endif
 
     depth[i] = t;
     PLANE(normal, 0, i, npix) = n.x;
@@ -72,12 +163,12 @@ inline void gbuffer_write(int i, int npix, int s, float t, float u, float v, flo
     PLANE(position, 0, i, npix) = p.x;
     PLANE(position, 1, i, npix) = p.y;
     PLANE(position, 2, i, npix) = p.z;
-    PLANE(albedo, 0, i, npix) = mat[0];
-    PLANE(albedo, 1, i, npix) = mat[1];
-    PLANE(albedo, 2, i, npix) = mat[2];
-    PLANE(orm, 0, i, npix) = mat[5]; /* occlusion */
-    PLANE(orm, 1, i, npix) = mat[3]; /* roughness */
-    PLANE(orm, 2, i, npix) = mat[4]; /* metalness */
+    PLANE(albedo, 0, i, npix) = base.x;
+    PLANE(albedo, 1, i, npix) = base.y;
+    PLANE(albedo, 2, i, npix) = base.z;
+    PLANE(orm, 0, i, npix) = om.x;
+    PLANE(orm, 1, i, npix) = om.y;
+    PLANE(orm, 2, i, npix) = om.z;
     material[i] = m;
     prim[i] = tri_prim[s];
 }
@@ -164,7 +255,8 @@ __kernel void gbuffer(GBUFFER_KERNEL_ARGS) {
     int8 degenerate = hit & !(len2 > 1e-24f);
     float8 len = sqrt(len2);
 
-    if (!full || bvh_any8(degenerate)) { /* image edge or cancelling normals: one at a time */
+    /* image edge, cancelling normals or textures: one pixel at a time */
+    if (!full || HAS_TEXTURES || bvh_any8(degenerate)) {
         float ta[8], dxa[8], dya[8], dza[8];
         int tri[8];
         vstore8(h.t, 0, ta);
@@ -176,9 +268,9 @@ __kernel void gbuffer(GBUFFER_KERNEL_ARGS) {
             int x = x0 + (l & 3), y = y0 + (l >> 2);
             if (x >= width || y >= height) continue;
             gbuffer_write(y * width + x, npix, tri[l], ta[l], ua[l], va[l], o,
-                          (float3)(dxa[l], dya[l], dza[l]), tris, tri_normals, tri_material,
+                          (float3)(dxa[l], dya[l], dza[l]), cam, tris, tri_normals, tri_material,
                           tri_prim, materials, depth, normal, position, albedo, orm, material,
-                          prim);
+                          prim, GBUFFER_TEX_ARGS);
         }
         return;
     }
@@ -211,9 +303,9 @@ __kernel void gbuffer(GBUFFER_KERNEL_ARGS) {
     float3 d = mat4_dir(cam->view_to_world, d_view);
     float3 o = (float3)(cam->position[0], cam->position[1], cam->position[2]);
     Hit hit = bvh_trace(nodes, tris, o, d, cam->near_plane, cam->far_plane, 0);
-    gbuffer_write(y * width + x, width * height, hit.tri, hit.t, hit.u, hit.v, o, d, tris,
+    gbuffer_write(y * width + x, width * height, hit.tri, hit.t, hit.u, hit.v, o, d, cam, tris,
                   tri_normals, tri_material, tri_prim, materials, depth, normal, position,
-                  albedo, orm, material, prim);
+                  albedo, orm, material, prim, GBUFFER_TEX_ARGS);
 }
 
 #endif

@@ -26,7 +26,7 @@ class SceneFeatures:
     shadows: bool  # some light casts shadow rays
     vertex_normals: bool  # some triangle has corner normals that differ from its face normal
     environment: bool  # the environment colour is not black
-    textures: bool = False  # ssr-cl reads no textures: materials are constant per triangle
+    textures: bool = False  # some used material has a texture map (the G-buffer samples them)
 
     def as_dict(self) -> dict:
         return asdict(self)
@@ -38,9 +38,18 @@ def _has_vertex_normals(triangles: np.ndarray, normals: np.ndarray) -> bool:
     return bool((np.abs(normals - face[:, None, :]).max(initial=0.0)) > 1e-4)
 
 
+def _roughness_min(m) -> float:
+    """The smallest roughness a material reaches: its factor, times the metallic-roughness
+    map's smallest G where it has one."""
+    maps = getattr(m, "maps", None)
+    if maps is None or maps.metal_rough is None:
+        return m.roughness
+    return m.roughness * float(maps.metal_rough.pixels[:, :, 1].min())
+
+
 def scene_features(scene, roughness_cutoff: float) -> SceneFeatures:
     used = [scene.materials[i] for i in np.unique(scene.material_ids)]
-    rough = [m.roughness for m in used]
+    rough = [_roughness_min(m) for m in used]
     return SceneFeatures(
         reflective=any(r < roughness_cutoff for r in rough),
         reflective_materials=sum(r < roughness_cutoff for r in rough),
@@ -52,6 +61,8 @@ def scene_features(scene, roughness_cutoff: float) -> SceneFeatures:
         shadows=any(light.shadows for light in scene.lights),
         vertex_normals=_has_vertex_normals(scene.triangles, scene.normals),
         environment=bool(np.any(np.asarray(scene.environment.color) > 0)),
+        textures=getattr(scene, "uvs", None) is not None and any(
+            m.maps is not None and bool(m.maps.textures()) for m in used),
     )
 
 

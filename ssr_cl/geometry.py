@@ -3,6 +3,12 @@
 ``upload_scene`` packs a ``Scene`` and its ``BVH`` into the layouts of docs/architecture.md
 ("Device geometry") and copies them to one context once; every pass that traces rays (the
 G-buffer, shadow rays, the reference reflection) reads the same ``SceneBuffers``.
+
+A scene with textures also gets (``pack_surface``): per-triangle UVs and ray-cone LOD bias
+(``tri_uv``, 8 floats: u0 v0 u1 v1 u2 v2 bias 0), tangents (``tri_tangent``: xyz, handedness),
+the texture store (``texels``, ``tex_info``: ``ssr_cl.textures``) and the map table
+(``mat_maps``, ``MAPS_FLOATS`` a material: ``pack_maps``). Without textures these are
+4-byte placeholders that no kernel reads (the G-buffer is built with ``HAS_TEXTURES=0``).
 """
 
 from __future__ import annotations
@@ -12,7 +18,12 @@ from dataclasses import dataclass
 import numpy as np
 import pyopencl as cl
 
+from ssr_cl.textures import build_store, triangle_lod_bias, triangle_tangents
+
 MATERIAL_FLOATS = 8  # base_color.rgb, roughness, metalness, occlusion, 0, 0
+# base, metal-rough, normal, occlusion, emissive texture index (-1 none), normal scale,
+# occlusion strength, alpha cutoff (-1 opaque), emissive factor rgb, base alpha, 0 x 4
+MAPS_FLOATS = 16
 
 
 def pack_materials(materials) -> np.ndarray:
@@ -22,6 +33,49 @@ def pack_materials(materials) -> np.ndarray:
         row[0:3] = m.base_color
         row[3], row[4], row[5] = m.roughness, m.metalness, m.occlusion
     return table
+
+
+def pack_maps(materials, textures) -> np.ndarray:
+    """(M, MAPS_FLOATS) float32 map table; texture indices into ``textures``."""
+    index = {id(t): k for k, t in enumerate(textures)}
+    table = np.zeros((max(len(materials), 1), MAPS_FLOATS), dtype=np.float32)
+    table[:, 0:5] = -1.0
+    table[:, 5:7] = 1.0
+    table[:, 7] = -1.0
+    table[:, 11] = 1.0
+    for row, m in zip(table, materials):
+        maps = getattr(m, "maps", None)
+        if maps is None:
+            continue
+        for k, t in enumerate((maps.base_color, maps.metal_rough, maps.normal, maps.occlusion,
+                               maps.emissive)):
+            row[k] = -1 if t is None else index[id(t)]
+        row[5], row[6], row[7] = maps.normal_scale, maps.occlusion_strength, maps.alpha_cutoff
+        row[8:11] = maps.emissive_factor
+        row[11] = maps.base_alpha
+    return table
+
+
+def pack_surface(scene, bvh) -> dict[str, np.ndarray]:
+    """The texture arrays of ``scene`` (placeholders if it has no textures), BVH order."""
+    textures = scene.textures
+    if not textures or scene.uvs is None:
+        one = np.zeros(4, dtype=np.float32)
+        return {"tri_uv": one, "tri_tangent": one, "texels": np.zeros(4, np.float16),
+                "tex_info": np.zeros(4, np.int32), "mat_maps": one}
+    order = bvh.order
+    tris, uvs = scene.triangles[order], scene.uvs[order]
+    tri_uv = np.zeros((len(order), 8), dtype=np.float32)
+    tri_uv[:, 0:6] = uvs.reshape(-1, 6)
+    tri_uv[:, 6] = triangle_lod_bias(tris, uvs)
+    store = build_store(textures)
+    return {
+        "tri_uv": tri_uv,
+        "tri_tangent": triangle_tangents(tris, uvs),
+        "texels": store.texels,
+        "tex_info": store.info,
+        "mat_maps": pack_maps(scene.materials, textures),
+    }
 
 
 def pack_triangles(scene, bvh) -> dict[str, np.ndarray]:
@@ -38,6 +92,7 @@ def pack_triangles(scene, bvh) -> dict[str, np.ndarray]:
         "tri_prim": np.ascontiguousarray(order, dtype=np.int32),
         "materials": pack_materials(scene.materials),
         "nodes": np.ascontiguousarray(bvh.nodes),
+        **pack_surface(scene, bvh),
     }
 
 
@@ -51,6 +106,11 @@ class SceneBuffers:
     tri_material: cl.Buffer
     tri_prim: cl.Buffer
     materials: cl.Buffer
+    tri_uv: cl.Buffer
+    tri_tangent: cl.Buffer
+    texels: cl.Buffer
+    tex_info: cl.Buffer
+    mat_maps: cl.Buffer
     n_triangles: int
     n_materials: int
     nbytes: int

@@ -49,6 +49,7 @@ from typing import Any
 import numpy as np
 
 from ssr_cl.errors import SceneError
+from ssr_cl.surface import MaterialMaps, TextureCache, file_maps, mesh_uvs, scene_textures
 
 Vec3 = tuple[float, float, float]
 
@@ -163,6 +164,7 @@ class Material:
     roughness: float
     metalness: float
     occlusion: float
+    maps: MaterialMaps | None = None  # textures, emission, alpha mask (ssr_cl.surface)
 
 
 @dataclass(frozen=True)
@@ -183,6 +185,12 @@ class Scene:
     normals: np.ndarray  # (T, 3, 3) float32
     material_ids: np.ndarray  # (T,) int32
     source: str
+    uvs: np.ndarray | None = None  # (T, 3, 2) float32 per-corner UVs (glTF: v down), if any
+
+    @property
+    def textures(self) -> tuple:
+        """Every texture the materials use, once each, in material order."""
+        return scene_textures(self.materials)
 
     @property
     def n_triangles(self) -> int:
@@ -413,7 +421,7 @@ def object_matrix(scale: Vec3, rotate: Vec3, translate: Vec3) -> np.ndarray:
     return m
 
 
-def _transform(corners: np.ndarray, normals: np.ndarray, m: np.ndarray):
+def _transform(corners: np.ndarray, normals: np.ndarray, m: np.ndarray, uvs=None):
     """Apply a 4x4 affine to (T,3,3) corners and (T,3,3) normals (inverse transpose).
 
     A mirroring transform (negative determinant) swaps two corners of every triangle so that
@@ -424,7 +432,8 @@ def _transform(corners: np.ndarray, normals: np.ndarray, m: np.ndarray):
     normals = normals / np.maximum(np.linalg.norm(normals, axis=-1, keepdims=True), 1e-30)
     if np.linalg.det(lin) < 0:
         corners, normals = corners[:, ::-1], normals[:, ::-1]
-    return corners, normals
+        uvs = None if uvs is None else uvs[:, ::-1]
+    return (corners, normals) if uvs is None else (corners, normals, uvs)
 
 
 def _face_normal_corners(corners: np.ndarray) -> np.ndarray:
@@ -494,7 +503,7 @@ def _has_vertex_normals(mesh) -> bool:
         return False
 
 
-def _file_material(mesh, label: str) -> Material | None:
+def _file_material(mesh, label: str, cache: TextureCache | None = None) -> Material | None:
     """A glTF metallic-roughness material of a trimesh mesh, read as it is (None if none)."""
     from trimesh.visual.material import PBRMaterial
 
@@ -516,13 +525,14 @@ def _file_material(mesh, label: str) -> Material | None:
     def clamp(x):
         return float(min(max(x, 0.0), 1.0)) if math.isfinite(x) else 1.0
 
-    return Material(name, tuple(clamp(c) for c in base), clamp(rough), clamp(metal), 1.0)
+    maps = file_maps(mat, cache or TextureCache(), label)
+    return Material(name, tuple(clamp(c) for c in base), clamp(rough), clamp(metal), 1.0, maps)
 
 
 def _load_mesh_file(path: Path, where: str):
     """Triangles of every mesh in a file, scene-graph transforms applied.
 
-    Returns a list of (corners, normals, Material | None), one per mesh instance."""
+    Returns a list of (corners, normals, Material | None, uvs | None), one per mesh instance."""
     import trimesh
 
     if not path.is_file():
@@ -533,6 +543,7 @@ def _load_mesh_file(path: Path, where: str):
         msg = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
         raise _fail(where, f"cannot read {path.name}: {msg}") from None
     parts = []
+    cache = TextureCache()
     for node in sorted(loaded.graph.nodes_geometry):  # sorted: a stable material order
         matrix, geom_name = loaded.graph[node]
         mesh = loaded.geometry.get(geom_name)
@@ -547,16 +558,20 @@ def _load_mesh_file(path: Path, where: str):
             vn = np.asarray(mesh.vertex_normals, dtype=np.float64)[mesh.faces]
             ok = np.all(np.isfinite(vn), axis=-1) & (np.linalg.norm(vn, axis=-1) > 1e-8)
             normals = np.where(ok[..., None], vn, normals)
+        uvs = mesh_uvs(mesh)
         with np.errstate(all="ignore"):
-            corners, normals = _transform(corners, normals, np.asarray(matrix, dtype=np.float64))
-        parts.append((corners, normals, _file_material(mesh, f"{path.stem}.{geom_name}")))
+            corners, normals, *uv = _transform(corners, normals, np.asarray(matrix, dtype=np.float64),
+                                               uvs)
+        parts.append((corners, normals, _file_material(mesh, f"{path.stem}.{geom_name}", cache),
+                      uv[0] if uv else None))
     if not parts:
         raise _fail(where, f"{path.name}: no triangle meshes in the file")
     return parts
 
 
-def _clean(corners: np.ndarray, normals: np.ndarray, where: str):
-    """float32 arrays with degenerate triangles dropped; errors on non-finite data."""
+def _clean(corners: np.ndarray, normals: np.ndarray, where: str, uvs=None):
+    """float32 arrays with degenerate triangles dropped; errors on non-finite data. With
+    ``uvs``, returns them too (the kept triangles')."""
     c32 = corners.astype(np.float32)
     if not np.all(np.isfinite(c32)):
         raise _fail(where, "non-finite vertex (NaN, inf or out of float32 range)")
@@ -572,6 +587,8 @@ def _clean(corners: np.ndarray, normals: np.ndarray, where: str):
     bad = ~np.all(np.isfinite(n), axis=-1) | (np.linalg.norm(n, axis=-1) < 1e-8)
     n = np.where(bad[..., None], face, n)
     n = n / np.linalg.norm(n, axis=-1, keepdims=True)
+    if uvs is not None:
+        return c32[keep], n.astype(np.float32), np.asarray(uvs, np.float32)[keep]
     return c32[keep], n.astype(np.float32)
 
 
@@ -642,18 +659,20 @@ def _parse_object(obj: dict, where: str, base_dir: Path, table: _MaterialTable):
             raise _fail(f"{where}.material", f"unknown material {name!r}")
 
     if primitive:
-        parts = [(*_primitive(primitive, obj, where), None)]
+        parts = [(*_primitive(primitive, obj, where), None, None)]
     else:
         if Path(mesh).suffix.lower() not in MESH_SUFFIXES:
             raise _fail(f"{where}.mesh", f"{mesh!r} is neither a primitive (box, sphere, plane, "
                         f"cylinder) nor a mesh file ({', '.join(MESH_SUFFIXES)})")
         parts = _load_mesh_file(base_dir / mesh, f"{where}.mesh")
 
-    out_c, out_n, out_m = [], [], []
-    for corners, normals, file_mat in parts:
+    out_c, out_n, out_m, out_uv = [], [], [], []
+    for corners, normals, file_mat, uvs in parts:
+        if uvs is None:
+            uvs = np.zeros(corners.shape[:2] + (2,))
         with np.errstate(all="ignore"):  # overflow becomes inf, which _clean reports
-            corners, normals = _transform(corners, normals, matrix)
-            corners, normals = _clean(corners, normals, where)
+            corners, normals, uvs = _transform(corners, normals, matrix, uvs)
+            corners, normals, uvs = _clean(corners, normals, where, uvs)
         if mat_index is not None:
             mi = mat_index
         elif file_mat is not None:
@@ -663,7 +682,8 @@ def _parse_object(obj: dict, where: str, base_dir: Path, table: _MaterialTable):
         out_c.append(corners)
         out_n.append(normals)
         out_m.append(np.full(len(corners), mi, dtype=np.int32))
-    return np.concatenate(out_c), np.concatenate(out_n), np.concatenate(out_m)
+        out_uv.append(uvs)
+    return np.concatenate(out_c), np.concatenate(out_n), np.concatenate(out_m), np.concatenate(out_uv)
 
 
 def framed_camera(triangles: np.ndarray, fov_y: float | None = None) -> Camera:
@@ -720,12 +740,16 @@ def scene_from_dict(data: dict, source: str = "<scene>", base_dir: Path | str = 
     triangles = np.ascontiguousarray(np.concatenate([p[0] for p in parts]), dtype=np.float32)
     normals = np.ascontiguousarray(np.concatenate([p[1] for p in parts]), dtype=np.float32)
     material_ids = np.ascontiguousarray(np.concatenate([p[2] for p in parts]), dtype=np.int32)
+    uvs = None
+    if scene_textures(table.materials):
+        uvs = np.ascontiguousarray(np.concatenate([p[3] for p in parts]), dtype=np.float32)
+        uvs.setflags(write=False)
     if not has_camera:
         camera = framed_camera(triangles)
     for a in (triangles, normals, material_ids):
         a.setflags(write=False)
     return Scene(camera, path, environment, lights, tuple(table.materials), triangles, normals,
-                 material_ids, source)
+                 material_ids, source, uvs)
 
 
 def load_scene(path: str | Path) -> Scene:

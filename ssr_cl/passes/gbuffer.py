@@ -38,7 +38,9 @@ class GBufferPass:
         return int(lanes)
 
     def defines(self, features, device: cl.Device | None = None) -> dict:
-        return {"GBUFFER_LANES": self.lanes(features, device)}
+        """Lanes, and the texture code only for scenes that have textures."""
+        return {"GBUFFER_LANES": self.lanes(features, device),
+                "HAS_TEXTURES": bool((features or {}).get("textures", False))}
 
     def launch_shape(self, width: int, height: int, lanes: int = 8):
         """(global size, local size) of the kernel for a ``width x height`` frame."""
@@ -53,6 +55,7 @@ class GBufferPass:
             ctx.camera, s.nodes, s.tris, s.tri_normals, s.tri_material, s.tri_prim, s.materials,
             np.int32(ctx.width), np.int32(ctx.height),
             *(images[p.name] for p in self.outputs),
+            s.tri_uv, s.tri_tangent, s.texels, s.tex_info, s.mat_maps,
         )
         gsize, lsize = self.launch_shape(ctx.width, ctx.height, lanes)
         return cl.enqueue_nd_range_kernel(ctx.queue, kernel, gsize, lsize,

@@ -1,0 +1,69 @@
+/* texture.h: lookups in the one texture store of a scene (ssr_cl.textures builds it; its
+ * docstring gives the layout, and its numpy functions are the references of these).
+ *
+ * - texels: RGBA float16, every level of every texture, read with vload_half4 (no extension);
+ * - tex_info: TEX_INFO_INTS ints a texture: levels, wrap_s, wrap_t, 0, then (offset, width,
+ *   height) a level, offsets in texels;
+ * - UVs are glTF's: (0, 0) the upper-left corner of the image, texel (i, j) centred at
+ *   ((i + 0.5) / width, (j + 0.5) / height);
+ * - wrap codes: 0 repeat, 1 clamp to edge, 2 mirrored repeat;
+ * - tex_sample: trilinear, bilinear in the two levels around `lod` (clamped to the chain).
+ *
+ * Only built into programs of scenes that have textures (HAS_TEXTURES=1).
+ */
+#ifndef SSR_CL_TEXTURE_H
+#define SSR_CL_TEXTURE_H
+
+#define TEX_INFO_INTS 52
+
+inline int tex_wrap(int i, int n, int mode) {
+    if (mode == 1) return i < 0 ? 0 : (i >= n ? n - 1 : i);
+    if (mode == 2) {
+        int m = i % (2 * n);
+        m = m < 0 ? m + 2 * n : m;
+        return m < n ? m : 2 * n - 1 - m;
+    }
+    int m = i % n;
+    return m < 0 ? m + n : m;
+}
+
+/* Bilinear lookup in one level; (u, v) are kept finite and within +-1e6 (so that the texel
+ * indices fit an int). */
+inline float4 tex_bilinear(__global const half *texels, __global const int *info, int level,
+                           float u, float v) {
+    const int off = info[4 + 3 * level], w = info[5 + 3 * level], h = info[6 + 3 * level];
+    const int ws = info[1], wt = info[2];
+    u = isfinite(u) ? clamp(u, -1e6f, 1e6f) : 0.0f;
+    v = isfinite(v) ? clamp(v, -1e6f, 1e6f) : 0.0f;
+    float x = u * (float)w - 0.5f, y = v * (float)h - 0.5f;
+    float fx0 = floor(x), fy0 = floor(y);
+    float fx = x - fx0, fy = y - fy0;
+    int x0 = (int)fx0, y0 = (int)fy0;
+    int xa = tex_wrap(x0, w, ws), xb = tex_wrap(x0 + 1, w, ws);
+    int ya = tex_wrap(y0, h, wt), yb = tex_wrap(y0 + 1, h, wt);
+    float4 a = vload_half4(off + ya * w + xa, texels), b = vload_half4(off + ya * w + xb, texels);
+    float4 c = vload_half4(off + yb * w + xa, texels), d = vload_half4(off + yb * w + xb, texels);
+    return (a * (1.0f - fx) + b * fx) * (1.0f - fy) + (c * (1.0f - fx) + d * fx) * fy;
+}
+
+/* Trilinear lookup of texture `tex` at level of detail `lod` (level 0 = full size). */
+inline float4 tex_sample(__global const half *texels, __global const int *tex_info, int tex,
+                         float u, float v, float lod) {
+    __global const int *info = tex_info + TEX_INFO_INTS * tex;
+    const int levels = info[0];
+    lod = isfinite(lod) ? clamp(lod, 0.0f, (float)(levels - 1)) : 0.0f;
+    int l0 = (int)floor(lod);
+    int l1 = l0 + 1 < levels ? l0 + 1 : l0;
+    float f = lod - (float)l0;
+    float4 a = tex_bilinear(texels, info, l0, u, v);
+    if (f <= 0.0f || l1 == l0) return a;
+    return a * (1.0f - f) + tex_bilinear(texels, info, l1, u, v) * f;
+}
+
+/* 0.5 log2(width * height) of level 0: the texture's part of the ray-cone level of detail. */
+inline float tex_lod_size(__global const int *tex_info, int tex) {
+    __global const int *info = tex_info + TEX_INFO_INTS * tex;
+    return 0.5f * log2((float)info[5] * (float)info[6]);
+}
+
+#endif
