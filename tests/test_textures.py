@@ -1,0 +1,246 @@
+"""Textures: the numpy side (sRGB decoding, mip chains, lookups, tangent frames) against
+independent answers, and the G-buffer's textured albedo, orm and normal against analytic UV
+mappings of quads and a plane written as glTF by trimesh (assets made here, in tmp_path)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pyopencl as cl
+import pytest
+import trimesh
+from PIL import Image
+from trimesh.visual.material import PBRMaterial
+
+from ssr_cl import textures as tx
+from ssr_cl.bvh import build_bvh
+from ssr_cl.camera import CameraMatrices
+from ssr_cl.features import scene_features
+from ssr_cl.passes.gbuffer import GBufferPass
+from ssr_cl.scene import scene_from_dict
+from ssr_cl.stage import DeviceStage
+
+# float16 texels: relative rounding 2^-11 ~ 4.9e-4; 1e-3 absolute covers values in [0, 1]
+HALF_TOL = 1e-3
+
+
+# ---------------------------------------------------------------------------------------------
+# numpy side
+# ---------------------------------------------------------------------------------------------
+def test_srgb_decoding_matches_openimageio():
+    import OpenImageIO as oiio
+
+    x = np.linspace(0.0, 1.0, 256, dtype=np.float32).reshape(1, 256, 1).repeat(3, axis=2)
+    buf = oiio.ImageBuf(oiio.ImageSpec(256, 1, 3, oiio.FLOAT))
+    buf.set_pixels(oiio.ROI(), x)
+    out = oiio.ImageBufAlgo.colorconvert(buf, "sRGB", "linear")
+    ref = out.get_pixels(oiio.FLOAT)[0, :, 0]
+    # OpenColorIO (behind OIIO) evaluates the curve in float32 with a fast pow: it is within
+    # 2.4e-5 relative of the exact curve, and its toe slope is 12.9232 (the standard: 12.92):
+    # under 1e-6 absolute below 0.04; a wrong curve (gamma 2.2) is off by up to 8.5e-3
+    np.testing.assert_allclose(tx.srgb_to_linear(x[0, :, 0]), ref, rtol=5e-5, atol=1e-6)
+    assert np.abs(x[0, :, 0] ** 2.2 - ref).max() > 5e-3
+    # the two ends and the linear segment's end by the standard's formula
+    assert tx.srgb_to_linear(0.0) == 0.0 and abs(tx.srgb_to_linear(1.0) - 1.0) < 1e-12
+    assert abs(tx.srgb_to_linear(0.04045) - 0.04045 / 12.92) < 1e-12
+
+
+def test_mip_chain_box_filter_and_odd_sizes():
+    rng = np.random.default_rng(0)
+    img = rng.random((5, 6, 4), dtype=np.float32)
+    levels = tx.mip_chain(img)
+    assert [lv.shape[:2] for lv in levels] == [(5, 6), (2, 3), (1, 1)]
+    np.testing.assert_allclose(levels[1][0, 0], img[0:2, 0:2].mean(axis=(0, 1)), rtol=1e-6)
+    np.testing.assert_allclose(levels[1][1, 2], img[2:4, 4:6].mean(axis=(0, 1)), rtol=1e-6)
+    store = tx.build_store([tx.Texture(img), tx.Texture(img[:1, :1])])
+    assert store.info[0, 0] == 3 and store.info[1, 0] == 1
+    assert tuple(store.info[1, 4:7]) == (5 * 6 + 2 * 3 + 1, 1, 1)  # after texture 0's levels
+    assert store.texels.shape == (5 * 6 + 2 * 3 + 1 + 1, 4)
+
+
+def test_bilinear_reference_at_texel_centres_and_wrap_modes():
+    img = np.arange(3 * 4 * 4, dtype=np.float32).reshape(3, 4, 4)
+    u = (np.arange(4) + 0.5) / 4
+    np.testing.assert_array_equal(tx.bilinear(img, u, np.full(4, 0.5 / 3)), img[0])
+    # half-way between texel 3 and the next: repeat wraps to texel 0, clamp stays at 3,
+    # mirror reflects onto texel 3 itself
+    u_edge, v0 = np.array([1.0]), np.array([0.5 / 3])
+    np.testing.assert_allclose(tx.bilinear(img, u_edge, v0, (tx.REPEAT, 0))[0], (img[0, 3] + img[0, 0]) / 2)
+    np.testing.assert_allclose(tx.bilinear(img, u_edge, v0, (tx.CLAMP, 0))[0], img[0, 3])
+    np.testing.assert_allclose(tx.bilinear(img, u_edge, v0, (tx.MIRROR, 0))[0], img[0, 3])
+
+
+def test_tangent_frame_of_an_analytic_mapping():
+    # quad in z = 0, u along +x, v (glTF, down the image) along -y: T = +x, handedness +1
+    tri = np.array([[[-1, -1, 0], [1, -1, 0], [1, 1, 0]]], float)
+    uv = np.array([[[0, 1], [1, 1], [1, 0]]], float)
+    np.testing.assert_allclose(tx.triangle_tangents(tri, uv), [[1, 0, 0, 1]], atol=1e-6)
+    # mirrored in u: T = -x, and B = w (N x T) must still be +y, so w = -1
+    uv_m = uv.copy()
+    uv_m[..., 0] = 1 - uv_m[..., 0]
+    np.testing.assert_allclose(tx.triangle_tangents(tri, uv_m), [[-1, 0, 0, -1]], atol=1e-6)
+    # uv area 0.5, world area 2: bias 0.5 log2(1/4) = -1
+    np.testing.assert_allclose(tx.triangle_lod_bias(tri, uv), [-1.0])
+
+
+# ---------------------------------------------------------------------------------------------
+# assets
+# ---------------------------------------------------------------------------------------------
+def _image(rgb: np.ndarray) -> Image.Image:
+    return Image.fromarray(np.ascontiguousarray(rgb, dtype=np.uint8), "RGB")
+
+
+def _uniform(rgb, n=4) -> Image.Image:
+    return _image(np.broadcast_to(np.asarray(rgb, np.uint8), (n, n, 3)))
+
+
+def _checker(n: int, cell: int = 1) -> np.ndarray:
+    """(n, n, 3) uint8 checkerboard of cells ``cell`` texels wide; texel (0, 0) white."""
+    j, i = np.indices((n, n)) // cell
+    return np.repeat((((i + j) % 2 == 0) * 255).astype(np.uint8)[:, :, None], 3, axis=2)
+
+
+def write_glb(path, vertices, faces, uv_gltf, **material) -> str:
+    """A one-mesh GLB with a PBR material; UVs in glTF's convention (trimesh keeps v up)."""
+    uv_gl = np.asarray(uv_gltf, float).copy()
+    uv_gl[:, 1] = 1.0 - uv_gl[:, 1]
+    mesh = trimesh.Trimesh(np.asarray(vertices, float), np.asarray(faces),
+                           visual=trimesh.visual.TextureVisuals(uv=uv_gl, material=PBRMaterial(**material)),
+                           process=False)
+    mesh.export(str(path))
+    return str(path)
+
+
+QUAD_V = [[-1, -1, 0], [1, -1, 0], [1, 1, 0], [-1, 1, 0]]  # z = 0, facing +z
+QUAD_F = [[0, 1, 2], [0, 2, 3]]
+QUAD_UV = [[0, 1], [1, 1], [1, 0], [0, 0]]  # u = (x + 1) / 2, v = (1 - y) / 2
+CAMERA = {"position": [0.0, 0.0, 3.0], "look_at": [0.0, 0.0, 0.0], "fov_y": 45.0, "width": 64,
+          "height": 48}
+
+
+def run_gbuffer(device, scene):
+    passes = {"gbuffer": GBufferPass()}
+    w, h = scene.camera.width, scene.camera.height
+    features = scene_features(scene, 0.3).as_dict()
+    stage = DeviceStage(device, scene, build_bvh(scene.triangles), passes, ["gbuffer"], w, h,
+                        settings=None, features=features)
+    cam = CameraMatrices.from_camera(scene.camera)
+    ev = stage.run("gbuffer", [stage.set_camera(cam)])
+    cl.wait_for_events(stage.read([p.name for p in GBufferPass.outputs], [ev]))
+    return stage.host, cam
+
+
+def _quad_scene(tmp_path, name="quad.glb", uv=QUAD_UV, camera=CAMERA, **material):
+    path = write_glb(tmp_path / name, QUAD_V, QUAD_F, uv, **material)
+    return scene_from_dict({"camera": camera, "objects": [{"mesh": name}]}, "test", tmp_path)
+
+
+def _quad_uv(position):
+    """The analytic UV of a point of the quad (QUAD_UV's mapping)."""
+    return (position[0] + 1.0) / 2.0, (1.0 - position[1]) / 2.0
+
+
+# ---------------------------------------------------------------------------------------------
+# the G-buffer
+# ---------------------------------------------------------------------------------------------
+def test_untextured_scene_builds_no_texture_code(tmp_path):
+    plain = scene_from_dict({"objects": [{"mesh": "box"}]})
+    assert not scene_features(plain, 0.3).textures
+    assert GBufferPass().defines(scene_features(plain, 0.3).as_dict())["HAS_TEXTURES"] is False
+    textured = _quad_scene(tmp_path, baseColorTexture=_image(_checker(8)))
+    assert scene_features(textured, 0.3).textures
+    assert GBufferPass().defines(scene_features(textured, 0.3).as_dict())["HAS_TEXTURES"] is True
+
+
+def test_checkerboard_texels_land_where_the_uv_mapping_says(device, tmp_path):
+    checker = _checker(8)
+    scene = _quad_scene(tmp_path, baseColorTexture=_image(checker))
+    img, cam = run_gbuffer(device, scene)
+    hit = np.isfinite(img["depth"])
+    assert hit.sum() > 0.3 * hit.size
+    u, v = _quad_uv(img["position"][:, hit])
+    # magnified (about 5 pixels a texel): level 0, bilinear; 0 and 1 are exact in sRGB
+    level0 = checker.astype(np.float32)[:, :, :3] / 255.0
+    ref = tx.bilinear(np.concatenate([level0, np.ones((8, 8, 1))], axis=2), u, v)[:, :3]
+    # uv from float32 positions (~1e-6) times the largest slope (8 per uv unit)
+    np.testing.assert_allclose(img["albedo"][:, hit].T, ref, atol=HALF_TOL)
+    # and near texel centres, the texel itself: white where (i + j) is even
+    ti, tj = u * 8, v * 8
+    centre = (np.abs(ti - np.floor(ti) - 0.5) < 0.15) & (np.abs(tj - np.floor(tj) - 0.5) < 0.15)
+    assert centre.sum() >= 20
+    white = ((np.floor(ti) + np.floor(tj)) % 2 == 0)[centre]
+    a = img["albedo"][0, hit][centre]
+    assert (a[white] > 0.75).all() and (a[~white] < 0.25).all()
+
+
+def test_srgb_base_colour_factor_and_metallic_roughness_split(device, tmp_path):
+    scene = _quad_scene(
+        tmp_path,
+        baseColorTexture=_uniform((128, 64, 255)), baseColorFactor=[128, 255, 255, 255],
+        metallicRoughnessTexture=_uniform((255, 64, 200)), roughnessFactor=0.5, metallicFactor=0.8,
+        occlusionTexture=_uniform((100, 0, 0)),
+    )
+    img, _ = run_gbuffer(device, scene)
+    hit = np.isfinite(img["depth"])
+    expected = tx.srgb_to_linear(np.array([128, 64, 255]) / 255.0) * np.array([128 / 255, 1, 1])
+    np.testing.assert_allclose(img["albedo"][:, hit].T, np.broadcast_to(expected, (hit.sum(), 3)),
+                               rtol=HALF_TOL, atol=1e-6)
+    # orm: occlusion = R of the occlusion map (strength 1), roughness = G x factor, metalness =
+    # B x factor; the metallic-roughness map's R is not used
+    orm = np.array([100 / 255, 0.5 * 64 / 255, 0.8 * 200 / 255])
+    np.testing.assert_allclose(img["orm"][:, hit].T, np.broadcast_to(orm, (hit.sum(), 3)), atol=HALF_TOL)
+
+
+@pytest.mark.parametrize("mapping", ["u_right", "u_down"])
+def test_normal_map_tilts_the_normal_in_the_tangent_frame(device, tmp_path, mapping):
+    texel = np.array([200, 128, 230]) / 255.0
+    if mapping == "u_right":  # T = dP/du = +x, B = -dP/dv = +y
+        uv, t, b = QUAD_UV, np.array([1.0, 0, 0]), np.array([0, 1.0, 0])
+    else:  # u = (1 - y) / 2, v = (1 - x) / 2: T = -y, B = -dP/dv = +x (the same handedness)
+        uv, t, b = [[1, 1], [1, 0], [0, 0], [0, 1]], np.array([0, -1.0, 0]), np.array([1.0, 0, 0])
+    scene = _quad_scene(tmp_path, uv=uv, normalTexture=_uniform((200, 128, 230)))
+    img, _ = run_gbuffer(device, scene)
+    hit = np.isfinite(img["depth"])
+    m = 2 * texel - 1
+    n = m[0] * t + m[1] * b + m[2] * np.array([0, 0, 1.0])
+    n /= np.linalg.norm(n)
+    # half-rounded texel (2 x 4.9e-4 in [-1, 1]) through a normalisation
+    np.testing.assert_allclose(img["normal"][:, hit].T, np.broadcast_to(n, (hit.sum(), 3)), atol=2e-3)
+    assert n[0 if mapping == "u_right" else 1] != 0  # the map really tilts it
+    # the reference function agrees with the hand-made frame
+    np.testing.assert_allclose(tx.perturb_normal([0, 0, 1.0], t, 1.0, texel, 1.0), n, atol=1e-12)
+
+
+def test_mip_level_grows_with_distance(device, tmp_path):
+    """A ground plane tiled with a one-texel checkerboard: level 0 alternates 0 and 1, every
+    coarser level is 0.5, so the albedo shows which level each pixel read. The kernel must
+    match the ray-cone level (numpy) pixel by pixel, and that level must rise with distance."""
+    n, tiles, size = 16, 8, 20.0
+    v = [[-10, 0, -20], [-10, 0, 0], [10, 0, 0], [10, 0, -20]]
+    f = [[0, 1, 2], [0, 2, 3]]  # counter-clockwise seen from +Y
+    uv = [[(p[0] + 10) / size * tiles, (p[2] + 20) / size * tiles] for p in v]
+    write_glb(tmp_path / "ground.glb", v, f, uv, baseColorTexture=_image(_checker(n)))
+    cam_d = {"position": [0.0, 1.0, 0.5], "look_at": [0.0, 0.0, -8.0], "fov_y": 50.0, "width": 64,
+             "height": 48, "far": 100.0}
+    scene = scene_from_dict({"camera": cam_d, "objects": [{"mesh": "ground.glb"}]}, "test", tmp_path)
+    img, cam = run_gbuffer(device, scene)
+    hit = np.isfinite(img["depth"])
+    p = img["position"][:, hit].T.astype(np.float64)
+    u, vv = (p[:, 0] + 10) / size * tiles, (p[:, 2] + 20) / size * tiles
+    r = p - np.asarray(cam_d["position"])
+    dist = np.linalg.norm(r, axis=1)
+    bias = 0.5 * math.log2((tiles / size) ** 2)  # uv area / world area
+    lod = tx.ray_cone_lod(bias, (n, n), dist, r[:, 1] / dist, tx.cone_spread_angle(50.0, 48))
+    assert lod.min() < 0.0 and lod.max() > 3.0  # the plane spans magnified to minified
+    levels = tx.mip_chain(np.concatenate([_checker(n) / 255.0, np.ones((n, n, 1))], axis=2).astype(np.float32))
+    ref = tx.trilinear(levels, u, vv, lod)[:, 0]
+    # lod from float32 distances (~1e-6 relative, so ~1e-5 levels) x at most 0.5 a level,
+    # uv x 16 texels a uv unit: both far below the half-float rounding
+    np.testing.assert_allclose(img["albedo"][0, hit], ref, atol=2 * HALF_TOL)
+    # the level rises with distance, and far pixels blur towards 0.5 (bilinear lookups of a
+    # one-texel checker at level 0 average a contrast of about 0.125 over random positions)
+    assert np.corrcoef(np.log(dist), lod)[0, 1] > 0.95
+    contrast = np.abs(img["albedo"][0, hit] - 0.5)
+    near, far = dist < np.quantile(dist, 0.2), dist > np.quantile(dist, 0.8)
+    assert contrast[near].mean() > 0.1 and contrast[far].mean() < 0.02
