@@ -26,6 +26,23 @@
 #ifndef SSR_CL_BVH_H
 #define SSR_CL_BVH_H
 
+/* BVH_ALPHA=1 (scenes with alphaMode MASK materials): hits on cut-out texels are skipped
+ * (texture.h alpha_keep, included first); the walks then take the texture arguments, which
+ * the includer names tri_uv, tri_material, mat_maps, texels and tex_info. */
+#ifndef BVH_ALPHA
+#define BVH_ALPHA 0
+#endif
+#if BVH_ALPHA
+#define BVH_ALPHA_PARAMS                                                                 \
+    , __global const float *tri_uv, __global const int *tri_material,                   \
+        __global const float *mat_maps, __global const half *texels,                    \
+        __global const int *tex_info
+#define BVH_ALPHA_ARGS , tri_uv, tri_material, mat_maps, texels, tex_info
+#else
+#define BVH_ALPHA_PARAMS
+#define BVH_ALPHA_ARGS
+#endif
+
 #define BVH_STACK_SIZE 64
 #ifndef BVH_MAX_STEPS
 #define BVH_MAX_STEPS (1 << 24)
@@ -72,7 +89,7 @@ inline float node_entry(__global const BvhNode *node, float3 o, float3 inv_d, fl
 
 /* Moller-Trumbore, two-sided. Updates `hit` when the triangle is hit nearer than hit->t. */
 inline void intersect_triangle(__global const float4 *tris, int slot, float3 o, float3 d,
-                               float tmin, Hit *hit) {
+                               float tmin, Hit *hit BVH_ALPHA_PARAMS) {
     float4 a = tris[3 * slot], b = tris[3 * slot + 1], c = tris[3 * slot + 2];
     float e1x = b.x - a.x, e1y = b.y - a.y, e1z = b.z - a.z;
     float e2x = c.x - a.x, e2y = c.y - a.y, e2z = c.z - a.z;
@@ -89,6 +106,9 @@ inline void intersect_triangle(__global const float4 *tris, int slot, float3 o, 
     float v = (d.x * qx + d.y * qy + d.z * qz) * inv_det;
     if (v < 0.0f || u + v > 1.0f) return;
     float t = (e2x * qx + e2y * qy + e2z * qz) * inv_det;
+#if BVH_ALPHA
+    if (t > tmin && t < hit->t && !alpha_keep(slot, u, v BVH_ALPHA_ARGS)) return;
+#endif
     if (t > tmin && t < hit->t) {
         hit->t = t;
         hit->u = u;
@@ -99,7 +119,7 @@ inline void intersect_triangle(__global const float4 *tris, int slot, float3 o, 
 
 /* Nearest hit in (tmin, tmax); any_hit stops at the first one (shadow rays). */
 inline Hit bvh_trace(__global const BvhNode *nodes, __global const float4 *tris, float3 o,
-                     float3 d, float tmin, float tmax, int any_hit) {
+                     float3 d, float tmin, float tmax, int any_hit BVH_ALPHA_PARAMS) {
     Hit hit = {tmax, 0.0f, 0.0f, -1};
     float3 inv_d = safe_inverse(d);
     int stack[BVH_STACK_SIZE];
@@ -115,7 +135,7 @@ inline Hit bvh_trace(__global const BvhNode *nodes, __global const float4 *tris,
         __global const BvhNode *node = &nodes[node_index];
         if (node->count > 0) {
             for (int i = 0; i < node->count; ++i)
-                intersect_triangle(tris, node->left_first + i, o, d, tmin, &hit);
+                intersect_triangle(tris, node->left_first + i, o, d, tmin, &hit BVH_ALPHA_ARGS);
             if (any_hit && hit.tri >= 0) return hit;
         } else {
             int a = node->left_first, b = a + 1;
@@ -193,7 +213,7 @@ inline int8 box_lanes8(float4 lo, float4 hi, float8 ix, float8 iy, float8 iz, fl
  * triple products become d . (e2 x e1), d . (e2 x s), d . (s x e1): three scalar vectors a
  * triangle and three float8 dot products. Updates the lanes hit nearer than h->t. */
 inline void intersect_triangle8(__global const float4 *tris, int slot, float3 o, float8 dx,
-                                float8 dy, float8 dz, float tmin, Hit8 *h) {
+                                float8 dy, float8 dz, float tmin, Hit8 *h BVH_ALPHA_PARAMS) {
     float4 a = tris[3 * slot], b = tris[3 * slot + 1], c = tris[3 * slot + 2];
     float e1x = b.x - a.x, e1y = b.y - a.y, e1z = b.z - a.z;
     float e2x = c.x - a.x, e2y = c.y - a.y, e2z = c.z - a.z;
@@ -209,6 +229,18 @@ inline void intersect_triangle8(__global const float4 *tris, int slot, float3 o,
     float8 u = un * inv, v = vn * inv, t = tq * inv;
     int8 ok = ((det > 1e-30f) | (det < -1e-30f)) & (u >= 0.0f) & (u <= 1.0f) & (v >= 0.0f) &
               (u + v <= 1.0f) & (t > tmin) & (t < h->t);
+#if BVH_ALPHA
+    if (bvh_any8(ok) && mat_maps[MAPS_FLOATS * tri_material[slot] + 7] >= 0.0f) {
+        float ul[8], vl[8];
+        int kl[8];
+        vstore8(u, 0, ul);
+        vstore8(v, 0, vl);
+        vstore8(ok, 0, kl);
+        for (int l = 0; l < 8; ++l)
+            if (kl[l]) kl[l] = alpha_keep(slot, ul[l], vl[l] BVH_ALPHA_ARGS) ? -1 : 0;
+        ok = vload8(0, kl);
+    }
+#endif
     h->t = ok ? t : h->t;
     h->u = ok ? u : h->u;
     h->v = ok ? v : h->v;
@@ -225,7 +257,7 @@ inline void intersect_triangle8(__global const float4 *tris, int slot, float3 o,
  * the node again (~7%). */
 inline Hit8 bvh_trace8_origin(__global const BvhNode *nodes, __global const float4 *tris,
                               float3 o, float8 dx, float8 dy, float8 dz, float tmin,
-                              float8 tmax) {
+                              float8 tmax BVH_ALPHA_PARAMS) {
     Hit8 h;
     h.t = tmax;
     h.u = (float8)(0.0f);
@@ -245,7 +277,7 @@ inline Hit8 bvh_trace8_origin(__global const BvhNode *nodes, __global const floa
         int first = as_int(lo.w), count = as_int(hi.w);
         if (count > 0) {
             for (int k = 0; k < count; ++k)
-                intersect_triangle8(tris, first + k, o, dx, dy, dz, tmin, &h);
+                intersect_triangle8(tris, first + k, o, dx, dy, dz, tmin, &h BVH_ALPHA_ARGS);
         } else {
             float4 alo = nb[2 * first], ahi = nb[2 * first + 1];
             float4 blo = nb[2 * first + 2], bhi = nb[2 * first + 3];

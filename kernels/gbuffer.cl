@@ -25,15 +25,13 @@
  *   1 (GPU devices): one work-item a pixel, global size (W, H) rounded up.
  */
 #include "common.h"
-#include "bvh.h"
 
 #ifndef HAS_TEXTURES
 #define HAS_TEXTURES 0
 #endif
-#if HAS_TEXTURES
+#if HAS_TEXTURES || BVH_ALPHA
 #include "texture.h"
 #endif
-#define MAPS_FLOATS 16
 
 /* The arguments of both variants of the kernel (passes/gbuffer.py sets them in this order). */
 #define GBUFFER_KERNEL_ARGS                                                                \
@@ -48,6 +46,7 @@
 
 /* The texture arguments handed on to gbuffer_write. */
 #define GBUFFER_TEX_ARGS tri_uv, tri_tangent, texels, tex_info, mat_maps
+#include "bvh.h"
 
 
 #ifndef GBUFFER_LANES
@@ -206,7 +205,7 @@ __kernel void gbuffer(GBUFFER_KERNEL_ARGS) {
 
     int8 inside = (px < (float)width) & (py < (float)height);
     float8 tmax = inside ? (float8)(cam->far_plane) : (float8)(-1.0f);
-    Hit8 h = bvh_trace8_origin(nodes, tris, o, dx, dy, dz, near_plane, tmax);
+    Hit8 h = bvh_trace8_origin(nodes, tris, o, dx, dy, dz, near_plane, tmax BVH_ALPHA_ARGS);
 
     const int full = x0 + 4 <= width && y0 + 2 <= height;
     int8 hit = h.tri >= 0;
@@ -302,7 +301,7 @@ __kernel void gbuffer(GBUFFER_KERNEL_ARGS) {
     float3 d_view = pixel_view_dir(cam, (float)x + 0.5f, (float)y + 0.5f);
     float3 d = mat4_dir(cam->view_to_world, d_view);
     float3 o = (float3)(cam->position[0], cam->position[1], cam->position[2]);
-    Hit hit = bvh_trace(nodes, tris, o, d, cam->near_plane, cam->far_plane, 0);
+    Hit hit = bvh_trace(nodes, tris, o, d, cam->near_plane, cam->far_plane, 0 BVH_ALPHA_ARGS);
     gbuffer_write(y * width + x, width * height, hit.tri, hit.t, hit.u, hit.v, o, d, cam, tris,
                   tri_normals, tri_material, tri_prim, materials, depth, normal, position,
                   albedo, orm, material, prim, GBUFFER_TEX_ARGS);

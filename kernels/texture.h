@@ -15,6 +15,7 @@
 #define SSR_CL_TEXTURE_H
 
 #define TEX_INFO_INTS 52
+#define MAPS_FLOATS 16 /* ssr_cl.geometry.pack_maps: a material's row of the map table */
 
 inline int tex_wrap(int i, int n, int mode) {
     if (mode == 1) return i < 0 ? 0 : (i >= n ? n - 1 : i);
@@ -64,6 +65,26 @@ inline float4 tex_sample(__global const half *texels, __global const int *tex_in
 inline float tex_lod_size(__global const int *tex_info, int tex) {
     __global const int *info = tex_info + TEX_INFO_INTS * tex;
     return 0.5f * log2((float)info[5] * (float)info[6]);
+}
+
+/* alphaMode MASK: whether the hit (u, v) of triangle `slot` is kept (alpha = base alpha x
+ * the base colour texture's A at level 0, kept where alpha >= alphaCutoff); materials that
+ * are not masked keep every hit. */
+inline int alpha_keep(int slot, float u, float v, __global const float *tri_uv,
+                      __global const int *tri_material, __global const float *mat_maps,
+                      __global const half *texels, __global const int *tex_info) {
+    __global const float *maps = mat_maps + MAPS_FLOATS * tri_material[slot];
+    const float cutoff = maps[7];
+    if (cutoff < 0.0f) return 1;
+    float alpha = maps[11];
+    const int base_tex = (int)maps[0];
+    if (base_tex >= 0) {
+        __global const float *tuv = tri_uv + 8 * slot;
+        const float w0 = 1.0f - u - v;
+        alpha *= tex_sample(texels, tex_info, base_tex, w0 * tuv[0] + u * tuv[2] + v * tuv[4],
+                            w0 * tuv[1] + u * tuv[3] + v * tuv[5], 0.0f).w;
+    }
+    return alpha >= cutoff;
 }
 
 #endif

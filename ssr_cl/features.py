@@ -27,6 +27,7 @@ class SceneFeatures:
     vertex_normals: bool  # some triangle has corner normals that differ from its face normal
     environment: bool  # the environment colour is not black
     textures: bool = False  # some used material has a texture map (the G-buffer samples them)
+    alpha_mask: bool = False  # some used material is alphaMode MASK (rays skip cut-out texels)
 
     def as_dict(self) -> dict:
         return asdict(self)
@@ -63,6 +64,7 @@ def scene_features(scene, roughness_cutoff: float) -> SceneFeatures:
         environment=bool(np.any(np.asarray(scene.environment.color) > 0)),
         textures=getattr(scene, "uvs", None) is not None and any(
             m.maps is not None and bool(m.maps.textures()) for m in used),
+        alpha_mask=any(m.maps is not None and m.maps.alpha_cutoff >= 0 for m in used),
     )
 
 

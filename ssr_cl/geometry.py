@@ -59,10 +59,10 @@ def pack_maps(materials, textures) -> np.ndarray:
 def pack_surface(scene, bvh) -> dict[str, np.ndarray]:
     """The texture arrays of ``scene`` (placeholders if it has no textures), BVH order."""
     textures = scene.textures
-    if not textures or scene.uvs is None:
+    if not textures or scene.uvs is None:  # the map table still says which are masked
         one = np.zeros(4, dtype=np.float32)
         return {"tri_uv": one, "tri_tangent": one, "texels": np.zeros(4, np.float16),
-                "tex_info": np.zeros(4, np.int32), "mat_maps": one}
+                "tex_info": np.zeros(4, np.int32), "mat_maps": pack_maps(scene.materials, ())}
     order = bvh.order
     tris, uvs = scene.triangles[order], scene.uvs[order]
     tri_uv = np.zeros((len(order), 8), dtype=np.float32)

@@ -244,3 +244,32 @@ def test_mip_level_grows_with_distance(device, tmp_path):
     contrast = np.abs(img["albedo"][0, hit] - 0.5)
     near, far = dist < np.quantile(dist, 0.2), dist > np.quantile(dist, 0.8)
     assert contrast[near].mean() > 0.1 and contrast[far].mean() < 0.02
+
+
+def test_alpha_mask_cuts_out_texels(device, tmp_path):
+    """A quad whose base colour alpha is 0 on its left half (u < 0.5) and 1 on the right,
+    alphaMode MASK, in front of a wall at z = -1: primary rays pass through the left half."""
+    rgba = np.full((8, 8, 4), 255, np.uint8)
+    rgba[:, :4, 3] = 0
+    path = write_glb(tmp_path / "cut.glb", QUAD_V, QUAD_F, QUAD_UV, alphaMode="MASK", alphaCutoff=0.5,
+                     baseColorTexture=Image.fromarray(rgba, "RGBA"))
+    scene = scene_from_dict({"camera": CAMERA, "objects": [
+        {"mesh": "cut.glb"},
+        {"mesh": "plane", "size": [20.0, 20.0], "rotate": [90.0, 0.0, 0.0], "translate": [0.0, 0.0, -1.0]},
+    ]}, "test", tmp_path)
+    features = scene_features(scene, 0.3)
+    assert features.alpha_mask and GBufferPass().defines(features.as_dict())["BVH_ALPHA"] is True
+    img, cam = run_gbuffer(device, scene)
+    d = cam.primary_directions()
+    # where each ray crosses the quad's plane z = 0 (camera at z = 3, d has view z = -1)
+    t0 = -cam.position[2] / d[..., 2]
+    x, y = cam.position[0] + t0 * d[..., 0], cam.position[1] + t0 * d[..., 1]
+    u = (x + 1) / 2
+    on_quad = np.abs(y) < 0.95
+    # bilinear alpha falls from 1 to 0 between the centres of texels 3 and 4 (u 7/16..9/16)
+    cut = on_quad & (u > 0.05) & (u < 7 / 16 - 0.02)
+    kept = on_quad & (u > 9 / 16 + 0.02) & (u < 0.95)
+    assert cut.sum() > 50 and kept.sum() > 50
+    np.testing.assert_allclose(img["depth"][kept], 3.0, rtol=1e-5)
+    np.testing.assert_allclose(img["depth"][cut], 4.0, rtol=1e-5)  # the wall behind
+    assert (img["material"][cut] != img["material"][kept][0]).all()

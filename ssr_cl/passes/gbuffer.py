@@ -39,8 +39,10 @@ class GBufferPass:
 
     def defines(self, features, device: cl.Device | None = None) -> dict:
         """Lanes, and the texture code only for scenes that have textures."""
+        f = features or {}
         return {"GBUFFER_LANES": self.lanes(features, device),
-                "HAS_TEXTURES": bool((features or {}).get("textures", False))}
+                "HAS_TEXTURES": bool(f.get("textures", False)),
+                "BVH_ALPHA": bool(f.get("alpha_mask", False))}
 
     def launch_shape(self, width: int, height: int, lanes: int = 8):
         """(global size, local size) of the kernel for a ``width x height`` frame."""
