@@ -29,7 +29,10 @@
 #ifndef HAS_TEXTURES
 #define HAS_TEXTURES 0
 #endif
-#if HAS_TEXTURES || BVH_ALPHA
+#ifndef HAS_EMISSION
+#define HAS_EMISSION 0
+#endif
+#if HAS_TEXTURES || BVH_ALPHA || HAS_EMISSION
 #include "texture.h"
 #endif
 
@@ -42,10 +45,11 @@
         __global float *position, __global float *albedo, __global float *orm,             \
         __global int *material, __global int *prim, __global const float *tri_uv,           \
         __global const float4 *tri_tangent, __global const half *texels,                   \
-        __global const int *tex_info, __global const float *mat_maps
+        __global const int *tex_info, __global const float *mat_maps,                      \
+        __global float *emission
 
 /* The texture arguments handed on to gbuffer_write. */
-#define GBUFFER_TEX_ARGS tri_uv, tri_tangent, texels, tex_info, mat_maps
+#define GBUFFER_TEX_ARGS tri_uv, tri_tangent, texels, tex_info, mat_maps, emission
 #include "bvh.h"
 
 
@@ -60,7 +64,7 @@ inline void gbuffer_textures(int s, float u, float v, float t, float3 d, __const
                              __global const float4 *tris, __global const float *tri_uv,
                              __global const float4 *tri_tangent, __global const half *texels,
                              __global const int *tex_info, __global const float *maps,
-                             float3 *albedo, float3 *orm, float3 *n) {
+                             float3 *albedo, float3 *orm, float3 *n, float3 *emit) {
     __global const float *tuv = tri_uv + 8 * s;
     const float w0 = 1.0f - u - v;
     const float tu = w0 * tuv[0] + u * tuv[2] + v * tuv[4];
@@ -77,7 +81,12 @@ inline void gbuffer_textures(int s, float u, float v, float t, float3 d, __const
     const float lod = tuv[6] + log2(fmax(cone, 1e-30f)) - log2(fmax(cos_t, 1e-6f));
 
     const int base_tex = (int)maps[0], mr_tex = (int)maps[1], normal_tex = (int)maps[2];
-    const int occl_tex = (int)maps[3];
+    const int occl_tex = (int)maps[3], emissive_tex = (int)maps[4];
+    if (emissive_tex >= 0) {
+        float4 c = tex_sample(texels, tex_info, emissive_tex, tu, tv,
+                              lod + tex_lod_size(tex_info, emissive_tex));
+        *emit *= c.xyz;
+    }
     if (base_tex >= 0) {
         float4 c = tex_sample(texels, tex_info, base_tex, tu, tv, lod + tex_lod_size(tex_info, base_tex));
         *albedo *= c.xyz;
@@ -122,7 +131,7 @@ inline void gbuffer_write(int i, int npix, int s, float t, float u, float v, flo
                           __global float *orm, __global int *material, __global int *prim,
                           __global const float *tri_uv, __global const float4 *tri_tangent,
                           __global const half *texels, __global const int *tex_info,
-                          __global const float *mat_maps) {
+                          __global const float *mat_maps, __global float *emission) {
     if (s < 0) {
         depth[i] = INFINITY;
         for (int c = 0; c < 3; ++c) {
@@ -133,6 +142,9 @@ inline void gbuffer_write(int i, int npix, int s, float t, float u, float v, flo
         }
         material[i] = -1;
         prim[i] = -1;
+#if HAS_EMISSION
+        for (int c = 0; c < 3; ++c) PLANE(emission, c, i, npix) = 0.0f;
+#endif
         return;
     }
     float w0 = 1.0f - u - v;
@@ -150,9 +162,20 @@ inline void gbuffer_write(int i, int npix, int s, float t, float u, float v, flo
     __global const float *mat = materials + 8 * m;
     float3 base = (float3)(mat[0], mat[1], mat[2]);
     float3 om = (float3)(mat[5], mat[3], mat[4]); /* occlusion, roughness, metalness */
+#if HAS_EMISSION
+    __global const float *mrow = mat_maps + MAPS_FLOATS * m;
+    float3 emit = (float3)(mrow[8], mrow[9], mrow[10]); /* emissiveFactor */
+#else
+    float3 emit = (float3)(0.0f);
+#endif
 #if HAS_TEXTURES
     gbuffer_textures(s, u, v, t, d, cam, tris, tri_uv, tri_tangent, texels, tex_info,
-                     mat_maps + MAPS_FLOATS * m, &base, &om, &n);
+                     mat_maps + MAPS_FLOATS * m, &base, &om, &n, &emit);
+#endif
+#if HAS_EMISSION
+    PLANE(emission, 0, i, npix) = finite_or(emit.x, 0.0f);
+    PLANE(emission, 1, i, npix) = finite_or(emit.y, 0.0f);
+    PLANE(emission, 2, i, npix) = finite_or(emit.z, 0.0f);
 #endif
 
     depth[i] = t;
@@ -221,6 +244,9 @@ __kernel void gbuffer(GBUFFER_KERNEL_ARGS) {
         }
         store_tile_int(material, i0, width, (int8)(-1));
         store_tile_int(prim, i0, width, (int8)(-1));
+#if HAS_EMISSION
+        for (int c = 0; c < 3; ++c) store_tile(emission + c * npix, i0, width, zero);
+#endif
         return;
     }
     int8 s = hit ? h.tri : (int8)(0); /* a valid slot to gather from; masked below */
@@ -255,7 +281,7 @@ __kernel void gbuffer(GBUFFER_KERNEL_ARGS) {
     float8 len = sqrt(len2);
 
     /* image edge, cancelling normals or textures: one pixel at a time */
-    if (!full || HAS_TEXTURES || bvh_any8(degenerate)) {
+    if (!full || HAS_TEXTURES || HAS_EMISSION || bvh_any8(degenerate)) {
         float ta[8], dxa[8], dya[8], dza[8];
         int tri[8];
         vstore8(h.t, 0, ta);

@@ -64,9 +64,14 @@ CHANNEL_LAYOUT: tuple[str, ...] = (
     "orm.R", "orm.G", "orm.B",
     "id",
     "direct.R", "direct.G", "direct.B",
+    "emission.R", "emission.G", "emission.B",
     "ssr.R", "ssr.G", "ssr.B", "ssr.A",
     "ref.R", "ref.G", "ref.B", "ref.A",
 )  # fmt: skip
+
+#: Optional channels: only scenes that have them write them (``ref.*`` with --reference,
+#: ``emission.*`` for emissive materials).
+OPTIONAL_GROUPS: tuple[str, ...] = ("emission", "ref")
 
 #: Channels that stay float32 when writing with ``half=True`` (depth needs range and +inf
 #: where nothing was hit; material indices must be exact).
@@ -82,6 +87,7 @@ GROUPS: dict[str, tuple[str, ...]] = {
     "orm": ("orm.R", "orm.G", "orm.B"),
     "id": ("id",),
     "direct": ("direct.R", "direct.G", "direct.B"),
+    "emission": ("emission.R", "emission.G", "emission.B"),
     "ssr": ("ssr.R", "ssr.G", "ssr.B", "ssr.A"),
     "ref": ("ref.R", "ref.G", "ref.B", "ref.A"),
 }

@@ -28,6 +28,7 @@ class SceneFeatures:
     environment: bool  # the environment colour is not black
     textures: bool = False  # some used material has a texture map (the G-buffer samples them)
     alpha_mask: bool = False  # some used material is alphaMode MASK (rays skip cut-out texels)
+    emission: bool = False  # some used material emits (an emission image, added to the beauty)
 
     def as_dict(self) -> dict:
         return asdict(self)
@@ -65,6 +66,7 @@ def scene_features(scene, roughness_cutoff: float) -> SceneFeatures:
         textures=getattr(scene, "uvs", None) is not None and any(
             m.maps is not None and bool(m.maps.textures()) for m in used),
         alpha_mask=any(m.maps is not None and m.maps.alpha_cutoff >= 0 for m in used),
+        emission=any(m.maps is not None and max(m.maps.emissive_factor) > 0 for m in used),
     )
 
 

@@ -26,7 +26,8 @@ from ssr_cl.settings import RenderSettings
 from ssr_cl.stage import Frame
 
 # Images read back for the EXR (DESIGN.md "EXR channels"); "ref" only with --reference.
-OUTPUT_IMAGES = ("beauty", "depth", "normal", "position", "albedo", "orm", "material", "direct", "ssr")
+OUTPUT_IMAGES = ("beauty", "depth", "normal", "position", "albedo", "orm", "material", "direct",
+                 "emission", "ssr")
 
 
 def build_passes(scene, settings: RenderSettings, features: SceneFeatures | None = None) -> dict[str, object]:
@@ -36,9 +37,10 @@ def build_passes(scene, settings: RenderSettings, features: SceneFeatures | None
     features = features or scene_features(scene, settings.roughness_cutoff)
     reflects = features.reflective
     passes = {
-        "gbuffer": GBufferPass(),
+        "gbuffer": GBufferPass(emission=features.emission),
         "lighting": LightingPass(scene.lights, scene.environment),
-        "merge": MergePass(scene.environment, with_ssr=reflects, roughness_cutoff=settings.roughness_cutoff),
+        "merge": MergePass(scene.environment, with_ssr=reflects, roughness_cutoff=settings.roughness_cutoff,
+                           with_emission=features.emission),
     }
     if reflects:
         passes["pack"] = PackPass()

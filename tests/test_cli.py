@@ -29,7 +29,8 @@ def test_render_writes_every_contract_channel_and_the_header(tmp_path):
     assert r.returncode == 0, r.stderr
     assert "gbuffer" in r.stderr and "ssr" in r.stderr  # -v prints per-pass times
     channels, header = read_exr(out)
-    assert list(channels) == list(CHANNEL_LAYOUT)
+    # every contract channel; emission.* only for scenes with emissive materials
+    assert list(channels) == [c for c in CHANNEL_LAYOUT if not c.startswith("emission.")]
     assert channels["R"].shape == (45, 80)
     for name, plane in channels.items():
         if name != "Z":

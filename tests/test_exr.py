@@ -25,7 +25,7 @@ def leftovers(directory):
 def test_layout_is_the_contract():
     assert exr.CHANNEL_LAYOUT[:4] == ("R", "G", "B", "A")
     assert exr.CHANNEL_LAYOUT[-4:] == ("ref.R", "ref.G", "ref.B", "ref.A")
-    assert len(exr.CHANNEL_LAYOUT) == len(set(exr.CHANNEL_LAYOUT)) == 29
+    assert len(exr.CHANNEL_LAYOUT) == len(set(exr.CHANNEL_LAYOUT)) == 32
     grouped = [n for names in exr.GROUPS.values() for n in names]
     assert sorted(grouped) == sorted(exr.CHANNEL_LAYOUT)
 

@@ -273,3 +273,25 @@ def test_alpha_mask_cuts_out_texels(device, tmp_path):
     np.testing.assert_allclose(img["depth"][kept], 3.0, rtol=1e-5)
     np.testing.assert_allclose(img["depth"][cut], 4.0, rtol=1e-5)  # the wall behind
     assert (img["material"][cut] != img["material"][kept][0]).all()
+
+
+def test_emission_texture_times_factor_reaches_the_beauty(device, tmp_path):
+    """An emissive quad in the dark (no lights, black environment): the emission image is
+    emissiveFactor x the sRGB-decoded emissive texture, and the beauty is exactly that."""
+    from ssr_cl.render import SingleDeviceRenderer
+    from ssr_cl.settings import RenderSettings
+
+    path = write_glb(tmp_path / "glow.glb", QUAD_V, QUAD_F, QUAD_UV, emissiveFactor=[1.0, 0.5, 0.25],
+                     emissiveTexture=_uniform((200, 100, 255)), roughnessFactor=1.0)
+    scene = scene_from_dict({"camera": CAMERA, "environment": {"color": [0.0, 0.0, 0.0]},
+                             "objects": [{"mesh": "glow.glb"}]}, "test", tmp_path)
+    assert scene_features(scene, 0.3).emission
+    frame = SingleDeviceRenderer(device, scene, RenderSettings()).render()
+    hit = np.isfinite(frame.images["depth"])
+    expected = tx.srgb_to_linear(np.array([200, 100, 255]) / 255.0) * [1.0, 0.5, 0.25]
+    np.testing.assert_allclose(frame.images["emission"][:, hit].T,
+                               np.broadcast_to(expected, (hit.sum(), 3)), rtol=HALF_TOL, atol=1e-6)
+    assert (frame.images["emission"][:, ~hit] == 0).all()
+    # no light: direct is 0, and the environment reflection is black
+    np.testing.assert_allclose(frame.images["beauty"][:3, hit].T,
+                               np.broadcast_to(expected, (hit.sum(), 3)), rtol=HALF_TOL, atol=1e-6)

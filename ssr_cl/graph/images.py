@@ -82,6 +82,8 @@ IMAGES: dict[str, Port] = _table(
     Port("orm", 3, f32, "occlusion, roughness, metalness", producer="gbuffer"),
     Port("material", 1, i32, "material index, -1 on a miss", producer="gbuffer"),
     Port("prim", 1, i32, "original triangle index, -1 on a miss", producer="gbuffer"),
+    Port("emission", 3, f32, "emitted radiance (emissiveFactor x emissiveTexture); scenes with "
+         "emissive materials only", producer="gbuffer"),
     # lighting
     Port("direct", 3, f32, "direct + ambient radiance; environment on the background", producer="lighting"),
     # pack: the SSR inputs, the only data that crosses to the SSR device

@@ -27,6 +27,12 @@ class GBufferPass:
     needs_geometry = True  # primary rays through the BVH
     local_size = LOCAL_SIZE
 
+    def __init__(self, emission: bool = False):
+        """``emission``: also write the ``emission`` image (scenes with emissive materials)."""
+        self.emission = bool(emission)
+        if self.emission:
+            self.outputs = GBufferPass.outputs + ports("emission")
+
     def lanes(self, features=None, device: cl.Device | None = None) -> int:
         """8 (4x2 packets) unless the device is a GPU or ``features["gbuffer_lanes"]`` says."""
         lanes = (features or {}).get("gbuffer_lanes")
@@ -42,7 +48,8 @@ class GBufferPass:
         f = features or {}
         return {"GBUFFER_LANES": self.lanes(features, device),
                 "HAS_TEXTURES": bool(f.get("textures", False)),
-                "BVH_ALPHA": bool(f.get("alpha_mask", False))}
+                "BVH_ALPHA": bool(f.get("alpha_mask", False)),
+                "HAS_EMISSION": self.emission}
 
     def launch_shape(self, width: int, height: int, lanes: int = 8):
         """(global size, local size) of the kernel for a ``width x height`` frame."""
@@ -56,8 +63,9 @@ class GBufferPass:
         kernel.set_args(
             ctx.camera, s.nodes, s.tris, s.tri_normals, s.tri_material, s.tri_prim, s.materials,
             np.int32(ctx.width), np.int32(ctx.height),
-            *(images[p.name] for p in self.outputs),
+            *(images[p.name] for p in GBufferPass.outputs),
             s.tri_uv, s.tri_tangent, s.texels, s.tex_info, s.mat_maps,
+            images["emission"] if self.emission else s.mat_maps,  # not written without emission
         )
         gsize, lsize = self.launch_shape(ctx.width, ctx.height, lanes)
         return cl.enqueue_nd_range_kernel(ctx.queue, kernel, gsize, lsize,
