@@ -76,9 +76,11 @@ inline void gbuffer_textures(int s, float u, float v, float t, float3 d, __const
     const float dlen = length(d);
     const float ng_len = length(ng);
     const float cos_t = ng_len > 0.0f ? fabs(dot(ng, d)) / (ng_len * dlen) : 1.0f;
-    const float spread = atan(2.0f * cam->tan_half_fov_y / cam->height);
-    const float cone = 2.0f * t * dlen * tan(0.5f * spread);
-    const float lod = tuv[6] + log2(fmax(cone, 1e-30f)) - log2(fmax(cos_t, 1e-6f));
+    /* spread = atan(x) with x = 2 tan(fov_y / 2) / H, and 2 tan(atan(x) / 2) =
+     * 2x / (1 + sqrt(1 + x^2)): no atan or tan (PoCL calls them out of line) */
+    const float x = 2.0f * cam->tan_half_fov_y / cam->height;
+    const float cone = t * dlen * (2.0f * x / (1.0f + sqrt(1.0f + x * x)));
+    const float lod = tuv[6] + log2(fmax(cone, 1e-30f) / fmax(cos_t, 1e-6f));
 
     const int base_tex = (int)maps[0], mr_tex = (int)maps[1], normal_tex = (int)maps[2];
     const int occl_tex = (int)maps[3], emissive_tex = (int)maps[4];

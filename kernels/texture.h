@@ -2,8 +2,8 @@
  * docstring gives the layout, and its numpy functions are the references of these).
  *
  * - texels: RGBA float16, every level of every texture, read with vload_half4 (no extension);
- * - tex_info: TEX_INFO_INTS ints a texture: levels, wrap_s, wrap_t, 0, then (offset, width,
- *   height) a level, offsets in texels;
+ * - tex_info: TEX_INFO_INTS ints a texture: levels, wrap_s, wrap_t, 0.5 log2(width x height)
+ *   as float bits, then (offset, width, height) a level, offsets in texels;
  * - UVs are glTF's: (0, 0) the upper-left corner of the image, texel (i, j) centred at
  *   ((i + 0.5) / width, (j + 0.5) / height);
  * - wrap codes: 0 repeat, 1 clamp to edge, 2 mirrored repeat;
@@ -61,10 +61,10 @@ inline float4 tex_sample(__global const half *texels, __global const int *tex_in
     return a * (1.0f - f) + tex_bilinear(texels, info, l1, u, v) * f;
 }
 
-/* 0.5 log2(width * height) of level 0: the texture's part of the ray-cone level of detail. */
+/* 0.5 log2(width * height) of level 0: the texture's part of the ray-cone level of detail
+ * (kept by the host in the info row's slot 3, as float bits). */
 inline float tex_lod_size(__global const int *tex_info, int tex) {
-    __global const int *info = tex_info + TEX_INFO_INTS * tex;
-    return 0.5f * log2((float)info[5] * (float)info[6]);
+    return as_float(tex_info[TEX_INFO_INTS * tex + 3]);
 }
 
 /* alphaMode MASK: whether the hit (u, v) of triangle `slot` is kept (alpha = base alpha x

@@ -7,7 +7,10 @@ The store (``TextureStore``, uploaded by ``ssr_cl.geometry``) is one flat array 
 float16 texels holding every level of every texture, and a table of ``TEX_INFO_INTS`` int32
 a texture::
 
-    [levels, wrap_s, wrap_t, 0, (offset, width, height) x MAX_LEVELS]
+    [levels, wrap_s, wrap_t, lod_size, (offset, width, height) x MAX_LEVELS]
+
+``lod_size`` is ``0.5 log2(width * height)`` of level 0 as float32 bits (the texture's part
+of the ray-cone level).
 
 ``offset`` counts texels (4 halves each) from the start of the store. Level 0 is the image,
 level k+1 halves level k (2x2 box filter of linear values, odd edges clamp). Texel rows go
@@ -135,6 +138,8 @@ def build_store(textures) -> TextureStore:
         levels = mip_chain(tex.pixels)
         all_levels.append(levels)
         info[k, 0:3] = (len(levels), tex.wrap[0], tex.wrap[1])
+        h0, w0 = tex.pixels.shape[:2]
+        info[k, 3] = np.float32(0.5 * math.log2(w0 * h0)).view(np.int32)
         for j, lv in enumerate(levels):
             info[k, 4 + 3 * j: 7 + 3 * j] = (offset, lv.shape[1], lv.shape[0])
             chunks.append(lv.reshape(-1, 4))
