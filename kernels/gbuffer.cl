@@ -85,26 +85,24 @@ inline void gbuffer_textures(int s, float u, float v, float t, float3 d, __const
     const int base_tex = (int)maps[0], mr_tex = (int)maps[1], normal_tex = (int)maps[2];
     const int occl_tex = (int)maps[3], emissive_tex = (int)maps[4];
     if (emissive_tex >= 0) {
-        float4 c = tex_sample(texels, tex_info, emissive_tex, tu, tv,
-                              lod + tex_lod_size(tex_info, emissive_tex));
+        float4 c = slot_sample(texels, tex_info, maps, 4, emissive_tex, tu, tv, lod);
         *emit *= c.xyz;
     }
     if (base_tex >= 0) {
-        float4 c = tex_sample(texels, tex_info, base_tex, tu, tv, lod + tex_lod_size(tex_info, base_tex));
+        float4 c = slot_sample(texels, tex_info, maps, 0, base_tex, tu, tv, lod);
         *albedo *= c.xyz;
     }
     if (mr_tex >= 0) {
-        float4 c = tex_sample(texels, tex_info, mr_tex, tu, tv, lod + tex_lod_size(tex_info, mr_tex));
+        float4 c = slot_sample(texels, tex_info, maps, 1, mr_tex, tu, tv, lod);
         (*orm).y *= c.y;
         (*orm).z *= c.z;
     }
     if (occl_tex >= 0) {
-        float4 c = tex_sample(texels, tex_info, occl_tex, tu, tv, lod + tex_lod_size(tex_info, occl_tex));
+        float4 c = slot_sample(texels, tex_info, maps, 3, occl_tex, tu, tv, lod);
         (*orm).x *= 1.0f + maps[6] * (c.x - 1.0f);
     }
     if (normal_tex >= 0) {
-        float4 c = tex_sample(texels, tex_info, normal_tex, tu, tv,
-                              lod + tex_lod_size(tex_info, normal_tex));
+        float4 c = slot_sample(texels, tex_info, maps, 2, normal_tex, tu, tv, lod);
         float4 tg = tri_tangent[s];
         float3 tt = tg.xyz - *n * dot(*n, tg.xyz);
         float tl = length(tt);

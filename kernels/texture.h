@@ -15,7 +15,15 @@
 #define SSR_CL_TEXTURE_H
 
 #define TEX_INFO_INTS 52
-#define MAPS_FLOATS 16 /* ssr_cl.geometry.pack_maps: a material's row of the map table */
+#define MAPS_FLOATS 56 /* ssr_cl.geometry.pack_maps: a material's row of the map table */
+
+/* The uv of texture slot k (0 base, 1 metal-rough, 2 normal, 3 occlusion, 4 emissive) of a
+ * material row: its KHR_texture_transform applied; SLOT_LOD is the level offset it brings. */
+inline float2 slot_uv(__global const float *maps, int k, float u, float v) {
+    __global const float *m = maps + 16 + 8 * k;
+    return (float2)(m[0] * u + m[1] * v + m[2], m[3] * u + m[4] * v + m[5]);
+}
+#define SLOT_LOD(maps, k) ((maps)[16 + 8 * (k) + 6])
 
 inline int tex_wrap(int i, int n, int mode) {
     if (mode == 1) return i < 0 ? 0 : (i >= n ? n - 1 : i);
@@ -67,6 +75,16 @@ inline float tex_lod_size(__global const int *tex_info, int tex) {
     return as_float(tex_info[TEX_INFO_INTS * tex + 3]);
 }
 
+/* Texture `tex` in slot k of material row `maps` at the interpolated uv (tu, tv) and the
+ * hit's ray-cone level `lod` (without the texture's own terms, added here). */
+inline float4 slot_sample(__global const half *texels, __global const int *tex_info,
+                          __global const float *maps, int k, int tex, float tu, float tv,
+                          float lod) {
+    float2 st = slot_uv(maps, k, tu, tv);
+    return tex_sample(texels, tex_info, tex, st.x, st.y,
+                      lod + SLOT_LOD(maps, k) + tex_lod_size(tex_info, tex));
+}
+
 /* alphaMode MASK: whether the hit (u, v) of triangle `slot` is kept (alpha = base alpha x
  * the base colour texture's A at level 0, kept where alpha >= alphaCutoff); materials that
  * are not masked keep every hit. */
@@ -81,8 +99,9 @@ inline int alpha_keep(int slot, float u, float v, __global const float *tri_uv,
     if (base_tex >= 0) {
         __global const float *tuv = tri_uv + 8 * slot;
         const float w0 = 1.0f - u - v;
-        alpha *= tex_sample(texels, tex_info, base_tex, w0 * tuv[0] + u * tuv[2] + v * tuv[4],
-                            w0 * tuv[1] + u * tuv[3] + v * tuv[5], 0.0f).w;
+        float2 st = slot_uv(maps, 0, w0 * tuv[0] + u * tuv[2] + v * tuv[4],
+                            w0 * tuv[1] + u * tuv[3] + v * tuv[5]);
+        alpha *= tex_sample(texels, tex_info, base_tex, st.x, st.y, 0.0f).w;
     }
     return alpha >= cutoff;
 }

@@ -22,8 +22,9 @@ from ssr_cl.textures import build_store, triangle_lod_bias, triangle_tangents
 
 MATERIAL_FLOATS = 8  # base_color.rgb, roughness, metalness, occlusion, 0, 0
 # base, metal-rough, normal, occlusion, emissive texture index (-1 none), normal scale,
-# occlusion strength, alpha cutoff (-1 opaque), emissive factor rgb, base alpha, 0 x 4
-MAPS_FLOATS = 16
+# occlusion strength, alpha cutoff (-1 opaque), emissive factor rgb, base alpha, 0 x 4, then
+# 8 floats a slot (same order): uv transform rows a b c d e f, its LOD offset, 0
+MAPS_FLOATS = 56
 
 
 def pack_materials(materials) -> np.ndarray:
@@ -43,6 +44,8 @@ def pack_maps(materials, textures) -> np.ndarray:
     table[:, 5:7] = 1.0
     table[:, 7] = -1.0
     table[:, 11] = 1.0
+    for k in range(5):
+        table[:, 16 + 8 * k: 22 + 8 * k] = (1.0, 0.0, 0.0, 0.0, 1.0, 0.0)
     for row, m in zip(table, materials):
         maps = getattr(m, "maps", None)
         if maps is None:
@@ -53,6 +56,8 @@ def pack_maps(materials, textures) -> np.ndarray:
         row[5], row[6], row[7] = maps.normal_scale, maps.occlusion_strength, maps.alpha_cutoff
         row[8:11] = maps.emissive_factor
         row[11] = maps.base_alpha
+        for k, tr in enumerate(maps.transforms):
+            row[16 + 8 * k: 23 + 8 * k] = tr
     return table
 
 

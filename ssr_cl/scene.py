@@ -49,6 +49,7 @@ from typing import Any
 import numpy as np
 
 from ssr_cl.errors import SceneError
+from ssr_cl.gltf import material_extras
 from ssr_cl.surface import MaterialMaps, TextureCache, file_maps, mesh_uvs, scene_textures
 
 Vec3 = tuple[float, float, float]
@@ -503,7 +504,8 @@ def _has_vertex_normals(mesh) -> bool:
         return False
 
 
-def _file_material(mesh, label: str, cache: TextureCache | None = None) -> Material | None:
+def _file_material(mesh, label: str, cache: TextureCache | None = None,
+                   extras: dict | None = None) -> Material | None:
     """A glTF metallic-roughness material of a trimesh mesh, read as it is (None if none)."""
     from trimesh.visual.material import PBRMaterial
 
@@ -525,7 +527,9 @@ def _file_material(mesh, label: str, cache: TextureCache | None = None) -> Mater
     def clamp(x):
         return float(min(max(x, 0.0), 1.0)) if math.isfinite(x) else 1.0
 
-    maps = file_maps(mat, cache or TextureCache(), label)
+    from ssr_cl.log import warn
+
+    maps = file_maps(mat, cache or TextureCache(), label, (extras or {}).get(mat.name), warn)
     return Material(name, tuple(clamp(c) for c in base), clamp(rough), clamp(metal), 1.0, maps)
 
 
@@ -543,7 +547,7 @@ def _load_mesh_file(path: Path, where: str):
         msg = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
         raise _fail(where, f"cannot read {path.name}: {msg}") from None
     parts = []
-    cache = TextureCache()
+    cache, extras = TextureCache(), material_extras(path)
     for node in sorted(loaded.graph.nodes_geometry):  # sorted: a stable material order
         matrix, geom_name = loaded.graph[node]
         mesh = loaded.geometry.get(geom_name)
@@ -562,7 +566,7 @@ def _load_mesh_file(path: Path, where: str):
         with np.errstate(all="ignore"):
             corners, normals, *uv = _transform(corners, normals, np.asarray(matrix, dtype=np.float64),
                                                uvs)
-        parts.append((corners, normals, _file_material(mesh, f"{path.stem}.{geom_name}", cache),
+        parts.append((corners, normals, _file_material(mesh, f"{path.stem}.{geom_name}", cache, extras),
                       uv[0] if uv else None))
     if not parts:
         raise _fail(where, f"{path.name}: no triangle meshes in the file")

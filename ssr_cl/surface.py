@@ -6,8 +6,10 @@ upper-left corner of the image, v down; trimesh stores OpenGL's v up, so v is fl
 ``SimpleMaterial`` whose ``to_pbr`` keeps the image) into ``MaterialMaps``: the textures
 decoded once a file (``TextureCache``), the glTF factors that go with them.
 
-No OpenCL here. Limits (trimesh does not read them from the file): every map uses
-TEXCOORD_0, samplers repeat, KHR_texture_transform is not applied.
+Samplers' wrap modes, KHR_texture_transform, normalTexture.scale and
+occlusionTexture.strength come from the glTF JSON (``ssr_cl.gltf``: trimesh drops them).
+Limit: trimesh reads only TEXCOORD_0, so a map on another set is sampled with set 0 (with a
+warning). No OpenCL here.
 """
 
 from __future__ import annotations
@@ -17,6 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ssr_cl.gltf import IDENTITY, SLOTS, GltfMaterialExtras, SlotExtras
 from ssr_cl.textures import Texture, texture_from_image
 
 Vec3 = tuple[float, float, float]
@@ -37,6 +40,9 @@ class MaterialMaps:
     emissive_factor: Vec3 = (0.0, 0.0, 0.0)
     alpha_cutoff: float = -1.0  # alphaMode MASK: texels with alpha below are cut out; -1: opaque
     base_alpha: float = 1.0  # baseColorFactor's alpha
+    # per slot (base, metal-rough, normal, occlusion, emissive): the 2x3 uv transform rows
+    # (KHR_texture_transform) and its LOD offset 0.5 log2 |det|
+    transforms: tuple = ((*IDENTITY, 0.0),) * 5
 
     def textures(self) -> tuple[Texture, ...]:
         return tuple(t for t in (self.base_color, self.metal_rough, self.normal, self.occlusion,
@@ -47,14 +53,14 @@ class TextureCache:
     """Decoded textures of one file, by (image identity, sRGB): a shared image is decoded once."""
 
     def __init__(self):
-        self._by_key: dict[tuple[int, bool], tuple[object, Texture]] = {}
+        self._by_key: dict[tuple, tuple[object, Texture]] = {}
 
-    def get(self, image, srgb: bool, name: str) -> Texture | None:
+    def get(self, image, srgb: bool, name: str, wrap=(0, 0)) -> Texture | None:
         if image is None:
             return None
-        key = (id(image), srgb)
+        key = (id(image), srgb, tuple(wrap))
         if key not in self._by_key:  # the image is kept too, so its id stays unique
-            self._by_key[key] = (image, texture_from_image(image, srgb, name=name))
+            self._by_key[key] = (image, texture_from_image(image, srgb, wrap, name=name))
         return self._by_key[key][1]
 
 
@@ -80,19 +86,29 @@ def _finite(x, default: float) -> float:
     return x if math.isfinite(x) else default
 
 
-def file_maps(pbr, cache: TextureCache, label: str) -> MaterialMaps | None:
-    """The texture maps of a trimesh PBRMaterial, or None if it has neither textures nor
-    emission nor an alpha mask."""
+def file_maps(pbr, cache: TextureCache, label: str,
+              extras: GltfMaterialExtras | None = None, warn=None) -> MaterialMaps | None:
+    """The texture maps of a trimesh PBRMaterial (with the glTF ``extras`` of its material, if
+    known), or None if it has neither textures nor emission nor an alpha mask. ``warn``: a
+    callable taking a one-line message (maps on a TEXCOORD set other than 0)."""
     name = pbr.name or label
+    slot = {s: (extras.slots.get(s) if extras else None) or SlotExtras() for s in SLOTS}
+    for s, e in slot.items():
+        if e.tex_coord != 0 and warn is not None:
+            warn(f"{name}.{s}: TEXCOORD_{e.tex_coord} is not read (trimesh loads set 0 only); "
+                 "sampling with TEXCOORD_0")
+    images = (pbr.baseColorTexture, pbr.metallicRoughnessTexture, pbr.normalTexture,
+              pbr.occlusionTexture, pbr.emissiveTexture)
+    srgb = (True, False, False, False, True)
+    tex = [cache.get(im, sr, f"{name}.{s}", slot[s].wrap) for im, sr, s in zip(images, srgb, SLOTS)]
     maps = MaterialMaps(
-        base_color=cache.get(pbr.baseColorTexture, True, f"{name}.baseColor"),
-        metal_rough=cache.get(pbr.metallicRoughnessTexture, False, f"{name}.metallicRoughness"),
-        normal=cache.get(pbr.normalTexture, False, f"{name}.normal"),
-        occlusion=cache.get(pbr.occlusionTexture, False, f"{name}.occlusion"),
-        emissive=cache.get(pbr.emissiveTexture, True, f"{name}.emissive"),
+        *tex,
+        normal_scale=extras.normal_scale if extras else 1.0,
+        occlusion_strength=extras.occlusion_strength if extras else 1.0,
         emissive_factor=_emissive(pbr),
         alpha_cutoff=_alpha_cutoff(pbr),
         base_alpha=_base_alpha(pbr),
+        transforms=tuple((*slot[s].transform, slot[s].lod_offset) for s in SLOTS),
     )
     if not maps.textures() and maps.emissive_factor == (0.0, 0.0, 0.0) and maps.alpha_cutoff < 0:
         return None

@@ -295,3 +295,59 @@ def test_emission_texture_times_factor_reaches_the_beauty(device, tmp_path):
     # no light: direct is 0, and the environment reflection is black
     np.testing.assert_allclose(frame.images["beauty"][:3, hit].T,
                                np.broadcast_to(expected, (hit.sum(), 3)), rtol=HALF_TOL, atol=1e-6)
+
+
+def patch_glb(path, change) -> None:
+    """Rewrite the JSON chunk of a GLB: ``change(header)`` edits the dict in place."""
+    import json
+    import struct
+
+    data = path.read_bytes()
+    n = struct.unpack_from("<I", data, 12)[0]
+    header = json.loads(data[20:20 + n])
+    change(header)
+    js = json.dumps(header).encode()
+    js += b" " * (-len(js) % 4)
+    rest = data[20 + n:]
+    body = struct.pack("<I4s", len(js), b"JSON") + js + rest
+    path.write_bytes(struct.pack("<4sII", b"glTF", 2, 12 + len(body)) + body)
+
+
+def test_gltf_sampler_wrap_texture_transform_scale_and_strength(device, tmp_path):
+    """What trimesh drops, read from the JSON: a mirrored-repeat sampler and a
+    KHR_texture_transform (offset 0.25, 0; scale 2) on the base colour, normalTexture.scale
+    0.5 and occlusionTexture.strength 0.5."""
+    checker = _checker(8)
+    path = tmp_path / "extras.glb"
+    write_glb(path, QUAD_V, QUAD_F, QUAD_UV, baseColorTexture=_image(checker),
+              normalTexture=_uniform((200, 128, 230)), occlusionTexture=_uniform((100, 0, 0)),
+              name="extras")
+
+    def change(h):
+        h.setdefault("samplers", []).append({"wrapS": 33648, "wrapT": 33648})
+        mat = h["materials"][0]
+        base = mat["pbrMetallicRoughness"]["baseColorTexture"]
+        h["textures"][base["index"]] = dict(h["textures"][base["index"]], sampler=len(h["samplers"]) - 1)
+        base["extensions"] = {"KHR_texture_transform": {"offset": [0.25, 0.0], "scale": [2.0, 2.0]}}
+        mat["normalTexture"]["scale"] = 0.5
+        mat["occlusionTexture"]["strength"] = 0.5
+        h["extensionsUsed"] = sorted(set(h.get("extensionsUsed", [])) | {"KHR_texture_transform"})
+
+    patch_glb(path, change)
+    scene = scene_from_dict({"camera": CAMERA, "objects": [{"mesh": "extras.glb"}]}, "test", tmp_path)
+    maps = scene.materials[0].maps
+    assert maps.base_color.wrap == (tx.MIRROR, tx.MIRROR) and maps.normal.wrap == (tx.REPEAT, tx.REPEAT)
+    img, _ = run_gbuffer(device, scene)
+    hit = np.isfinite(img["depth"])
+    u, v = _quad_uv(img["position"][:, hit])
+    level0 = np.concatenate([checker / 255.0, np.ones((8, 8, 1))], axis=2)
+    # uv' = 2 uv + (0.25, 0) spans [0.25, 2.25] x [0, 2]: mirrored beyond 1; 2.5 pixels a
+    # texel is still magnified (level 0)
+    ref = tx.bilinear(level0, 2 * u + 0.25, 2 * v, (tx.MIRROR, tx.MIRROR))[:, :3]
+    np.testing.assert_allclose(img["albedo"][:, hit].T, ref, atol=2 * HALF_TOL)
+    assert not np.allclose(ref, tx.bilinear(level0, 2 * u + 0.25, 2 * v)[:, :3], atol=0.1)  # repeat differs
+    m = 2 * np.array([200, 128, 230]) / 255.0 - 1
+    n = np.array([0.5 * m[0], 0.5 * m[1], m[2]])
+    n /= np.linalg.norm(n)
+    np.testing.assert_allclose(img["normal"][:, hit].T, np.broadcast_to(n, (hit.sum(), 3)), atol=2e-3)
+    np.testing.assert_allclose(img["orm"][0, hit], 1 + 0.5 * (100 / 255 - 1), atol=HALF_TOL)
