@@ -3,7 +3,7 @@
  * env * base_color * (1 - metalness) * occlusion. Background pixels (depth +inf, also NaN or
  * <= 0) get the environment colour.
  *
- * Reads:  camera (its position gives the view direction), lights (LIGHT_FLOATS = 12 floats a
+ * Reads:  camera (its position gives the view direction), lights (LIGHT_FLOATS = 16 floats a
  *         light, layout in shading.h / ssr_cl.passes.lighting.pack_lights), the environment
  *         colour, BVH nodes and triangles (only with -DHAS_SHADOWS=1), and the planar G-buffer
  *         images depth (1), normal (3), position (3), albedo (3), orm (3).

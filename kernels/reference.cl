@@ -7,7 +7,7 @@
  * viewed along -R, with the hit triangle's material and interpolated corner normals; a miss
  * sees the environment colour.
  *
- * Reads:  camera, lights (12 floats a light, shading.h), env colour, roughness cut-off, BVH
+ * Reads:  camera, lights (16 floats a light, shading.h), env colour, roughness cut-off, BVH
  *         nodes, triangles, corner normals, per-triangle material, material table (8 floats:
  *         base_color.rgb, roughness, metalness, occlusion, 0, 0), and the planar G-buffer
  *         images depth (1), normal (3), position (3), orm (3).

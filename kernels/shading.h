@@ -22,13 +22,19 @@
  *     (V = G2 / (4 n.l n.v)), denominator clamped to >= 1e-8.
  *   F = Schlick with f0 = mix(0.04, base_color, metalness) (common.h).
  *
- * Lights (packed by ssr_cl.passes.lighting.pack_lights, LIGHT_FLOATS = 12 floats a light):
- *   [0] type: 0 point, 1 directional      [1..3] position (point)
- *   [4..6] direction, unit, pointing from the light (directional)
+ * Lights (packed by ssr_cl.passes.lighting.pack_lights, LIGHT_FLOATS = 16 floats a light):
+ *   [0] type: 0 point (and spot), 1 directional      [1..3] position (point, spot)
+ *   [4..6] direction, unit, pointing from the light (directional; the axis of a spot; 0 for
+ *          a point light)
  *   [7..9] radiance scale = colour * intensity: radiant intensity (W/sr) of a point light,
  *          irradiance at normal incidence (W/m^2) of a directional light
- *   [10] shadows: 1 casts shadow rays      [11] unused (0)
+ *   [10] shadows: 1 casts shadow rays
+ *   [11] spot angle scale s, [12] spot angle offset o (0 and 1 for point and directional
+ *        lights)      [13..15] unused (0)
  *   Point light: E = I / d^2 with d the distance to the light. Directional: E = I.
+ *   Spot (KHR_lights_punctual): E = I / d^2 * a^2, a = clamp(cd s + o, 0, 1), cd the cosine
+ *   between the axis and the direction from the light, s = 1 / max(1e-3, cos inner - cos
+ *   outer), o = -cos outer * s: full inside the inner cone, none outside the outer one.
  *   Outgoing radiance: Lo = sum_lights f(v, l) * E * visibility * max(n.l, 0)
  *                         + env_color * base_color * (1 - metalness) * occlusion   (ambient)
  *   Occlusion (orm.r) only scales the ambient term (glTF: it is indirect-light occlusion).
@@ -83,7 +89,7 @@
 #define SHADING_INV_PI 0.31830988618379067154f
 #define SHADING_MIN_ROUGHNESS 0.02f
 #define SHADOW_BIAS 1e-4f
-#define LIGHT_FLOATS 12
+#define LIGHT_FLOATS 16
 #define SHADING_MAX_FLOAT 3.0e38f
 
 /* -DLIGHT_TABLE=<12 * N_LIGHTS float literals> bakes the packed lights into the program (the
@@ -321,7 +327,11 @@ SH_INLINE Vec3 shade_point_v3(Vec3 position, Vec3 normal, Vec3 view_dir, Vec3 ba
         sint ok = (d2 > 1e-24f) & (d2 <= SHADING_MAX_FLOAT);
         sfloat inv_d = sh_rsqrt(sh_sel(ok, d2, (sfloat)(1.0f)));
         Vec3 l = v3_select(ok, v3_scale(to_light, inv_d), n);
-        sfloat falloff = sh_sel(ok, is_dir + is_point * inv_d * inv_d, (sfloat)(0.0f));
+        /* spot cone: cd = axis . (-l); point and directional lights have s = 0, o = 1 */
+        sfloat cd = -(L(4) * l.x + L(5) * l.y + L(6) * l.z);
+        sfloat cone = sh_sat(cd * L(11) + L(12));
+        sfloat falloff = sh_sel(ok, (is_dir + is_point * inv_d * inv_d) * (cone * cone),
+                                (sfloat)(0.0f));
         Vec3 e = v3_scale(v3(L(7), L(8), L(9)), falloff);
         Vec3 contrib = v3_mul(v3_brdf_cos_vt(n, v, l, diffuse_albedo, f0, alpha, vt), e);
 #if HAS_SHADOWS

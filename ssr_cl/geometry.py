@@ -63,8 +63,8 @@ def pack_maps(materials, textures) -> np.ndarray:
 
 def pack_surface(scene, bvh) -> dict[str, np.ndarray]:
     """The texture arrays of ``scene`` (placeholders if it has no textures), BVH order."""
-    textures = scene.textures
-    if not textures or scene.uvs is None:  # the map table still says which are masked
+    textures = getattr(scene, "textures", ())  # scenes made by hand may have neither
+    if not textures or getattr(scene, "uvs", None) is None:  # the map table still says which are masked
         one = np.zeros(4, dtype=np.float32)
         return {"tri_uv": one, "tri_tangent": one, "texels": np.zeros(4, np.float16),
                 "tex_info": np.zeros(4, np.int32), "mat_maps": pack_maps(scene.materials, ())}

@@ -7,7 +7,8 @@ derived from Smith's Lambda (Heitz 2014, eq. 72 and 99: ``G2 = 1 / (1 + Lambda(v
 
 Conventions (the same as the kernel's): ``alpha = max(roughness, MIN_ROUGHNESS)^2``; Lambert
 diffuse ``base * (1 - metal) / pi`` not scaled by ``1 - F``; ``f0 = mix(0.04, base, metal)``;
-point lights ``E = I / d^2``, directional ``E = I``; ambient ``env * base * (1 - metal) *
+point lights ``E = I / d^2``, spot lights that times ``spot_attenuation`` (KHR_lights_punctual's
+smooth cone), directional ``E = I``; ambient ``env * base * (1 - metal) *
 occlusion``; back faces are shaded with the normal flipped towards the viewer.
 Every function broadcasts over leading axes; vectors have a trailing axis of 3.
 """
@@ -86,11 +87,30 @@ def brdf(n, v, l, base_color, roughness, metalness):
 
 
 def _light_fields(light):
+    """(kind, position, direction, radiance, shadows, cone cosines (inner, outer) or None)."""
     if isinstance(light, np.ndarray):  # a packed row (ssr_cl.passes.lighting.pack_lights)
         kind = "directional" if light[0] > 0.5 else "point"
-        return kind, light[1:4], light[4:7], light[7:10], bool(light[10] > 0.5)
+        cone = None
+        if kind == "point" and light[11] != 0.0:  # a spot: scale s, offset o = -cos outer s
+            c_out = -light[12] / light[11]
+            cone = (c_out + 1.0 / light[11], c_out)
+        return kind, light[1:4], light[4:7], light[7:10], bool(light[10] > 0.5), cone
     radiance = np.asarray(light.color, np.float64) * float(light.intensity)
-    return light.type, light.position, light.direction, radiance, bool(getattr(light, "shadows", False))
+    cone, kind = None, light.type
+    if kind == "spot":
+        kind = "point"
+        cone = (np.cos(light.inner_cone), np.cos(light.outer_cone))
+    return kind, light.position, light.direction, radiance, bool(getattr(light, "shadows", False)), cone
+
+
+def spot_attenuation(axis, l, cone) -> np.ndarray:
+    """KHR_lights_punctual's smooth cone: ((cd - cos outer) / (cos inner - cos outer))^2
+    clamped to [0, 1], cd the cosine between the spot's axis and the direction from the
+    light (-l); the denominator at least 1e-3."""
+    c_in, c_out = cone
+    cd = -_dot(np.broadcast_to(_normalize(np.asarray(axis, np.float64)), l.shape), l)
+    a = np.clip((cd - c_out) / max(1e-3, c_in - c_out), 0.0, 1.0)
+    return a * a
 
 
 def shade(position, normal, view_dir, base_color, roughness, metalness, occlusion, lights,
@@ -110,12 +130,14 @@ def shade(position, normal, view_dir, base_color, roughness, metalness, occlusio
     occ = np.broadcast_to(np.asarray(occlusion, np.float64), p.shape[:-1])
     out = np.asarray(env_color, np.float64) * base * (1.0 - metal)[..., None] * occ[..., None]
     for light in lights:
-        kind, lpos, ldir, radiance, shadows = _light_fields(light)
+        kind, lpos, ldir, radiance, shadows, cone = _light_fields(light)
         if kind == "point":
             to_light = np.asarray(lpos, np.float64) - p
             d2 = _dot(to_light, to_light)
             l = to_light / np.sqrt(d2)[..., None]
             e = np.asarray(radiance, np.float64) / d2[..., None]
+            if cone is not None:
+                e = e * spot_attenuation(ldir, l, cone)[..., None]
             tmax = np.sqrt(d2)
         else:
             l = np.broadcast_to(-_normalize(ldir), p.shape)

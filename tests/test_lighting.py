@@ -226,11 +226,17 @@ def test_pack_lights_layout():
         light("directional", direction=(0, -2, 0), color=(0.5, 0.5, 0.5), intensity=2),
     ])
     assert table.shape == (2, LIGHT_FLOATS) and table.dtype == np.float32
-    np.testing.assert_array_equal(table[0], [0, 1, 2, 3, 0, 0, 0, 4, 2, 1, 1, 0])
-    np.testing.assert_array_equal(table[1], [1, 0, 0, 0, 0, -1, 0, 1, 1, 1, 0, 0])
+    np.testing.assert_array_equal(table[0], [0, 1, 2, 3, 0, 0, 0, 4, 2, 1, 1, 0, 1, 0, 0, 0])
+    np.testing.assert_array_equal(table[1], [1, 0, 0, 0, 0, -1, 0, 1, 1, 1, 0, 0, 1, 0, 0, 0])
     assert pack_lights([]).shape == (0, LIGHT_FLOATS)
+    spot = SimpleNamespace(**vars(light("spot", position=(0, 2, 0), direction=(0, -3, 0))),
+                           inner_cone=np.radians(20.0), outer_cone=np.radians(30.0))
+    row = pack_lights([spot])[0]
+    c_in, c_out = np.cos(np.radians(20.0)), np.cos(np.radians(30.0))
+    np.testing.assert_allclose(row[[0, 4, 5, 6]], [0, 0, -1, 0])
+    np.testing.assert_allclose(row[11:13], [1 / (c_in - c_out), -c_out / (c_in - c_out)], rtol=1e-6)
     with pytest.raises(ValueError):
-        pack_lights([light("spot")])
+        pack_lights([light("area")])
 
 
 # --------------------------------------------------------------------------------------------
@@ -291,6 +297,40 @@ def test_lighting_pass_matches_numpy(cl_env):
     packed = list(pack_lights(LIGHTS))
     np.testing.assert_allclose(ref.shade(P, N, m.position - P, A, rough, metal, occ, packed, ENV.color),
                                expect, rtol=1e-6)
+
+
+def test_spot_light_cone_matches_numpy_and_the_analytic_cone(cl_env):
+    """A spot 2 m above a floor, pointing down, cones 20 and 30 degrees: the kernel against
+    the numpy shade, and the cone itself: full light inside 20 degrees, none beyond 30."""
+    w, h = 40, 30
+    spot = SimpleNamespace(**vars(light("spot", position=(0.0, 2.0, 0.0), direction=(0, -1, 0),
+                                        intensity=8.0)),
+                           inner_cone=np.radians(20.0), outer_cone=np.radians(30.0))
+    point = light("point", position=(0.0, 2.0, 0.0), intensity=8.0)
+    cam = camera(position=(0.0, 5.0, 0.01), look_at=(0.0, 0.0, 0.0), width=w, height=h, fov_y=60.0)
+    x, z = np.meshgrid(np.linspace(-2, 2, w), np.linspace(-1.5, 1.5, h))
+    npix = w * h
+    g = {"depth": np.full((h, w), 5.0, np.float32),
+         "position": np.stack([x, np.zeros_like(x), z]).astype(np.float32),
+         "normal": np.stack([np.zeros_like(x), np.ones_like(x), np.zeros_like(x)]).astype(np.float32),
+         "albedo": np.full((3, h, w), 0.7, np.float32),
+         "orm": np.stack([np.ones((h, w)), np.full((h, w), 0.6), np.zeros((h, w))]).astype(np.float32)}
+    env = SimpleNamespace(color=(0.0, 0.0, 0.0))
+    got = run_lighting(cl_env, LightingPass([spot], env), g, cam).reshape(3, -1).T
+    full = run_lighting(cl_env, LightingPass([point], env), g, cam).reshape(3, -1).T
+    m = CameraMatrices.from_camera(cam)
+    P = g["position"].reshape(3, -1).T.astype(np.float64)
+    N = g["normal"].reshape(3, -1).T.astype(np.float64)
+    expect = ref.shade(P, N, m.position - P, g["albedo"].reshape(3, -1).T, np.full(npix, 0.6),
+                       np.zeros(npix), np.ones(npix), [spot], env.color)
+    np.testing.assert_allclose(got, expect, rtol=2e-3, atol=1e-6)
+    angle = np.degrees(np.arctan2(np.hypot(P[:, 0], P[:, 2]), 2.0))
+    inside, outside = angle < 19.5, angle > 30.5
+    assert inside.sum() > 20 and outside.sum() > 20
+    np.testing.assert_allclose(got[inside], full[inside], rtol=1e-5)
+    assert (got[outside] == 0).all() and (full[outside] > 0).all()
+    between = ~inside & ~outside
+    assert ((got[between] <= full[between] * (1 + 1e-6)) & (got[between] >= 0)).all()
 
 
 def test_lighting_without_lights_is_ambient(cl_env):

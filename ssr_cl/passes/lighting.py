@@ -4,18 +4,20 @@ Inputs ``depth, normal, position, albedo, orm``; output ``direct`` (3 planes, fl
 and the light loop are in ``kernels/shading.h``; ``ssr_cl.shading_reference`` is the numpy
 version used by the tests.
 
-Lights are packed once, at construction, by ``pack_lights``: ``(L, 12)`` float32 rows
+Lights are packed once, at construction, by ``pack_lights``: ``(L, 16)`` float32 rows
 
 ==========  ===========================================================================
 column      meaning
 ==========  ===========================================================================
-0           type: 0 point, 1 directional
-1..3        position (point lights; 0 for directional)
-4..6        unit direction pointing from the light (directional; 0 for point)
+0           type: 0 point (and spot), 1 directional
+1..3        position (point and spot lights; 0 for directional)
+4..6        unit direction pointing from the light (directional; a spot's axis; 0 for point)
 7..9        colour * intensity: radiant intensity of a point light (falls off as 1/d^2),
             irradiance at normal incidence of a directional light
 10          1 if the light casts shadow rays, else 0
-11          unused, 0
+11, 12      spot cone: angle scale 1 / max(1e-3, cos inner - cos outer) and offset
+            -cos outer * scale (0 and 1 for point and directional lights: no cone)
+13..15      unused, 0
 ==========  ===========================================================================
 
 The kernel is built with ``-DN_LIGHTS=<L>`` (the light loop then has a constant trip count and
@@ -38,22 +40,40 @@ import pyopencl as cl
 from ssr_cl.graph.images import ports
 from ssr_cl.passes.base import PassContext, Port, launch
 
-LIGHT_FLOATS = 12
-LIGHT_TYPES = {"point": 0.0, "directional": 1.0}
+LIGHT_FLOATS = 16
+LIGHT_TYPES = {"point": 0.0, "spot": 0.0, "directional": 1.0}
+
+
+def spot_scale_offset(inner: float, outer: float) -> tuple[float, float]:
+    """KHR_lights_punctual's cone attenuation terms for cone angles in radians."""
+    c_in, c_out = math.cos(inner), math.cos(outer)
+    scale = 1.0 / max(1e-3, c_in - c_out)
+    return scale, -c_out * scale
 
 
 def pack_lights(lights) -> np.ndarray:
     """``(L, LIGHT_FLOATS)`` float32 table of the layout in the module docstring.
 
-    ``lights``: objects with ``type`` ('point' | 'directional'), ``position``, ``direction``
-    (pointing from the light; normalised here), ``color``, ``intensity``, ``shadows``."""
+    ``lights``: objects with ``type`` ('point' | 'spot' | 'directional'), ``position``,
+    ``direction`` (pointing from the light; normalised here), ``color``, ``intensity``,
+    ``shadows``; spots also ``inner_cone`` and ``outer_cone`` (radians)."""
     table = np.zeros((len(lights), LIGHT_FLOATS), dtype=np.float32)
     for row, light in zip(table, lights):
         if light.type not in LIGHT_TYPES:
             raise ValueError(f"light type {light.type!r}: choose point or directional")
         row[0] = LIGHT_TYPES[light.type]
+        row[11], row[12] = 0.0, 1.0  # no cone
         if light.type == "point":
             row[1:4] = np.asarray(light.position, dtype=np.float64)
+        elif light.type == "spot":
+            row[1:4] = np.asarray(light.position, dtype=np.float64)
+            d = np.asarray(light.direction, dtype=np.float64)
+            norm = np.linalg.norm(d)
+            if not np.isfinite(norm) or norm == 0.0:
+                raise ValueError("spot light: direction must be a non-zero vector")
+            row[4:7] = d / norm
+            row[11], row[12] = spot_scale_offset(float(getattr(light, "inner_cone", 0.0)),
+                                                 float(getattr(light, "outer_cone", math.pi / 4)))
         else:
             d = np.asarray(light.direction, dtype=np.float64)
             norm = np.linalg.norm(d)
