@@ -46,6 +46,32 @@ def _finite_float(text: str) -> float:
     return value
 
 
+def _non_negative_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"{value} is negative")
+    return value
+
+
+def _add_mesh_options(p) -> None:
+    """Options of a bare mesh file (ssr_cl.bare_mesh)."""
+    p.add_argument("--camera", type=_non_negative_int, metavar="N",
+                   help="bare glTF: look through the file's camera N (default: its first, if any)")
+    p.add_argument("--up", default="y", choices=("y", "z"), help="bare mesh: the file's up axis")
+    p.add_argument("--floor", default="none", choices=("mirror", "glossy", "none"),
+                   help="bare mesh: a ground plane under it that shows reflections")
+
+
+def _load(args):
+    from ssr_cl.scene import load_scene
+
+    return load_scene(args.scene, camera=args.camera, up=args.up, floor=args.floor).with_size(
+        args.width, args.height)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog=PROG, description="Two-device OpenCL renderer with screen-space reflections.")
     parser.add_argument("--version", action="version", version=f"{PROG} {__version__}")
@@ -82,6 +108,7 @@ def build_parser() -> argparse.ArgumentParser:
     ren.add_argument("--preview", metavar="PNG", help="also write a tone-mapped PNG of the beauty")
     ren.add_argument("--trace", metavar="JSON", help="write a Chrome/Perfetto trace of both devices")
     ren.add_argument("--half", action="store_true", help="store EXR channels as half floats (Z and id stay float)")
+    _add_mesh_options(ren)
     _add_place(ren)
 
     pln = sub.add_parser("plan", parents=[common], help="print the compiled frame graph: passes, devices, copies")
@@ -93,6 +120,7 @@ def build_parser() -> argparse.ArgumentParser:
     pln.add_argument("--reference", action="store_true", help="with the ray-traced reference pass")
     pln.add_argument("--ssr-method", default="linear", choices=METHODS)
     pln.add_argument("--dot", metavar="FILE", help="also write the graph as Graphviz (- for stdout)")
+    _add_mesh_options(pln)
     _add_place(pln)
 
     from ssr_cl.sweep import add_sweep_parser
@@ -155,7 +183,6 @@ def cmd_devices(args) -> int:
 
 def cmd_render(args) -> int:
     from ssr_cl.frames import render_to_files
-    from ssr_cl.scene import load_scene
     from ssr_cl.settings import RenderSettings
 
     output = Path(args.output)
@@ -166,7 +193,7 @@ def cmd_render(args) -> int:
     from ssr_cl.graph.placement import parse_place
 
     parse_place(args.place)  # a malformed --place fails before anything is loaded
-    scene = load_scene(args.scene).with_size(args.width, args.height)
+    scene = _load(args)
     devices, found, roles = _open_roles(args)
     place, roles = _placement(args, found, roles, hybrid=args.mode != "single")
     settings = RenderSettings(
@@ -185,11 +212,10 @@ def cmd_plan(args) -> int:
     from ssr_cl.graph.describe import format_plan, plan_dot
     from ssr_cl.graph.placement import parse_place, policy_placement
     from ssr_cl.render import build_passes, compile_for
-    from ssr_cl.scene import load_scene
     from ssr_cl.settings import RenderSettings
 
     parse_place(args.place)
-    scene = load_scene(args.scene).with_size(args.width, args.height)
+    scene = _load(args)
     devices, found, roles = _open_roles(args)
     hybrid = args.mode == "hybrid"
     place, roles = _placement(args, found, roles, hybrid=hybrid)

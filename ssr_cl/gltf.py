@@ -132,3 +132,106 @@ def material_extras(path: Path) -> dict[str, GltfMaterialExtras]:
             if isinstance(occl, dict) else 1.0,
         )
     return out
+
+
+# ---------------------------------------------------------------------------------------------
+# The file's cameras and KHR_lights_punctual lights
+# ---------------------------------------------------------------------------------------------
+def _quat_matrix(q) -> np.ndarray:
+    x, y, z, w = (float(c) for c in q)
+    n = math.sqrt(x * x + y * y + z * z + w * w) or 1.0
+    x, y, z, w = x / n, y / n, z / n, w / n
+    return np.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+    ])
+
+
+def node_matrix(node: dict) -> np.ndarray:
+    """A node's local 4x4: ``matrix`` (column-major) or translation x rotation x scale."""
+    m = np.eye(4)
+    if isinstance(node.get("matrix"), list) and len(node["matrix"]) == 16:
+        return np.asarray(node["matrix"], dtype=np.float64).reshape(4, 4).T
+    m[:3, :3] = _quat_matrix(node.get("rotation", [0, 0, 0, 1])) @ np.diag(node.get("scale", [1, 1, 1]))
+    m[:3, 3] = node.get("translation", [0, 0, 0])
+    return m
+
+
+def node_worlds(header: dict) -> list[tuple[int, np.ndarray]]:
+    """(node index, world matrix) of every node of the default scene, depth first."""
+    nodes = header.get("nodes", [])
+    scenes = header.get("scenes") or []
+    if scenes:
+        s = header.get("scene", 0)
+        roots = scenes[s if isinstance(s, int) and 0 <= s < len(scenes) else 0].get("nodes", [])
+    else:
+        children = {c for n in nodes for c in n.get("children", [])}
+        roots = [i for i in range(len(nodes)) if i not in children]
+    out, stack, seen = [], [(r, np.eye(4)) for r in reversed(roots)], set()
+    while stack:
+        i, parent = stack.pop()
+        if not isinstance(i, int) or not 0 <= i < len(nodes) or i in seen:
+            continue  # malformed or cyclic: visit once
+        seen.add(i)
+        world = parent @ node_matrix(nodes[i])
+        out.append((i, world))
+        stack.extend((c, world) for c in reversed(nodes[i].get("children", [])))
+    return out
+
+
+def _unit(v) -> np.ndarray:
+    v = np.asarray(v, dtype=np.float64)
+    n = np.linalg.norm(v)
+    return v / n if n > 1e-12 and np.isfinite(n) else v
+
+
+def cameras(header: dict) -> list[dict]:
+    """The perspective cameras of the scene's nodes, in node order: ``position``, ``look_at``,
+    ``up``, ``fov_y`` (degrees), ``near``, ``far`` (None if infinite), ``aspect`` (or None).
+    glTF cameras look down their local -Z with +Y up."""
+    defs = header.get("cameras", [])
+    out = []
+    for i, world in node_worlds(header):
+        k = header["nodes"][i].get("camera")
+        if not isinstance(k, int) or not 0 <= k < len(defs) or defs[k].get("type") != "perspective":
+            continue
+        p = defs[k].get("perspective", {})
+        rot = world[:3, :3]
+        pos = world[:3, 3]
+        fwd, up = _unit(rot @ [0, 0, -1.0]), _unit(rot @ [0, 1.0, 0])
+        out.append({"position": pos, "look_at": pos + fwd, "up": up,
+                    "fov_y": math.degrees(_number(p.get("yfov"), math.radians(45.0))),
+                    "near": _number(p.get("znear"), 0.05),
+                    "far": _number(p["zfar"], 100.0) if "zfar" in p else None,
+                    "aspect": _number(p["aspectRatio"], 0.0) or None if "aspectRatio" in p else None})
+    return out
+
+
+def punctual_lights(header: dict) -> list[dict]:
+    """KHR_lights_punctual lights placed by the scene's nodes: ``type``, ``position``,
+    ``direction`` (local -Z, pointing from the light), ``color``, ``intensity``, and for
+    spots ``inner_cone`` / ``outer_cone`` (radians). Intensities are taken as they are
+    (candela or lux read as the renderer's radiant intensity or irradiance)."""
+    defs = ((header.get("extensions") or {}).get("KHR_lights_punctual") or {}).get("lights", [])
+    out = []
+    for i, world in node_worlds(header):
+        ext = (header["nodes"][i].get("extensions") or {}).get("KHR_lights_punctual") or {}
+        k = ext.get("light")
+        if not isinstance(k, int) or not 0 <= k < len(defs) or not isinstance(defs[k], dict):
+            continue
+        d = defs[k]
+        kind = d.get("type")
+        if kind not in ("point", "spot", "directional"):
+            continue
+        color = d.get("color", [1.0, 1.0, 1.0])
+        color = [min(max(_number(c, 1.0), 0.0), 1e6) for c in color] if isinstance(color, list) and len(color) == 3 else [1.0] * 3
+        light = {"type": kind, "position": world[:3, 3], "direction": _unit(world[:3, :3] @ [0, 0, -1.0]),
+                 "color": tuple(color), "intensity": max(_number(d.get("intensity", 1.0), 1.0), 0.0)}
+        if kind == "spot":
+            spot = d.get("spot") or {}
+            outer = min(max(_number(spot.get("outerConeAngle", math.pi / 4), math.pi / 4), 1e-3), math.pi / 2)
+            inner = min(max(_number(spot.get("innerConeAngle", 0.0), 0.0), 0.0), outer)
+            light.update(inner_cone=inner, outer_cone=outer)
+        out.append(light)
+    return out

@@ -146,7 +146,10 @@ class CameraKey:
 @dataclass(frozen=True)
 class Light:
     """A point light (``position``, intensity falls off as 1/d^2) or a directional light
-    (``direction``, a unit vector pointing from the light). ``shadows``: casts shadow rays."""
+    (``direction``, a unit vector pointing from the light). ``shadows``: casts shadow rays.
+    A "spot" (from a glTF file's KHR_lights_punctual) is a point light with an axis
+    ``direction`` and cone angles in radians (full inside ``inner_cone``, none outside
+    ``outer_cone``)."""
 
     type: str
     position: Vec3
@@ -154,6 +157,8 @@ class Light:
     color: Vec3
     intensity: float
     shadows: bool = False
+    inner_cone: float = 0.0
+    outer_cone: float = math.pi / 4
 
 
 @dataclass(frozen=True)
@@ -756,16 +761,23 @@ def scene_from_dict(data: dict, source: str = "<scene>", base_dir: Path | str = 
                  material_ids, source, uvs)
 
 
-def load_scene(path: str | Path) -> Scene:
-    """Load a TOML scene file, or a bare mesh file (.glb/.gltf/.obj/.ply) with a framed
-    default camera, a default light and the default environment."""
+def load_scene(path: str | Path, camera: int | None = None, up: str = "y",
+               floor: str = "none") -> Scene:
+    """Load a TOML scene file, or a bare mesh file (.glb/.gltf/.obj/.ply): its own glTF
+    camera and lights, else a framed default camera and a default light, and the default
+    environment. ``camera``, ``up`` and ``floor`` are for bare mesh files
+    (``ssr_cl.bare_mesh.mesh_scene``)."""
     path = Path(path)
     src = str(path)
     if not path.is_file():
         raise SceneError(f"{src}: file not found")
     if path.suffix.lower() in MESH_SUFFIXES:
-        data = {"objects": [{"mesh": path.name}], "lights": [dict(MESH_FILE_LIGHT)]}
-        return scene_from_dict(data, src, path.parent)
+        from ssr_cl.bare_mesh import mesh_scene
+
+        return mesh_scene(path, camera=camera, up=up, floor=floor)
+    if camera is not None or up != "y" or floor != "none":
+        raise SceneError(f"{src}: --camera, --up and --floor are for bare mesh files; a scene file "
+                         "sets its camera, orientation and objects itself")
     try:
         with open(path, "rb") as f:
             data = tomllib.load(f)
