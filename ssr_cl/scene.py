@@ -772,9 +772,7 @@ def load_scene(path: str | Path, camera: int | None = None, up: str = "y",
     if not path.is_file():
         raise SceneError(f"{src}: file not found")
     if path.suffix.lower() in MESH_SUFFIXES:
-        from ssr_cl.bare_mesh import mesh_scene
-
-        return mesh_scene(path, camera=camera, up=up, floor=floor)
+        return _mesh_file_scene(path, camera, up, floor)
     if camera is not None or up != "y" or floor != "none":
         raise SceneError(f"{src}: --camera, --up and --floor are for bare mesh files; a scene file "
                          "sets its camera, orientation and objects itself")
@@ -788,3 +786,47 @@ def load_scene(path: str | Path, camera: int | None = None, up: str = "y",
     except OSError as e:
         raise SceneError(f"{src}: cannot read: {e.strerror}") from None
     return scene_from_dict(data, src, path.parent)
+
+
+def _mesh_file_scene(path: Path, camera: int | None, up: str, floor: str) -> Scene:
+    """A bare mesh file as a scene (what ``ssr_cl.bare_mesh`` reads, assembled here)."""
+    from ssr_cl import bare_mesh
+
+    src = str(path)
+    bare_mesh.check_options(src, up, floor)
+    obj = {"mesh": path.name}
+    if up == "z":
+        obj["rotate"] = [-90.0, 0.0, 0.0]  # +Z to +Y (bare_mesh.Z_UP_TO_Y_UP)
+    cams, file_lights = bare_mesh.file_view(path, up)
+    shadows = floor != "none"
+    default_light = [dict(MESH_FILE_LIGHT, shadows=shadows)] if not file_lights else []
+    scene = scene_from_dict({"objects": [obj], "lights": default_light}, src, path.parent)
+    if file_lights:  # spot cones are not TOML keys: made here
+        vec = lambda v: tuple(float(x) for x in v)  # noqa: E731
+        lights = tuple(
+            Light(fl["type"], vec(fl["position"]) if fl["type"] != "directional" else (0.0, 0.0, 0.0),
+                  vec(fl["direction"]) if fl["type"] != "point" else (0.0, -1.0, 0.0),
+                  fl["color"], fl["intensity"], shadows, fl.get("inner_cone", 0.0),
+                  fl.get("outer_cone", math.pi / 4))
+            for fl in file_lights)
+        scene = dataclasses.replace(scene, lights=lights)
+    d = DEFAULTS["camera"]
+    view = bare_mesh.view_camera(src, cams, camera, scene.triangles, d["width"], d["height"])
+    if view is not None:
+        scene = dataclasses.replace(scene, camera=Camera(**view))
+    if floor == "none":
+        return scene
+    corners, normals, m = bare_mesh.floor_triangles(scene.triangles, floor)
+    materials = scene.materials + (Material(**m),)
+    uvs = None if scene.uvs is None else np.concatenate([scene.uvs, np.zeros((2, 3, 2), np.float32)])
+    arrays = {"triangles": np.concatenate([scene.triangles, corners]),
+              "normals": np.concatenate([scene.normals, normals]),
+              "material_ids": np.concatenate([scene.material_ids, np.full(2, len(materials) - 1, np.int32)]),
+              "uvs": uvs}
+    for a in arrays.values():
+        if a is not None:
+            a.setflags(write=False)
+    if view is None:  # frame the mesh, not the floor; the far plane reaches the floor's edge
+        framed = framed_camera(scene.triangles)
+        scene = dataclasses.replace(scene, camera=dataclasses.replace(framed, far=framed.far * 6.0))
+    return dataclasses.replace(scene, materials=materials, **arrays)
