@@ -351,3 +351,21 @@ def test_gltf_sampler_wrap_texture_transform_scale_and_strength(device, tmp_path
     n /= np.linalg.norm(n)
     np.testing.assert_allclose(img["normal"][:, hit].T, np.broadcast_to(n, (hit.sum(), 3)), atol=2e-3)
     np.testing.assert_allclose(img["orm"][0, hit], 1 + 0.5 * (100 / 255 - 1), atol=HALF_TOL)
+
+
+def test_obj_mtl_map_kd_is_the_base_colour(device, tmp_path):
+    """OBJ/MTL through trimesh: map_Kd is the base colour texture (sRGB decoded); OBJ's vt has
+    v up the image, so vt (0, 0) at the quad's lower-left corner puts texel row 0 at its top."""
+    checker = _checker(8)
+    _image(checker).save(tmp_path / "checker.png")
+    (tmp_path / "quad.mtl").write_text("newmtl checker\nKd 1 1 1\nmap_Kd checker.png\n")
+    (tmp_path / "quad.obj").write_text(
+        "mtllib quad.mtl\nv -1 -1 0\nv 1 -1 0\nv 1 1 0\nv -1 1 0\n"
+        "vt 0 0\nvt 1 0\nvt 1 1\nvt 0 1\nusemtl checker\nf 1/1 2/2 3/3\nf 1/1 3/3 4/4\n")
+    scene = scene_from_dict({"camera": CAMERA, "objects": [{"mesh": "quad.obj"}]}, "test", tmp_path)
+    assert scene.materials[0].maps.base_color is not None
+    img, _ = run_gbuffer(device, scene)
+    hit = np.isfinite(img["depth"])
+    u, v = _quad_uv(img["position"][:, hit])
+    level0 = np.concatenate([checker / 255.0, np.ones((8, 8, 1))], axis=2)
+    np.testing.assert_allclose(img["albedo"][:, hit].T, tx.bilinear(level0, u, v)[:, :3], atol=HALF_TOL)
