@@ -33,6 +33,7 @@
 #define BVH_ALPHA 0
 #endif
 #if BVH_ALPHA
+#include "texture.h"
 #define BVH_ALPHA_PARAMS                                                                 \
     , __global const float *tri_uv, __global const int *tri_material,                   \
         __global const float *mat_maps, __global const half *texels,                    \

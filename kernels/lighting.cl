@@ -9,7 +9,8 @@
  *         images depth (1), normal (3), position (3), albedo (3), orm (3).
  * Writes: direct (3 planes, float32): outgoing radiance towards the camera; finite, >= 0.
  * Build options: -DN_LIGHTS=<count> (light loop with a constant trip count, unrolled),
- *         -DHAS_SHADOWS=0|1, -DSHADE_LANES=1|8.
+ *         -DHAS_SHADOWS=0|1, -DSHADE_LANES=1|8, -DBVH_ALPHA=1 (shadow rays pass through the
+ *         cut-out texels of alphaMode MASK materials: the texture arguments are read).
  *
  * Work-items: with SHADE_LANES = L, work-item (xb, y) shades pixels x = L*xb ... L*xb + L-1 of
  * row y (the host launches ceil(width / L) x height items); L = 8 on CPU devices without
@@ -24,6 +25,10 @@ __kernel void lighting(__constant const Camera *cam,
                        __global const float *lights, const int n_lights,
                        const float env_r, const float env_g, const float env_b,
                        __global const BvhNode *nodes, __global const float4 *tris,
+                       /* alpha-masked shadow casters (read only with -DBVH_ALPHA=1) */
+                       __global const float *tri_uv, __global const int *tri_material,
+                       __global const float *mat_maps, __global const half *texels,
+                       __global const int *tex_info,
                        const int width, const int height,
                        __global const float *depth,
                        __global const float *normal,
@@ -53,7 +58,7 @@ __kernel void lighting(__constant const Camera *cam,
 #endif
 
     Vec3 c = shade_point_v3(p, nrm, v3_sub(eye, p), base, roughness, metalness, occlusion, lights,
-                            n_lights, env, nodes, tris);
+                            n_lights, env, nodes, tris BVH_ALPHA_ARGS);
     c = v3_select(geometry, c, env);
     STORE(direct, 0, c.x);
     STORE(direct, 1, c.y);

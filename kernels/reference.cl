@@ -36,6 +36,9 @@ __kernel void reference(__constant const Camera *cam,
                         __global const float4 *tri_normals,
                         __global const int *tri_material,
                         __global const float *materials,
+                        /* alpha masks (read only with -DBVH_ALPHA=1) */
+                        __global const float *tri_uv, __global const float *mat_maps,
+                        __global const half *texels, __global const int *tex_info,
                         const int width, const int height,
                         __global const float *depth,
                         __global const float *normal,
@@ -68,7 +71,7 @@ __kernel void reference(__constant const Camera *cam,
 
     float bias = REF_BIAS * (1.0f + pmax);
     float3 o = p + n * bias;
-    Hit hit = bvh_trace(nodes, tris, o, r, bias, 1e30f, 0);
+    Hit hit = bvh_trace(nodes, tris, o, r, bias, 1e30f, 0 BVH_ALPHA_ARGS);
     float3 color = env;
     float visible = 0.0f;
     if (hit.tri >= 0) {
@@ -82,7 +85,7 @@ __kernel void reference(__constant const Camera *cam,
         hn = sh_normalize_or(hn, sh_normalize_or(face, (float3)(0.0f, 1.0f, 0.0f)));
         __global const float *mat = materials + 8 * tri_material[s];
         color = shade_point(hp, hn, -r, (float3)(mat[0], mat[1], mat[2]), mat[3], mat[4], mat[5],
-                            lights, n_lights, env, nodes, tris);
+                            lights, n_lights, env, nodes, tris BVH_ALPHA_ARGS);
 
         float3 hv = mat4_point(cam->world_to_view, hp);
         float hz = -hv.z;

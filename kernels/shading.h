@@ -295,7 +295,8 @@ SH_INLINE void scatter8(__global float *p, int n, float8 v) {
 SH_INLINE Vec3 shade_point_v3(Vec3 position, Vec3 normal, Vec3 view_dir, Vec3 base_color,
                               sfloat roughness, sfloat metalness, sfloat occlusion,
                               __global const float *lights, int n_lights, Vec3 env,
-                              __global const BvhNode *nodes, __global const float4 *tris) {
+                              __global const BvhNode *nodes, __global const float4 *tris
+                              BVH_ALPHA_PARAMS) {
     Vec3 v = v3_normalize_or(view_dir, v3(0.0f, 1.0f, 0.0f));
     Vec3 n = v3_normalize_or(normal, v3(0.0f, 1.0f, 0.0f));
     n = v3_select(v3_dot(n, v) < 0.0f, v3_neg(n), n); /* two-sided */
@@ -339,7 +340,8 @@ SH_INLINE Vec3 shade_point_v3(Vec3 position, Vec3 normal, Vec3 view_dir, Vec3 ba
             float dist = is_dir > 0.5f ? 1e30f : d2 * inv_d * 0.999f - bias;
             float3 o = (float3)(position.x + n.x * bias, position.y + n.y * bias,
                                 position.z + n.z * bias);
-            Hit hit = bvh_trace(nodes, tris, o, (float3)(l.x, l.y, l.z), bias, dist, 1);
+            /* with BVH_ALPHA, cut-out texels of alphaMode MASK materials cast no shadow */
+            Hit hit = bvh_trace(nodes, tris, o, (float3)(l.x, l.y, l.z), bias, dist, 1 BVH_ALPHA_ARGS);
             if (hit.tri >= 0) contrib = v3s(0.0f);
         }
 #endif
@@ -387,10 +389,11 @@ SH_INLINE float3 brdf_cos(float3 n, float3 v, float3 l, float3 diffuse_albedo, f
 SH_INLINE float3 shade_point(float3 position, float3 normal, float3 view_dir, float3 base_color,
                              float roughness, float metalness, float occlusion,
                              __global const float *lights, int n_lights, float3 env,
-                             __global const BvhNode *nodes, __global const float4 *tris) {
+                             __global const BvhNode *nodes, __global const float4 *tris
+                             BVH_ALPHA_PARAMS) {
     return v3_to(shade_point_v3(v3_from(position), v3_from(normal), v3_from(view_dir),
                                 v3_from(base_color), roughness, metalness, occlusion, lights,
-                                n_lights, v3_from(env), nodes, tris));
+                                n_lights, v3_from(env), nodes, tris BVH_ALPHA_ARGS));
 }
 #endif
 

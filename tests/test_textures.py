@@ -369,3 +369,37 @@ def test_obj_mtl_map_kd_is_the_base_colour(device, tmp_path):
     u, v = _quad_uv(img["position"][:, hit])
     level0 = np.concatenate([checker / 255.0, np.ones((8, 8, 1))], axis=2)
     np.testing.assert_allclose(img["albedo"][:, hit].T, tx.bilinear(level0, u, v)[:, :3], atol=HALF_TOL)
+
+
+def test_alpha_mask_lets_shadow_rays_through(device, tmp_path):
+    """The masked quad (left half cut out) lies flat 1 m above a floor; a directional light
+    comes in at 45 degrees from +x, so the kept half's shadow falls on x in [-1, 0] (seen from
+    above through the cut half) and the cut half's would fall on x in [-2, -1], which stays lit.
+    Black environment: a shadowed pixel has no light at all."""
+    from ssr_cl.render import SingleDeviceRenderer
+    from ssr_cl.settings import RenderSettings
+
+    rgba = np.full((8, 8, 4), 255, np.uint8)
+    rgba[:, :4, 3] = 0
+    write_glb(tmp_path / "cut.glb", QUAD_V, QUAD_F, QUAD_UV, alphaMode="MASK", alphaCutoff=0.5,
+              baseColorTexture=Image.fromarray(rgba, "RGBA"))
+    scene = scene_from_dict({
+        "camera": {"position": [-0.5, 6.0, 0.0], "look_at": [-0.5, 0.0, 0.0], "up": [0.0, 0.0, -1.0],
+                   "fov_y": 40.0, "width": 64, "height": 48},
+        "environment": {"color": [0.0, 0.0, 0.0]},
+        "lights": [{"type": "directional", "direction": [-1.0, -1.0, 0.0], "intensity": 2.0, "shadows": True}],
+        "materials": [{"name": "floor", "roughness": 0.9}],
+        "objects": [{"mesh": "cut.glb", "rotate": [-90.0, 0.0, 0.0], "translate": [0.0, 1.0, 0.0]},
+                    {"mesh": "plane", "size": [20.0, 20.0], "material": "floor"}],
+    }, "test", tmp_path)
+    frame = SingleDeviceRenderer(device, scene, RenderSettings(reference=True)).render()
+    img = frame.images
+    y, x = img["position"][1], img["position"][0]
+    on_floor = np.isfinite(img["depth"]) & (np.abs(y) < 1e-3) & (np.abs(img["position"][2]) < 0.9)
+    under_kept_shadow = on_floor & (x > -0.9) & (x < -0.1)  # seen through the cut half
+    under_cut_shadow = on_floor & (x > -1.9) & (x < -1.1)
+    assert under_kept_shadow.sum() > 20 and under_cut_shadow.sum() > 20
+    assert (img["direct"][:, under_kept_shadow] == 0).all()
+    assert (img["direct"][:, under_cut_shadow] > 0.05).all()
+    for name in ("beauty", "ref"):
+        assert np.isfinite(img[name]).all()

@@ -130,6 +130,8 @@ def shadow_defines(table: np.ndarray, features) -> dict:
     features = features or {}
     shadows = bool(len(table)) and bool(table[:, 10].any()) and bool(features.get("shadows", True))
     d = {"N_LIGHTS": len(table), "HAS_SHADOWS": int(shadows)}
+    if shadows and features.get("alpha_mask", False):
+        d["BVH_ALPHA"] = 1  # shadow rays pass through cut-out texels
     if 0 < len(table) <= MAX_BAKED_LIGHTS and features.get("bake_lights", True):
         d["LIGHT_TABLE"] = light_table_literal(table)
     return d
@@ -142,6 +144,15 @@ def scene_args(ctx: PassContext, has_shadows: bool, dummy: cl.Buffer) -> list:
             raise ValueError("shadow rays need ctx.scene (geometry.SceneBuffers)")
         return [ctx.scene.nodes, ctx.scene.tris]
     return [dummy, dummy]
+
+
+def alpha_args(ctx: PassContext, alpha: bool, dummy: cl.Buffer, tri_material: bool) -> list:
+    """The alpha-mask arguments (tri_uv, [tri_material,] mat_maps, texels, tex_info) of a ray
+    tracing kernel: the scene's with -DBVH_ALPHA=1, else placeholders it does not read."""
+    s = ctx.scene
+    if alpha and s is not None:
+        return [s.tri_uv, *([s.tri_material] if tri_material else []), s.mat_maps, s.texels, s.tex_info]
+    return [dummy] * (5 if tri_material else 4)
 
 
 def choose_lanes(features, device: cl.Device | None) -> int:
@@ -193,6 +204,7 @@ class LightingPass:
             ctx.camera, lights, np.int32(len(self.table)),
             *(np.float32(c) for c in self.env),
             *scene_args(ctx, defines["HAS_SHADOWS"], dummy),
+            *alpha_args(ctx, defines.get("BVH_ALPHA", False), dummy, tri_material=True),
             np.int32(ctx.width), np.int32(ctx.height),
             *(images[p.name] for p in self.inputs),
             images["direct"],

@@ -34,7 +34,11 @@ class ReferencePass:
         self._buffers = LightBuffers(self.table)
 
     def defines(self, features, device=None) -> dict:
-        return shadow_defines(self.table, features)
+        """Lights and shadows; -DBVH_ALPHA=1 for scenes with alphaMode MASK materials
+        (reflected and shadow rays pass through cut-out texels)."""
+        d = shadow_defines(self.table, features)
+        d["BVH_ALPHA"] = int(bool((features or {}).get("alpha_mask", False)))
+        return d
 
     def run(self, ctx: PassContext, images, wait_for=None) -> cl.Event:
         if ctx.scene is None:
@@ -47,6 +51,7 @@ class ReferencePass:
             *(np.float32(c) for c in self.env),
             np.float32(roughness_cutoff(self.cutoff, ctx)),
             s.nodes, s.tris, s.tri_normals, s.tri_material, s.materials,
+            s.tri_uv, s.mat_maps, s.texels, s.tex_info,  # read only with -DBVH_ALPHA=1
             np.int32(ctx.width), np.int32(ctx.height),
             *(images[p.name] for p in self.inputs),
             images["ref"],
