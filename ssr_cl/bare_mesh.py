@@ -13,7 +13,7 @@ world coordinates, the ``up`` turn applied), ``view_camera`` (one camera's value
 ``camera``: the index of the file's camera to look through (None: its first, or the framed
 camera when it has none; an index the file does not have is a ``SceneError``). Floors:
 ``mirror`` (a metal mirror, roughness 0.02), ``glossy`` (a grey dielectric, roughness 0.2),
-``none``. The floor lies at the bottom of the mesh's bounding box and spans ten times its
+``none``. The floor lies at the bottom of the mesh's bounding box and spans fifty times its
 largest extent; with a floor the default light casts shadows.
 """
 
@@ -89,7 +89,7 @@ def floor_triangles(triangles: np.ndarray, floor: str):
     lo, hi = triangles.reshape(-1, 3).min(0).astype(float), triangles.reshape(-1, 3).max(0).astype(float)
     centre = (lo + hi) / 2
     size = max(float(max(hi - lo)), 1e-6)
-    half = 5.0 * size
+    half = 25.0 * size
     y = lo[1] - 1e-4 * size  # just below, so that the mesh does not z-fight with it
     x0, x1, z0, z1 = centre[0] - half, centre[0] + half, centre[2] - half, centre[2] + half
     corners = np.array([[[x0, y, z0], [x0, y, z1], [x1, y, z1]], [[x0, y, z0], [x1, y, z1], [x1, y, z0]]],

@@ -828,5 +828,5 @@ def _mesh_file_scene(path: Path, camera: int | None, up: str, floor: str) -> Sce
             a.setflags(write=False)
     if view is None:  # frame the mesh, not the floor; the far plane reaches the floor's edge
         framed = framed_camera(scene.triangles)
-        scene = dataclasses.replace(scene, camera=dataclasses.replace(framed, far=framed.far * 6.0))
+        scene = dataclasses.replace(scene, camera=dataclasses.replace(framed, far=framed.far * 20.0))
     return dataclasses.replace(scene, materials=materials, **arrays)

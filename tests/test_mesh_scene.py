@@ -129,7 +129,7 @@ def test_up_z_and_floors(tmp_path):
         assert s.n_triangles == z_up.n_triangles + 2
         floor = s.triangles[-2:]
         np.testing.assert_allclose(floor[..., 1], z_up.triangles[..., 1].min(), atol=1e-3)
-        assert np.ptp(floor[..., 0]) == pytest.approx(40.0, rel=1e-6)  # ten times the largest extent
+        assert np.ptp(floor[..., 0]) == pytest.approx(200.0, rel=1e-6)  # fifty times the largest extent
         m = s.materials[s.material_ids[-1]]
         assert (m.roughness, m.metalness) == (rough, metal)
         assert s.lights[0].shadows
