@@ -108,6 +108,9 @@ def build_parser() -> argparse.ArgumentParser:
     ren.add_argument("--preview", metavar="PNG", help="also write a tone-mapped PNG of the beauty")
     ren.add_argument("--trace", metavar="JSON", help="write a Chrome/Perfetto trace of both devices")
     ren.add_argument("--half", action="store_true", help="store EXR channels as half floats (Z and id stay float)")
+    ren.add_argument("--spp", type=_positive_int, default=1, metavar="N",
+                     help="antialiasing: N stratified jittered samples a pixel of the beauty "
+                          "(the G-buffer channels stay those of the pixel centres)")
     _add_mesh_options(ren)
     _add_place(ren)
 
@@ -199,6 +202,7 @@ def cmd_render(args) -> int:
     settings = RenderSettings(
         mode=args.mode, ssr_method=args.ssr_method, ssr=_ssr_params(args),
         reference=args.reference, lag=args.lag, half=args.half, adapt=args.adapt, place=place,
+        spp=args.spp,
     )
     if args.verbose:
         print(f"main device {roles.main.label}, ssr device {roles.ssr.label}: {roles.reason}",

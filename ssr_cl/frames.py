@@ -145,6 +145,29 @@ def frame_complete(path, width: int, height: int) -> bool:
     return "R" in channels and channels["R"].shape == (height, width)
 
 
+def _frames(renderer, scene, settings, n: int):
+    """(index, Frame) of the sequence; with ``settings.spp > 1`` each frame is antialiased
+    (``ssr_cl.antialias``), its samples rendered synchronously (lag 0) one after another."""
+    if settings.spp <= 1:
+        yield from renderer.frames(n)
+        return
+    from ssr_cl.antialias import render_antialiased
+
+    hybrid = hasattr(renderer, "render_frame")
+    count = [0]
+
+    def one(camera):
+        k = count[0]  # every sample its own frame number (staging slots, SSR jitter)
+        count[0] += 1
+        return renderer.render_frame(k, camera, 0) if hybrid else renderer.render(camera, k)
+
+    try:
+        for index in range(n):
+            yield index, render_antialiased(one, scene.camera_at(index, n), settings.spp)
+    finally:
+        renderer.drain()
+
+
 def render_to_files(scene, settings, roles, output: Path, frames: int = 1, preview=None,
                     trace=None, verbose=False, resume=False) -> list:
     """Render ``frames`` frames of ``scene`` to ``output`` (numbered when ``frames > 1``).
@@ -182,7 +205,7 @@ def render_to_files(scene, settings, roles, output: Path, frames: int = 1, previ
     progress = tqdm(total=frames, desc="frames", unit="frame", disable=frames == 1, file=sys.stderr)
     try:
         wanted = set(missing)
-        for index, frame in renderer.frames(frames):
+        for index, frame in _frames(renderer, scene, settings, frames):
             if index in wanted:
                 path = path_of(index)
                 png = preview if frames == 1 or not preview else frame_path(preview, index, frames)

@@ -25,6 +25,7 @@ class RenderSettings:
     adapt: bool = False  # tune SSR parameters at run time to balance the devices (--adapt)
     ssr_debug: bool = False  # SSR also writes ssr_status, ssr_hit_px, ssr_steps (tests, sweeps)
     place: tuple[tuple[str, str], ...] = ()  # (pass, device key) of --place; the rest on main
+    spp: int = 1  # --spp: jittered samples a pixel of the beauty (ssr_cl.antialias)
 
     def __post_init__(self):
         if self.mode not in MODES:
@@ -33,6 +34,11 @@ class RenderSettings:
             raise UsageError(f"--ssr-method {self.ssr_method!r}: choose {' or '.join(METHODS)}")
         if self.lag not in (None, 0, 1):
             raise UsageError(f"--lag {self.lag}: choose 0 or 1")
+        if isinstance(self.spp, bool) or not isinstance(self.spp, int) or not 1 <= self.spp <= 4096:
+            raise UsageError(f"--spp {self.spp}: choose an integer from 1 to 4096")
+        if self.spp > 1 and (self.mode == "auto" or self.adapt or self.lag == 1):
+            raise UsageError("--spp renders every frame synchronously: it does not go with "
+                             "--mode auto, --adapt or --lag 1")
 
     @property
     def placement(self) -> dict[str, str]:
