@@ -47,6 +47,28 @@ def geometry_bytes(n_triangles: int, n_materials: int) -> int:
     return corners + normals + per_tri + materials + nodes
 
 
+def texture_bytes(scene) -> int:
+    """``geometry.pack_surface``'s buffers: UVs and tangents (48 bytes a triangle), the map
+    table, and every texture's mip chain (``textures.mip_chain``'s sizes) as RGBA float16
+    (8 bytes a texel)."""
+    from ssr_cl.geometry import MAPS_FLOATS
+    from ssr_cl.textures import MAX_LEVELS, TEX_INFO_INTS
+
+    textures = getattr(scene, "textures", ())
+    if not textures:
+        return 0
+    texels = 0
+    for t in textures:
+        w, h = t.size
+        for _ in range(MAX_LEVELS):
+            texels += w * h
+            if max(w, h) == 1:
+                break
+            w, h = max(w // 2, 1), max(h // 2, 1)
+    return (48 * int(scene.n_triangles) + 4 * MAPS_FLOATS * len(scene.materials)
+            + 4 * TEX_INFO_INTS * len(textures) + 8 * texels)
+
+
 def _buffer_bytes(port, width: int, height: int) -> int:
     return max(port.nbytes(width, height), 4)
 
@@ -76,7 +98,7 @@ def estimate_bytes(scene, settings, width: int, height: int, mode: str | None = 
         for p in (*obj.inputs, *obj.outputs):
             ports.setdefault(p.name, p)
     images = {name: _buffer_bytes(p, width, height) for name, p in ports.items()}
-    geometry = geometry_bytes(scene.n_triangles, len(scene.materials))
+    geometry = geometry_bytes(scene.n_triangles, len(scene.materials)) + texture_bytes(scene)
     camera = CAMERA_DTYPE.itemsize
 
     roles = {}

@@ -403,3 +403,14 @@ def test_alpha_mask_lets_shadow_rays_through(device, tmp_path):
     assert (img["direct"][:, under_cut_shadow] > 0.05).all()
     for name in ("beauty", "ref"):
         assert np.isfinite(img[name]).all()
+
+
+def test_memory_estimate_counts_the_texture_store(tmp_path):
+    from ssr_cl.geometry import pack_surface
+    from ssr_cl.memory import texture_bytes
+
+    scene = _quad_scene(tmp_path, baseColorTexture=_image(np.zeros((3, 17, 3), np.uint8)),
+                        normalTexture=_uniform((128, 128, 255), n=8))
+    packed = pack_surface(scene, build_bvh(scene.triangles))
+    assert texture_bytes(scene) == sum(a.nbytes for a in packed.values())
+    assert texture_bytes(scene_from_dict({"objects": [{"mesh": "box"}]})) == 0
