@@ -14,6 +14,13 @@ Without ``--scene`` the scene is made here (nothing to download): a 20 m ground 
 with a 1024^2 texture set (base colour, metallic-roughness, normal map), seen at a grazing
 angle so that the levels of detail run from 0 to the coarsest, and a few textured boxes.
 ``--quick`` (CI): 256x144, 3 rounds.
+
+Then the store itself against OpenCL images (optional on CPU devices, so measured, not
+assumed): ``kernels/bench_texture.cl`` takes one bilinear sample a work-item of a 1024^2
+RGBA half-float texture, from the buffer store (``texture.h``'s ``tex_bilinear``) and from an
+``image2d_t`` with a linear, repeat sampler, magnified (scale 0.5), at one texel a sample (1)
+and minified (4); medians of ``--rounds`` alternating runs, Msamples/s, and the largest
+difference between the two (they must agree).
 """
 
 from __future__ import annotations
@@ -110,6 +117,60 @@ def run(scene_path: Path, width: int, height: int, spec: str | None, rounds: int
     return out
 
 
+def image_probe(spec: str | None, rounds: int, width: int = 640, height: int = 360) -> dict:
+    """Bilinear samples from the buffer store against an OpenCL image (module docstring)."""
+    import pyopencl as cl
+
+    from ssr_cl.programs import kernel_dir
+    from ssr_cl.textures import Texture, build_store
+
+    dev = open_device(spec)
+    if not dev.info.cl_device.image_support:
+        return {"device": device_info(dev), "skipped": "the device has no image support"}
+    ctx, q = dev.context, dev.queue
+    src = (Path(__file__).resolve().parent.parent / "kernels" / "bench_texture.cl").read_text()
+    prg = cl.Program(ctx, src).build(options=["-I", str(kernel_dir())])
+    k_buf, k_img = cl.Kernel(prg, "tex_buffer"), cl.Kernel(prg, "tex_image")
+    pix = np.random.default_rng(0).random((1024, 1024, 4), dtype=np.float32)
+    store = build_store([Texture(pix)])
+    mf = cl.mem_flags
+    texels = cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=store.texels)
+    info = cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=store.info)
+    fmt = cl.ImageFormat(cl.channel_order.RGBA, cl.channel_type.HALF_FLOAT)
+    image = cl.create_image(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, fmt, shape=(1024, 1024),
+                            hostbuf=np.ascontiguousarray(store.texels[: 1024 * 1024].reshape(1024, 1024, 4)))
+    out = cl.Buffer(ctx, mf.WRITE_ONLY, width * height * 16)
+    w, h = np.int32(width), np.int32(height)
+
+    def run(kernel, *args):
+        ev = kernel(q, (width, height), (16, 4), *args)
+        ev.wait()
+        return (ev.profile.end - ev.profile.start) * 1e-6
+
+    result = {"device": device_info(dev), "samples": width * height, "scales": {}}
+    for scale in (0.5, 1.0, 4.0):
+        s, off = np.float32(scale), np.float32(0.1)
+        a = lambda: run(k_buf, texels, info, w, h, s, off, out)  # noqa: E731
+        b = lambda: run(k_img, image, w, h, s, off, out)  # noqa: E731
+        a(), b()
+        ta, tb = [], []
+        for _ in range(rounds):
+            ta.append(a())
+            tb.append(b())
+        got = []
+        for f in (a, b):
+            f()
+            o = np.empty((height, width, 4), np.float32)
+            cl.enqueue_copy(q, o, out)
+            got.append(o)
+        result["scales"][scale] = {
+            "buffer_ms": float(np.median(ta)), "image_ms": float(np.median(tb)),
+            "buffer_msamples_s": width * height / (np.median(ta) * 1e3),
+            "image_msamples_s": width * height / (np.median(tb) * 1e3),
+            "max_difference": float(np.abs(got[0] - got[1]).max())}
+    return result
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scene", type=Path)
@@ -130,6 +191,13 @@ def main(argv=None) -> int:
     print(f"{result['scene']}  {a.width}x{a.height}  {result['device'].get('name', '')}")
     print_table(rows, ["program", "median_ms", "Mrays/s"])
     print(f"textured / plain: {result['slowdown']:.2f}x")
+    probe = image_probe(a.device, a.rounds)
+    result["image_probe"] = probe
+    if "scales" in probe:
+        rows = [{"scale": s, "buffer Ms/s": r["buffer_msamples_s"], "image Ms/s": r["image_msamples_s"],
+                 "max diff": r["max_difference"]} for s, r in probe["scales"].items()]
+        print("bilinear samples, buffer store vs OpenCL image:")
+        print_table(rows, ["scale", "buffer Ms/s", "image Ms/s", "max diff"])
     if a.json:
         write_json(a.json, result)
     return 0
