@@ -82,41 +82,7 @@ inline void gbuffer_textures(int s, float u, float v, float t, float3 d, __const
     const float cone = t * dlen * (2.0f * x / (1.0f + sqrt(1.0f + x * x)));
     const float lod = tuv[6] + log2(fmax(cone, 1e-30f) / fmax(cos_t, 1e-6f));
 
-    const int base_tex = (int)maps[0], mr_tex = (int)maps[1], normal_tex = (int)maps[2];
-    const int occl_tex = (int)maps[3], emissive_tex = (int)maps[4];
-    if (emissive_tex >= 0) {
-        float4 c = slot_sample(texels, tex_info, maps, 4, emissive_tex, tu, tv, lod);
-        *emit *= c.xyz;
-    }
-    if (base_tex >= 0) {
-        float4 c = slot_sample(texels, tex_info, maps, 0, base_tex, tu, tv, lod);
-        *albedo *= c.xyz;
-    }
-    if (mr_tex >= 0) {
-        float4 c = slot_sample(texels, tex_info, maps, 1, mr_tex, tu, tv, lod);
-        (*orm).y *= c.y;
-        (*orm).z *= c.z;
-    }
-    if (occl_tex >= 0) {
-        float4 c = slot_sample(texels, tex_info, maps, 3, occl_tex, tu, tv, lod);
-        (*orm).x *= 1.0f + maps[6] * (c.x - 1.0f);
-    }
-    if (normal_tex >= 0) {
-        float4 c = slot_sample(texels, tex_info, maps, 2, normal_tex, tu, tv, lod);
-        float4 tg = tri_tangent[s];
-        float3 tt = tg.xyz - *n * dot(*n, tg.xyz);
-        float tl = length(tt);
-        if (tl > 1e-12f) { /* a tangent along the normal: keep the interpolated normal */
-            tt /= tl;
-            float3 b = tg.w * cross(*n, tt);
-            float3 m = 2.0f * c.xyz - 1.0f;
-            float3 p = tt * (m.x * maps[5]) + b * (m.y * maps[5]) + *n * m.z;
-            float pl = length(p);
-            if (pl > 1e-12f && isfinite(pl)) *n = p / pl;
-        }
-    }
-    *albedo = clamp(*albedo, 0.0f, 1.0f);
-    *orm = clamp(*orm, 0.0f, 1.0f);
+    surface_maps(s, tu, tv, lod, tri_tangent, texels, tex_info, maps, albedo, orm, n, emit);
 }
 #endif
 

@@ -21,6 +21,15 @@
  * Build options: -DN_LIGHTS, -DHAS_SHADOWS as for the lighting pass.
  */
 #include "common.h"
+#ifndef HAS_TEXTURES
+#define HAS_TEXTURES 0
+#endif
+#ifndef HAS_EMISSION
+#define HAS_EMISSION 0
+#endif
+#if HAS_TEXTURES || HAS_EMISSION
+#include "texture.h"
+#endif
 #include "shading.h"
 
 #define REF_BIAS 1e-4f
@@ -36,9 +45,11 @@ __kernel void reference(__constant const Camera *cam,
                         __global const float4 *tri_normals,
                         __global const int *tri_material,
                         __global const float *materials,
-                        /* alpha masks (read only with -DBVH_ALPHA=1) */
-                        __global const float *tri_uv, __global const float *mat_maps,
-                        __global const half *texels, __global const int *tex_info,
+                        /* textures, emission, alpha masks (read only with -DHAS_TEXTURES=1,
+                         * -DHAS_EMISSION=1, -DBVH_ALPHA=1) */
+                        __global const float *tri_uv, __global const float4 *tri_tangent,
+                        __global const float *mat_maps, __global const half *texels,
+                        __global const int *tex_info,
                         const int width, const int height,
                         __global const float *depth,
                         __global const float *normal,
@@ -84,8 +95,33 @@ __kernel void reference(__constant const Camera *cam,
         float3 face = cross(tris[3 * s + 1].xyz - v0, tris[3 * s + 2].xyz - v0);
         hn = sh_normalize_or(hn, sh_normalize_or(face, (float3)(0.0f, 1.0f, 0.0f)));
         __global const float *mat = materials + 8 * tri_material[s];
-        color = shade_point(hp, hn, -r, (float3)(mat[0], mat[1], mat[2]), mat[3], mat[4], mat[5],
-                            lights, n_lights, env, nodes, tris BVH_ALPHA_ARGS);
+        float3 base = (float3)(mat[0], mat[1], mat[2]);
+        float3 om = (float3)(mat[5], mat[3], mat[4]); /* occlusion, roughness, metalness */
+        float3 emit = (float3)(0.0f);
+#if HAS_TEXTURES || HAS_EMISSION
+        __global const float *mrow = mat_maps + MAPS_FLOATS * tri_material[s];
+#if HAS_EMISSION
+        emit = (float3)(mrow[8], mrow[9], mrow[10]);
+#endif
+#if HAS_TEXTURES
+        {
+            /* the primary ray's cone carried on by the mirror reflection (RT Gems 2019, ch.
+             * 20: a planar reflector keeps the spread): width = one pixel's angle x the
+             * whole path length, its level against this triangle's plane */
+            __global const float *tuv = tri_uv + 8 * s;
+            const float tu = w0 * tuv[0] + hit.u * tuv[2] + hit.v * tuv[4];
+            const float tv = w0 * tuv[1] + hit.u * tuv[3] + hit.v * tuv[5];
+            const float fl = length(face);
+            const float cos_t = fl > 0.0f ? fabs(dot(face, r)) / fl : 1.0f;
+            const float px = 2.0f * cam->tan_half_fov_y / cam->height;
+            const float cone = (length(p - eye) + hit.t) * (2.0f * px / (1.0f + sqrt(1.0f + px * px)));
+            const float lod = tuv[6] + log2(fmax(cone, 1e-30f) / fmax(cos_t, 1e-6f));
+            surface_maps(s, tu, tv, lod, tri_tangent, texels, tex_info, mrow, &base, &om, &hn, &emit);
+        }
+#endif
+#endif
+        color = shade_point(hp, hn, -r, base, om.y, om.z, om.x, lights, n_lights, env, nodes,
+                            tris BVH_ALPHA_ARGS) + emit;
 
         float3 hv = mat4_point(cam->world_to_view, hp);
         float hz = -hv.z;

@@ -85,6 +85,54 @@ inline float4 slot_sample(__global const half *texels, __global const int *tex_i
                       lod + SLOT_LOD(maps, k) + tex_lod_size(tex_info, tex));
 }
 
+/* The maps of material row `maps` at texture coordinates (tu, tv) of triangle `s` and level
+ * `lod` (the hit's ray-cone level without the textures' own terms): base colour x texture,
+ * roughness x G and metalness x B of the metallic-roughness map, occlusion x (1 + strength
+ * (R - 1)), emission x the emissive texture, and the normal tilted by the normal map in the
+ * triangle's tangent frame (glTF: T made perpendicular to n, B = handedness x n x T, x and y
+ * times the scale). albedo and orm come back clamped to [0, 1]. Shared by the G-buffer and the
+ * reference's reflected hits. */
+inline void surface_maps(int s, float tu, float tv, float lod, __global const float4 *tri_tangent,
+                         __global const half *texels, __global const int *tex_info,
+                         __global const float *maps, float3 *albedo, float3 *orm, float3 *n,
+                         float3 *emit) {
+    const int base_tex = (int)maps[0], mr_tex = (int)maps[1], normal_tex = (int)maps[2];
+    const int occl_tex = (int)maps[3], emissive_tex = (int)maps[4];
+    if (emissive_tex >= 0) {
+        float4 c = slot_sample(texels, tex_info, maps, 4, emissive_tex, tu, tv, lod);
+        *emit *= c.xyz;
+    }
+    if (base_tex >= 0) {
+        float4 c = slot_sample(texels, tex_info, maps, 0, base_tex, tu, tv, lod);
+        *albedo *= c.xyz;
+    }
+    if (mr_tex >= 0) {
+        float4 c = slot_sample(texels, tex_info, maps, 1, mr_tex, tu, tv, lod);
+        (*orm).y *= c.y;
+        (*orm).z *= c.z;
+    }
+    if (occl_tex >= 0) {
+        float4 c = slot_sample(texels, tex_info, maps, 3, occl_tex, tu, tv, lod);
+        (*orm).x *= 1.0f + maps[6] * (c.x - 1.0f);
+    }
+    if (normal_tex >= 0) {
+        float4 c = slot_sample(texels, tex_info, maps, 2, normal_tex, tu, tv, lod);
+        float4 tg = tri_tangent[s];
+        float3 tt = tg.xyz - *n * dot(*n, tg.xyz);
+        float tl = length(tt);
+        if (tl > 1e-12f) { /* a tangent along the normal: keep the interpolated normal */
+            tt /= tl;
+            float3 b = tg.w * cross(*n, tt);
+            float3 m = 2.0f * c.xyz - 1.0f;
+            float3 p = tt * (m.x * maps[5]) + b * (m.y * maps[5]) + *n * m.z;
+            float pl = length(p);
+            if (pl > 1e-12f && isfinite(pl)) *n = p / pl;
+        }
+    }
+    *albedo = clamp(*albedo, 0.0f, 1.0f);
+    *orm = clamp(*orm, 0.0f, 1.0f);
+}
+
 /* alphaMode MASK: whether the hit (u, v) of triangle `slot` is kept (alpha = base alpha x
  * the base colour texture's A at level 0, kept where alpha >= alphaCutoff); materials that
  * are not masked keep every hit. */

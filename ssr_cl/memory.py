@@ -50,13 +50,14 @@ def geometry_bytes(n_triangles: int, n_materials: int) -> int:
 def texture_bytes(scene) -> int:
     """``geometry.pack_surface``'s buffers: UVs and tangents (48 bytes a triangle), the map
     table, and every texture's mip chain (``textures.mip_chain``'s sizes) as RGBA float16
-    (8 bytes a texel)."""
+    (8 bytes a texel); without textures its placeholders and the map table."""
     from ssr_cl.geometry import MAPS_FLOATS
     from ssr_cl.textures import MAX_LEVELS, TEX_INFO_INTS
 
     textures = getattr(scene, "textures", ())
-    if not textures:
-        return 0
+    maps = 4 * MAPS_FLOATS * max(len(scene.materials), 1)
+    if not textures or getattr(scene, "uvs", None) is None:
+        return 16 + 16 + 8 + 16 + maps  # tri_uv, tri_tangent, texels, tex_info placeholders
     texels = 0
     for t in textures:
         w, h = t.size
@@ -65,8 +66,7 @@ def texture_bytes(scene) -> int:
             if max(w, h) == 1:
                 break
             w, h = max(w // 2, 1), max(h // 2, 1)
-    return (48 * int(scene.n_triangles) + 4 * MAPS_FLOATS * len(scene.materials)
-            + 4 * TEX_INFO_INTS * len(textures) + 8 * texels)
+    return 48 * int(scene.n_triangles) + maps + 4 * TEX_INFO_INTS * len(textures) + 8 * texels
 
 
 def _buffer_bytes(port, width: int, height: int) -> int:

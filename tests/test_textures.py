@@ -413,4 +413,41 @@ def test_memory_estimate_counts_the_texture_store(tmp_path):
                         normalTexture=_uniform((128, 128, 255), n=8))
     packed = pack_surface(scene, build_bvh(scene.triangles))
     assert texture_bytes(scene) == sum(a.nbytes for a in packed.values())
-    assert texture_bytes(scene_from_dict({"objects": [{"mesh": "box"}]})) == 0
+    plain = scene_from_dict({"objects": [{"mesh": "box"}]})
+    packed = pack_surface(plain, build_bvh(plain.triangles))  # placeholders and the map table
+    assert texture_bytes(plain) == sum(a.nbytes for a in packed.values())
+
+
+def test_reference_reflects_textured_emission_where_the_mirror_says(device, tmp_path):
+    """A mirror floor reflects a vertical quad at z = -2 with an emissive checkerboard, in the
+    dark: the reference's reflected radiance is the emission at the UV where the mirrored ray
+    meets the quad (magnified: level 0), found here by reflecting the camera in the floor."""
+    from ssr_cl.render import SingleDeviceRenderer
+    from ssr_cl.settings import RenderSettings
+
+    checker = _checker(8)
+    v = [[-1, 0.2, -2], [1, 0.2, -2], [1, 2.2, -2], [-1, 2.2, -2]]  # facing +z
+    write_glb(tmp_path / "wall.glb", v, QUAD_F, QUAD_UV, emissiveFactor=[1.0, 1.0, 1.0],
+              emissiveTexture=_image(checker), roughnessFactor=1.0)
+    cam = {"position": [0.0, 1.0, 3.0], "look_at": [0.0, 0.0, -1.0], "fov_y": 45.0, "width": 64, "height": 48}
+    scene = scene_from_dict({
+        "camera": cam, "environment": {"color": [0.0, 0.0, 0.0]},
+        "materials": [{"name": "mirror", "base_color": [1.0, 1.0, 1.0], "roughness": 0.0, "metalness": 1.0}],
+        "objects": [{"mesh": "wall.glb"}, {"mesh": "plane", "size": [20.0, 20.0], "material": "mirror"}],
+    }, "test", tmp_path)
+    img = SingleDeviceRenderer(device, scene, RenderSettings(reference=True)).render().images
+    p = img["position"]
+    floor = np.isfinite(img["depth"]) & (np.abs(p[1]) < 1e-4)
+    # the reflected ray from floor point P leaves along P - (camera mirrored in y = 0)
+    eye_m = np.array([0.0, -1.0, 3.0])
+    d = p[:, floor].T.astype(np.float64) - eye_m
+    t = (-2.0 - p[2, floor]) / d[:, 2]
+    q = p[:, floor].T + t[:, None] * d
+    u, vv = (q[:, 0] + 1) / 2, (2.2 - q[:, 1]) / 2  # QUAD_UV's mapping of this quad
+    on_wall = (u > 0.02) & (u < 0.98) & (vv > 0.02) & (vv < 0.98)
+    assert on_wall.sum() > 50
+    level0 = np.concatenate([checker / 255.0, np.ones((8, 8, 1))], axis=2)
+    expected = tx.bilinear(level0, u[on_wall], vv[on_wall])[:, :3]
+    got = img["ref"][:3, floor].T[on_wall]
+    np.testing.assert_allclose(got, expected, atol=5e-3)  # half texels, float32 ray hits
+    assert expected.min() < 0.1 and expected.max() > 0.9  # both colours of the checker

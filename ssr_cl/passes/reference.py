@@ -35,9 +35,13 @@ class ReferencePass:
 
     def defines(self, features, device=None) -> dict:
         """Lights and shadows; -DBVH_ALPHA=1 for scenes with alphaMode MASK materials
-        (reflected and shadow rays pass through cut-out texels)."""
+        (reflected and shadow rays pass through cut-out texels); -DHAS_TEXTURES=1 and
+        -DHAS_EMISSION=1 shade the reflected hits with their textures and emission."""
+        f = features or {}
         d = shadow_defines(self.table, features)
-        d["BVH_ALPHA"] = int(bool((features or {}).get("alpha_mask", False)))
+        d["BVH_ALPHA"] = int(bool(f.get("alpha_mask", False)))
+        d["HAS_TEXTURES"] = int(bool(f.get("textures", False)))  # reflected hits textured too
+        d["HAS_EMISSION"] = int(bool(f.get("emission", False)))
         return d
 
     def run(self, ctx: PassContext, images, wait_for=None) -> cl.Event:
@@ -51,7 +55,7 @@ class ReferencePass:
             *(np.float32(c) for c in self.env),
             np.float32(roughness_cutoff(self.cutoff, ctx)),
             s.nodes, s.tris, s.tri_normals, s.tri_material, s.materials,
-            s.tri_uv, s.mat_maps, s.texels, s.tex_info,  # read only with -DBVH_ALPHA=1
+            s.tri_uv, s.tri_tangent, s.mat_maps, s.texels, s.tex_info,  # textures, masks
             np.int32(ctx.width), np.int32(ctx.height),
             *(images[p.name] for p in self.inputs),
             images["ref"],
