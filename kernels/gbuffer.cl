@@ -82,7 +82,8 @@ inline void gbuffer_textures(int s, float u, float v, float t, float3 d, __const
     const float cone = t * dlen * (2.0f * x / (1.0f + sqrt(1.0f + x * x)));
     const float lod = tuv[6] + log2(fmax(cone, 1e-30f) / fmax(cos_t, 1e-6f));
 
-    surface_maps(s, tu, tv, lod, tri_tangent, texels, tex_info, maps, albedo, orm, n, emit);
+    surface_maps(tu, tv, lod, hit_tangent(tri_tangent, s, u, v), texels, tex_info, maps, albedo, orm,
+                 n, emit);
 }
 #endif
 

@@ -116,7 +116,8 @@ __kernel void reference(__constant const Camera *cam,
             const float px = 2.0f * cam->tan_half_fov_y / cam->height;
             const float cone = (length(p - eye) + hit.t) * (2.0f * px / (1.0f + sqrt(1.0f + px * px)));
             const float lod = tuv[6] + log2(fmax(cone, 1e-30f) / fmax(cos_t, 1e-6f));
-            surface_maps(s, tu, tv, lod, tri_tangent, texels, tex_info, mrow, &base, &om, &hn, &emit);
+            surface_maps(tu, tv, lod, hit_tangent(tri_tangent, s, hit.u, hit.v), texels, tex_info,
+                         mrow, &base, &om, &hn, &emit);
         }
 #endif
 #endif

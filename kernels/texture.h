@@ -85,15 +85,23 @@ inline float4 slot_sample(__global const half *texels, __global const int *tex_i
                       lod + SLOT_LOD(maps, k) + tex_lod_size(tex_info, tex));
 }
 
-/* The maps of material row `maps` at texture coordinates (tu, tv) of triangle `s` and level
- * `lod` (the hit's ray-cone level without the textures' own terms): base colour x texture,
+/* Interpolated tangent (xyz) and handedness (w) of a hit (u, v) on triangle s: its corners'
+ * tangents (ssr_cl.textures.corner_tangents, 3 float4 a triangle). */
+inline float4 hit_tangent(__global const float4 *tri_tangent, int s, float u, float v) {
+    float4 a = tri_tangent[3 * s], b = tri_tangent[3 * s + 1], c = tri_tangent[3 * s + 2];
+    float4 t = (1.0f - u - v) * a + u * b + v * c;
+    t.w = a.w;
+    return t;
+}
+
+/* The maps of material row `maps` at texture coordinates (tu, tv), level `lod` (the hit's
+ * ray-cone level without the textures' own terms) and tangent `tg`: base colour x texture,
  * roughness x G and metalness x B of the metallic-roughness map, occlusion x (1 + strength
  * (R - 1)), emission x the emissive texture, and the normal tilted by the normal map in the
- * triangle's tangent frame (glTF: T made perpendicular to n, B = handedness x n x T, x and y
+ * hit's tangent frame (glTF: T made perpendicular to n, B = handedness x n x T, x and y
  * times the scale). albedo and orm come back clamped to [0, 1]. Shared by the G-buffer and the
  * reference's reflected hits. */
-inline void surface_maps(int s, float tu, float tv, float lod, __global const float4 *tri_tangent,
-                         __global const half *texels, __global const int *tex_info,
+inline void surface_maps(float tu, float tv, float lod, float4 tg, __global const half *texels, __global const int *tex_info,
                          __global const float *maps, float3 *albedo, float3 *orm, float3 *n,
                          float3 *emit) {
     const int base_tex = (int)maps[0], mr_tex = (int)maps[1], normal_tex = (int)maps[2];
@@ -117,7 +125,6 @@ inline void surface_maps(int s, float tu, float tv, float lod, __global const fl
     }
     if (normal_tex >= 0) {
         float4 c = slot_sample(texels, tex_info, maps, 2, normal_tex, tu, tv, lod);
-        float4 tg = tri_tangent[s];
         float3 tt = tg.xyz - *n * dot(*n, tg.xyz);
         float tl = length(tt);
         if (tl > 1e-12f) { /* a tangent along the normal: keep the interpolated normal */

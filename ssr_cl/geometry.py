@@ -5,7 +5,8 @@
 G-buffer, shadow rays, the reference reflection) reads the same ``SceneBuffers``.
 
 A scene with textures also gets (``pack_surface``): per-triangle UVs and ray-cone LOD bias
-(``tri_uv``, 8 floats: u0 v0 u1 v1 u2 v2 bias 0), tangents (``tri_tangent``: xyz, handedness),
+(``tri_uv``, 8 floats: u0 v0 u1 v1 u2 v2 bias 0), corner tangents (``tri_tangent``: 3 float4
+a triangle, xyz and handedness; ``textures.corner_tangents``),
 the texture store (``texels``, ``tex_info``: ``ssr_cl.textures``) and the map table
 (``mat_maps``, ``MAPS_FLOATS`` a material: ``pack_maps``). Without textures these are
 4-byte placeholders that no kernel reads (the G-buffer is built with ``HAS_TEXTURES=0``).
@@ -18,7 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 import pyopencl as cl
 
-from ssr_cl.textures import build_store, triangle_lod_bias, triangle_tangents
+from ssr_cl.textures import build_store, corner_tangents, triangle_lod_bias
 
 MATERIAL_FLOATS = 8  # base_color.rgb, roughness, metalness, occlusion, 0, 0
 # base, metal-rough, normal, occlusion, emissive texture index (-1 none), normal scale,
@@ -76,7 +77,7 @@ def pack_surface(scene, bvh) -> dict[str, np.ndarray]:
     store = build_store(textures)
     return {
         "tri_uv": tri_uv,
-        "tri_tangent": triangle_tangents(tris, uvs),
+        "tri_tangent": np.ascontiguousarray(corner_tangents(scene.triangles, scene.normals, scene.uvs)[order]),
         "texels": store.texels,
         "tex_info": store.info,
         "mat_maps": pack_maps(scene.materials, textures),

@@ -48,7 +48,7 @@ def geometry_bytes(n_triangles: int, n_materials: int) -> int:
 
 
 def texture_bytes(scene) -> int:
-    """``geometry.pack_surface``'s buffers: UVs and tangents (48 bytes a triangle), the map
+    """``geometry.pack_surface``'s buffers: UVs and corner tangents (80 bytes a triangle), the map
     table, and every texture's mip chain (``textures.mip_chain``'s sizes) as RGBA float16
     (8 bytes a texel); without textures its placeholders and the map table."""
     from ssr_cl.geometry import MAPS_FLOATS
@@ -66,7 +66,7 @@ def texture_bytes(scene) -> int:
             if max(w, h) == 1:
                 break
             w, h = max(w // 2, 1), max(h // 2, 1)
-    return 48 * int(scene.n_triangles) + maps + 4 * TEX_INFO_INTS * len(textures) + 8 * texels
+    return 80 * int(scene.n_triangles) + maps + 4 * TEX_INFO_INTS * len(textures) + 8 * texels
 
 
 def _buffer_bytes(port, width: int, height: int) -> int:

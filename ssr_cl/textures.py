@@ -264,3 +264,38 @@ def perturb_normal(n, tangent, sign, texel_rgb, scale) -> np.ndarray:
     m = np.asarray(texel_rgb, float) * 2.0 - 1.0
     out = t * (m[..., 0:1] * scale) + b * (m[..., 1:2] * scale) + n * m[..., 2:3]
     return out / np.linalg.norm(out, axis=-1, keepdims=True)
+
+
+def corner_tangents(triangles: np.ndarray, normals: np.ndarray, uvs: np.ndarray) -> np.ndarray:
+    """(T, 3, 4) float32 per-corner tangents, MikkTSpace's way as far as flat corner arrays
+    allow: corners with the same position, normal, UV and handedness are one vertex, whose
+    tangent is the sum of its faces' ``triangle_tangents`` weighted by the corner angle,
+    normalised (a vertex whose sum cancels keeps its face's). ``w`` is the face's handedness.
+    The kernel interpolates them across the triangle, so a normal-mapped curved surface shades
+    smoothly instead of faceted."""
+    t = np.asarray(triangles, dtype=np.float64)
+    face = triangle_tangents(triangles, uvs).astype(np.float64)  # (T, 4)
+    n_tri = len(t)
+    # corner angles
+    e_next = np.roll(t, -1, axis=1) - t
+    e_prev = np.roll(t, 1, axis=1) - t
+    cos = np.einsum("tcj,tcj->tc", e_next, e_prev) / np.maximum(
+        np.linalg.norm(e_next, axis=-1) * np.linalg.norm(e_prev, axis=-1), 1e-30)
+    angle = np.arccos(np.clip(cos, -1.0, 1.0))  # (T, 3)
+    key = np.concatenate([
+        np.asarray(triangles, np.float32).reshape(-1, 3), np.asarray(normals, np.float32).reshape(-1, 3),
+        np.asarray(uvs, np.float32).reshape(-1, 2), np.repeat(face[:, 3:4], 3, axis=0).astype(np.float32),
+    ], axis=1)
+    _, group = np.unique(key.view(np.dtype((np.void, key.dtype.itemsize * key.shape[1]))),
+                         return_inverse=True)
+    group = group.ravel()
+    acc = np.zeros((group.max() + 1 if len(group) else 0, 3))
+    np.add.at(acc, group, np.repeat(face[:, :3], 3, axis=0) * angle.reshape(-1, 1))
+    corner = acc[group]
+    length = np.linalg.norm(corner, axis=-1, keepdims=True)
+    own = np.repeat(face[:, :3], 3, axis=0)
+    corner = np.where(length > 1e-12, corner / np.maximum(length, 1e-30), own)
+    out = np.empty((n_tri, 3, 4), dtype=np.float32)
+    out[..., :3] = corner.reshape(n_tri, 3, 3)
+    out[..., 3] = face[:, 3:4]
+    return out

@@ -84,6 +84,36 @@ def test_tangent_frame_of_an_analytic_mapping():
     np.testing.assert_allclose(tx.triangle_lod_bias(tri, uv), [-1.0])
 
 
+def test_corner_tangents_average_shared_vertices_by_angle():
+    """A bent strip of two quads (a crease along x = 0, UV u along the strip): the corners on
+    the crease are one vertex of both quads, so their tangent is the angle-weighted mean of
+    the two faces' tangents (here the faces meet at 90 degrees, each corner angle 90 or 45
+    degrees); the outer corners keep their face's. Handedness stays the face's."""
+    h = math.sqrt(0.5)
+    # quad A from x = -1 to 0 in z = 0; quad B from the crease down at 45 degrees each side
+    pa = np.array([[-1, 0, 0], [0, 0, 0], [0, 1, 0], [-1, 1, 0]], float)
+    pb = np.array([[0, 0, 0], [h, 0, -h], [h, 1, -h], [0, 1, 0]], float)
+    ua = np.array([[0, 1], [1, 1], [1, 0], [0, 0]], float)
+    ub = ua + [1, 0]
+    tris = np.concatenate([pa[[[0, 1, 2], [0, 2, 3]]], pb[[[0, 1, 2], [0, 2, 3]]]])
+    uvs = np.concatenate([ua[[[0, 1, 2], [0, 2, 3]]], ub[[[0, 1, 2], [0, 2, 3]]]])
+    normals = np.zeros_like(tris)
+    normals[...] = [0.0, 0.0, 1.0]  # one shared smooth normal, so the crease corners weld
+    tc = tx.corner_tangents(tris, normals, uvs)
+    face = tx.triangle_tangents(tris, uvs)
+    np.testing.assert_allclose(face[:2, :3], [[1, 0, 0]] * 2, atol=1e-9)
+    np.testing.assert_allclose(face[2:, :3], [[h, 0, -h]] * 2, atol=1e-9)
+    # crease corner (0, 0, 0): angles 90 (A, tri 0 corner 1) and 90 (B, tri 2 corner 0)
+    m = np.array([1 + h, 0, -h])
+    np.testing.assert_allclose(tc[0, 1, :3], m / np.linalg.norm(m), atol=1e-6)
+    np.testing.assert_allclose(tc[2, 0, :3], m / np.linalg.norm(m), atol=1e-6)
+    # crease corner (0, 1, 0): 45 + 45 (both triangles of A) and 90 (the second of B): the same
+    np.testing.assert_allclose(tc[0, 2, :3], m / np.linalg.norm(m), atol=1e-6)
+    # an outer corner keeps its face's tangent; handedness is the face's
+    np.testing.assert_allclose(tc[0, 0, :3], [1, 0, 0], atol=1e-6)
+    np.testing.assert_allclose(tc[..., 3], np.repeat(face[:, 3:4], 3, axis=1))
+
+
 # ---------------------------------------------------------------------------------------------
 # assets
 # ---------------------------------------------------------------------------------------------
