@@ -7,7 +7,8 @@
  *         light, layout in shading.h / ssr_cl.passes.lighting.pack_lights), the environment
  *         colour, BVH nodes and triangles (only with -DHAS_SHADOWS=1), and the planar G-buffer
  *         images depth (1), normal (3), position (3), albedo (3), orm (3).
- * Writes: direct (3 planes, float32): outgoing radiance towards the camera; finite, >= 0.
+ * Writes: direct (3 planes, float32): outgoing radiance towards the camera; finite, >= 0;
+ *         with -DHAS_EMISSION=1 it adds the G-buffer's emission image (emissive surfaces).
  * Build options: -DN_LIGHTS=<count> (light loop with a constant trip count, unrolled),
  *         -DHAS_SHADOWS=0|1, -DSHADE_LANES=1|8, -DBVH_ALPHA=1 (shadow rays pass through the
  *         cut-out texels of alphaMode MASK materials: the texture arguments are read).
@@ -20,6 +21,10 @@
  */
 #include "common.h"
 #include "shading.h"
+
+#ifndef HAS_EMISSION
+#define HAS_EMISSION 0
+#endif
 
 __kernel void lighting(__constant const Camera *cam,
                        __global const float *lights, const int n_lights,
@@ -35,6 +40,9 @@ __kernel void lighting(__constant const Camera *cam,
                        __global const float *position,
                        __global const float *albedo,
                        __global const float *orm,
+#if HAS_EMISSION
+                       __global const float *emission,
+#endif
                        __global float *direct) {
     SHADE_BLOCK_BEGIN;
 
@@ -59,6 +67,10 @@ __kernel void lighting(__constant const Camera *cam,
 
     Vec3 c = shade_point_v3(p, nrm, v3_sub(eye, p), base, roughness, metalness, occlusion, lights,
                             n_lights, env, nodes, tris BVH_ALPHA_ARGS);
+#if HAS_EMISSION
+    c = v3_add(c, v3(sh_finite_pos(LOAD(emission, 0)), sh_finite_pos(LOAD(emission, 1)),
+                     sh_finite_pos(LOAD(emission, 2))));
+#endif
     c = v3_select(geometry, c, env);
     STORE(direct, 0, c.x);
     STORE(direct, 1, c.y);

@@ -8,8 +8,8 @@
  *         reflection = conf * ssr.rgb + (1 - conf) * env      conf = clamp(ssr.a, 0, 1)
  *     else
  *         reflection = env
- *     beauty.rgb = direct + F_schlick(f0, n.v) * occlusion * reflection
- *                  (+ emission with -DHAS_EMISSION=1),   beauty.a = 1
+ *     beauty.rgb = direct + F_schlick(f0, n.v) * occlusion * reflection,   beauty.a = 1
+ *     (direct holds the emission of emissive surfaces: the lighting pass adds it)
  *   background pixel (depth +inf, NaN or <= 0):
  *     beauty.rgb = env (what the lighting pass wrote as direct),   beauty.a = 0
  *
@@ -31,9 +31,7 @@
 #ifndef HAS_SSR
 #define HAS_SSR 1
 #endif
-#ifndef HAS_EMISSION
-#define HAS_EMISSION 0
-#endif
+
 
 #if SHADE_LANES == 1
 #define LANE_OFFSETS 0.0f
@@ -61,9 +59,6 @@ __kernel void merge(__constant const Camera *cam,
                     __global const float *orm,
 #if HAS_SSR
                     __global const half *ssr,
-#endif
-#if HAS_EMISSION
-                    __global const float *emission,
 #endif
                     __global float *beauty) {
     SHADE_BLOCK_BEGIN;
@@ -104,10 +99,6 @@ __kernel void merge(__constant const Camera *cam,
     Vec3 c = v3_add(v3(sh_finite_pos(LOAD(direct, 0)), sh_finite_pos(LOAD(direct, 1)),
                        sh_finite_pos(LOAD(direct, 2))),
                     v3_scale(v3_mul(fresnel, reflection), occlusion));
-#if HAS_EMISSION
-    c = v3_add(c, v3(sh_finite_pos(LOAD(emission, 0)), sh_finite_pos(LOAD(emission, 1)),
-                     sh_finite_pos(LOAD(emission, 2))));
-#endif
     c = v3_select(geometry, v3(sh_finite_pos(c.x), sh_finite_pos(c.y), sh_finite_pos(c.z)), env);
     STORE(beauty, 0, c.x);
     STORE(beauty, 1, c.y);

@@ -38,9 +38,8 @@ def build_passes(scene, settings: RenderSettings, features: SceneFeatures | None
     reflects = features.reflective
     passes = {
         "gbuffer": GBufferPass(emission=features.emission),
-        "lighting": LightingPass(scene.lights, scene.environment),
-        "merge": MergePass(scene.environment, with_ssr=reflects, roughness_cutoff=settings.roughness_cutoff,
-                           with_emission=features.emission),
+        "lighting": LightingPass(scene.lights, scene.environment, with_emission=features.emission),
+        "merge": MergePass(scene.environment, with_ssr=reflects, roughness_cutoff=settings.roughness_cutoff),
     }
     if reflects:
         passes["pack"] = PackPass()

@@ -307,7 +307,8 @@ def test_alpha_mask_cuts_out_texels(device, tmp_path):
 
 def test_emission_texture_times_factor_reaches_the_beauty(device, tmp_path):
     """An emissive quad in the dark (no lights, black environment): the emission image is
-    emissiveFactor x the sRGB-decoded emissive texture, and the beauty is exactly that."""
+    emissiveFactor x the sRGB-decoded emissive texture; the lighting adds it to direct (which
+    the SSR reuses), and the beauty is exactly that."""
     from ssr_cl.render import SingleDeviceRenderer
     from ssr_cl.settings import RenderSettings
 
@@ -322,7 +323,9 @@ def test_emission_texture_times_factor_reaches_the_beauty(device, tmp_path):
     np.testing.assert_allclose(frame.images["emission"][:, hit].T,
                                np.broadcast_to(expected, (hit.sum(), 3)), rtol=HALF_TOL, atol=1e-6)
     assert (frame.images["emission"][:, ~hit] == 0).all()
-    # no light: direct is 0, and the environment reflection is black
+    # no light and a black environment: direct is the emission alone, and so is the beauty
+    np.testing.assert_allclose(frame.images["direct"][:, hit].T,
+                               np.broadcast_to(expected, (hit.sum(), 3)), rtol=HALF_TOL, atol=1e-6)
     np.testing.assert_allclose(frame.images["beauty"][:3, hit].T,
                                np.broadcast_to(expected, (hit.sum(), 3)), rtol=HALF_TOL, atol=1e-6)
 

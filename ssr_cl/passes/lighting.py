@@ -178,7 +178,13 @@ class LightingPass:
     outputs = ports("direct")
     needs_geometry = True  # shadow rays (when a light casts them)
 
-    def __init__(self, lights=(), environment=None):
+    def __init__(self, lights=(), environment=None, with_emission: bool = False):
+        """``with_emission`` (scenes with emissive materials): also read the G-buffer's
+        ``emission`` image and add it to ``direct`` (-DHAS_EMISSION=1), so that the beauty and
+        the SSR reflections (which reuse the lit colour) show emissive surfaces."""
+        self.with_emission = bool(with_emission)
+        if self.with_emission:
+            self.inputs = LightingPass.inputs + ports("emission")
         self.lights = tuple(lights)
         self.table = pack_lights(self.lights)
         self.env = environment_color(environment)
@@ -194,6 +200,7 @@ class LightingPass:
     def defines(self, features, device: cl.Device | None = None) -> dict:
         d = shadow_defines(self.table, features)
         d["SHADE_LANES"] = 1 if d["HAS_SHADOWS"] else choose_lanes(features, device)
+        d["HAS_EMISSION"] = int(self.with_emission)
         return d
 
     def run(self, ctx: PassContext, images, wait_for=None) -> cl.Event:

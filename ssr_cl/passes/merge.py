@@ -5,9 +5,6 @@ Inputs ``direct, normal, depth, albedo, orm`` and, unless ``with_ssr=False``, ``
 of float16: reflected radiance rgb + confidence, written by the SSR pass). Output ``beauty``
 (4 planes float32: RGB, A = 1 on geometry and 0 on the background).
 
-``with_emission=True`` (scenes with emissive materials) reads ``emission`` too and adds it to
-the beauty of geometry pixels (``-DHAS_EMISSION=1``).
-
 ``MergePass(environment, with_ssr=False)`` builds with ``-DHAS_SSR=0``: reflection = environment
 everywhere; it serves the first frame of the pipelined hybrid and scenes without reflective
 surfaces. The roughness cut-off is the constructor's, else ``ctx.settings.roughness_cutoff``,
@@ -39,20 +36,16 @@ class MergePass:
     kernel_file = "merge"
     SSR_PORT = IMAGES["ssr"]
 
-    def __init__(self, environment=None, with_ssr: bool = True, roughness_cutoff: float | None = None,
-                 with_emission: bool = False):
+    def __init__(self, environment=None, with_ssr: bool = True, roughness_cutoff: float | None = None):
         self.env = environment_color(environment)
         self.with_ssr = bool(with_ssr)
-        self.with_emission = bool(with_emission)
         self.cutoff = roughness_cutoff
         base = ports("direct", "normal", "depth", "albedo", "orm")
-        self.inputs = (base + ((self.SSR_PORT,) if self.with_ssr else ())
-                       + (ports("emission") if self.with_emission else ()))
+        self.inputs = base + ((self.SSR_PORT,) if self.with_ssr else ())
         self.outputs = ports("beauty")
 
     def defines(self, features, device: cl.Device | None = None) -> dict:
-        return {"HAS_SSR": int(self.with_ssr), "HAS_EMISSION": int(self.with_emission),
-                "SHADE_LANES": choose_lanes(features, device)}
+        return {"HAS_SSR": int(self.with_ssr), "SHADE_LANES": choose_lanes(features, device)}
 
     def run(self, ctx: PassContext, images, wait_for=None) -> cl.Event:
         defines = self.defines(ctx.features, ctx.queue.device)
