@@ -14,7 +14,10 @@ shadows and a directional light. Kernels run, by variant of the build options:
 - pack, compact (the reflective segments; SSR then marches only those), merge (SHADE_LANES 8
   and 1), reference;
 - ssr: ssr_linear8, ssr_linear and ssr_dda, each with and without SSR_WRITE_DEBUG, on the packed
-  G-buffer of the frame and on one with NaN/Inf/garbage planted in it.
+  G-buffer of the frame and on one with NaN/Inf/garbage planted in it;
+- the textured variant (HAS_TEXTURES, BVH_ALPHA, HAS_EMISSION): the scene plus a quad with a
+  base colour texture of odd size whose alpha masks it, metallic-roughness, normal and emissive
+  maps, UVs beyond [0, 1] (wrapping), in both G-buffer lane widths.
 
 Prints one line per kernel run and ``oclgrind_run: ok`` at the end; exit status 0.
 """
@@ -194,7 +197,41 @@ def packed_of(host) -> dict[str, np.ndarray]:
     return {p.name: host[p.name] for p in SsrPass.inputs}
 
 
+def textured_scene(width: int, height: int, folder):
+    """SCENE plus a textured, masked, emissive quad (the texture code's paths)."""
+    import trimesh
+    from PIL import Image
+    from trimesh.visual.material import PBRMaterial
+
+    rng = np.random.default_rng(0)
+    img = lambda c: Image.fromarray((rng.random((3, 5, c)) * 255).astype(np.uint8))  # noqa: E731
+    mat = PBRMaterial(baseColorTexture=img(4), metallicRoughnessTexture=img(3), normalTexture=img(3),
+                      emissiveTexture=img(3), emissiveFactor=[0.5, 0.5, 0.5], alphaMode="MASK",
+                      alphaCutoff=0.5)
+    v = np.array([[-1.0, 0.0, 0.5], [1.0, 0.0, 0.5], [1.0, 1.5, 0.5], [-1.0, 1.5, 0.5]])
+    uv = np.array([[-1.3, -0.7], [2.1, -0.7], [2.1, 1.9], [-1.3, 1.9]])  # wraps around
+    trimesh.Trimesh(v, [[0, 1, 2], [0, 2, 3]], process=False,
+                    visual=trimesh.visual.TextureVisuals(uv=uv, material=mat)).export(f"{folder}/quad.glb")
+    data = {**SCENE, "camera": {**SCENE["camera"], "width": width, "height": height},
+            "objects": [*SCENE["objects"], {"mesh": "quad.glb"}]}
+    return scene_from_dict(data, f"oclgrind_run textured {width}x{height}", folder)
+
+
+def run_textured(device) -> None:
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as folder:
+        for width, height in ((9, 7), (3, 5)):
+            scene = textured_scene(width, height, folder)
+            for label, features in (("gbuffer 8 lanes", {}), ("gbuffer 1 lane", {"gbuffer_lanes": 1})):
+                start = time.perf_counter()
+                render_variant(device, scene, features)
+                log(f"{width}x{height} textured, masked, emissive: {label} "
+                    f"({time.perf_counter() - start:.1f} s)")
+
+
 def run_all(device) -> None:
+    run_textured(device)
     programs = ProgramCache(device.context)
     for width, height in SIZES:
         scene = scene_of_size(width, height)
