@@ -3,13 +3,15 @@
  * env * base_color * (1 - metalness) * occlusion. Background pixels (depth +inf, also NaN or
  * <= 0) get the environment colour.
  *
- * Reads:  camera (its position gives the view direction), lights (LIGHT_FLOATS = 12 floats a
+ * Reads:  camera (its position gives the view direction), lights (LIGHT_FLOATS = 16 floats a
  *         light, layout in shading.h / ssr_cl.passes.lighting.pack_lights), the environment
  *         colour, BVH nodes and triangles (only with -DHAS_SHADOWS=1), and the planar G-buffer
  *         images depth (1), normal (3), position (3), albedo (3), orm (3).
- * Writes: direct (3 planes, float32): outgoing radiance towards the camera; finite, >= 0.
+ * Writes: direct (3 planes, float32): outgoing radiance towards the camera; finite, >= 0;
+ *         with -DHAS_EMISSION=1 it adds the G-buffer's emission image (emissive surfaces).
  * Build options: -DN_LIGHTS=<count> (light loop with a constant trip count, unrolled),
- *         -DHAS_SHADOWS=0|1, -DSHADE_LANES=1|8.
+ *         -DHAS_SHADOWS=0|1, -DSHADE_LANES=1|8, -DBVH_ALPHA=1 (shadow rays pass through the
+ *         cut-out texels of alphaMode MASK materials: the texture arguments are read).
  *
  * Work-items: with SHADE_LANES = L, work-item (xb, y) shades pixels x = L*xb ... L*xb + L-1 of
  * row y (the host launches ceil(width / L) x height items); L = 8 on CPU devices without
@@ -20,16 +22,27 @@
 #include "common.h"
 #include "shading.h"
 
+#ifndef HAS_EMISSION
+#define HAS_EMISSION 0
+#endif
+
 __kernel void lighting(__constant const Camera *cam,
                        __global const float *lights, const int n_lights,
                        const float env_r, const float env_g, const float env_b,
                        __global const BvhNode *nodes, __global const float4 *tris,
+                       /* alpha-masked shadow casters (read only with -DBVH_ALPHA=1) */
+                       __global const float *tri_uv, __global const int *tri_material,
+                       __global const float *mat_maps, __global const half *texels,
+                       __global const int *tex_info,
                        const int width, const int height,
                        __global const float *depth,
                        __global const float *normal,
                        __global const float *position,
                        __global const float *albedo,
                        __global const float *orm,
+#if HAS_EMISSION
+                       __global const float *emission,
+#endif
                        __global float *direct) {
     SHADE_BLOCK_BEGIN;
 
@@ -53,7 +66,11 @@ __kernel void lighting(__constant const Camera *cam,
 #endif
 
     Vec3 c = shade_point_v3(p, nrm, v3_sub(eye, p), base, roughness, metalness, occlusion, lights,
-                            n_lights, env, nodes, tris);
+                            n_lights, env, nodes, tris BVH_ALPHA_ARGS);
+#if HAS_EMISSION
+    c = v3_add(c, v3(sh_finite_pos(LOAD(emission, 0)), sh_finite_pos(LOAD(emission, 1)),
+                     sh_finite_pos(LOAD(emission, 2))));
+#endif
     c = v3_select(geometry, c, env);
     STORE(direct, 0, c.x);
     STORE(direct, 1, c.y);

@@ -9,6 +9,7 @@
  *     else
  *         reflection = env
  *     beauty.rgb = direct + F_schlick(f0, n.v) * occlusion * reflection,   beauty.a = 1
+ *     (direct holds the emission of emissive surfaces: the lighting pass adds it)
  *   background pixel (depth +inf, NaN or <= 0):
  *     beauty.rgb = env (what the lighting pass wrote as direct),   beauty.a = 0
  *
@@ -30,6 +31,7 @@
 #ifndef HAS_SSR
 #define HAS_SSR 1
 #endif
+
 
 #if SHADE_LANES == 1
 #define LANE_OFFSETS 0.0f

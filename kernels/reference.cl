@@ -7,7 +7,7 @@
  * viewed along -R, with the hit triangle's material and interpolated corner normals; a miss
  * sees the environment colour.
  *
- * Reads:  camera, lights (12 floats a light, shading.h), env colour, roughness cut-off, BVH
+ * Reads:  camera, lights (16 floats a light, shading.h), env colour, roughness cut-off, BVH
  *         nodes, triangles, corner normals, per-triangle material, material table (8 floats:
  *         base_color.rgb, roughness, metalness, occlusion, 0, 0), and the planar G-buffer
  *         images depth (1), normal (3), position (3), orm (3).
@@ -26,9 +26,20 @@
  *         centres around it: on oblique faces depth changes by more than 1% within a pixel),
  *         else 0 (misses too).
  *         Non-reflective and background pixels: rgb 0, A 0.
- * Build options: -DN_LIGHTS, -DHAS_SHADOWS as for the lighting pass.
+ * Build options: -DN_LIGHTS, -DHAS_SHADOWS as for the lighting pass; -DHAS_TEXTURES, -DHAS_EMISSION,
+ *         -DBVH_ALPHA: reflected hits shaded with their textures and emission, rays through
+ *         cut-out texels.
  */
 #include "common.h"
+#ifndef HAS_TEXTURES
+#define HAS_TEXTURES 0
+#endif
+#ifndef HAS_EMISSION
+#define HAS_EMISSION 0
+#endif
+#if HAS_TEXTURES || HAS_EMISSION
+#include "texture.h"
+#endif
 #include "shading.h"
 
 #define REF_BIAS 1e-4f
@@ -37,14 +48,19 @@
 
 #define REF_MAX_SPP 1024
 
-/* The radiance seen along the ray (o, r) and whether its hit is visible on screen. */
-inline float3 ref_trace(__constant const Camera *cam, float3 o, float3 r, float bias,
+/* The radiance seen along the ray (o, r) and whether its hit is visible on screen; path0:
+ * the distance from the camera to o (the ray cone of textured hits, RT Gems 2019 ch. 20). */
+#define REF_TEX_PARAMS                                                                     \
+    __global const float *tri_uv, __global const float4 *tri_tangent,                      \
+        __global const float *mat_maps, __global const half *texels, __global const int *tex_info
+#define REF_TEX_ARGS tri_uv, tri_tangent, mat_maps, texels, tex_info
+inline float3 ref_trace(__constant const Camera *cam, float3 o, float3 r, float bias, float path0,
                         __global const float *lights, const int n_lights, float3 env,
                         __global const BvhNode *nodes, __global const float4 *tris,
                         __global const float4 *tri_normals, __global const int *tri_material,
-                        __global const float *materials, const int width, const int height,
-                        __global const float *depth, float *visible_out) {
-    Hit hit = bvh_trace(nodes, tris, o, r, bias, 1e30f, 0);
+                        __global const float *materials, REF_TEX_PARAMS, const int width,
+                        const int height, __global const float *depth, float *visible_out) {
+    Hit hit = bvh_trace(nodes, tris, o, r, bias, 1e30f, 0 BVH_ALPHA_ARGS);
     float3 color = env;
     float visible = 0.0f;
     if (hit.tri >= 0) {
@@ -57,8 +73,35 @@ inline float3 ref_trace(__constant const Camera *cam, float3 o, float3 r, float 
         float3 face = cross(tris[3 * s + 1].xyz - v0, tris[3 * s + 2].xyz - v0);
         hn = sh_normalize_or(hn, sh_normalize_or(face, (float3)(0.0f, 1.0f, 0.0f)));
         __global const float *mat = materials + 8 * tri_material[s];
-        color = shade_point(hp, hn, -r, (float3)(mat[0], mat[1], mat[2]), mat[3], mat[4], mat[5],
-                            lights, n_lights, env, nodes, tris);
+        float3 base = (float3)(mat[0], mat[1], mat[2]);
+        float3 om = (float3)(mat[5], mat[3], mat[4]); /* occlusion, roughness, metalness */
+        float3 emit = (float3)(0.0f);
+#if HAS_TEXTURES || HAS_EMISSION
+        __global const float *mrow = mat_maps + MAPS_FLOATS * tri_material[s];
+#if HAS_EMISSION
+        emit = (float3)(mrow[8], mrow[9], mrow[10]);
+#endif
+#if HAS_TEXTURES
+        {
+            /* the primary ray's cone carried on by the mirror reflection (RT Gems 2019, ch.
+             * 20: a planar reflector keeps the spread): width = one pixel's angle x the
+             * whole path length, its level against this triangle's plane */
+            __global const float *tuv = tri_uv + 8 * s;
+            const float tu = w0 * tuv[0] + hit.u * tuv[2] + hit.v * tuv[4];
+            const float tv = w0 * tuv[1] + hit.u * tuv[3] + hit.v * tuv[5];
+            const float fl = length(face);
+            const float cos_t = fl > 0.0f ? fabs(dot(face, r)) / fl : 1.0f;
+            const float px = 2.0f * cam->tan_half_fov_y / cam->height;
+            const float cone = (path0 + hit.t) * (2.0f * px / (1.0f + sqrt(1.0f + px * px)));
+            const float lod = tuv[6] + log2(fmax(cone, 1e-30f) / fmax(cos_t, 1e-6f));
+            surface_maps(tu, tv, lod, hit_tangent(tri_tangent, s, hit.u, hit.v), texels, tex_info,
+                         mrow, &base, &om, &hn, &emit);
+        }
+#endif
+#endif
+        color = shade_point(hp, hn, -r, base, om.y, om.z, om.x, lights, n_lights, env, nodes,
+                            tris BVH_ALPHA_ARGS) + emit;
+
 
         float3 hv = mat4_point(cam->world_to_view, hp);
         float hz = -hv.z;
@@ -127,6 +170,9 @@ __kernel void reference(__constant const Camera *cam,
                         __global const float4 *tri_normals,
                         __global const int *tri_material,
                         __global const float *materials,
+                        /* textures, emission, alpha masks (read only with -DHAS_TEXTURES=1,
+                         * -DHAS_EMISSION=1, -DBVH_ALPHA=1) */
+                        REF_TEX_PARAMS,
                         const int width, const int height,
                         __global const float *depth,
                         __global const float *normal,
@@ -157,14 +203,15 @@ __kernel void reference(__constant const Camera *cam,
     if (n_dot_v < 0.0f) { n = -n; n_dot_v = -n_dot_v; }
     float bias = REF_BIAS * (1.0f + pmax);
     float3 o = p + n * bias;
+    const float path0 = length(p - eye);
 
     float3 color;
     float visible;
     const int samples = min(spp, REF_MAX_SPP);
     if (samples <= 1 || !(roughness > 0.01f)) {
         float3 r = sh_normalize_or(2.0f * n_dot_v * n - v, n);
-        color = ref_trace(cam, o, r, bias, lights, n_lights, env, nodes, tris, tri_normals,
-                          tri_material, materials, width, height, depth, &visible);
+        color = ref_trace(cam, o, r, bias, path0, lights, n_lights, env, nodes, tris, tri_normals,
+                          tri_material, materials, REF_TEX_ARGS, width, height, depth, &visible);
     } else {
         const float a = roughness * roughness, a2 = a * a;
         float3 t = fabs(n.y) < 0.999f ? (float3)(0.0f, 1.0f, 0.0f) : (float3)(1.0f, 0.0f, 0.0f);
@@ -181,8 +228,9 @@ __kernel void reference(__constant const Camera *cam,
             if (!(nl > 0.0f)) continue; /* below the surface: weight 0 */
             float g1 = 2.0f * nl / (nl + sqrt(a2 + (1.0f - a2) * nl * nl));
             float vis;
-            float3 c = ref_trace(cam, o, sh_normalize_or(l, n), bias, lights, n_lights, env, nodes,
-                                 tris, tri_normals, tri_material, materials, width, height, depth, &vis);
+            float3 c = ref_trace(cam, o, sh_normalize_or(l, n), bias, path0, lights, n_lights, env,
+                                 nodes, tris, tri_normals, tri_material, materials, REF_TEX_ARGS,
+                                 width, height, depth, &vis);
             sum += g1 * c;
             wsum += g1;
             vsum += g1 * vis;

@@ -87,6 +87,34 @@ def _aov_list(text: str) -> tuple[str, ...]:
         raise argparse.ArgumentTypeError(str(error).removeprefix("--aov: ")) from None
 
 
+def _non_negative_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"{value} is negative")
+    return value
+
+
+def _add_mesh_options(p) -> None:
+    """Options of a bare mesh file (ssr_cl.bare_mesh)."""
+    p.add_argument("--camera", type=_non_negative_int, metavar="N",
+                   help="bare glTF: look through the file's camera N (default: its first, if any)")
+    p.add_argument("--up", default="y", choices=("y", "z"), help="bare mesh: the file's up axis")
+    p.add_argument("--floor", default="none", choices=("mirror", "glossy", "none"),
+                   help="bare mesh: a ground plane under it that shows reflections")
+
+
+def _load(args):
+    """The scene of ``render`` and ``plan``: ``--set`` overrides, the bare-mesh options, the size."""
+    from ssr_cl.overrides import parse_set
+    from ssr_cl.scene import load_scene
+
+    return load_scene(args.scene, parse_set(args.overrides), camera=args.camera, up=args.up,
+                      floor=args.floor).with_size(args.width, args.height)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog=PROG, description="Two-device OpenCL renderer with screen-space reflections.")
     parser.add_argument("--version", action="version", version=f"{PROG} {__version__}")
@@ -143,6 +171,10 @@ def build_parser() -> argparse.ArgumentParser:
                      help=f"EXR compression: {'|'.join(COMPRESSIONS)} (default {RenderSettings.compression})")
     ren.add_argument("--writers", type=_positive_int, default=None,
                      help=f"EXR files written at once by a sequence (default {DEFAULT_WRITERS})")
+    ren.add_argument("--spp", type=_positive_int, default=1, metavar="N",
+                     help="antialiasing: N stratified jittered samples a pixel of the beauty "
+                          "(the G-buffer channels stay those of the pixel centres)")
+    _add_mesh_options(ren)
     _add_place(ren)
 
     pln = sub.add_parser("plan", parents=[common, scene_opts], help="print the compiled frame graph: passes, devices, copies")
@@ -155,6 +187,7 @@ def build_parser() -> argparse.ArgumentParser:
     pln.add_argument("--ssr-method", default=DEFAULT_METHOD, choices=METHODS)
     pln.add_argument("--dot", metavar="FILE", help="also write the graph as Graphviz (- for stdout)")
     pln.add_argument("--aov", metavar="LIST", type=_aov_list, help="the output groups read back (default: all)")
+    _add_mesh_options(pln)
     _add_place(pln)
 
     from ssr_cl.sweep import add_sweep_parser
@@ -226,8 +259,6 @@ def _warn_about(scene) -> None:
 
 def cmd_render(args) -> int:
     from ssr_cl.frames import render_to_files
-    from ssr_cl.overrides import parse_set
-    from ssr_cl.scene import load_scene
     from ssr_cl.settings import RenderSettings
 
     output = Path(args.output)
@@ -243,7 +274,7 @@ def cmd_render(args) -> int:
     farm = FarmOptions.from_args(args)
     if farm is not None:
         return _render_on_cluster(args, output, farm)
-    scene = load_scene(args.scene, parse_set(args.overrides)).with_size(args.width, args.height)
+    scene = _load(args)
     scene.check_path(args.frames)  # an error, if any, is the one line: warnings come after it
     devices, found, roles = _open_roles(args)
     place, roles = _placement(args, found, roles, hybrid=args.mode != "single")
@@ -252,6 +283,7 @@ def cmd_render(args) -> int:
         reference=args.reference or args.reference_spp > 1, reference_spp=args.reference_spp,
         lag=args.lag, half=args.half, adapt=args.adapt, place=place,
         aov=args.aov, **({"compression": args.compression} if args.compression else {}),
+        spp=args.spp,
     )
     if args.preview and "beauty" not in settings.output_groups:
         raise UsageError(f"--preview {args.preview}: needs the beauty group in --aov")
@@ -268,21 +300,18 @@ def cmd_render(args) -> int:
 def _render_on_cluster(args, output: Path, farm) -> int:
     """``render --frames N --workers/--scheduler``: the devices are opened on the workers."""
     from ssr_cl import farm as dask_farm
-    from ssr_cl.scene import load_scene
     from ssr_cl.settings import RenderSettings
 
     if args.trace:
         raise UsageError("--trace: not with --workers/--scheduler (each worker has its own clock)")
-    from ssr_cl.overrides import parse_set
-
     settings = RenderSettings(
         mode=args.mode, ssr_method=args.ssr_method, ssr=_ssr_params(args),
         reference=args.reference or args.reference_spp > 1, reference_spp=args.reference_spp,
-        lag=args.lag, half=args.half, adapt=args.adapt,
+        lag=args.lag, half=args.half, adapt=args.adapt, spp=args.spp,
         aov=args.aov, **({"compression": args.compression} if args.compression else {}),
     )
     dask_farm.check_sequence_settings(settings, args.frames)
-    scene = load_scene(args.scene, parse_set(args.overrides)).with_size(args.width, args.height)
+    scene = _load(args)
     scene.check_path(args.frames)
     dask_farm.render_sequence(scene, settings, dask_farm.DeviceFlags.from_args(args), output, args.frames,
                               farm, preview=args.preview, resume=args.resume)
@@ -292,13 +321,11 @@ def _render_on_cluster(args, output: Path, farm) -> int:
 def cmd_plan(args) -> int:
     from ssr_cl.graph.describe import format_plan, plan_dot
     from ssr_cl.graph.placement import parse_place, policy_placement
-    from ssr_cl.overrides import parse_set
     from ssr_cl.renderer import build_passes, compile_for
-    from ssr_cl.scene import load_scene
     from ssr_cl.settings import RenderSettings
 
     parse_place(args.place)
-    scene = load_scene(args.scene, parse_set(args.overrides)).with_size(args.width, args.height)
+    scene = _load(args)
     devices, found, roles = _open_roles(args)
     hybrid = args.mode == "hybrid"
     place, roles = _placement(args, found, roles, hybrid=hybrid)

@@ -31,7 +31,9 @@ class SceneFeatures:
     shadows: bool  # some light casts shadow rays
     vertex_normals: bool  # some triangle has corner normals that differ from its face normal
     environment: bool  # the environment colour is not black
-    textures: bool = False  # ssr-cl reads no textures: materials are constant per triangle
+    textures: bool = False  # some used material has a texture map (the G-buffer samples them)
+    alpha_mask: bool = False  # some used material is alphaMode MASK (rays skip cut-out texels)
+    emission: bool = False  # some used material emits (an emission image, added to the beauty)
     glossy: bool = False  # some reflective material is rough enough for a cone-traced reflection
 
     def as_dict(self) -> dict:
@@ -45,9 +47,18 @@ def _has_vertex_normals(triangles: np.ndarray, normals: np.ndarray) -> bool:
     return bool((np.abs(normals - face[:, None, :]).max(initial=0.0)) > 1e-4)
 
 
+def _roughness_min(m) -> float:
+    """The smallest roughness a material reaches: its factor, times the metallic-roughness
+    map's smallest G where it has one."""
+    maps = getattr(m, "maps", None)
+    if maps is None or maps.metal_rough is None:
+        return m.roughness
+    return m.roughness * float(maps.metal_rough.pixels[:, :, 1].min())
+
+
 def scene_features(scene, roughness_cutoff: float) -> SceneFeatures:
     used = [scene.materials[i] for i in np.unique(scene.material_ids)]
-    rough = [m.roughness for m in used]
+    rough = [_roughness_min(m) for m in used]
     return SceneFeatures(
         reflective=any(r < roughness_cutoff for r in rough),
         reflective_materials=sum(r < roughness_cutoff for r in rough),
@@ -60,6 +71,10 @@ def scene_features(scene, roughness_cutoff: float) -> SceneFeatures:
         shadows=any(light.shadows for light in scene.lights),
         vertex_normals=_has_vertex_normals(scene.triangles, scene.normals),
         environment=bool(np.any(np.asarray(scene.environment.color) > 0)),
+        textures=getattr(scene, "uvs", None) is not None and any(
+            m.maps is not None and bool(m.maps.textures()) for m in used),
+        alpha_mask=any(m.maps is not None and m.maps.alpha_cutoff >= 0 for m in used),
+        emission=any(m.maps is not None and max(m.maps.emissive_factor) > 0 for m in used),
     )
 
 

@@ -274,6 +274,29 @@ def _complete_frames(output: Path, frames: int, width: int, height: int, groups=
     return done
 
 
+def _frames(renderer, scene, settings, n: int):
+    """(index, Frame) of the sequence; with ``settings.spp > 1`` each frame is antialiased
+    (``ssr_cl.antialias``), its samples rendered synchronously (lag 0) one after another."""
+    if settings.spp <= 1:
+        yield from renderer.frames(n)
+        return
+    from ssr_cl.antialias import render_antialiased
+
+    hybrid = hasattr(renderer, "render_frame")
+    count = [0]
+
+    def one(camera):
+        k = count[0]  # every sample its own frame number (staging slots, SSR jitter)
+        count[0] += 1
+        return renderer.render_frame(k, camera, 0) if hybrid else renderer.render(camera, k)
+
+    try:
+        for index in range(n):
+            yield index, render_antialiased(one, scene.camera_at(index, n), settings.spp)
+    finally:
+        renderer.drain()
+
+
 def render_to_files(scene, settings, roles, output: Path, frames: int = 1, preview=None,
                     trace=None, verbose=False, resume=False, writers: int = 1, depth: int = 1) -> list:
     """Render ``frames`` frames of ``scene`` to ``output`` (numbered when ``frames > 1``).
@@ -337,12 +360,13 @@ def render_to_files(scene, settings, roles, output: Path, frames: int = 1, previ
 def _render_frames(scene, settings, roles, frames, path_of, complete, last, preview, trace, verbose,
                    make_renderer, writers: int, depth: int) -> list:
     renderer = make_renderer(scene, settings, roles)
-    renderer.read_into_ring(min(frames, ring_slots(writers, depth)), half_images(settings))  # a still: 1
+    if settings.spp <= 1:  # antialiased frames are sums of sample frames: read the usual way
+        renderer.read_into_ring(min(frames, ring_slots(writers, depth)), half_images(settings))  # a still: 1
     writer = FrameWriter(settings, roles, renderer.trace, depth=depth, writers=writers)
     written = []
     progress = tqdm(total=frames, desc="frames", unit="frame", disable=frames == 1, file=sys.stderr)
     try:
-        for index, frame in renderer.frames(frames):
+        for index, frame in _frames(renderer, scene, settings, frames):
             if index not in complete:
                 path = path_of(index)
                 png = preview if frames == 1 or not preview else frame_path(preview, index, frames)

@@ -29,7 +29,8 @@ from ssr_cl.ssr_methods import method as ssr_method
 from ssr_cl.stage import Frame
 
 # Images read back for the EXR (docs/channels.md); "ref" only with --reference.
-OUTPUT_IMAGES = ("beauty", "depth", "normal", "position", "albedo", "orm", "material", "direct", "ssr")
+OUTPUT_IMAGES = ("beauty", "depth", "normal", "position", "albedo", "orm", "material", "direct",
+                 "emission", "ssr")
 NO_OUTPUT_IMAGES = ("beauty",)  # --aov with no group: the frame is made, nothing read back
 
 
@@ -40,8 +41,8 @@ def build_passes(scene, settings: RenderSettings, features: SceneFeatures | None
     features = features or scene_features(scene, settings.roughness_cutoff)
     reflects = features.reflective
     passes = {
-        "gbuffer": GBufferPass(),
-        "lighting": LightingPass(scene.lights, scene.environment),
+        "gbuffer": GBufferPass(emission=features.emission),
+        "lighting": LightingPass(scene.lights, scene.environment, with_emission=features.emission),
         "merge": MergePass(scene.environment, with_ssr=reflects, roughness_cutoff=settings.roughness_cutoff),
     }
     if reflects:

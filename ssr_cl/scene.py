@@ -50,6 +50,8 @@ import numpy as np
 
 from ssr_cl.camera import CameraMatrices
 from ssr_cl.errors import SceneError
+from ssr_cl.gltf import material_extras
+from ssr_cl.surface import MaterialMaps, TextureCache, file_maps, mesh_uvs, scene_textures
 
 Vec3 = tuple[float, float, float]
 
@@ -151,7 +153,10 @@ class CameraKey:
 @dataclass(frozen=True)
 class Light:
     """A point light (``position``, intensity falls off as 1/d^2) or a directional light
-    (``direction``, a unit vector pointing from the light). ``shadows``: casts shadow rays."""
+    (``direction``, a unit vector pointing from the light). ``shadows``: casts shadow rays.
+    A "spot" (from a glTF file's KHR_lights_punctual) is a point light with an axis
+    ``direction`` and cone angles in radians (full inside ``inner_cone``, none outside
+    ``outer_cone``)."""
 
     type: str
     position: Vec3
@@ -159,6 +164,8 @@ class Light:
     color: Vec3
     intensity: float
     shadows: bool = False
+    inner_cone: float = 0.0
+    outer_cone: float = math.pi / 4
 
 
 @dataclass(frozen=True)
@@ -170,6 +177,7 @@ class Material:
     roughness: float
     metalness: float
     occlusion: float
+    maps: MaterialMaps | None = None  # textures, emission, alpha mask (ssr_cl.surface)
 
 
 @dataclass(frozen=True)
@@ -190,6 +198,12 @@ class Scene:
     normals: np.ndarray  # (T, 3, 3) float32
     material_ids: np.ndarray  # (T,) int32
     source: str
+    uvs: np.ndarray | None = None  # (T, 3, 2) float32 per-corner UVs (glTF: v down), if any
+
+    @property
+    def textures(self) -> tuple:
+        """Every texture the materials use, once each, in material order."""
+        return scene_textures(self.materials)
 
     @property
     def n_triangles(self) -> int:
@@ -527,7 +541,7 @@ def object_matrix(scale: Vec3, rotate: Vec3, translate: Vec3) -> np.ndarray:
     return m
 
 
-def _transform(corners: np.ndarray, normals: np.ndarray, m: np.ndarray):
+def _transform(corners: np.ndarray, normals: np.ndarray, m: np.ndarray, uvs=None):
     """Apply a 4x4 affine to (T,3,3) corners and (T,3,3) normals (inverse transpose).
 
     A mirroring transform (negative determinant) swaps two corners of every triangle so that
@@ -538,7 +552,8 @@ def _transform(corners: np.ndarray, normals: np.ndarray, m: np.ndarray):
     normals = normals / np.maximum(np.linalg.norm(normals, axis=-1, keepdims=True), 1e-30)
     if np.linalg.det(lin) < 0:
         corners, normals = corners[:, ::-1], normals[:, ::-1]
-    return corners, normals
+        uvs = None if uvs is None else uvs[:, ::-1]
+    return (corners, normals) if uvs is None else (corners, normals, uvs)
 
 
 def _face_normal_corners(corners: np.ndarray) -> np.ndarray:
@@ -608,7 +623,8 @@ def _has_vertex_normals(mesh) -> bool:
         return False
 
 
-def _file_material(mesh, label: str) -> Material | None:
+def _file_material(mesh, label: str, cache: TextureCache | None = None,
+                   extras: dict | None = None) -> Material | None:
     """A glTF metallic-roughness material of a trimesh mesh, read as it is (None if none)."""
     from trimesh.visual.material import PBRMaterial
 
@@ -630,7 +646,10 @@ def _file_material(mesh, label: str) -> Material | None:
     def clamp(x):
         return float(min(max(x, 0.0), 1.0)) if math.isfinite(x) else 1.0
 
-    return Material(name, tuple(clamp(c) for c in base), clamp(rough), clamp(metal), 1.0)
+    from ssr_cl.log import warn
+
+    maps = file_maps(mat, cache or TextureCache(), label, (extras or {}).get(mat.name), warn)
+    return Material(name, tuple(clamp(c) for c in base), clamp(rough), clamp(metal), 1.0, maps)
 
 
 def _is_file(path: Path, where: str) -> bool:
@@ -644,7 +663,7 @@ def _is_file(path: Path, where: str) -> bool:
 def _load_mesh_file(path: Path, where: str):
     """Triangles of every mesh in a file, scene-graph transforms applied.
 
-    Returns a list of (corners, normals, Material | None), one per mesh instance."""
+    Returns a list of (corners, normals, Material | None, uvs | None), one per mesh instance."""
     import trimesh
 
     if not _is_file(path, where):
@@ -664,6 +683,7 @@ def _load_mesh_file(path: Path, where: str):
         kind = path.suffix.lstrip(".").upper() or "mesh"
         raise _fail(where, f"{path.name}: not a readable {kind} file (corrupt or truncated?): {msg}") from None
     parts = []
+    cache, extras = TextureCache(), material_extras(path)
     for node in sorted(loaded.graph.nodes_geometry):  # sorted: a stable material order
         matrix, geom_name = loaded.graph[node]
         mesh = loaded.geometry.get(geom_name)
@@ -687,16 +707,20 @@ def _load_mesh_file(path: Path, where: str):
             vn = vn[faces]
             ok = np.all(np.isfinite(vn), axis=-1) & (np.linalg.norm(vn, axis=-1) > 1e-8)
             normals = np.where(ok[..., None], vn, normals)
+        uvs = mesh_uvs(mesh)
         with np.errstate(all="ignore"):
-            corners, normals = _transform(corners, normals, np.asarray(matrix, dtype=np.float64))
-        parts.append((corners, normals, _file_material(mesh, f"{path.stem}.{geom_name}")))
+            corners, normals, *uv = _transform(corners, normals, np.asarray(matrix, dtype=np.float64),
+                                               uvs)
+        parts.append((corners, normals, _file_material(mesh, f"{path.stem}.{geom_name}", cache, extras),
+                      uv[0] if uv else None))
     if not parts:
         raise _fail(where, f"{path.name}: no triangle meshes in the file")
     return parts
 
 
-def _clean(corners: np.ndarray, normals: np.ndarray, where: str):
-    """float32 arrays with degenerate triangles dropped; errors on non-finite data."""
+def _clean(corners: np.ndarray, normals: np.ndarray, where: str, uvs=None):
+    """float32 arrays with degenerate triangles dropped; errors on non-finite data. With
+    ``uvs``, returns them too (the kept triangles')."""
     c32 = corners.astype(np.float32)
     if not np.all(np.isfinite(c32)):
         raise _fail(where, "non-finite vertex (NaN, inf or out of float32 range)")
@@ -712,6 +736,8 @@ def _clean(corners: np.ndarray, normals: np.ndarray, where: str):
     bad = ~np.all(np.isfinite(n), axis=-1) | (np.linalg.norm(n, axis=-1) < 1e-8)
     n = np.where(bad[..., None], face, n)
     n = n / np.linalg.norm(n, axis=-1, keepdims=True)
+    if uvs is not None:
+        return c32[keep], n.astype(np.float32), np.asarray(uvs, np.float32)[keep]
     return c32[keep], n.astype(np.float32)
 
 
@@ -785,18 +811,20 @@ def _parse_object(obj: dict, where: str, base_dir: Path, table: _MaterialTable):
             raise _fail(f"{where}.material", f"unknown material {name!r}")
 
     if primitive:
-        parts = [(*_primitive(primitive, obj, where), None)]
+        parts = [(*_primitive(primitive, obj, where), None, None)]
     else:
         if Path(mesh).suffix.lower() not in MESH_SUFFIXES:
             raise _fail(f"{where}.mesh", f"{mesh!r} is neither a primitive (box, sphere, plane, "
                         f"cylinder) nor a mesh file ({', '.join(MESH_SUFFIXES)})")
         parts = _load_mesh_file(base_dir / mesh, f"{where}.mesh")
 
-    out_c, out_n, out_m = [], [], []
-    for corners, normals, file_mat in parts:
+    out_c, out_n, out_m, out_uv = [], [], [], []
+    for corners, normals, file_mat, uvs in parts:
+        if uvs is None:
+            uvs = np.zeros(corners.shape[:2] + (2,))
         with np.errstate(all="ignore"):  # overflow becomes inf, which _clean reports
-            corners, normals = _transform(corners, normals, matrix)
-            corners, normals = _clean(corners, normals, where)
+            corners, normals, uvs = _transform(corners, normals, matrix, uvs)
+            corners, normals, uvs = _clean(corners, normals, where, uvs)
         if mat_index is not None:
             mi = mat_index
         elif file_mat is not None:
@@ -806,7 +834,8 @@ def _parse_object(obj: dict, where: str, base_dir: Path, table: _MaterialTable):
         out_c.append(corners)
         out_n.append(normals)
         out_m.append(np.full(len(corners), mi, dtype=np.int32))
-    return np.concatenate(out_c), np.concatenate(out_n), np.concatenate(out_m)
+        out_uv.append(uvs)
+    return np.concatenate(out_c), np.concatenate(out_n), np.concatenate(out_m), np.concatenate(out_uv)
 
 
 def framed_camera(triangles: np.ndarray, fov_y: float | None = None) -> Camera:
@@ -875,20 +904,26 @@ def scene_from_dict(data: dict, source: str = "<scene>", base_dir: Path | str = 
     triangles = np.ascontiguousarray(np.concatenate([p[0] for p in parts]), dtype=np.float32)
     normals = np.ascontiguousarray(np.concatenate([p[1] for p in parts]), dtype=np.float32)
     material_ids = np.ascontiguousarray(np.concatenate([p[2] for p in parts]), dtype=np.int32)
+    uvs = None
+    if scene_textures(table.materials):
+        uvs = np.ascontiguousarray(np.concatenate([p[3] for p in parts]), dtype=np.float32)
+        uvs.setflags(write=False)
     if not has_camera:
         camera = framed_camera(triangles)
         _check_float32_camera(camera, f"{src}: the camera framing the scene")
     for a in (triangles, normals, material_ids):
         a.setflags(write=False)
     return Scene(camera, path, environment, lights, tuple(table.materials), triangles, normals,
-                 material_ids, source)
+                 material_ids, source, uvs)
 
 
-def load_scene(path: str | Path, overrides: Mapping[str, Any] | None = None) -> Scene:
-    """Load a TOML scene file, or a bare mesh file (.glb/.gltf/.obj/.ply) with a framed
-    default camera, a default light and the default environment. ``overrides``
-    (``{"materials.floor.roughness": 0.1}``, ``--set``; ``ssr_cl.overrides``) change the parsed
-    file before it is checked."""
+def load_scene(path: str | Path, overrides: Mapping[str, Any] | None = None, camera: int | None = None,
+               up: str = "y", floor: str = "none") -> Scene:
+    """Load a TOML scene file, or a bare mesh file (.glb/.gltf/.obj/.ply): its own glTF
+    camera and lights, else a framed default camera and a default light, and the default
+    environment. ``overrides`` (``{"materials.floor.roughness": 0.1}``, ``--set``;
+    ``ssr_cl.overrides``) change the parsed file before it is checked; ``camera``, ``up`` and
+    ``floor`` are for bare mesh files (``ssr_cl.bare_mesh.mesh_scene``)."""
     from ssr_cl.overrides import apply_overrides
 
     overrides = dict(overrides or {})
@@ -900,10 +935,8 @@ def load_scene(path: str | Path, overrides: Mapping[str, Any] | None = None) -> 
                              f"({', '.join(MESH_SUFFIXES)})")
         raise SceneError(f"{src}: file not found")
     if path.suffix.lower() in MESH_SUFFIXES:
-        data = {"objects": [{"mesh": path.name}], "lights": [dict(MESH_FILE_LIGHT)]}
-        data = apply_overrides(data, overrides, src)
         try:
-            return scene_from_dict(data, src, path.parent)
+            return _mesh_file_scene(path, camera, up, floor, overrides)
         except SceneError as e:  # the user gave a mesh, not objects[0]: say it of the file
             text = str(e)
             for inner in (f"{src}: objects[0].mesh: {path.name}: ", f"{src}: objects[0].mesh: ",
@@ -911,6 +944,9 @@ def load_scene(path: str | Path, overrides: Mapping[str, Any] | None = None) -> 
                 if text.startswith(inner):
                     raise SceneError(f"{src}: {text[len(inner):]}") from None
             raise
+    if camera is not None or up != "y" or floor != "none":
+        raise SceneError(f"{src}: --camera, --up and --floor are for bare mesh files; a scene file "
+                         "sets its camera, orientation and objects itself")
     try:
         with open(path, "rb") as f:
             data = tomllib.load(f)
@@ -923,3 +959,51 @@ def load_scene(path: str | Path, overrides: Mapping[str, Any] | None = None) -> 
     except OSError as e:
         raise SceneError(f"{src}: cannot read: {e.strerror}") from None
     return scene_from_dict(apply_overrides(data, overrides, src), src, path.parent)
+
+
+def _mesh_file_scene(path: Path, camera: int | None, up: str, floor: str,
+                     overrides: Mapping[str, Any] | None = None) -> Scene:
+    """A bare mesh file as a scene (what ``ssr_cl.bare_mesh`` reads, assembled here); the
+    ``--set`` overrides apply to its one object and default light."""
+    from ssr_cl import bare_mesh
+    from ssr_cl.overrides import apply_overrides
+
+    src = str(path)
+    bare_mesh.check_options(src, up, floor)
+    obj = {"mesh": path.name}
+    if up == "z":
+        obj["rotate"] = [-90.0, 0.0, 0.0]  # +Z to +Y (bare_mesh.Z_UP_TO_Y_UP)
+    cams, file_lights = bare_mesh.file_view(path, up)
+    shadows = floor != "none"
+    default_light = [dict(MESH_FILE_LIGHT, shadows=shadows)] if not file_lights else []
+    data = apply_overrides({"objects": [obj], "lights": default_light}, dict(overrides or {}), src)
+    scene = scene_from_dict(data, src, path.parent)
+    if file_lights:  # spot cones are not TOML keys: made here
+        vec = lambda v: tuple(float(x) for x in v)  # noqa: E731
+        lights = tuple(
+            Light(fl["type"], vec(fl["position"]) if fl["type"] != "directional" else (0.0, 0.0, 0.0),
+                  vec(fl["direction"]) if fl["type"] != "point" else (0.0, -1.0, 0.0),
+                  fl["color"], fl["intensity"], shadows, fl.get("inner_cone", 0.0),
+                  fl.get("outer_cone", math.pi / 4))
+            for fl in file_lights)
+        scene = dataclasses.replace(scene, lights=lights)
+    d = DEFAULTS["camera"]
+    view = bare_mesh.view_camera(src, cams, camera, scene.triangles, d["width"], d["height"])
+    if view is not None:
+        scene = dataclasses.replace(scene, camera=Camera(**view))
+    if floor == "none":
+        return scene
+    corners, normals, m = bare_mesh.floor_triangles(scene.triangles, floor)
+    materials = scene.materials + (Material(**m),)
+    uvs = None if scene.uvs is None else np.concatenate([scene.uvs, np.zeros((2, 3, 2), np.float32)])
+    arrays = {"triangles": np.concatenate([scene.triangles, corners]),
+              "normals": np.concatenate([scene.normals, normals]),
+              "material_ids": np.concatenate([scene.material_ids, np.full(2, len(materials) - 1, np.int32)]),
+              "uvs": uvs}
+    for a in arrays.values():
+        if a is not None:
+            a.setflags(write=False)
+    if view is None:  # frame the mesh, not the floor; the far plane reaches the floor's edge
+        framed = framed_camera(scene.triangles)
+        scene = dataclasses.replace(scene, camera=dataclasses.replace(framed, far=framed.far * 20.0))
+    return dataclasses.replace(scene, materials=materials, **arrays)

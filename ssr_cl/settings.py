@@ -33,6 +33,7 @@ class RenderSettings:
     place: tuple[tuple[str, str], ...] = ()  # (pass, device key) of --place; the rest on main
     aov: tuple[str, ...] | None = None  # output groups written and read back (--aov); None: all
     compression: str = "zip"  # EXR compression (--compression)
+    spp: int = 1  # --spp: jittered samples a pixel of the beauty (ssr_cl.antialias)
 
     def __post_init__(self):
         if self.mode not in MODES:
@@ -56,6 +57,11 @@ class RenderSettings:
     def output_groups(self) -> tuple[str, ...]:
         """The ``--aov`` groups this render writes (all of them by default)."""
         return _aov.resolve(self.aov, self.reference)
+        if isinstance(self.spp, bool) or not isinstance(self.spp, int) or not 1 <= self.spp <= 4096:
+            raise UsageError(f"--spp {self.spp}: choose an integer from 1 to 4096")
+        if self.spp > 1 and (self.mode == "auto" or self.adapt or self.lag == 1):
+            raise UsageError("--spp renders every frame synchronously: it does not go with "
+                             "--mode auto, --adapt or --lag 1")
 
     @property
     def placement(self) -> dict[str, str]:
