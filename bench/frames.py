@@ -110,6 +110,9 @@ def main(argv=None) -> int:
     ap.add_argument("--exr-threads", type=int, default=0, help="OpenEXR's thread pool (0: none)")
     ap.add_argument("--rounds", type=int, default=1,
                     help="run every (output, schedule) this many times, interleaved; medians across rounds")
+    ap.add_argument("--loads", default="1",
+                    help="comma list of light multipliers K (the paper's load knob: every light K "
+                         "times at intensity / K, shadows on; bench.hybrid_load.loaded_scene)")
     ap.add_argument("--quick", action="store_true", help="CI: 96x54, 6 frames")
     ap.add_argument("--json")
     args = ap.parse_args(argv)
@@ -139,7 +142,14 @@ def main(argv=None) -> int:
     compression = args.compression or RenderSettings.compression
     found = devices.list_devices()
     roles = devices.choose_roles(found, args.main, args.ssr)
-    scene = load_scene(args.scene).with_size(args.width, args.height)
+    from bench.hybrid_load import loaded_scene
+
+    loads = [int(k) for k in args.loads.split(",") if k.strip()]
+    if not loads or min(loads) < 1:
+        ap.error(f"--loads {args.loads!r}: positive whole numbers")
+    base = load_scene(args.scene).with_size(args.width, args.height)
+    scenes = {k: base if k == 1 else loaded_scene(base, k) for k in loads}
+    scene = base
     print(f"main {roles.main.label}, ssr {roles.ssr.label}; {scene.n_triangles} triangles, "
           f"{args.width}x{args.height}, {args.frames} frames, {writers} writers, {compression}", file=sys.stderr)
     start = time.perf_counter()
@@ -147,13 +157,15 @@ def main(argv=None) -> int:
     rounds: dict = {}
     with tempfile.TemporaryDirectory(prefix="bench_frames") as folder:
         for _ in range(max(1, args.rounds)):
-            for output in outputs:
-                for name in schedules:
-                    mode, lag = SCHEDULES[name]
-                    settings = RenderSettings(mode=mode, lag=lag, aov=OUTPUTS[output], compression=compression,
-                                              half=args.half)
-                    rounds.setdefault(f"{output} {name}", []).append(
-                        run_schedule(scene, settings, roles, args.frames, folder, writers, args.exr_threads))
+            for k, scene in scenes.items():
+                for output in outputs:
+                    for name in schedules:
+                        mode, lag = SCHEDULES[name]
+                        settings = RenderSettings(mode=mode, lag=lag, aov=OUTPUTS[output], compression=compression,
+                                                  half=args.half)
+                        key = f"{output} {name}" if len(loads) == 1 else f"K={k} {output} {name}"
+                        rounds.setdefault(key, []).append(
+                            run_schedule(scene, settings, roles, args.frames, folder, writers, args.exr_threads))
     for key, runs in rounds.items():  # medians across rounds; the ratio of the medians
         r = dict(runs[0])
         for field in [f for f, v in runs[0].items() if isinstance(v, (int, float)) and f != "over_ideal"]:
@@ -171,13 +183,13 @@ def main(argv=None) -> int:
         "devices": {"main": roles.main.label, "ssr": roles.ssr.label, "reason": roles.reason},
         "device_info": info, "cpu_split": args.cpu_split,
         "scene": args.scene, "size": [args.width, args.height], "frames": args.frames, "warmup": WARMUP,
-        "rounds": max(1, args.rounds), "writers": writers, "compression": compression, "half": args.half, "exr_threads": args.exr_threads,
+        "rounds": max(1, args.rounds), "loads": loads, "writers": writers, "compression": compression, "half": args.half, "exr_threads": args.exr_threads,
         "results": results,
         "seconds": time.perf_counter() - start, "host": host_info(),
     }
-    print(f"{'run':<14} {'period':>8} {'total':>8} {'main':>8} {'ssr':>8} {'readback':>9} {'ideal':>8} {'/ideal':>7}")
+    print(f"{'run':<22} {'period':>8} {'total':>8} {'main':>8} {'ssr':>8} {'readback':>9} {'ideal':>8} {'/ideal':>7}")
     for name, r in results.items():
-        print(f"{name:<14} {r['period_ms']:8.2f} {r['total_ms']:8.2f} {r['main_stage_ms']:8.2f} "
+        print(f"{name:<22} {r['period_ms']:8.2f} {r['total_ms']:8.2f} {r['main_stage_ms']:8.2f} "
               f"{r['ssr_stage_ms']:8.2f} {r.get('readback', 0.0):9.2f} {r['ideal_ms']:8.2f} "
               f"{(r['over_ideal'] or float('nan')):7.3f}")
     if args.json:
