@@ -33,8 +33,7 @@ on screen (``ref.A > 0.5``, as the sweep decides it):
 off, yellow visible in the reference but missed, blue found where the reference is off screen.
 
 The issue's targets: on glossy_corridor and heavy, ``off_share`` <= 1 % and ``coverage`` >= 90 %.
-Images are 480x270 (``--quick``: 240x135), or the scene's own size when smaller; ``--width``
-and ``--height`` together give the size exactly.
+Images are 480x270 (``--quick``: 240x135), or the scene's own size when smaller.
 """
 
 from __future__ import annotations
@@ -96,7 +95,7 @@ def measure_scene(path, device, params, methods, size, repeats, warmup) -> dict:
 
     scene = load_scene(path)
     w, h = scene.camera.width, scene.camera.height
-    if w * h > size[0] * size[1] or exact_size:
+    if w * h > size[0] * size[1]:
         w, h = size
     scene = scene.with_size(w, h)
     t0 = time.perf_counter()
