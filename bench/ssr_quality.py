@@ -32,6 +32,11 @@ on screen (``ref.A > 0.5``, as the sweep decides it):
 ``ref`` (rgb times A) and a map of the near-mirror pixels: green found and right, red found and
 off, yellow visible in the reference but missed, blue found where the reference is off screen.
 
+``--reference-spp N`` (N > 1) adds the *glossy error*: the tone-mapped RMSE over glossy pixels
+(roughness above 0.2 and under the cut-off) where SSR and a GGX reference of N rays a pixel
+both see a hit, for the default method with cone-traced colour and with the mirror ray's
+colour (``--set`` applies to both).
+
 The issue's targets: on glossy_corridor and heavy, ``off_share`` <= 1 % and ``coverage`` >= 90 %.
 Images are 480x270 (``--quick``: 240x135), or the scene's own size when smaller.
 """
@@ -86,8 +91,44 @@ def quality(images, out, near_mirror: float = NEAR_MIRROR, off: float = OFF, con
     }
 
 
-def measure_scene(path, device, params, methods, size, repeats, warmup) -> dict:
-    """Render ``path`` once with the reference, then each method's SSR at ``params``."""
+def glossy_error(images, ref, near_mirror: float = NEAR_MIRROR) -> dict:
+    """Tone-mapped RMSE of the SSR colour of a frame's *glossy* pixels (roughness above
+    ``near_mirror`` and under the SSR cut-off) where both SSR and the GGX reference see a hit
+    on screen (confidence > 0.5, ``ref.A`` > 0.5), against that reference (``ref`` of a render
+    with ``--reference-spp N``)."""
+    import numpy as np
+
+    from ssr_cl.sweep import tonemap
+
+    rough, depth = images["orm"][1], images["depth"]
+    ssr = images["ssr"].astype(np.float64)
+    pool = np.isfinite(depth) & (depth > 0) & (rough > near_mirror) & (rough < 0.6) & (ref[3] > 0.5) & (ssr[3] > 0.5)
+    if not pool.any():
+        return {"glossy_pixels": 0, "glossy_rmse": None}
+    d = tonemap(ssr[:3]) - tonemap(ref[:3])
+    return {"glossy_pixels": int(pool.sum()), "glossy_rmse": float(np.sqrt(np.mean(d[:, pool] ** 2)))}
+
+
+def measure_glossy(scene, device, params, spp: int) -> dict:
+    """The glossy error (``glossy_error``) of the default method with cone tracing on and off,
+    against one GGX reference of ``spp`` rays a pixel."""
+    from ssr_cl.renderer import SingleDeviceRenderer
+    from ssr_cl.settings import RenderSettings
+
+    out = {}
+    ref = None
+    for cone in (True, False):
+        frame = SingleDeviceRenderer(device, scene, RenderSettings(reference=True, reference_spp=spp,
+                                                                   ssr=params, cone=cone)).render()
+        ref = frame.images["ref"] if ref is None else ref
+        out["cone" if cone else "mirror_colour"] = glossy_error(frame.images, ref)
+    out["reference_spp"] = spp
+    return out
+
+
+def measure_scene(path, device, params, methods, size, repeats, warmup, reference_spp: int = 0) -> dict:
+    """Render ``path`` once with the reference, then each method's SSR at ``params``; with
+    ``reference_spp`` > 1 also the glossy error of the default method (``measure_glossy``)."""
     from ssr_cl.renderer import SingleDeviceRenderer
     from ssr_cl.scene import load_scene
     from ssr_cl.settings import RenderSettings
@@ -114,6 +155,8 @@ def measure_scene(path, device, params, methods, size, repeats, warmup) -> dict:
         q.update(off_floor=quality(frame.images, conv)["off_share"], ssr_ms=statistics.median(samples),
                  samples_ms=samples)
         result["methods"][method] = q
+    if reference_spp > 1:
+        result["glossy"] = measure_glossy(scene, device, params, reference_spp)
     return result, frame, runner
 
 
@@ -171,6 +214,8 @@ def main(argv=None) -> int:
                     help="an SsrParams field away from its default (repeatable)")
     ap.add_argument("--device", metavar="SPEC", help="the device (default: the main device)")
     ap.add_argument("--pictures", metavar="DIR", help="write a picture a scene (module docstring)")
+    ap.add_argument("--reference-spp", type=int, default=0, metavar="N",
+                    help="also the glossy error against a GGX reference of N rays a pixel (0: not)")
     args = ap.parse_args(argv)
 
     from bench.common import device_info, host_info, print_table, write_json
@@ -189,7 +234,13 @@ def main(argv=None) -> int:
     rows, scenes = [], {}
     for name in [s.strip() for s in args.scenes.split(",") if s.strip()]:
         res, frame, runner = measure_scene(ROOT / "scenes" / f"{name}.toml", device, params, methods,
-                                           size, repeats, 0 if args.quick else 1)
+                                           size, repeats, 0 if args.quick else 1, args.reference_spp)
+        if "glossy" in res:
+            g = res["glossy"]
+            fmt = lambda v: "n/a" if v is None else f"{v:.4f}"
+            print(f"ssr_quality: {name} glossy pixels {g['cone']['glossy_pixels']}: RMSE vs GGX reference "
+                  f"({g['reference_spp']} spp) cone {fmt(g['cone']['glossy_rmse'])}, "
+                  f"mirror-ray colour {fmt(g['mirror_colour']['glossy_rmse'])}", file=sys.stderr)
         scenes[name] = res
         if args.pictures:
             Path(args.pictures).mkdir(parents=True, exist_ok=True)
