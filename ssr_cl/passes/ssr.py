@@ -3,7 +3,12 @@
 Reads only the pack outputs (``ssr_cl.passes.pack``) and the camera, writes ``ssr``: 4 half
 planes, reflected radiance rgb (the lit colour at the hit pixel) and confidence in [0, 1],
 8 bytes a pixel back to the main device. ``SsrPass(method="linear")`` is the paper's view-space
-march (RayStepLength, MaxDistance); ``method="dda"`` is McGuire & Mara's screen-space DDA.
+march (RayStepLength, MaxDistance); ``method="dda"`` is McGuire & Mara's screen-space DDA;
+``method="hiz"`` (the command line's default) traverses the min-max depth pyramid ``ssr_hiz``
+that the ``hiz`` pass builds on the same device (``ssr_cl.passes.hiz``), which it then also
+reads. ``cone=True`` (scenes with glossy reflective materials) reads the colour pyramid
+``ssr_color_mips`` (the ``mips`` pass) over each glossy pixel's reflection cone instead of the
+hit pixel's colour (``-DSSR_CONE=1``).
 
 ``SsrPass(debug=True)`` builds the kernel with ``-DSSR_WRITE_DEBUG=1`` and adds the debug
 outputs ``ssr_status`` (int32, the ``STATUS_*`` codes below), ``ssr_hit_px`` (2 float32 planes,
