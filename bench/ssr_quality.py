@@ -38,7 +38,8 @@ both see a hit, for the default method with cone-traced colour and with the mirr
 colour (``--set`` applies to both).
 
 The issue's targets: on glossy_corridor and heavy, ``off_share`` <= 1 % and ``coverage`` >= 90 %.
-Images are 480x270 (``--quick``: 240x135), or the scene's own size when smaller.
+Images are 480x270 (``--quick``: 240x135), or the scene's own size when smaller; ``--width``
+and ``--height`` together give the size exactly.
 """
 
 from __future__ import annotations
@@ -126,7 +127,8 @@ def measure_glossy(scene, device, params, spp: int) -> dict:
     return out
 
 
-def measure_scene(path, device, params, methods, size, repeats, warmup, reference_spp: int = 0) -> dict:
+def measure_scene(path, device, params, methods, size, repeats, warmup, reference_spp: int = 0,
+                  exact_size: bool = False) -> dict:
     """Render ``path`` once with the reference, then each method's SSR at ``params``; with
     ``reference_spp`` > 1 also the glossy error of the default method (``measure_glossy``)."""
     from ssr_cl.renderer import SingleDeviceRenderer
@@ -136,7 +138,7 @@ def measure_scene(path, device, params, methods, size, repeats, warmup, referenc
 
     scene = load_scene(path)
     w, h = scene.camera.width, scene.camera.height
-    if w * h > size[0] * size[1]:
+    if w * h > size[0] * size[1] or exact_size:
         w, h = size
     scene = scene.with_size(w, h)
     t0 = time.perf_counter()
@@ -234,7 +236,8 @@ def main(argv=None) -> int:
     rows, scenes = [], {}
     for name in [s.strip() for s in args.scenes.split(",") if s.strip()]:
         res, frame, runner = measure_scene(ROOT / "scenes" / f"{name}.toml", device, params, methods,
-                                           size, repeats, 0 if args.quick else 1, args.reference_spp)
+                                           size, repeats, 0 if args.quick else 1, args.reference_spp,
+                                           exact_size=bool(args.width and args.height))
         if "glossy" in res:
             g = res["glossy"]
             fmt = lambda v: "n/a" if v is None else f"{v:.4f}"
