@@ -48,6 +48,20 @@ def grid1m(side: int = 708) -> np.ndarray:
 SCENES = {"icosphere7": icosphere7, "soup1m": soup1m, "grid1m": grid1m}
 
 
+def make_scene(name: str) -> np.ndarray:
+    """Triangles of a scene name: one of ``SCENES``, or ``soup<N>[k|m]`` (a soup of N small
+    random triangles of the same kind as ``soup1m``, e.g. ``soup300k``, ``soup5m``)."""
+    if name in SCENES:
+        return SCENES[name]()
+    if name.startswith("soup"):
+        num = name[4:].lower()
+        mult = {"k": 1_000, "m": 1_000_000}.get(num[-1:], 1)
+        num = num[:-1] if mult != 1 else num
+        if num.isdigit() and int(num) > 0:
+            return soup1m(int(num) * mult)
+    raise SystemExit(f"bvh_build: unknown scene {name!r} (one of {', '.join(SCENES)}, soup<N>[k|m])")
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeats", type=int, default=3)
@@ -59,7 +73,7 @@ def main(argv=None) -> int:
 
     results = []
     for name in args.scenes.split(","):
-        tris = SCENES[name]()
+        tris = make_scene(name)
         times = []
         for _ in range(args.repeats):
             t0 = time.perf_counter()

@@ -1,4 +1,4 @@
-"""Binned-SAH BVH build in numpy, flattened nodes, and a numpy reference traversal.
+"""Binned-SAH BVH build (compiled), flattened nodes, and a numpy reference traversal.
 
 Node layout (docs/architecture.md, "BVH"): ``NODE_DTYPE`` is 32 bytes, matching
 ``struct BvhNode { float bmin[3]; int left_first; float bmax[3]; int count; }``.
@@ -6,10 +6,11 @@ Node layout (docs/architecture.md, "BVH"): ``NODE_DTYPE`` is 32 bytes, matching
 ``count == 0`` is an inner node whose children are ``left_first`` and ``left_first + 1``.
 The root is node 0; a one-triangle scene is a single root leaf.
 
-The build is breadth-first: every node of one level is processed at once with segmented
-numpy operations (``reduceat`` over the contiguous triangle ranges of the nodes,
-``bincount`` / ``minimum.at`` over ``(node, bin)`` keys), so the Python loop runs once a
-level, never once a node.
+The build (``ssr_cl.bvh_build``, compiled with numba) is top-down and depth first, in place
+over contiguous triangle ranges: a node of ``n`` triangles costs one bounds pass, one binning
+pass over the three axes and one partition pass, ``O(n)``; the whole build is
+``O(T * mean leaf depth)``, which ``BVH.triangle_visits`` counts. Nodes come out in
+depth-first order (children still adjacent, after their parent).
 
 Depth bound
 -----------
@@ -42,6 +43,7 @@ __all__ = [
     "STACK_SIZE",
     "BVH",
     "build_bvh",
+    "sah_cost",
     "validate",
     "intersect_brute",
     "intersect_bvh_numpy",
@@ -78,6 +80,8 @@ class BVH:
     leaf_count: int
     leaf_size_max: int
     leaf_size_mean: float
+    node_visits: int = 0  # nodes the build processed (every node once)
+    triangle_visits: int = 0  # sum over processed nodes of their triangle count: the work
 
     @property
     def node_count(self) -> int:
@@ -95,105 +99,6 @@ def _as_triangles(triangles) -> np.ndarray:
     return tris
 
 
-def _median_depth(n: np.ndarray, leaf: int) -> np.ndarray:
-    """``k(n)``: median splits needed to bring ``n`` triangles to leaves of ``<= leaf``."""
-    m = (n.astype(np.int64) + leaf - 1) // leaf
-    k = np.zeros(m.shape, np.int64)
-    big = m > 1
-    k[big] = np.floor(np.log2((m[big] - 1).astype(np.float64))).astype(np.int64) + 1
-    return k
-
-
-def _half_area(lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
-    d = hi.astype(np.float64) - lo.astype(np.float64)
-    return d[..., 0] * d[..., 1] + d[..., 1] * d[..., 2] + d[..., 2] * d[..., 0]
-
-
-def _half_area32(lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
-    """Half surface area of boxes stored as ``(3, ...)`` float32 component planes."""
-    d = hi - lo
-    return d[0] * d[1] + d[1] * d[2] + d[2] * d[0]
-
-
-def _sweeps(op, x: np.ndarray):
-    """Prefix and suffix ``op``-scans of ``(3, B, A)`` bin boxes for the ``B - 1`` splits.
-
-    ``left[:, s]`` combines bins ``[0, s]``, ``right[:, s]`` bins ``[s + 1, B)``. A loop over
-    bins of whole-plane ufunc calls: ``ufunc.accumulate`` along a middle axis is ~10x slower.
-    """
-    nb = x.shape[1]
-    left = np.empty((3, nb - 1) + x.shape[2:], x.dtype)
-    right = np.empty_like(left)
-    left[:, 0] = x[:, 0]
-    for i in range(1, nb - 1):
-        op(left[:, i - 1], x[:, i], out=left[:, i])
-    right[:, nb - 2] = x[:, nb - 1]
-    for i in range(nb - 3, -1, -1):
-        op(right[:, i + 1], x[:, i + 1], out=right[:, i])
-    return left, right
-
-
-def _binned_sah(W, seg, cnt, cmin, cmax, B):
-    """Best binned-SAH split of every node of a level, searched on all three axes.
-
-    ``W`` is the ``(9, n)`` working set of the nodes' triangles (grouped by node, ``seg`` the
-    node of each), ``cnt``/``cmin``/``cmax`` per node. Returns per node the SAH cost
-    ``A_L * N_L + A_R * N_R`` of the best split (``inf`` when no axis separates the
-    centroids), its axis, its bin ``s`` (left = bins ``[0, s]``), ``N_L``; and the ``(3, n)``
-    bin of every triangle on every axis.
-    """
-    A = cnt.size
-    n = seg.size
-    ext = cmax.astype(np.float64) - cmin
-    scale = np.where(ext > 0, B / ext, 0.0)
-    scale[~np.isfinite(scale) | (scale > 1e37)] = 0.0
-    scale32 = scale.astype(np.float32)
-    best_cost = np.full(A, np.inf)
-    best_axis = np.zeros(A, np.int64)
-    best_split = np.zeros(A, np.int64)
-    best_nl = np.zeros(A, np.int64)
-    bins = np.empty((3, n), np.int16 if B < 2**15 else np.int32)
-    ar = np.arange(A)
-    segB = seg * B
-    for a in range(3):
-        b = (W[6 + a] - np.repeat(cmin[:, a], cnt)) * np.repeat(scale32[:, a], cnt)
-        bi = b.astype(np.intp)
-        np.minimum(bi, B - 1, out=bi)
-        np.maximum(bi, 0, out=bi)
-        bins[a] = bi
-        # node-major keys: the working set is grouped by node, so the scatters below walk
-        # the tables in order (cache friendly); the sweeps then want bin-major planes.
-        key = segB + bi
-        bc = np.bincount(key, minlength=A * B).reshape(A, B).T
-        blo = np.full((3, A * B), np.inf, np.float32)
-        bhi = np.full((3, A * B), -np.inf, np.float32)
-        for j in range(3):
-            np.minimum.at(blo[j], key, W[j])
-            np.maximum.at(bhi[j], key, W[3 + j])
-        blo = np.ascontiguousarray(blo.reshape(3, A, B).transpose(0, 2, 1))
-        bhi = np.ascontiguousarray(bhi.reshape(3, A, B).transpose(0, 2, 1))
-        lc = np.cumsum(bc, axis=0)[:-1]  # (B - 1, A)
-        rc = cnt - lc
-        llo, rlo = _sweeps(np.minimum, blo)
-        lhi, rhi = _sweeps(np.maximum, bhi)
-        cost = _half_area32(llo, lhi) * lc + _half_area32(rlo, rhi) * rc
-        cost[(lc == 0) | (rc == 0) | ~np.isfinite(cost)] = np.inf
-        s = np.argmin(cost, axis=0)
-        c = cost[s, ar]
-        better = c < best_cost
-        best_cost[better] = c[better]
-        best_axis[better] = a
-        best_split[better] = s[better]
-        best_nl[better] = lc[s, ar][better]
-    return best_cost, best_axis, best_split, best_nl, bins
-
-
-def _chosen_bin(bins, axis, seg):
-    """The bin of each triangle on its node's chosen axis."""
-    ax = axis[seg]
-    return np.where(ax == 0, bins[0], np.where(ax == 1, bins[1], bins[2]))
-
-
 def build_bvh(
     triangles,
     max_leaf_size: int = 4,
@@ -206,15 +111,17 @@ def build_bvh(
     ``<= max_sah_leaf`` (default ``4 * max_leaf_size``) and no binned split beats the SAH cost
     of a leaf. Splits are searched on all three axes over ``bins`` centroid bins; a node whose
     centroids all coincide, or whose best split would break the depth bound, is split at the
-    median of its range.
+    middle of its range. The loops run compiled (``ssr_cl.bvh_build``, numba).
     """
+    from ssr_cl.bvh_build import build_arrays
+
     t0 = time.perf_counter()
     tris = _as_triangles(triangles)
     T = tris.shape[0]
     if T == 0:
         raise ValueError("cannot build a BVH over zero triangles")
-    if T >= 2**31 - 1:
-        raise ValueError("too many triangles for int32 indices")
+    if T >= 2**30:
+        raise ValueError("too many triangles for int32 node indices")
     L = int(max_leaf_size)
     B = int(bins)
     if L < 1:
@@ -223,140 +130,22 @@ def build_bvh(
         raise ValueError("bins must be >= 2")
     cap = 4 * L if max_sah_leaf is None else max(int(max_sah_leaf), L)
 
-    # Working set, structure of arrays: rows 0-2 box min, 3-5 box max, 6-8 box centre.
-    W = np.empty((9, T), np.float32)
-    for j in range(3):
-        x = tris[:, :, j]
-        np.minimum(np.minimum(x[:, 0], x[:, 1]), x[:, 2], out=W[j])
-        np.maximum(np.maximum(x[:, 0], x[:, 1]), x[:, 2], out=W[3 + j])
-    if not (np.isfinite(W[0:3]).all() and np.isfinite(W[3:6]).all()):
+    lo = tris.min(axis=1)
+    hi = tris.max(axis=1)
+    if not (np.isfinite(lo).all() and np.isfinite(hi).all()):
         raise ValueError("triangles contain NaN or infinite coordinates")
-    for j in range(3):
-        W[6 + j] = (W[j].astype(np.float64) + W[3 + j]) * 0.5
-    tid = np.arange(T, dtype=np.int32)
+    c = ((lo.astype(np.float64) + hi) * 0.5).astype(np.float32)
 
-    max_nodes = 2 * T - 1
-    n_bmin = np.empty((max_nodes, 3), np.float32)
-    n_bmax = np.empty((max_nodes, 3), np.float32)
-    n_lf = np.empty(max_nodes, np.int32)
-    n_cnt = np.empty(max_nodes, np.int32)
-    order = np.empty(T, np.int32)
-
-    # Active nodes of the current level: ids, first BVH slot, offsets into the working set.
-    ids = np.zeros(1, np.int64)
-    start = np.zeros(1, np.int64)
-    off = np.array([0, T], np.int64)
-    next_id = 1
-    level = 0
-    depth = 0
-    leaf_sizes = []
-
-    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
-        while ids.size:
-            A = ids.size
-            n = int(off[-1])
-            cnt = np.diff(off)
-            starts = off[:-1]
-            seg = np.repeat(np.arange(A, dtype=np.int64), cnt)
-            local = np.arange(n, dtype=np.int64) - off[seg]
-
-            lo = np.stack([np.minimum.reduceat(W[j], starts) for j in range(3)], axis=1)
-            hi = np.stack([np.maximum.reduceat(W[3 + j], starts) for j in range(3)], axis=1)
-            cmin = np.stack([np.minimum.reduceat(W[6 + j], starts) for j in range(3)], axis=1)
-            cmax = np.stack([np.maximum.reduceat(W[6 + j], starts) for j in range(3)], axis=1)
-            n_bmin[ids] = lo
-            n_bmax[ids] = hi
-
-            # ---- SAH over (node, axis, bin), candidate nodes only -----------------------
-            cand = cnt > L
-            best_cost = np.full(A, np.inf)
-            best_axis = np.zeros(A, np.int64)
-            best_split = np.zeros(A, np.int64)
-            best_nl = np.zeros(A, np.int64)
-            ci = np.flatnonzero(cand)
-            if ci.size == A:
-                cel = None
-                res = _binned_sah(W, seg, cnt, cmin, cmax, B)
-            elif ci.size:
-                cel = cand[seg]
-                ccnt = cnt[ci]
-                cseg = np.repeat(np.arange(ci.size, dtype=np.int64), ccnt)
-                res = _binned_sah(W[:, cel], cseg, ccnt, cmin[ci], cmax[ci], B)
-            if ci.size:
-                best_cost[ci], best_axis[ci], best_split[ci], best_nl[ci], cbins = res
-
-            parea = _half_area(lo, hi)
-            split_cost = TRAVERSAL_COST * parea + best_cost
-            leaf = ~cand | ((cnt <= cap) & ~(split_cost < cnt * parea))
-            split = ~leaf
-            big = np.maximum(best_nl, cnt - best_nl)
-            median = split & (
-                ~np.isfinite(best_cost) | (level + 1 + _median_depth(big, L) > MAX_DEPTH)
-            )
-            nl = np.where(median, cnt // 2, best_nl)
-
-            # ---- leaves ------------------------------------------------------------------
-            if leaf.any():
-                lf = np.flatnonzero(leaf)
-                n_lf[ids[lf]] = start[lf]
-                n_cnt[ids[lf]] = cnt[lf]
-                leaf_sizes.append(cnt[lf])
-                depth = level
-                el = leaf[seg]
-                order[(start[seg] + local)[el]] = tid[el]
-
-            if not split.any():
-                break
-
-            # ---- partition the ranges of the split nodes --------------------------------
-            if cel is None:
-                is_left = _chosen_bin(cbins, best_axis, seg) <= best_split[seg]
-            else:
-                is_left = np.zeros(n, bool)
-                is_left[cel] = _chosen_bin(cbins, best_axis[ci], cseg) <= best_split[ci][cseg]
-            med_el = median[seg]
-            is_left[med_el] = (local < nl[seg])[med_el]
-            il = is_left.astype(np.int64)
-            excl = np.cumsum(il) - il
-            lrank = excl - excl[starts][seg]
-            newlocal = np.where(is_left, lrank, nl[seg] + (local - lrank))
-
-            sp = np.flatnonzero(split)
-            S = sp.size
-            child = next_id + 2 * np.arange(S, dtype=np.int64)
-            n_lf[ids[sp]] = child
-            n_cnt[ids[sp]] = 0
-            next_id += 2 * S
-
-            pcnt = cnt[sp]
-            pbase = np.zeros(A, np.int64)
-            pbase[sp] = np.cumsum(pcnt) - pcnt
-            keep = split[seg]
-            dest = (pbase[seg] + newlocal)[keep]
-            inv = np.empty(dest.size, np.int64)
-            inv[dest] = np.flatnonzero(keep)
-            W = np.take(W, inv, axis=1)
-            tid = tid[inv]
-
-            ccnt = np.empty(2 * S, np.int64)
-            ccnt[0::2] = nl[sp]
-            ccnt[1::2] = pcnt - nl[sp]
-            cstart = np.empty(2 * S, np.int64)
-            cstart[0::2] = start[sp]
-            cstart[1::2] = start[sp] + nl[sp]
-            ids = np.arange(child[0], child[0] + 2 * S, dtype=np.int64)
-            start = cstart
-            off = np.concatenate([[0], np.cumsum(ccnt)])
-            level += 1
-
-    N = next_id
+    bmin, bmax, lf, cnt, order, N, depth, visits, work = build_arrays(
+        lo, hi, c, L, cap, B, int(MAX_DEPTH), float(TRAVERSAL_COST)
+    )
     assert depth <= MAX_DEPTH, depth
     nodes = np.empty(N, NODE_DTYPE)
-    nodes["bmin"] = n_bmin[:N]
-    nodes["bmax"] = n_bmax[:N]
-    nodes["left_first"] = n_lf[:N]
-    nodes["count"] = n_cnt[:N]
-    sizes = np.concatenate(leaf_sizes)
+    nodes["bmin"] = bmin[:N]
+    nodes["bmax"] = bmax[:N]
+    nodes["left_first"] = lf[:N]
+    nodes["count"] = cnt[:N]
+    sizes = nodes["count"][nodes["count"] > 0]
     return BVH(
         nodes=nodes,
         order=order,
@@ -365,7 +154,24 @@ def build_bvh(
         leaf_count=int(sizes.size),
         leaf_size_max=int(sizes.max()),
         leaf_size_mean=float(sizes.mean()),
+        node_visits=int(visits),
+        triangle_visits=int(work),
     )
+
+
+def sah_cost(bvh: BVH) -> float:
+    """SAH cost of the tree relative to its root box, in units of one ray-triangle test:
+    ``sum over inner nodes of TRAVERSAL_COST * A(n) / A(root) + sum over leaves of
+    count * A(n) / A(root)`` (half areas; the usual tree-quality measure, lower is better)."""
+    nodes = bvh.nodes
+    d = nodes["bmax"].astype(np.float64) - nodes["bmin"]
+    a = d[:, 0] * d[:, 1] + d[:, 1] * d[:, 2] + d[:, 2] * d[:, 0]
+    root = a[0]
+    if not root > 0:
+        return float("nan")
+    cnt = nodes["count"].astype(np.float64)
+    per = np.where(cnt > 0, cnt, TRAVERSAL_COST) * a
+    return float(per.sum() / root)
 
 
 # ---------------------------------------------------------------------------------------
