@@ -326,3 +326,96 @@ def test_property_small_soups(tris, leaf, bins, seed):
     assert bvh.depth <= MAX_DEPTH
     o, d = rays_at(tris, seed, n=16)
     assert_same_hits(bvh, tris, o, d)
+
+
+# ---------------------------------------------------------------------------------------
+# build work and split choice (counted, never timed)
+
+
+def test_build_work_grows_like_t_log_t():
+    """Every node is processed once (node visits == nodes <= 2T - 1, linear), and a node of
+    n triangles costs O(n), so the triangle visits are sum over leaves of count * (depth + 1).
+    From 2,000 to 16,000 triangles (8x) the per-triangle work may grow only by the ~3 extra
+    levels of a balanced tree: exponent log(work ratio) / log(8) <= 1.15 (a balanced tree
+    gives ~1.10; a builder that rescanned ancestors' ranges, or visited nodes twice, would
+    exceed it)."""
+    work = {}
+    for n in (2000, 16000):
+        tris = soup(120, n, size=0.01)
+        bvh = build_checked(tris)
+        assert bvh.node_visits == bvh.node_count <= 2 * n - 1
+        leaves = bvh.nodes["count"] > 0
+        # depth of every node from the parent links (children follow their parent)
+        depth = np.zeros(bvh.node_count, np.int64)
+        inner = np.flatnonzero(~leaves)
+        for i in inner:  # parents come before children, so one pass in index order works
+            c = bvh.nodes["left_first"][i]
+            depth[c] = depth[c + 1] = depth[i] + 1
+        expect = int((bvh.nodes["count"][leaves] * (depth[leaves] + 1)).sum())
+        assert bvh.triangle_visits == expect
+        work[n] = bvh.triangle_visits
+    exponent = np.log(work[16000] / work[2000]) / np.log(8)
+    assert 1.0 <= exponent <= 1.15, exponent
+
+
+def _subtree_slots(nodes, root):
+    """Number of BVH slots under node ``root``."""
+    stack, total = [int(root)], 0
+    while stack:
+        i = stack.pop()
+        if nodes["count"][i] > 0:
+            total += int(nodes["count"][i])
+        else:
+            c = int(nodes["left_first"][i])
+            stack += [c, c + 1]
+    return total
+
+
+def test_root_split_is_the_best_binned_sah_split():
+    """numpy reference of the root's binned SAH: 16 centroid bins an axis, every split,
+    cost A_L * N_L + A_R * N_R with boxes from the triangles themselves. The tree's root
+    children are one of these splits and their cost equals the minimum (float32 areas:
+    rtol 1e-5)."""
+    tris = soup(130, 3000, size=0.02)
+    bvh = build_checked(tris)
+    nodes, B = bvh.nodes, 16
+    lo, hi = tris.min(axis=1), tris.max(axis=1)
+    c = ((lo.astype(np.float64) + hi) * 0.5).astype(np.float32)
+    cmin = c.min(0)
+    scale = (B / (c.max(0).astype(np.float64) - cmin)).astype(np.float32)
+    bins = np.clip(((c - cmin) * scale).astype(np.int64), 0, B - 1)
+
+    def area(m):
+        d = hi[m].max(0).astype(np.float64) - lo[m].min(0)
+        return d[0] * d[1] + d[1] * d[2] + d[2] * d[0]
+
+    costs = {}
+    for a in range(3):
+        for s in range(B - 1):
+            m = bins[:, a] <= s
+            if 0 < m.sum() < len(m):
+                costs[(a, s)] = area(m) * m.sum() + area(~m) * (~m).sum()
+    best = min(costs.values())
+    ch = int(nodes["left_first"][0])
+    nl = _subtree_slots(nodes, ch)
+    left = np.zeros(len(tris), bool)
+    left[bvh.order[:nl]] = True
+    assert any(np.array_equal(left, bins[:, a] <= s) for a, s in costs), "not a bin split"
+    got = area(left) * nl + area(~left) * (len(tris) - nl)
+    assert got == pytest.approx(best, rel=1e-5)
+
+
+def test_sah_cost_of_hand_built_trees():
+    """One leaf: cost = count. Root with two leaves: TRAVERSAL_COST + sum count * A / A_root."""
+    from ssr_cl.bvh import TRAVERSAL_COST, sah_cost
+
+    one = build_bvh(soup(140, 3), max_leaf_size=4)
+    assert one.node_count == 1 and sah_cost(one) == pytest.approx(3.0)
+    # two unit-cube-ish clusters far apart on x: root box 10 x 1 x 1, leaves 1 x 1 x 1
+    t = np.array([[[0, 0, 0], [1, 0, 0], [0, 1, 1]], [[1, 1, 1], [0, 1, 0], [1, 0, 0]],
+                  [[9, 0, 0], [10, 0, 0], [9, 1, 1]], [[10, 1, 1], [9, 1, 0], [10, 0, 0]]],
+                 np.float32)
+    bvh = build_checked(t, max_leaf_size=2, max_sah_leaf=2)
+    assert bvh.node_count == 3
+    a_root, a_leaf = 10 + 1 + 10, 3.0
+    assert sah_cost(bvh) == pytest.approx(TRAVERSAL_COST + 2 * (2 * a_leaf / a_root))
