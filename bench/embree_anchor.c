@@ -4,8 +4,9 @@
  *
  *   embree_anchor build TRIS.f32 T QUALITY THREADS REPEATS
  *       TRIS.f32: T * 9 float32 (a triangle soup, corner-major). QUALITY: medium | high.
- *       Prints one line "build_s <s> <s> ..." with the rtcCommitScene time of each repeat
- *       (a fresh scene each time, one warm-up commit first so the thread pool is started).
+ *       Prints "build_s <s> <s> ..." with the rtcCommitScene wall time of each repeat (a fresh
+ *       scene each time, one warm-up commit first so the thread pool is started), then
+ *       "build_cpu_s ..." with the process CPU time of each (all threads).
  *   embree_anchor rays TRIS.f32 T DIRS.f32 W H OX OY OZ THREADS REPEATS
  *       DIRS.f32: H * W * 3 float32 primary directions (row-major pixels, as
  *       ssr_cl.camera.CameraMatrices.primary_directions gives them), origin (OX, OY, OZ).
@@ -31,6 +32,12 @@ static void die(const char *what) {
 static double now(void) {
     struct timespec ts;
     clock_gettime(CLOCK_MONOTONIC, &ts);
+    return ts.tv_sec + 1e-9 * ts.tv_nsec;
+}
+
+static double cpu_now(void) {
+    struct timespec ts;
+    clock_gettime(CLOCK_PROCESS_CPUTIME_ID, &ts);
     return ts.tv_sec + 1e-9 * ts.tv_nsec;
 }
 
@@ -61,7 +68,7 @@ static RTCDevice new_device(int threads) {
 
 /* A scene over T triangles; returns the rtcCommitScene seconds through *commit_s. */
 static RTCScene build_scene(RTCDevice dev, const float *tris, size_t T, enum RTCBuildQuality q,
-                            double *commit_s) {
+                            double *commit_s, double *cpu_s) {
     RTCScene scene = rtcNewScene(dev);
     rtcSetSceneBuildQuality(scene, q);
     RTCGeometry g = rtcNewGeometry(dev, RTC_GEOMETRY_TYPE_TRIANGLE);
@@ -75,9 +82,10 @@ static RTCScene build_scene(RTCDevice dev, const float *tris, size_t T, enum RTC
     rtcCommitGeometry(g);
     rtcAttachGeometry(scene, g);
     rtcReleaseGeometry(g);
-    double t0 = now();
+    double c0 = cpu_now(), t0 = now();
     rtcCommitScene(scene);
     *commit_s = now() - t0;
+    *cpu_s = cpu_now() - c0;
     return scene;
 }
 
@@ -155,14 +163,17 @@ int main(int argc, char **argv) {
         int repeats = (int)parse_int(argv[6], 1, 1000, "repeat count");
         float *tris = read_floats(argv[2], T * 9);
         RTCDevice dev = new_device(threads);
-        double s;
-        rtcReleaseScene(build_scene(dev, tris, T < 1000 ? T : 1000, q, &s)); /* warm-up */
+        double s, c, cpu[1000];
+        rtcReleaseScene(build_scene(dev, tris, T < 1000 ? T : 1000, q, &s, &c)); /* warm-up */
         printf("build_s");
         for (int r = 0; r < repeats; r++) {
-            RTCScene scene = build_scene(dev, tris, T, q, &s);
+            RTCScene scene = build_scene(dev, tris, T, q, &s, &c);
             rtcReleaseScene(scene);
             printf(" %.6f", s);
+            cpu[r] = c;
         }
+        printf("\nbuild_cpu_s");
+        for (int r = 0; r < repeats; r++) printf(" %.6f", cpu[r]);
         printf("\n");
         rtcReleaseDevice(dev);
         free(tris);
@@ -178,8 +189,8 @@ int main(int argc, char **argv) {
         float *tris = read_floats(argv[2], T * 9);
         float *dirs = read_floats(argv[4], (size_t)w * h * 3);
         RTCDevice dev = new_device(threads);
-        double s;
-        RTCScene scene = build_scene(dev, tris, T, RTC_BUILD_QUALITY_MEDIUM, &s);
+        double s, c;
+        RTCScene scene = build_scene(dev, tris, T, RTC_BUILD_QUALITY_MEDIUM, &s, &c);
         int tiles_y = (h + 3) / 4;
         Job jobs[64];
         pthread_t tid[64];

@@ -5,7 +5,7 @@
 
 Compiles ``bench/embree_anchor.c`` with ``cc -O2 ... -lembree3`` into a temporary folder
 (nothing is committed or installed), writes each scene's triangles there as a raw float32
-soup, and runs the driver: (a) ``rtcCommitScene`` time at ``RTC_BUILD_QUALITY_MEDIUM`` and
+soup, and runs the driver: (a) ``rtcCommitScene`` time (wall, and process CPU time of all threads) at ``RTC_BUILD_QUALITY_MEDIUM`` and
 ``HIGH`` on each thread count, median of ``--repeats`` fresh scenes after a warm-up commit;
 (b) for scenes with a camera (``heavy``: ``scenes/heavy.toml``), the G-buffer's primary rays
 (``ssr_cl.camera.CameraMatrices.primary_directions``, one ray a pixel centre) traced with
@@ -77,9 +77,12 @@ def write_soup(workdir: str, name: str, tris: np.ndarray) -> str:
 
 
 def embree_build(exe: str, soup: str, T: int, quality: str, threads: int, repeats: int) -> dict:
-    """Median ``rtcCommitScene`` seconds of ``repeats`` builds."""
-    times = _run([exe, "build", soup, str(T), quality, str(threads), str(repeats)])["build_s"]
-    return {"median_s": statistics.median(times), "times_s": times}
+    """Median ``rtcCommitScene`` wall seconds of ``repeats`` builds, and median process CPU
+    seconds (all threads)."""
+    out = _run([exe, "build", soup, str(T), quality, str(threads), str(repeats)])
+    times = out["build_s"]
+    return {"median_s": statistics.median(times), "times_s": times,
+            "cpu_s": statistics.median(out["build_cpu_s"]), "cpu_times_s": out["build_cpu_s"]}
 
 
 def embree_rays(exe: str, soup: str, T: int, dirs: np.ndarray, origin, threads: int,
@@ -144,7 +147,8 @@ def main(argv=None) -> int:
                     r = embree_build(exe, soup, T, quality, th, args.repeats)
                     rows.append({"scene": name, "triangles": T, "quality": quality,
                                  "threads": th, "build_s": r["median_s"],
-                                 "mtris_s": T / r["median_s"] / 1e6, "times_s": r["times_s"]})
+                                 "cpu_s": r["cpu_s"], "mtris_s": T / r["median_s"] / 1e6,
+                                 "times_s": r["times_s"]})
             if camera is not None:
                 dirs, origin = primary_rays(camera, args.width, args.height)
                 r = embree_rays(exe, soup, T, dirs, origin, args.ray_threads, max(args.repeats, 5),
@@ -152,7 +156,7 @@ def main(argv=None) -> int:
                 rays.append({"scene": name, "triangles": T, **r})
             os.unlink(soup)
     print("Embree 3 build (rtcCommitScene, median of %d)" % args.repeats)
-    print_table(rows, ["scene", "triangles", "quality", "threads", "build_s", "mtris_s"])
+    print_table(rows, ["scene", "triangles", "quality", "threads", "build_s", "cpu_s", "mtris_s"])
     if rays:
         print("\nEmbree 3 primary rays, rtcIntersect16, 4x4 tiles (median)")
         print_table(rays, ["scene", "width", "height", "threads", "median_s", "mrays_s", "hits"])

@@ -370,6 +370,7 @@ def write_report(data: dict, out_dir, json_path=None) -> Path:
         if "error" in e:
             md += [e["error"], ""]
     md += ramp_section(out)
+    md += bvh_section(out)
     md += ["## Elsewhere", "",
            "- SSR time and bytes copied against the reflective fraction of the screen (0 to 100 %): "
            "`python -m bench.reflective`.",
@@ -381,6 +382,69 @@ def write_report(data: dict, out_dir, json_path=None) -> Path:
     tmp.write_text("\n".join(md) + "\n", encoding="utf-8")
     tmp.replace(path)
     return path
+
+
+def bvh_section(out: Path) -> list[str]:
+    """The host BVH build (issue 13) from ``bvh_build.json`` (``bench/bvh_build.py --baseline
+    REV --embree``), ``bvh_quality.json`` (``bench.bvh_quality``) and ``embree_anchor.json``
+    (``bench.embree_anchor``) beside the page, the ones that are there."""
+    out = Path(out)
+    md: list[str] = []
+    path = out / "bvh_build.json"
+    if path.is_file():
+        saved = json.loads(path.read_text(encoding="utf-8"))
+        meta, rows, fit = saved["meta"], saved["results"], saved.get("growth_exponent", {})
+        for r in rows:
+            for k in ("baseline_s", "embree_medium_2t_s", "embree_medium_1t_s"):
+                r.setdefault(k, None)
+            r["vs_e1"] = r["median_s"] / r["embree_medium_1t_s"] if r["embree_medium_1t_s"] else None
+            r["vs_e2"] = r["median_s"] / r["embree_medium_2t_s"] if r["embree_medium_2t_s"] else None
+            r["speedup"] = r["baseline_s"] / r["median_s"] if r["baseline_s"] else None
+        load = meta.get("load_average")
+        md += ["## BVH build", "",
+               f"`python bench/bvh_build.py --scenes {','.join(r['scene'] for r in rows)} --repeats "
+               f"{meta.get('repeats')} --baseline {meta.get('baseline')} --embree` at {meta.get('time', '?')} on "
+               f"{meta.get('cpu', '?')} ({meta.get('cpu_count')} logical cores, shared: load average at the start "
+               f"{', '.join(f'{x:.2f}' for x in load) if load else '?'}). Wall-clock medians of "
+               f"{meta.get('repeats')} builds (the baseline, `ssr_cl/bvh.py` at {meta.get('baseline')}: the numpy "
+               "level-by-level build, one build a scene), all in one process, side by side; CPU seconds of the "
+               "process beside them, which the load disturbs less. Ours is the compiled build "
+               "(`ssr_cl/bvh_build.py`, one thread); Embree 3 is `rtcCommitScene` (bench/embree_anchor.c).", "",
+               table(rows, [("scene", "scene"), ("triangles", "triangles"), ("baseline_s", "before s"),
+                            ("median_s", "ours s"), ("cpu_s", "ours CPU s"), ("speedup", "before / ours"),
+                            ("embree_medium_1t_s", "Embree medium 1t s"),
+                            ("embree_medium_2t_s", "Embree medium 2t s"),
+                            ("embree_medium_2t_cpu", "Embree medium 2t CPU s"),
+                            ("embree_high_1t_s", "Embree high 1t s"), ("embree_high_2t_s", "Embree high 2t s"),
+                            ("vs_e1", "ours / Embree medium 1t"), ("vs_e2", "ours / Embree medium 2t")]), "",
+               table(rows, [("scene", "scene"), ("sah_cost", "SAH cost ours"),
+                            ("baseline_sah_cost", "SAH cost before"), ("nodes", "nodes"), ("depth", "depth"),
+                            ("leaf_size_mean", "leaf mean"), ("triangle_visits", "triangle visits")]), ""]
+        if fit:
+            md += ["Growth exponent p of a least-squares fit time ~ T^p over these sizes: "
+                   + ", ".join(f"{k.replace('median_s', 'ours').replace('_s', '')} {v:.2f}"
+                               for k, v in fit.items()) + ".", ""]
+    path = out / "bvh_quality.json"
+    if path.is_file():
+        q = json.loads(path.read_text(encoding="utf-8"))
+        dev = q.get("device", {})
+        md += [f"Tree quality on {Path(q['scene']).name} at {q['width']}x{q['height']} (`python -m bench.bvh_quality`): "
+               f"our G-buffer kernel on {dev.get('index')} {dev.get('name')} (PoCL {dev.get('pocl_version')}) "
+               "through each tree, rounds alternating, median over rounds; the two trees give "
+               f"{q['same_triangle_fraction']:.2%} of the pixels the same triangle.", "",
+               table(q["rows"], [("build", "build"), ("build_s", "build s"), ("sah_cost", "SAH cost"),
+                                 ("nodes", "nodes"), ("depth", "depth"), ("gbuffer_mrays_s", "G-buffer Mrays/s")]),
+               ""]
+    path = out / "embree_anchor.json"
+    if path.is_file():
+        a = json.loads(path.read_text(encoding="utf-8"))
+        if a.get("rays"):
+            md += ["Embree 3 anchor (`python -m bench.embree_anchor`): the same primary rays, `rtcIntersect16` in "
+                   "4x4 pixel tiles, 2 threads, median wall time.", "",
+                   table(a["rays"], [("scene", "scene"), ("triangles", "triangles"), ("width", "width"),
+                                     ("height", "height"), ("threads", "threads"), ("median_s", "s"),
+                                     ("mrays_s", "Mrays/s")]), ""]
+    return md
 
 
 RAMP_COLUMNS = ("step", "load", "single_ms", "single_pthread_ms", "hybrid_ms", "adapt_ms", "auto_ms", "auto_mode",
