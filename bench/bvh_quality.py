@@ -8,7 +8,8 @@ revision ``--baseline`` (``bench/bvh_build.py``'s ``load_baseline``), then times
 kernel (``bench.gbuffer.bench_device``: median of 5 profiled launches after 2 warm-ups) on
 each tree, alternating baseline and ours for ``--rounds`` rounds so that both see the same
 load; the figure is the median over rounds. Also: SAH cost (``ssr_cl.bvh.sah_cost``), node
-count, depth, and whether both trees give every pixel the same triangle.
+count, depth, whether the two node arrays are byte-identical and whether both trees give every
+pixel the same triangle.
 """
 
 from __future__ import annotations
@@ -63,15 +64,18 @@ def main(argv=None) -> int:
                      "gbuffer_mrays_s": statistics.median(samples[name]),
                      "gbuffer_mrays_s_samples": samples[name]})
     same = float((prims["baseline"] == prims["ours"]).mean())
+    same_nodes = builds["baseline"]["bvh"].nodes.tobytes() == builds["ours"]["bvh"].nodes.tobytes()
     w, h = scene.camera.width, scene.camera.height
     print(f"{Path(args.scene).name}: {len(scene.triangles):,} triangles, {w}x{h}; device "
           f"{device.get('index')} {device.get('name')} (PoCL {device.get('pocl_version')}); "
-          f"baseline = ssr_cl/bvh.py at {args.baseline}; same triangle on {same:.4%} of pixels")
+          f"baseline = ssr_cl/bvh.py at {args.baseline}; same triangle on {same:.4%} of pixels; "
+          f"node arrays {'byte-identical' if same_nodes else 'differ'}")
     print_table(rows, ["build", "build_s", "sah_cost", "nodes", "depth", "gbuffer_mrays_s"])
     if args.json:
         write_json(args.json, {"meta": host_info(), "device": device, "scene": args.scene,
                                "width": w, "height": h, "baseline": args.baseline,
-                               "rows": rows, "same_triangle_fraction": same})
+                               "rows": rows, "same_triangle_fraction": same,
+                               "nodes_identical": same_nodes, "rounds": args.rounds})
     return 0
 
 

@@ -48,7 +48,10 @@ def compile_driver(workdir: str) -> str:
         raise Unavailable("no C compiler (cc/gcc) on PATH")
     exe = os.path.join(workdir, "embree_anchor")
     cmd = [cc, "-O2", "-std=gnu11", str(SOURCE), "-o", exe, "-lembree3", "-lpthread"]
-    res = subprocess.run(cmd, capture_output=True, text=True)
+    try:
+        res = subprocess.run(cmd, capture_output=True, text=True)
+    except OSError as e:
+        raise Unavailable(f"no C compiler: {cc}: {e.strerror}")
     if res.returncode != 0:
         err = res.stderr
         if ("embree3/rtcore.h: No such file" in err or "cannot find -lembree3" in err

@@ -430,7 +430,8 @@ def bvh_section(out: Path) -> list[str]:
         dev = q.get("device", {})
         md += [f"Tree quality on {Path(q['scene']).name} at {q['width']}x{q['height']} (`python -m bench.bvh_quality`): "
                f"our G-buffer kernel on {dev.get('index')} {dev.get('name')} (PoCL {dev.get('pocl_version')}) "
-               "through each tree, rounds alternating, median over rounds; the two trees give "
+               f"through each tree, {q.get('rounds', '?')} rounds alternating, median over rounds; the node arrays are "
+               f"{'byte-identical' if q.get('nodes_identical') else 'different'} and the two trees give "
                f"{q['same_triangle_fraction']:.2%} of the pixels the same triangle.", "",
                table(q["rows"], [("build", "build"), ("build_s", "build s"), ("sah_cost", "SAH cost"),
                                  ("nodes", "nodes"), ("depth", "depth"), ("gbuffer_mrays_s", "G-buffer Mrays/s")]),

@@ -9,8 +9,8 @@ The root is node 0; a one-triangle scene is a single root leaf.
 The build (``ssr_cl.bvh_build``, compiled with numba) is top-down and depth first, in place
 over contiguous triangle ranges: a node of ``n`` triangles costs one bounds pass, one binning
 pass over the three axes and one partition pass, ``O(n)``; the whole build is
-``O(T * mean leaf depth)``, which ``BVH.triangle_visits`` counts. Nodes come out in
-depth-first order (children still adjacent, after their parent).
+``O(T * mean leaf depth)``, which ``BVH.triangle_visits`` counts. Nodes are then numbered
+breadth first (root, its children, theirs...), children adjacent, after their parent.
 
 Depth bound
 -----------
@@ -113,7 +113,7 @@ def build_bvh(
     centroids all coincide, or whose best split would break the depth bound, is split at the
     middle of its range. The loops run compiled (``ssr_cl.bvh_build``, numba).
     """
-    from ssr_cl.bvh_build import build_arrays
+    from ssr_cl.bvh_build import breadth_first, build_arrays
 
     t0 = time.perf_counter()
     tris = _as_triangles(triangles)
@@ -140,11 +140,12 @@ def build_bvh(
         lo, hi, c, L, cap, B, int(MAX_DEPTH), float(TRAVERSAL_COST)
     )
     assert depth <= MAX_DEPTH, depth
+    bmin, bmax, lf, cnt = breadth_first(bmin, bmax, lf, cnt, N)
     nodes = np.empty(N, NODE_DTYPE)
-    nodes["bmin"] = bmin[:N]
-    nodes["bmax"] = bmax[:N]
-    nodes["left_first"] = lf[:N]
-    nodes["count"] = cnt[:N]
+    nodes["bmin"] = bmin
+    nodes["bmax"] = bmax
+    nodes["left_first"] = lf
+    nodes["count"] = cnt
     sizes = nodes["count"][nodes["count"] > 0]
     return BVH(
         nodes=nodes,

@@ -20,7 +20,9 @@ Split rules (the same as the numpy level-by-level build this replaced):
 
 Children are allocated as an adjacent pair after their parent (``left_first``,
 ``left_first + 1``); the left child is built first, so the nodes come out in depth-first
-order. Every loop is bounded by the triangle count or the node count.
+order, and ``breadth_first`` renumbers them level by level (root, its two children, their
+four...: the order of the numpy build this replaced, so its top levels stay together at the
+front of the array). Every loop is bounded by the triangle count or the node count.
 """
 
 from __future__ import annotations
@@ -28,7 +30,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-__all__ = ["build_arrays", "median_depth"]
+__all__ = ["build_arrays", "breadth_first", "median_depth"]
 
 
 @njit(cache=True, inline="always")
@@ -291,3 +293,29 @@ def build_arrays(lo, hi, c, leaf, cap, nbins, max_depth, traversal_cost):
         sp += 1
 
     return bmin, bmax, lf, cnt, order, next_id, deepest, visits, work
+
+
+@njit(cache=True)
+def breadth_first(bmin, bmax, lf, cnt, n):
+    """The first ``n`` nodes renumbered in breadth-first order (children stay adjacent)."""
+    ob = np.empty((n, 3), np.float32)
+    oB = np.empty((n, 3), np.float32)
+    olf = np.empty(n, np.int32)
+    ocnt = np.empty(n, np.int32)
+    queue = np.empty(n, np.int64)  # old id of each new id
+    queue[0] = 0
+    tail = 1
+    for new in range(n):  # every node is enqueued once, by its parent
+        old = queue[new]
+        for k in range(3):
+            ob[new, k] = bmin[old, k]
+            oB[new, k] = bmax[old, k]
+        ocnt[new] = cnt[old]
+        if cnt[old] > 0:
+            olf[new] = lf[old]
+        else:
+            olf[new] = tail
+            queue[tail] = lf[old]
+            queue[tail + 1] = lf[old] + 1
+            tail += 2
+    return ob, oB, olf, ocnt

@@ -419,3 +419,18 @@ def test_sah_cost_of_hand_built_trees():
     assert bvh.node_count == 3
     a_root, a_leaf = 10 + 1 + 10, 3.0
     assert sah_cost(bvh) == pytest.approx(TRAVERSAL_COST + 2 * (2 * a_leaf / a_root))
+
+
+def test_nodes_are_numbered_breadth_first():
+    """Root, then its two children, then theirs: the depth of node i never decreases with i,
+    and the children of inner nodes come in the order of their parents (left_first rises by 2
+    from 1)."""
+    tris = soup(150, 3000, size=0.02)
+    nodes = build_checked(tris).nodes
+    inner = np.flatnonzero(nodes["count"] == 0)
+    ch = nodes["left_first"][inner]
+    np.testing.assert_array_equal(ch, 1 + 2 * np.arange(inner.size))
+    depth = np.zeros(len(nodes), np.int64)
+    for i, c in zip(inner, ch):
+        depth[c] = depth[c + 1] = depth[i] + 1
+    assert (np.diff(depth) >= 0).all()
