@@ -214,6 +214,9 @@ def main(argv=None) -> int:
             "bins": args.bins,
             "repeats": args.repeats,
             "baseline": args.baseline,
+            "baseline_repeats": args.baseline_repeats or args.repeats,
+            "scenes": args.scenes,
+            "embree": bool(args.embree),
         }
         write_json(args.json, {"meta": meta, "results": results, "growth_exponent": fits})
     return 0

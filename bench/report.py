@@ -403,17 +403,21 @@ def bvh_section(out: Path) -> list[str]:
         load = meta.get("load_average")
         md += ["## BVH build", "",
                f"`python bench/bvh_build.py --scenes {','.join(r['scene'] for r in rows)} --repeats "
-               f"{meta.get('repeats')} --baseline {meta.get('baseline')} --embree` at {meta.get('time', '?')} on "
+               f"{meta.get('repeats')} --baseline-repeats {meta.get('baseline_repeats', '?')} --baseline "
+               f"{meta.get('baseline')} --embree` at {meta.get('time', '?')} on "
                f"{meta.get('cpu', '?')} ({meta.get('cpu_count')} logical cores, shared: load average at the start "
                f"{', '.join(f'{x:.2f}' for x in load) if load else '?'}). Wall-clock medians of "
-               f"{meta.get('repeats')} builds (the baseline, `ssr_cl/bvh.py` at {meta.get('baseline')}: the numpy "
-               "level-by-level build, one build a scene), all in one process, side by side; CPU seconds of the "
-               "process beside them, which the load disturbs less. Ours is the compiled build "
-               "(`ssr_cl/bvh_build.py`, one thread); Embree 3 is `rtcCommitScene` (bench/embree_anchor.c).", "",
+               f"{meta.get('repeats')} builds (the baseline, `ssr_cl/bvh.py` at {meta.get('baseline')}, the numpy "
+               f"level-by-level build: {meta.get('baseline_repeats', '?')} a scene), all in one process, side by "
+               "side; CPU seconds of the process beside them (all threads), which the load disturbs less. Ours is "
+               "the compiled build (`ssr_cl/bvh_build.py`, one thread); Embree 3 is `rtcCommitScene` "
+               "(bench/embree_anchor.c) on 1 and 2 threads (`1t`, `2t`). On a loaded machine a second Embree "
+               "thread often finds no free core: compare CPU seconds too.", "",
                table(rows, [("scene", "scene"), ("triangles", "triangles"), ("baseline_s", "before s"),
                             ("median_s", "ours s"), ("cpu_s", "ours CPU s"), ("speedup", "before / ours"),
                             ("embree_medium_1t_s", "Embree medium 1t s"),
                             ("embree_medium_2t_s", "Embree medium 2t s"),
+                            ("embree_medium_1t_cpu", "Embree medium 1t CPU s"),
                             ("embree_medium_2t_cpu", "Embree medium 2t CPU s"),
                             ("embree_high_1t_s", "Embree high 1t s"), ("embree_high_2t_s", "Embree high 2t s"),
                             ("vs_e1", "ours / Embree medium 1t"), ("vs_e2", "ours / Embree medium 2t")]), "",
