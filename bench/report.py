@@ -400,6 +400,8 @@ def bvh_section(out: Path) -> list[str]:
             r["vs_e1"] = r["median_s"] / r["embree_medium_1t_s"] if r["embree_medium_1t_s"] else None
             r["vs_e2"] = r["median_s"] / r["embree_medium_2t_s"] if r["embree_medium_2t_s"] else None
             r["speedup"] = r["baseline_s"] / r["median_s"] if r["baseline_s"] else None
+            e1c = r.get("embree_medium_1t_cpu")
+            r["cpu_vs_e1"] = r["cpu_s"] / e1c if e1c else None
         load = meta.get("load_average")
         md += ["## BVH build", "",
                f"`python bench/bvh_build.py --scenes {','.join(r['scene'] for r in rows)} --repeats "
@@ -420,14 +422,17 @@ def bvh_section(out: Path) -> list[str]:
                             ("embree_medium_1t_cpu", "Embree medium 1t CPU s"),
                             ("embree_medium_2t_cpu", "Embree medium 2t CPU s"),
                             ("embree_high_1t_s", "Embree high 1t s"), ("embree_high_2t_s", "Embree high 2t s"),
-                            ("vs_e1", "ours / Embree medium 1t"), ("vs_e2", "ours / Embree medium 2t")]), "",
+                            ("vs_e1", "ours / Embree medium 1t"), ("vs_e2", "ours / Embree medium 2t"),
+                            ("cpu_vs_e1", "ours / Embree medium 1t, CPU s")]), "",
                table(rows, [("scene", "scene"), ("sah_cost", "SAH cost ours"),
                             ("baseline_sah_cost", "SAH cost before"), ("nodes", "nodes"), ("depth", "depth"),
                             ("leaf_size_mean", "leaf mean"), ("triangle_visits", "triangle visits")]), ""]
         if fit:
-            md += ["Growth exponent p of a least-squares fit time ~ T^p over these sizes: "
-                   + ", ".join(f"{k.replace('median_s', 'ours').replace('_s', '')} {v:.2f}"
-                               for k, v in fit.items()) + ".", ""]
+            md += ["Growth exponent p of a least-squares fit time ~ T^p over these sizes (`cpu` = of the "
+                   "CPU seconds; a wall-clock fit is only as good as the load was steady through the run, so "
+                   "on this shared machine read the CPU fits): "
+                   + ", ".join(f"{k.replace('median_s', 'ours').replace('cpu_s', 'ours_cpu').replace('_s', '')}"
+                               f" {v:.2f}" for k, v in fit.items()) + ".", ""]
     path = out / "bvh_quality.json"
     if path.is_file():
         q = json.loads(path.read_text(encoding="utf-8"))
