@@ -427,12 +427,14 @@ def bvh_section(out: Path) -> list[str]:
                table(rows, [("scene", "scene"), ("sah_cost", "SAH cost ours"),
                             ("baseline_sah_cost", "SAH cost before"), ("nodes", "nodes"), ("depth", "depth"),
                             ("leaf_size_mean", "leaf mean"), ("triangle_visits", "triangle visits")]), ""]
+        names = {"median_s": "ours", "cpu_s": "ours_cpu", "baseline_s": "before",
+                 "baseline_cpu_s": "before_cpu"}
         if fit:
             md += ["Growth exponent p of a least-squares fit time ~ T^p over these sizes (`cpu` = of the "
                    "CPU seconds; a wall-clock fit is only as good as the load was steady through the run, so "
                    "on this shared machine read the CPU fits): "
-                   + ", ".join(f"{k.replace('median_s', 'ours').replace('cpu_s', 'ours_cpu').replace('_s', '')}"
-                               f" {v:.2f}" for k, v in fit.items()) + ".", ""]
+                   + ", ".join(f"{names.get(k, k.removesuffix('_s'))} {v:.2f}" for k, v in fit.items())
+                   + ".", ""]
     path = out / "bvh_quality.json"
     if path.is_file():
         q = json.loads(path.read_text(encoding="utf-8"))
