@@ -403,8 +403,7 @@ def bvh_section(out: Path) -> list[str]:
             e1c = r.get("embree_medium_1t_cpu")
             r["cpu_vs_e1"] = r["cpu_s"] / e1c if e1c else None
         load = meta.get("load_average")
-        md += ["## BVH build", "",
-               f"`python bench/bvh_build.py --scenes {','.join(r['scene'] for r in rows)} --repeats "
+        md += [f"`python bench/bvh_build.py --scenes {','.join(r['scene'] for r in rows)} --repeats "
                f"{meta.get('repeats')} --baseline-repeats {meta.get('baseline_repeats', '?')} --baseline "
                f"{meta.get('baseline')} --embree` at {meta.get('time', '?')} on "
                f"{meta.get('cpu', '?')} ({meta.get('cpu_count')} logical cores, shared: load average at the start "
@@ -456,7 +455,7 @@ def bvh_section(out: Path) -> list[str]:
                    table(a["rays"], [("scene", "scene"), ("triangles", "triangles"), ("width", "width"),
                                      ("height", "height"), ("threads", "threads"), ("median_s", "s"),
                                      ("mrays_s", "Mrays/s")]), ""]
-    return md
+    return ["## BVH build", "", *md] if md else []
 
 
 RAMP_COLUMNS = ("step", "load", "single_ms", "single_pthread_ms", "hybrid_ms", "adapt_ms", "auto_ms", "auto_mode",
