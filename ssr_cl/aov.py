@@ -1,7 +1,7 @@
 """Output groups (``--aov``): which EXR channel groups a render writes, and so reads back.
 
-A group is named as on the command line (``beauty, Z, N, P, albedo, orm, id, direct, ssr,
-ref``); each is one image of the frame graph (``depth``, ``normal``...) and one channel group
+A group is named as on the command line (``beauty, Z, N, P, albedo, orm, id, direct,
+emission, ssr, ref``; ``emission`` is written only by scenes with emissive materials); each is one image of the frame graph (``depth``, ``normal``...) and one channel group
 of the EXR (``ssr_cl.exr.GROUPS``). The images of the groups asked for are the plan's wanted
 images: they drive culling, so ``--aov Z`` runs the G-buffer only, and only they are read
 back from the device. No OpenCL here.
@@ -21,6 +21,7 @@ AOV_GROUPS: dict[str, tuple[str, str]] = {
     "orm": ("orm", "orm"),
     "id": ("material", "id"),
     "direct": ("direct", "direct"),
+    "emission": ("emission", "emission"),  # scenes with emissive materials only
     "ssr": ("ssr", "ssr"),
     "ref": ("ref", "ref"),
 }
@@ -58,6 +59,10 @@ def resolve(aov: tuple[str, ...] | None, reference: bool) -> tuple[str, ...]:
     if aov is None:
         return tuple(g for g in AOV_GROUPS if g != "ref" or reference)
     return tuple(g for g in AOV_GROUPS if g in aov)
+
+
+#: groups that only some scenes make: absent from a frame (and a file) when its scene has none
+OPTIONAL_IMAGES = frozenset({"emission"})
 
 
 def images_of(groups) -> tuple[str, ...]:

@@ -166,7 +166,7 @@ def build_parser() -> argparse.ArgumentParser:
     ren.add_argument("--half", action="store_true", help="store EXR channels as half floats (Z, P and id stay float)")
     ren.add_argument("--aov", metavar="LIST", type=_aov_list,
                      help="output groups written and read back, a comma list of "
-                          "beauty,Z,N,P,albedo,orm,id,direct,ssr,ref (default: all)")
+                          "beauty,Z,N,P,albedo,orm,id,direct,emission,ssr,ref (default: all)")
     ren.add_argument("--compression", default=None, choices=COMPRESSIONS, metavar="NAME",
                      help=f"EXR compression: {'|'.join(COMPRESSIONS)} (default {RenderSettings.compression})")
     ren.add_argument("--writers", type=_positive_int, default=None,

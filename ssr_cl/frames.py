@@ -19,7 +19,7 @@ import numpy as np
 from tqdm import tqdm
 
 from ssr_cl.errors import SsrError
-from ssr_cl.aov import AOV_GROUPS, resolve
+from ssr_cl.aov import AOV_GROUPS, OPTIONAL_IMAGES, resolve
 from ssr_cl.exr import FLOAT32_CHANNELS, GROUPS, channels_from_planes, frame_path, write_exr, write_preview
 
 
@@ -39,6 +39,8 @@ def frame_channels(frame, groups=None) -> dict[str, np.ndarray]:
             planes[exr_group] = a if a.dtype in (np.float16, np.float32) else a.astype(np.float32)
         elif group == "ssr":
             planes[exr_group] = np.zeros((4, h, w), np.float32)
+        elif image in OPTIONAL_IMAGES:
+            continue  # a scene without emissive materials writes no emission channels
         else:
             raise ValueError(f"frame has no {image!r} image for the output group {group!r}")
     return channels_from_planes(planes)
@@ -210,7 +212,8 @@ def frame_complete(path, width: int, height: int, groups=None) -> bool:
         channels, _ = read_exr(path)
     except SsrError:
         return False
-    names = [c for g in (groups or ("beauty",)) for c in GROUPS[AOV_GROUPS[g][1]]]
+    names = [c for g in (groups or ("beauty",)) if AOV_GROUPS[g][0] not in OPTIONAL_IMAGES
+             for c in GROUPS[AOV_GROUPS[g][1]]]
     return bool(names) and all(n in channels and channels[n].shape == (height, width) for n in names)
 
 

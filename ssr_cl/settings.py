@@ -52,16 +52,16 @@ class RenderSettings:
         _aov.check(self.aov, self.reference)
         if self.compression not in COMPRESSIONS:
             raise UsageError(f"--compression {self.compression!r}: choose one of {', '.join(COMPRESSIONS)}")
-
-    @property
-    def output_groups(self) -> tuple[str, ...]:
-        """The ``--aov`` groups this render writes (all of them by default)."""
-        return _aov.resolve(self.aov, self.reference)
         if isinstance(self.spp, bool) or not isinstance(self.spp, int) or not 1 <= self.spp <= 4096:
             raise UsageError(f"--spp {self.spp}: choose an integer from 1 to 4096")
         if self.spp > 1 and (self.mode == "auto" or self.adapt or self.lag == 1):
             raise UsageError("--spp renders every frame synchronously: it does not go with "
                              "--mode auto, --adapt or --lag 1")
+
+    @property
+    def output_groups(self) -> tuple[str, ...]:
+        """The ``--aov`` groups this render writes (all of them by default)."""
+        return _aov.resolve(self.aov, self.reference)
 
     @property
     def placement(self) -> dict[str, str]:

@@ -120,7 +120,7 @@ def test_spp_settings_are_checked():
     from ssr_cl.errors import UsageError
 
     assert RenderSettings(spp=8).spp == 8
-    for bad in ({"spp": 0}, {"spp": 5000}, {"spp": 2, "adapt": True}, {"spp": 2, "lag": 1},
+    for bad in ({"spp": 0}, {"spp": 5000}, {"spp": 2, "adapt": True}, {"spp": 2, "lag": 1, "mode": "hybrid"},
                 {"spp": 2, "mode": "auto"}):
         with pytest.raises(UsageError, match="--spp"):
             RenderSettings(**bad)
