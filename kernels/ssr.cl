@@ -534,6 +534,45 @@ __kernel void ssr_linear(SSR_KERNEL_ARGS) {
 /* ssr_dda is a scalar loop that LLVM does not vectorise: contracted a*b+c (FMA) is worth
  * ~10% there, and it needs no bit-identity with another kernel. */
 #pragma OPENCL FP_CONTRACT ON
+/* The screen-space ray of ssr_dda and ssr_hiz from view-space origin o (depth d0 = -o.z, in
+ * the frustum) along unit r: max_distance, clipped to the near and far planes and to the
+ * frustum's reach (no point of the frustum is farther than far * |corner ray| from the
+ * camera), both ends projected (p0, delta = p1 - p0, at least 0.01 px long), 1/w at both
+ * ends (k0, k1) and the homogeneous point q = p * k at the start and its change (q0, dq).
+ * Returns 1 when a clip (not max_distance) ends the ray. */
+SSR_INLINE int ssr_screen_ray(__constant const Camera *cam, float3 o, float3 r, float max_distance,
+                              float2 *p0, float2 *delta, float *k0, float *k1, float3 *q0,
+                              float3 *dq) {
+    const float near = cam->near_plane, far = cam->far_plane, d0 = -o.z;
+    float len3 = max_distance;
+    int clipped = 0;
+    if (r.z > 0.0f) {
+        float l = (d0 - near) / r.z;
+        if (l < len3) { len3 = l; clipped = 1; }
+    } else if (r.z < 0.0f) {
+        float l = (far - d0) / -r.z;
+        if (l < len3) { len3 = l; clipped = 1; }
+    }
+    float th = cam->tan_half_fov_y, ta = th * cam->aspect;
+    float reach = length(o) + far * sqrt(1.0f + th * th + ta * ta);
+    if (reach < len3) { len3 = reach; clipped = 1; }
+    len3 = fmax(len3, 0.0f);
+
+    float3 e = o + r * len3;
+    *k0 = 1.0f / d0;
+    *k1 = 1.0f / fmax(-e.z, near);
+    *p0 = ssr_project(cam, o);
+    float2 p1 = ssr_project(cam, e);
+    *delta = p1 - *p0;
+    if (dot(*delta, *delta) < 1e-4f) { /* degenerate screen ray: cover at least 0.01 px */
+        p1 += (float2)(0.01f);
+        *delta = p1 - *p0;
+    }
+    *q0 = o * *k0;
+    *dq = e * *k1 - *q0;
+    return clipped;
+}
+
 __kernel void ssr_dda(SSR_KERNEL_ARGS) {
     SSR_PIXEL_OF_ITEM(x, y);
     if (x >= width || y >= height) return;
@@ -554,33 +593,12 @@ __kernel void ssr_dda(SSR_KERNEL_ARGS) {
         return;
     }
 
-    /* Ray length: max_distance, clipped to the near and far planes and to the frustum's reach
-     * (no point of the frustum is farther than far * |corner ray| from the camera). */
-    float len3 = max_distance;
-    int clipped = 0;
-    if (r.z > 0.0f) {
-        float l = (d0 - near) / r.z;
-        if (l < len3) { len3 = l; clipped = 1; }
-    } else if (r.z < 0.0f) {
-        float l = (far - d0) / -r.z;
-        if (l < len3) { len3 = l; clipped = 1; }
-    }
-    float th = cam->tan_half_fov_y, ta = th * cam->aspect;
-    float reach = length(o) + far * sqrt(1.0f + th * th + ta * ta);
-    if (reach < len3) { len3 = reach; clipped = 1; }
-    len3 = fmax(len3, 0.0f);
-
-    float3 e = o + r * len3;
-    float k0 = 1.0f / d0, k1 = 1.0f / fmax(-e.z, near);
-    float2 p0 = ssr_project(cam, o), p1 = ssr_project(cam, e);
-    float2 delta = p1 - p0;
-    if (dot(delta, delta) < 1e-4f) { /* degenerate screen ray: cover at least 0.01 px */
-        p1 += (float2)(0.01f);
-        delta = p1 - p0;
-    }
+    float2 p0, delta;
+    float k0, k1;
+    float3 q0, dq;
+    int clipped = ssr_screen_ray(cam, o, r, max_distance, &p0, &delta, &k0, &k1, &q0, &dq);
     const float len = fmax(fabs(delta.x), fabs(delta.y)); /* pixels along the major axis */
     const float inv_len = 1.0f / len;
-    const float3 q0 = o * k0, dq = e * k1 - q0;
     const float dk = k1 - k0;
     /* stride 1 visits every pixel already: jittering it would only dither silhouettes */
     const float jit = stride > 1.0f ? jitter * ssr_noise(x, y, seed) : 0.0f;
@@ -744,30 +762,10 @@ __kernel void ssr_hiz(SSR_KERNEL_ARGS, __global const float *ssr_hiz) {
         return;
     }
 
-    /* the ray of ssr_dda: max_distance, clipped to the near and far planes and the reach */
-    float len3 = max_distance;
-    int clipped = 0;
-    if (r.z > 0.0f) {
-        float l = (d0 - near) / r.z;
-        if (l < len3) { len3 = l; clipped = 1; }
-    } else if (r.z < 0.0f) {
-        float l = (far - d0) / -r.z;
-        if (l < len3) { len3 = l; clipped = 1; }
-    }
-    float th = cam->tan_half_fov_y, ta = th * cam->aspect;
-    float reach = length(o) + far * sqrt(1.0f + th * th + ta * ta);
-    if (reach < len3) { len3 = reach; clipped = 1; }
-    len3 = fmax(len3, 0.0f);
-
-    float3 e = o + r * len3;
-    float k0 = 1.0f / d0, k1 = 1.0f / fmax(-e.z, near);
-    float2 p0 = ssr_project(cam, o), p1 = ssr_project(cam, e);
-    float2 delta = p1 - p0;
-    if (dot(delta, delta) < 1e-4f) { /* degenerate screen ray: cover at least 0.01 px */
-        p1 += (float2)(0.01f);
-        delta = p1 - p0;
-    }
-    float3 q0 = o * k0, dq = e * k1 - q0;
+    float2 p0, delta;
+    float k0, k1;
+    float3 q0, dq;
+    int clipped = ssr_screen_ray(cam, o, r, max_distance, &p0, &delta, &k0, &k1, &q0, &dq);
     /* and to the screen: u = 1 is then on its border, and a step of 0.01 px stays a step */
     float ucx = delta.x > 0.0f ? ((float)width - p0.x) / delta.x : delta.x < 0.0f ? -p0.x / delta.x : INFINITY;
     float ucy = delta.y > 0.0f ? ((float)height - p0.y) / delta.y : delta.y < 0.0f ? -p0.y / delta.y : INFINITY;

@@ -219,16 +219,11 @@ class _Frame:
                 hp, t_hit = (rx, ry), hi
         return self.accept(hp[0], hp[1], r), hp, t_hit, steps
 
-    # -- dda ------------------------------------------------------------------------------------
-    def dda(self, x: int, y: int):
-        start = self.setup(x, y)
-        if start is None:
-            return STATUS_SKIPPED, None, 0.0, 0
-        o, r = start
+    def screen_ray(self, o, r):
+        """``ssr_screen_ray``: the ray of dda and hiz, clipped to the near and far planes and
+        the frustum's reach, projected: (p0, delta, k0, k1, q0, dq, clipped)."""
         p, cam = self.p, self.cam
         d0 = -o[2]
-        if not (cam.near <= d0 <= cam.far):
-            return STATUS_OFFSCREEN, None, 0.0, 0
         len3, clipped = p.max_distance, False
         if r[2] > 0:
             ln = (d0 - cam.near) / r[2]
@@ -242,17 +237,27 @@ class _Frame:
         reach = np.linalg.norm(o) + cam.far * math.sqrt(1 + cam.tan**2 + ta**2)
         if reach < len3:
             len3, clipped = reach, True
-        len3 = max(len3, 0.0)
-        e = o + r * len3
+        e = o + r * max(len3, 0.0)
         k0, k1 = 1.0 / d0, 1.0 / max(-e[2], cam.near)
-        p0 = np.array(cam.to_pixel(o))
-        p1 = np.array(cam.to_pixel(e))
+        p0, p1 = np.array(cam.to_pixel(o)), np.array(cam.to_pixel(e))
         delta = p1 - p0
         if delta @ delta < 1e-4:
-            p1 = p1 + 0.01
-            delta = p1 - p0
+            delta = p1 + 0.01 - p0
+        return p0, delta, k0, k1, o * k0, e * k1 - o * k0, clipped
+
+    # -- dda ------------------------------------------------------------------------------------
+    def dda(self, x: int, y: int):
+        start = self.setup(x, y)
+        if start is None:
+            return STATUS_SKIPPED, None, 0.0, 0
+        o, r = start
+        p, cam = self.p, self.cam
+        d0 = -o[2]
+        if not (cam.near <= d0 <= cam.far):
+            return STATUS_OFFSCREEN, None, 0.0, 0
+        p0, delta, k0, k1, q0, dq, clipped = self.screen_ray(o, r)
         length = max(abs(delta[0]), abs(delta[1]))
-        q0, dq, dk = o * k0, e * k1 - o * k0, k1 - k0
+        dk = k1 - k0
         jit = p.jitter * noise(x, y, p.seed) if np.float32(p.stride) > 1.0 else 0.0
         half_u = 0.5 * p.stride / length
         cap = min(p.max_steps, MAX_STEPS_LIMIT)
@@ -346,26 +351,7 @@ class _Frame:
         d0 = -o[2]
         if not (cam.near <= d0 <= cam.far):
             return STATUS_OFFSCREEN, None, 0.0, 0
-        len3, clipped = p.max_distance, False
-        if r[2] > 0:
-            ln = (d0 - cam.near) / r[2]
-            if ln < len3:
-                len3, clipped = ln, True
-        elif r[2] < 0:
-            ln = (cam.far - d0) / -r[2]
-            if ln < len3:
-                len3, clipped = ln, True
-        ta = cam.tan * cam.aspect
-        reach = np.linalg.norm(o) + cam.far * math.sqrt(1 + cam.tan**2 + ta**2)
-        if reach < len3:
-            len3, clipped = reach, True
-        e = o + r * max(len3, 0.0)
-        k0, k1 = 1.0 / d0, 1.0 / max(-e[2], cam.near)
-        p0, p1 = np.array(cam.to_pixel(o)), np.array(cam.to_pixel(e))
-        delta = p1 - p0
-        if delta @ delta < 1e-4:
-            delta = p1 + 0.01 - p0
-        q0, dq = o * k0, e * k1 - o * k0
+        p0, delta, k0, k1, q0, dq, clipped = self.screen_ray(o, r)
         with np.errstate(divide="ignore"):
             uc = min(((self.W - p0[0]) / delta[0]) if delta[0] > 0 else (-p0[0] / delta[0]) if delta[0] < 0 else math.inf,
                      ((self.H - p0[1]) / delta[1]) if delta[1] > 0 else (-p0[1] / delta[1]) if delta[1] < 0 else math.inf)

@@ -23,6 +23,19 @@ from ssr_cl.passes.pack import oct_decode
 SLOPE_MAX = 8.0  # kernels/hiz.cl HIZ_SLOPE_MAX: the steepest tangent plane a pixel's span follows
 
 
+def reduce_levels(ctx: PassContext, kernel: cl.Kernel, pyramid: cl.Buffer, event: cl.Event) -> cl.Event:
+    """Level after level of a pyramid (``hiz_levels``), each from the one below by ``kernel``
+    (``hiz_reduce`` or ``mips_reduce``: source and destination sizes and offsets, the buffer),
+    in order after ``event``; the last level's event."""
+    levels = hiz_levels(ctx.width, ctx.height)
+    for (sw, sh, so), (dw, dh, do) in zip(levels, levels[1:]):
+        kernel.set_args(np.int32(sw), np.int32(sh), np.int32(so), np.int32(dw), np.int32(dh),
+                        np.int32(do), pyramid)
+        event = cl.enqueue_nd_range_kernel(ctx.queue, kernel, global_size(dw, dh), LOCAL_SIZE,
+                                           wait_for=[event])
+    return event
+
+
 class HizPass:
     name = "hiz"
     kernel_file = "hiz"
@@ -37,14 +50,7 @@ class HizPass:
         spans = ctx.programs.kernel(self.kernel_file, "hiz_spans")
         event = launch(spans, ctx, [ctx.camera, np.int32(ctx.width), np.int32(ctx.height),
                                     images["ssr_depth"], images["ssr_normal"], pyr], wait_for)
-        levels = hiz_levels(ctx.width, ctx.height)
-        reduce = ctx.programs.kernel(self.kernel_file, "hiz_reduce")
-        for (sw, sh, so), (dw, dh, do) in zip(levels, levels[1:]):
-            reduce.set_args(np.int32(sw), np.int32(sh), np.int32(so), np.int32(dw), np.int32(dh),
-                            np.int32(do), pyr)
-            event = cl.enqueue_nd_range_kernel(ctx.queue, reduce, global_size(dw, dh), LOCAL_SIZE,
-                                               wait_for=[event])
-        return event
+        return reduce_levels(ctx, ctx.programs.kernel(self.kernel_file, "hiz_reduce"), pyr, event)
 
 
 class MipsPass:
@@ -64,14 +70,7 @@ class MipsPass:
         base = ctx.programs.kernel(self.kernel_file, "mips_base")
         event = launch(base, ctx, [np.int32(ctx.width), np.int32(ctx.height), images["ssr_color"], mips],
                        wait_for)
-        levels = hiz_levels(ctx.width, ctx.height)
-        reduce = ctx.programs.kernel(self.kernel_file, "mips_reduce")
-        for (sw, sh, so), (dw, dh, do) in zip(levels, levels[1:]):
-            reduce.set_args(np.int32(sw), np.int32(sh), np.int32(so), np.int32(dw), np.int32(dh),
-                            np.int32(do), mips)
-            event = cl.enqueue_nd_range_kernel(ctx.queue, reduce, global_size(dw, dh), LOCAL_SIZE,
-                                               wait_for=[event])
-        return event
+        return reduce_levels(ctx, ctx.programs.kernel(self.kernel_file, "mips_reduce"), mips, event)
 
 
 def color_mips_reference(ssr_color) -> list[np.ndarray]:
