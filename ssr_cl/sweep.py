@@ -368,7 +368,7 @@ def finish_rows(rows: list[dict], meta: dict) -> list[dict]:
     return rows
 
 
-def run_sweep(scene, device, grid: SweepGrid | None = None, methods: Sequence[str] = ("linear", "dda"),
+def run_sweep(scene, device, grid: SweepGrid | None = None, methods: Sequence[str] | None = None,
               base=None, progress: Callable[[str], None] | None = None) -> list[dict]:
     """Rows of the sweep (module docstring), the converged point of each method first.
 
@@ -376,6 +376,9 @@ def run_sweep(scene, device, grid: SweepGrid | None = None, methods: Sequence[st
     the grid varies (other fields: thickness, fades, refinement...), default ``SsrParams()``.
     Each row carries ``meta`` only on the first row: scene, size, device, masks, build times.
     """
+    from ssr_cl.ssr_methods import METHODS
+
+    methods = METHODS if methods is None else methods
     grid = grid or SweepGrid()
     say = progress or (lambda s: None)
     session = SweepSession(scene, device, base)
@@ -555,7 +558,7 @@ def add_sweep_parser(subparsers, parents: Iterable = ()):
     p.add_argument("-o", "--output", default="out/sweep", help="output stem: STEM.json, STEM.csv, STEM.png")
     p.add_argument("--width", type=int, help="image width (default 480, 160 with --quick)")
     p.add_argument("--height", type=int, help="image height (default 270, 90 with --quick)")
-    p.add_argument("--methods", default="linear,dda", help="comma-separated: linear, dda")
+    p.add_argument("--methods", default="linear,dda,hiz", help="comma-separated: linear, dda, hiz")
     p.add_argument("--quick", action="store_true", help="a small grid and image, for CI")
     p.add_argument("--repeats", type=int, help="timed runs per point (default 3)")
     p.add_argument("--device", metavar="SPEC", help="the device (else --main-device, else auto main)")
