@@ -13,6 +13,8 @@ from pathlib import Path
 
 import pytest
 
+from ssr_cl.ssr_methods import METHODS
+
 ROOT = Path(__file__).resolve().parent.parent
 
 
@@ -62,8 +64,8 @@ def test_sweep_rows(suite):
     assert scenes
     for sc in scenes.values():
         rows = sc["rows"]
-        assert {r["method"] for r in rows} == {"linear", "dda"}
-        assert sum(r["converged"] for r in rows) == 2
+        assert {r["method"] for r in rows} == set(METHODS)
+        assert sum(r["converged"] for r in rows) == len(METHODS)
         assert any(r["pareto"] for r in rows)
         for r in rows:
             assert r["time_ms"] > 0
