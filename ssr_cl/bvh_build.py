@@ -28,7 +28,12 @@ front of the array). Every loop is bounded by the triangle count or the node cou
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+try:
+    from numba import njit
+except ImportError:  # numba is a dependency (setup.cfg); where it is missing (a bare host), the
+    # same loops run as plain Python: the same tree, some hundred times slower (small scenes only)
+    def njit(*args, **kwargs):
+        return args[0] if args and callable(args[0]) else (lambda f: f)
 
 __all__ = ["build_arrays", "breadth_first", "median_depth"]
 

@@ -434,3 +434,25 @@ def test_nodes_are_numbered_breadth_first():
     for i, c in zip(inner, ch):
         depth[c] = depth[c + 1] = depth[i] + 1
     assert (np.diff(depth) >= 0).all()
+
+
+def test_the_build_without_numba_gives_the_same_tree(tmp_path):
+    """numba is a dependency; where it is missing, ssr_cl.bvh_build's loops run as plain Python
+    (a bare GPU host): the node array must be the same, byte for byte."""
+    import subprocess
+    import sys
+
+    code = (
+        "import sys, numpy as np\n"
+        "if sys.argv[1] == 'off': sys.modules['numba'] = None\n"
+        "from ssr_cl.bvh import build_bvh\n"
+        "rng = np.random.default_rng(5)\n"
+        "c = rng.random((600, 1, 3), dtype=np.float32)\n"
+        "tris = c + rng.normal(0.0, 0.02, (600, 3, 3)).astype(np.float32)\n"
+        "np.save(sys.argv[2], build_bvh(tris).nodes)\n"
+    )
+    for mode in ("on", "off"):
+        r = subprocess.run([sys.executable, "-c", code, mode, str(tmp_path / f"{mode}.npy")],
+                           capture_output=True, text=True, timeout=240)
+        assert r.returncode == 0, r.stderr[-2000:]
+    assert np.load(tmp_path / "on.npy").tobytes() == np.load(tmp_path / "off.npy").tobytes()
