@@ -502,6 +502,11 @@ class Decision:
                                                       ("step_length", "max_distance", "max_steps")}}
 
 
+# A move down the ladder when no rung fits must be predicted to save at least this share of
+# the SSR stage: giving up reflection quality for a few per cent is no balance.
+MIN_SAVING = 0.10
+
+
 class SsrController:
     """``--adapt``: the least-error rung whose SSR stage fits under the main stage.
 
@@ -642,6 +647,12 @@ class SsrController:
                                 f"cheapest rung, SSR {measured:.1f} ms still over budget {budget:.1f} ms "
                                 f"({over:+.0%})", **hold)
             fits = [i for i in range(self.index) if self.predicted_stage_ms(i) <= budget]
+            if not fits and self.predicted_stage_ms(0) > self.predicted_stage_ms(self.index) * (1 - MIN_SAVING):
+                # nothing fits, and even the cheapest rung buys too little time for its error
+                # (hiz: its time hardly depends on its step cap): stay
+                return Decision(self.params, self.index, False,
+                                f"SSR {measured:.1f} ms over budget {budget:.1f} ms ({over:+.0%}), but the "
+                                f"cheapest rung is predicted to save under {MIN_SAVING:.0%}", **hold)
             target = fits[-1] if fits else 0
             return self._move(target, f"SSR {measured:.1f} ms over budget {budget:.1f} ms ({over:+.0%})",
                               budget, measured)

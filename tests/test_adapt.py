@@ -369,3 +369,22 @@ def test_controller_observe_times_from_hybrid_timings(model):
     assert single.ssr_copy_ms is None and single.main_stage_ms == 1.0
     with pytest.raises(UsageError):
         StageTimes.from_timings({}, "auto")
+
+
+def test_controller_does_not_trade_error_for_nothing(model):
+    """Over budget with no rung predicted to fit: the controller moves to the cheapest rung only
+    when that saves at least MIN_SAVING of the SSR stage. A ladder whose rungs cost nearly the
+    same (hiz: its time hardly depends on its step cap) stays where it is."""
+    from ssr_cl.adapt import MIN_SAVING, TimeCoeffs
+
+    flat = CostModel({"linear": TimeCoeffs(20.0, 0.0, 1e-6)}, model.error)  # cost ~ independent of steps
+    ladder = build_ladder(model, "linear")
+    ctrl = SsrController(ladder, flat, "linear", start=len(ladder) - 1)
+    sim = SimHybrid(flat, noise=0.02)
+    used = run_controller(ctrl, sim, lambda k: 5.0, 80)  # main stage far under the SSR stage
+    assert used[-1] == len(ladder) - 1 and changes(used) == 0
+    assert f"save under {MIN_SAVING:.0%}" in ctrl.history[-1].reason
+    # the shipped model, where the cheapest rung saves much: it does go down
+    ctrl = _ladder_controller(model, start=len(ladder) - 1)
+    used = run_controller(ctrl, SimHybrid(model, noise=0.02), lambda k: 1.0, 80)
+    assert used[-1] == 0
