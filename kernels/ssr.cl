@@ -379,9 +379,13 @@ SSR_INLINE int hiz_cells(int n, int level) { return (n + (1 << level) - 1) >> le
 #define SSR_MIPS_ARG
 #define SSR_MIPS_PARAM
 #endif
-/* tan of the glossy cone's half angle per unit of GGX alpha (= roughness^2): GGX falls to half
- * its peak at tan(theta_h) = 0.64 alpha, and the reflected lobe is twice as wide as the
- * half-vector one. */
+/* tan of the glossy cone's half angle per unit of GGX alpha (= roughness^2). GGX falls to half
+ * its peak at tan(theta_h) = 0.64 alpha (the reflected lobe is about twice that wide), but the
+ * pyramid's trilinear lookup already spreads over about two cells of the level it picks, so
+ * the level is chosen at the half-vector width. Measured against a GGX reference on
+ * glossy_corridor's pixels of roughness 0.2-0.6 (tone-mapped RMSE): 320x180, 64 rays: tan
+ * 0.35 -> 0.130, 0.65 -> 0.133 (mean colour 0.184 against the reference's 0.185), mirror-ray
+ * colour 0.144; 160x90, 128 rays: 0.5 -> 0.131, 1.3 -> 0.164, 2.5 -> 0.203, mirror 0.141. */
 #define SSR_CONE_TAN 0.65f
 
 #if SSR_CONE

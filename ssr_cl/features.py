@@ -14,8 +14,10 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 
-# Roughness from which a reflection is cone-traced (kernels/ssr.cl SSR_CONE): at 0.02 the cone
-# (tan = 1.3 alpha, alpha = roughness^2) is 1 px wide 1 m away at 640x360 and 60 degrees.
+# Roughness from which a scene gets the colour pyramid for cone-traced reflections (the mips
+# pass, kernels/ssr.cl SSR_CONE). The kernel itself reads the pyramid only where a hit's cone
+# (tan = 0.65 alpha, alpha = roughness^2) is wider than a pixel; below 0.02 it never is in a
+# frame of sensible size, so such scenes skip the pass.
 GLOSSY_MIN = 0.02
 
 
