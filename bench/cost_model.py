@@ -42,7 +42,7 @@ def measure(method: str, scene_path, device, repeats: int) -> list[dict]:
         scene = load_scene(scene_path).with_size(w, h)
         renderer = SingleDeviceRenderer(device, scene, RenderSettings(ssr_method=method))
         frame = renderer.render()
-        runner = _SsrRunner(renderer.stage, w, h)
+        runner = _SsrRunner(renderer.stage, w, h, renderer.passes.get("ssr"))
         mask = np.isfinite(frame.images["depth"]) & (frame.images["orm"][1] < 0.6)
         conv = runner.outputs(method, SsrParams(step_length=0.01, max_distance=20.0, max_steps=4096))
         conv_refl = conv["ssr"][:3].astype(np.float64) * conv["ssr"][3].astype(np.float64)

@@ -78,7 +78,8 @@ def bench_one(device, scene, before: str, warmup: int, repeats: int) -> dict:
     from ssr_cl.renderer import SingleDeviceRenderer
     from ssr_cl.settings import RenderSettings
 
-    settings = RenderSettings()
+    # without re-shading: the pack of the old revision has no f0 output, so both pack the same
+    settings = RenderSettings(reshade=False)
     r = SingleDeviceRenderer(device, scene, settings)
     r.render()
     stage, ctx = r.stage, r.stage.ctx

@@ -19,10 +19,12 @@ on screen (``ref.A > 0.5``, as the sweep decides it):
 - ``false_hits``: hits on near-mirror pixels whose reference hit is *not* on screen, as a
   share of all their hits (SSR shows something where the truth is off screen);
 - ``off_floor``: ``off_share`` of the method's converged march (``ssr_methods`` registry:
-  linear 5 mm steps, dda 1 px, no distance limit, 4096 steps; other parameters the same).
-  SSR reuses the colour the camera saw at the hit pixel while the reference shades the hit as
-  seen along the reflected ray, so view-dependent highlights (a metal wall's specular seen in
-  a mirror) are off whatever the march does: ``off_floor`` is that part;
+  linear 5 mm steps, dda 1 px, no distance limit, 4096 steps; other parameters the same):
+  what is off whatever the march does. With ``--camera-colour`` SSR shows the colour the
+  camera saw at the hit pixel, while the reference shades the hit as seen along the
+  reflected ray, so view-dependent highlights (a metal wall's specular seen in a mirror) are
+  off: that was most of the floor before re-shading (the default: the lights' highlights are
+  shaded at the hit along the reflected ray, ``SsrPass(reshade_lights=...)``);
 - ``off_vs_conv``: of the hits that the converged march also finds, the share whose colour
   differs from the converged march's by more than 0.1 tone-mapped: the tracer's own error
   (streaks, bands, rings, moiré), the part a march setting can remove.
@@ -36,6 +38,10 @@ off, yellow visible in the reference but missed, blue found where the reference 
 (roughness above 0.2 and under the cut-off) where SSR and a GGX reference of N rays a pixel
 both see a hit, for the default method with cone-traced colour and with the mirror ray's
 colour (``--set`` applies to both).
+
+The SSR runs use the mirror ray's colour (no cone lookup, ``_SsrRunner(cone=False)``): the
+reference of these metrics is the mirror ray's hit, which a cone's intended blur would count
+as error; glossy pixels are measured against the GGX reference instead (below).
 
 The issue's targets: on glossy_corridor and heavy, ``off_share`` <= 1 % and ``coverage`` >= 90 %.
 Images are 480x270 (``--quick``: 240x135), or the scene's own size when smaller; ``--width``
@@ -128,7 +134,7 @@ def measure_glossy(scene, device, params, spp: int) -> dict:
 
 
 def measure_scene(path, device, params, methods, size, repeats, warmup, reference_spp: int = 0,
-                  exact_size: bool = False) -> dict:
+                  exact_size: bool = False, reshade: bool = True) -> dict:
     """Render ``path`` once with the reference, then each method's SSR at ``params``; with
     ``reference_spp`` > 1 also the glossy error of the default method (``measure_glossy``)."""
     from ssr_cl.renderer import SingleDeviceRenderer
@@ -142,10 +148,10 @@ def measure_scene(path, device, params, methods, size, repeats, warmup, referenc
         w, h = size
     scene = scene.with_size(w, h)
     t0 = time.perf_counter()
-    renderer = SingleDeviceRenderer(device, scene, RenderSettings(reference=True, ssr=params))
+    renderer = SingleDeviceRenderer(device, scene, RenderSettings(reference=True, ssr=params, reshade=reshade))
     frame = renderer.render()
     render_s = time.perf_counter() - t0
-    runner = _SsrRunner(renderer.stage, w, h)
+    runner = _SsrRunner(renderer.stage, w, h, renderer.passes.get("ssr"))
     result = {"width": w, "height": h, "render_s": render_s, "methods": {}}
     from ssr_cl.ssr_methods import method as ssr_method
 
@@ -216,6 +222,9 @@ def main(argv=None) -> int:
                     help="an SsrParams field away from its default (repeatable)")
     ap.add_argument("--device", metavar="SPEC", help="the device (default: the main device)")
     ap.add_argument("--pictures", metavar="DIR", help="write a picture a scene (module docstring)")
+    ap.add_argument("--camera-colour", action="store_true",
+                    help="SSR shows the colour the camera saw at the hit (RenderSettings(reshade=False)), "
+                         "as before re-shading")
     ap.add_argument("--reference-spp", type=int, default=0, metavar="N",
                     help="also the glossy error against a GGX reference of N rays a pixel (0: not)")
     args = ap.parse_args(argv)
@@ -237,7 +246,8 @@ def main(argv=None) -> int:
     for name in [s.strip() for s in args.scenes.split(",") if s.strip()]:
         res, frame, runner = measure_scene(ROOT / "scenes" / f"{name}.toml", device, params, methods,
                                            size, repeats, 0 if args.quick else 1, args.reference_spp,
-                                           exact_size=bool(args.width and args.height))
+                                           exact_size=bool(args.width and args.height),
+                                           reshade=not args.camera_colour)
         if "glossy" in res:
             g = res["glossy"]
             fmt = lambda v: "n/a" if v is None else f"{v:.4f}"
@@ -264,7 +274,8 @@ def main(argv=None) -> int:
                        "off_vs_conv", "false_hits", "ssr_ms", "target"))
     if args.json:
         data = {"params": params.as_dict(), "near_mirror_roughness": NEAR_MIRROR, "off_threshold": OFF,
-                "targets": TARGETS, "device": device_info(device), "host": host_info(),
+                "targets": TARGETS, "reshade": not args.camera_colour,
+                "device": device_info(device), "host": host_info(),
                 "scenes": scenes}
         print(f"wrote {write_json(args.json, data)}")
     return 0

@@ -9,6 +9,11 @@
  *         images depth (1), normal (3), position (3), albedo (3), orm (3).
  * Writes: direct (3 planes, float32): outgoing radiance towards the camera; finite, >= 0;
  *         with -DHAS_EMISSION=1 it adds the G-buffer's emission image (emissive surfaces).
+ *         With -DSHADE_SPLIT=1 (SSR re-shades its hits, kernels/ssr.cl SSR_RESHADE) also
+ *         diffuse (3 planes, float32): direct without the lights' specular reflection, the
+ *         part of it that does not depend on the view (environment on the background); and
+ *         with -DHAS_SHADOWS=1 light_mask (uint32): bit k set when light k < 32 is not
+ *         shadowed at the pixel (shading.h LightParts; without shadows every bit would be).
  * Build options: -DN_LIGHTS=<count> (light loop with a constant trip count, unrolled),
  *         -DHAS_SHADOWS=0|1, -DSHADE_LANES=1|8, -DBVH_ALPHA=1 (shadow rays pass through the
  *         cut-out texels of alphaMode MASK materials: the texture arguments are read).
@@ -25,6 +30,14 @@
 #ifndef HAS_EMISSION
 #define HAS_EMISSION 0
 #endif
+#ifndef SHADE_SPLIT
+#define SHADE_SPLIT 0
+#endif
+#ifndef SHADE_MASK
+#define SHADE_MASK 1
+#endif
+/* the mask is written when the host asks for it (-DSHADE_MASK, the port exists) and shadow rays run */
+#define SHADE_MASK_OUT (SHADE_SPLIT && HAS_SHADOWS && SHADE_MASK)
 
 __kernel void lighting(__constant const Camera *cam,
                        __global const float *lights, const int n_lights,
@@ -43,7 +56,14 @@ __kernel void lighting(__constant const Camera *cam,
 #if HAS_EMISSION
                        __global const float *emission,
 #endif
-                       __global float *direct) {
+                       __global float *direct
+#if SHADE_SPLIT
+                       , __global float *diffuse
+#endif
+#if SHADE_MASK_OUT
+                       , __global uint *light_mask
+#endif
+                       ) {
     SHADE_BLOCK_BEGIN;
 
     const sfloat z = LOAD(depth, 0);
@@ -61,18 +81,43 @@ __kernel void lighting(__constant const Camera *cam,
         STORE(direct, 0, env.x);
         STORE(direct, 1, env.y);
         STORE(direct, 2, env.z);
+#if SHADE_SPLIT
+        STORE(diffuse, 0, env.x);
+        STORE(diffuse, 1, env.y);
+        STORE(diffuse, 2, env.z);
+#endif
+#if SHADE_MASK_OUT
+        light_mask[i0] = 0xffffffffu;
+#endif
         return;
     }
 #endif
 
-    Vec3 c = shade_point_v3(p, nrm, v3_sub(eye, p), base, roughness, metalness, occlusion, lights,
-                            n_lights, env, nodes, tris BVH_ALPHA_ARGS);
+    LightParts parts = shade_point_parts_v3(p, nrm, v3_sub(eye, p), base, roughness, metalness,
+                                            occlusion, lights, n_lights, env, nodes, tris BVH_ALPHA_ARGS);
+    Vec3 c = parts.total;
+#if SHADE_SPLIT
+    Vec3 dif = parts.diffuse;
+#endif
 #if HAS_EMISSION
-    c = v3_add(c, v3(sh_finite_pos(LOAD(emission, 0)), sh_finite_pos(LOAD(emission, 1)),
-                     sh_finite_pos(LOAD(emission, 2))));
+    Vec3 emit = v3(sh_finite_pos(LOAD(emission, 0)), sh_finite_pos(LOAD(emission, 1)),
+                   sh_finite_pos(LOAD(emission, 2)));
+    c = v3_add(c, emit);
+#if SHADE_SPLIT
+    dif = v3_add(dif, emit);
+#endif
 #endif
     c = v3_select(geometry, c, env);
     STORE(direct, 0, c.x);
     STORE(direct, 1, c.y);
     STORE(direct, 2, c.z);
+#if SHADE_SPLIT
+    dif = v3_select(geometry, dif, env);
+    STORE(diffuse, 0, dif.x);
+    STORE(diffuse, 1, dif.y);
+    STORE(diffuse, 2, dif.z);
+#endif
+#if SHADE_MASK_OUT
+    light_mask[i0] = geometry ? (uint)parts.mask : 0xffffffffu;
+#endif
 }

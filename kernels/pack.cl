@@ -1,6 +1,6 @@
 /* pack.cl: the SSR input pack, run on the main device. Turns the G-buffer and the lit image
  * into the compact planar buffers that are the only data crossing to the SSR device
- * (18 bytes a pixel, see ssr_cl/passes/pack.py and docs/architecture.md).
+ * (18 bytes a pixel, 24 with PACK_F0; see ssr_cl/passes/pack.py and docs/architecture.md).
  *
  * Reads (planar float32): depth (1, view-axis, +inf on a miss), normal (3, world unit normal),
  *         orm (3: occlusion, roughness, metalness; occlusion is not read), direct (3, lit colour).
@@ -13,6 +13,10 @@
  *                                   1 (never reflects), NaN metalness -> 0
  *         ssr_color    3 x half     lit colour clamped to the finite half range
  *                                   [-65504, 65504], NaN -> 0
+ *         ssr_f0       3 x half     with -DPACK_F0=1 (SSR re-shades its hits): Fresnel f0 =
+ *                                   mix(0.04, albedo, metalness), inputs clamped to [0, 1]
+ *                                   (NaN albedo -> 0); the colour input is then the lighting
+ *                                   pass's diffuse (view-independent) part, not direct
  * Half planes live in ushort buffers; the half bits are made in integer arithmetic, rounded
  * to nearest even as vstore_half_rte and numpy's float16 conversion do (lanes.h).
  *
@@ -26,6 +30,9 @@
 #include "lanes.h"
 
 #define PACK_HALF_MAX 65504.0f
+#ifndef PACK_F0
+#define PACK_F0 0
+#endif
 
 /* Octahedral code of the normals (nx, ny, nz) (finite, L1 norm l1 > 0) as half bits (hx, hy),
  * the best of the 4 half codes around the float code (Cigolle et al. 2014, "precise"
@@ -90,10 +97,17 @@ __kernel void pack(const int width, const int height,
                    __global const float *normal,
                    __global const float *orm,
                    __global const float *direct,
+#if PACK_F0
+                   __global const float *albedo,
+#endif
                    __global float *ssr_depth,
                    __global ushort *ssr_normal,
                    __global ushort *ssr_material,
-                   __global ushort *ssr_color) {
+                   __global ushort *ssr_color
+#if PACK_F0
+                   , __global ushort *ssr_f0
+#endif
+                   ) {
     const int x0 = 8 * (int)get_global_id(0), y = get_global_id(1);
     if (x0 >= width || y >= height) return;
     const int npix = width * height;
@@ -132,4 +146,12 @@ __kernel void pack(const int width, const int height,
         v = v != v ? 0.0f : v < -PACK_HALF_MAX ? -PACK_HALF_MAX : v > PACK_HALF_MAX ? PACK_HALF_MAX : v;
         LANES_STORE(ushort, ssr_color + c * npix + i0, lanes_float_to_half(v), nl);
     }
+#if PACK_F0
+    for (int c = 0; c < 3; ++c) {
+        float8 b = LANES_LOAD(float8, albedo + c * npix + i0, nl);
+        b = b != b ? 0.0f : b < 0.0f ? 0.0f : b > 1.0f ? 1.0f : b;
+        float8 f0 = 0.04f + (b - 0.04f) * metal;
+        LANES_STORE(ushort, ssr_f0 + c * npix + i0, lanes_float_to_half(f0), nl);
+    }
+#endif
 }

@@ -294,14 +294,54 @@ SH_INLINE void scatter8(__global float *p, int n, float8 v) {
 #endif
 
 /* ---- the light loop ----------------------------------------------------------------------- */
+/* Light k's unit direction l from `position` and its irradiance e at normal incidence there
+ * (falloff and spot cone applied; 0 for a light at the point); *d2, *inv_d: the squared
+ * distance and 1 / distance (point lights; directional lights measure 1). */
+#define LIGHT_INCIDENCE(lights, k, position, n, l, e, d2, inv_d)                                  \
+    {                                                                                          \
+        float is_dir_ = LIGHT_AT(lights, k, 0); /* 0 point, 1 directional */                   \
+        float is_point_ = 1.0f - is_dir_;                                                      \
+        Vec3 to_light_ = v3_sub(v3_scale(v3_sub(v3(LIGHT_AT(lights, k, 1), LIGHT_AT(lights, k, 2), \
+                                                   LIGHT_AT(lights, k, 3)), (position)), is_point_), \
+                                v3_scale(v3(LIGHT_AT(lights, k, 4), LIGHT_AT(lights, k, 5),    \
+                                            LIGHT_AT(lights, k, 6)), is_dir_));                \
+        d2 = v3_dot(to_light_, to_light_);                                                     \
+        sint ok_ = (d2 > 1e-24f) & (d2 <= SHADING_MAX_FLOAT);                                  \
+        inv_d = sh_rsqrt(sh_sel(ok_, d2, (sfloat)(1.0f)));                                     \
+        l = v3_select(ok_, v3_scale(to_light_, inv_d), (n));                                   \
+        /* spot cone: cd = axis . (-l); point and directional lights have s = 0, o = 1 */     \
+        sfloat cd_ = -(LIGHT_AT(lights, k, 4) * l.x + LIGHT_AT(lights, k, 5) * l.y +           \
+                       LIGHT_AT(lights, k, 6) * l.z);                                          \
+        sfloat cone_ = sh_sat(cd_ * LIGHT_AT(lights, k, 11) + LIGHT_AT(lights, k, 12));        \
+        sfloat falloff_ = sh_sel(ok_, (is_dir_ + is_point_ * inv_d * inv_d) * (cone_ * cone_), \
+                                 (sfloat)(0.0f));                                              \
+        e = v3_scale(v3(LIGHT_AT(lights, k, 7), LIGHT_AT(lights, k, 8), LIGHT_AT(lights, k, 9)), \
+                     falloff_);                                                                \
+    }
+
+/* Light bits of the shadow mask (LightParts.mask): lights 0 .. SHADE_MASK_LIGHTS - 1. */
+#define SHADE_MASK_LIGHTS 32
+
+/* What shade_point_parts_v3 returns: the outgoing radiance (total), its view-independent part
+ * (diffuse: ambient + the Lambert term of every light; total minus the lights' specular), and
+ * the shadow mask: bit k set when light k (k < SHADE_MASK_LIGHTS) is not shadowed at the point
+ * (always set for a light without shadows; with -DSHADE_LANES=8 there are no shadow rays and
+ * every bit is set). The SSR pass re-shades a reflected hit from diffuse, mask and
+ * specular_lights_v3 (kernels/ssr.cl, SSR_RESHADE). */
+typedef struct {
+    Vec3 total, diffuse;
+    sint mask;
+} LightParts;
+
 /* Outgoing radiance towards the viewer of a surface point lit by `n_lights` packed lights
  * (see the header; -DN_LIGHTS fixes the count at build time and n_lights is then ignored)
- * and the ambient environment. view_dir points from the surface towards the viewer. */
-SH_INLINE Vec3 shade_point_v3(Vec3 position, Vec3 normal, Vec3 view_dir, Vec3 base_color,
-                              sfloat roughness, sfloat metalness, sfloat occlusion,
-                              __global const float *lights, int n_lights, Vec3 env,
-                              __global const BvhNode *nodes, __global const float4 *tris
-                              BVH_ALPHA_PARAMS) {
+ * and the ambient environment, with its parts (LightParts). view_dir points from the surface
+ * towards the viewer. */
+SH_INLINE LightParts shade_point_parts_v3(Vec3 position, Vec3 normal, Vec3 view_dir, Vec3 base_color,
+                                          sfloat roughness, sfloat metalness, sfloat occlusion,
+                                          __global const float *lights, int n_lights, Vec3 env,
+                                          __global const BvhNode *nodes, __global const float4 *tris
+                                          BVH_ALPHA_PARAMS) {
     Vec3 v = v3_normalize_or(view_dir, v3(0.0f, 1.0f, 0.0f));
     Vec3 n = v3_normalize_or(normal, v3(0.0f, 1.0f, 0.0f));
     n = v3_select(v3_dot(n, v) < 0.0f, v3_neg(n), n); /* two-sided */
@@ -314,6 +354,8 @@ SH_INLINE Vec3 shade_point_v3(Vec3 position, Vec3 normal, Vec3 view_dir, Vec3 ba
     ViewTerms vt = view_terms(n, v, alpha);
 
     Vec3 lo = v3_scale(v3_mul(env, diffuse_albedo), sh_sat(occlusion));
+    Vec3 dif = lo;
+    sint mask = (sint)(-1);
 #if HAS_SHADOWS
     float pmax = fmax(fmax(fabs(position.x), fabs(position.y)), fabs(position.z));
     float bias = SHADOW_BIAS * (1.0f + (pmax <= SHADING_MAX_FLOAT ? pmax : 0.0f));
@@ -324,34 +366,68 @@ SH_INLINE Vec3 shade_point_v3(Vec3 position, Vec3 normal, Vec3 view_dir, Vec3 ba
 #else
     for (int k = 0; k < n_lights; ++k) {
 #endif
-#define L(j) LIGHT_AT(lights, k, j)
-        float is_dir = L(0); /* 0 point, 1 directional */
-        float is_point = 1.0f - is_dir;
-        Vec3 to_light = v3_sub(v3_scale(v3_sub(v3(L(1), L(2), L(3)), position), is_point),
-                               v3_scale(v3(L(4), L(5), L(6)), is_dir));
-        sfloat d2 = v3_dot(to_light, to_light);
-        sint ok = (d2 > 1e-24f) & (d2 <= SHADING_MAX_FLOAT);
-        sfloat inv_d = sh_rsqrt(sh_sel(ok, d2, (sfloat)(1.0f)));
-        Vec3 l = v3_select(ok, v3_scale(to_light, inv_d), n);
-        /* spot cone: cd = axis . (-l); point and directional lights have s = 0, o = 1 */
-        sfloat cd = -(L(4) * l.x + L(5) * l.y + L(6) * l.z);
-        sfloat cone = sh_sat(cd * L(11) + L(12));
-        sfloat falloff = sh_sel(ok, (is_dir + is_point * inv_d * inv_d) * (cone * cone),
-                                (sfloat)(0.0f));
-        Vec3 e = v3_scale(v3(L(7), L(8), L(9)), falloff);
+        Vec3 l, e;
+        sfloat d2, inv_d;
+        LIGHT_INCIDENCE(lights, k, position, n, l, e, d2, inv_d);
         Vec3 contrib = v3_mul(v3_brdf_cos_vt(n, v, l, diffuse_albedo, f0, alpha, vt), e);
+        Vec3 lambert = v3_mul(v3_scale(diffuse_albedo, sh_sat(v3_dot(n, l)) * SHADING_INV_PI), e);
 #if HAS_SHADOWS
-        if (L(10) > 0.5f && v3_dot(n, l) > 0.0f) {
-            float dist = is_dir > 0.5f ? 1e30f : d2 * inv_d * 0.999f - bias;
+        if (LIGHT_AT(lights, k, 10) > 0.5f && v3_dot(n, l) > 0.0f) {
+            float dist = LIGHT_AT(lights, k, 0) > 0.5f ? 1e30f : d2 * inv_d * 0.999f - bias;
             float3 o = (float3)(position.x + n.x * bias, position.y + n.y * bias,
                                 position.z + n.z * bias);
             /* with BVH_ALPHA, cut-out texels of alphaMode MASK materials cast no shadow */
             Hit hit = bvh_trace(nodes, tris, o, (float3)(l.x, l.y, l.z), bias, dist, 1 BVH_ALPHA_ARGS);
-            if (hit.tri >= 0) contrib = v3s(0.0f);
+            if (hit.tri >= 0) {
+                contrib = v3s(0.0f);
+                lambert = v3s(0.0f);
+                if (k < SHADE_MASK_LIGHTS) mask &= ~(1 << k);
+            }
         }
 #endif
         lo = v3_add(lo, contrib);
-#undef L
+        dif = v3_add(dif, lambert);
+    }
+    LightParts parts = {v3(sh_finite_pos(lo.x), sh_finite_pos(lo.y), sh_finite_pos(lo.z)),
+                        v3(sh_finite_pos(dif.x), sh_finite_pos(dif.y), sh_finite_pos(dif.z)), mask};
+    return parts;
+}
+
+/* The outgoing radiance alone (shade_point_parts_v3's total). */
+SH_INLINE Vec3 shade_point_v3(Vec3 position, Vec3 normal, Vec3 view_dir, Vec3 base_color,
+                              sfloat roughness, sfloat metalness, sfloat occlusion,
+                              __global const float *lights, int n_lights, Vec3 env,
+                              __global const BvhNode *nodes, __global const float4 *tris
+                              BVH_ALPHA_PARAMS) {
+    return shade_point_parts_v3(position, normal, view_dir, base_color, roughness, metalness,
+                                occlusion, lights, n_lights, env, nodes, tris BVH_ALPHA_ARGS).total;
+}
+
+/* The lights' specular reflection towards view_dir (from the surface to the viewer) of a
+ * point with normal `normal`, Fresnel f0 and `roughness`: sum over lights k with bit k of
+ * `mask` set (lights from SHADE_MASK_LIGHTS on count as unshadowed) of F D V (n.l) E, the part
+ * of shade_point_parts_v3's total that its diffuse leaves out. No shadow rays: `mask` says
+ * which lights the point sees. */
+SH_INLINE Vec3 specular_lights_v3(Vec3 position, Vec3 normal, Vec3 view_dir, Vec3 f0, sfloat roughness,
+                                  uint mask, __global const float *lights, int n_lights) {
+    Vec3 v = v3_normalize_or(view_dir, v3(0.0f, 1.0f, 0.0f));
+    Vec3 n = v3_normalize_or(normal, v3(0.0f, 1.0f, 0.0f));
+    n = v3_select(v3_dot(n, v) < 0.0f, v3_neg(n), n); /* two-sided */
+    sfloat alpha = ggx_alpha(roughness);
+    ViewTerms vt = view_terms(n, v, alpha);
+    Vec3 f = v3(sh_sat(f0.x), sh_sat(f0.y), sh_sat(f0.z));
+    Vec3 lo = v3s(0.0f);
+#ifdef N_LIGHTS
+#pragma unroll
+    for (int k = 0; k < N_LIGHTS; ++k) {
+#else
+    for (int k = 0; k < n_lights; ++k) {
+#endif
+        Vec3 l, e;
+        sfloat d2, inv_d;
+        LIGHT_INCIDENCE(lights, k, position, n, l, e, d2, inv_d);
+        const float lit = (k >= SHADE_MASK_LIGHTS || ((mask >> k) & 1u)) ? 1.0f : 0.0f;
+        lo = v3_add(lo, v3_scale(v3_mul(v3_brdf_cos_vt(n, v, l, v3s(0.0f), f, alpha, vt), e), lit));
     }
     return v3(sh_finite_pos(lo.x), sh_finite_pos(lo.y), sh_finite_pos(lo.z));
 }

@@ -36,6 +36,15 @@
  *        1 hit, 2 left the screen or frustum, 3 exceeded max_distance, 4 step cap reached,
  *        5 rejected back-face, 6 rejected other), ssr_hit_px (2 float planes, continuous pixel
  *        coordinates of the hit, -1 when none) and ssr_steps (int, steps taken).
+ * Re-shading (-DSSR_RESHADE=1, scenes with lights): ssr_color then holds the view-independent
+ *        part of the lit colour (lighting.cl's diffuse), and a hit's colour is that plus the
+ *        lights' specular reflection at the hit pixel seen along the reflected ray
+ *        (specular_lights_v3 of shading.h, from the hit pixel's position, normal, roughness,
+ *        Fresnel f0 (ssr_f0, 3 half planes) and, with -DSSR_LIGHT_MASK=1, its shadow mask
+ *        light_mask), as the ray-traced reference shades its hit; without it a mirror shows the
+ *        highlights the camera saw, which are not the ones the reflected ray sees. Built with
+ *        -DN_LIGHTS and -DLIGHT_TABLE as lighting.cl; extra arguments after all others: lights,
+ *        n_lights, ssr_f0, light_mask (a stand-in without SSR_LIGHT_MASK).
  * The numpy mirror of both marches is ssr_cl/ssr_reference.py: keep the two in step.
  */
 #include "common.h"
@@ -43,6 +52,28 @@
 
 #ifndef SSR_WRITE_DEBUG
 #define SSR_WRITE_DEBUG 0
+#endif
+#ifndef SSR_RESHADE
+#define SSR_RESHADE 0
+#endif
+#ifndef SSR_LIGHT_MASK
+#define SSR_LIGHT_MASK 0
+#endif
+#if SSR_RESHADE
+#include "shading.h"
+#define SSR_RESHADE_ARGS                                                                      \
+    , __global const float *lights, const int n_lights, __global const ushort *ssr_f0,        \
+        __global const uint *light_mask
+/* what ssr_hit_color takes on top: the view-space ray (origin, unit direction) and the
+ * re-shading inputs */
+#define SSR_RESHADE_PARAM                                                                     \
+    , float3 o, float3 r, __global const float *lights, int n_lights, __global const ushort *f0s,      \
+        __global const uint *masks, __global const ushort *nrm, __global const ushort *mat
+#define SSR_RESHADE_ARG(o, r) , o, r, lights, n_lights, ssr_f0, light_mask, ssr_normal, ssr_material
+#else
+#define SSR_RESHADE_ARGS
+#define SSR_RESHADE_PARAM
+#define SSR_RESHADE_ARG(o, r)
 #endif
 
 #define SSR_SKIPPED 0
@@ -413,10 +444,40 @@ SSR_INLINE float3 ssr_mips_bilinear(__global const float *mips, int width, int h
  * whose reflection cone is wider than a pixel where it meets the hit (t_hit metres away) gets
  * the mean colour over the cone's footprint instead: the colour pyramid read trilinearly at
  * the level of the footprint's diameter (Uludag's cone tracing, without its occlusion steps). */
+#if SSR_RESHADE
+/* The lights' specular reflection at the ray's hit point o + t r (view space) seen along -r,
+ * with the normal, roughness, f0 and shadow mask of hit pixel j. The point is the ray's, not
+ * the pixel centre's: a sharp highlight on a surface seen at a grazing angle changes within
+ * a pixel, and the pixel centre would draw it as steps. */
+SSR_INLINE float3 ssr_reshade(__constant const Camera *cam, int npix, int j, float t
+                              SSR_RESHADE_PARAM) {
+    const float3 pw = mat4_point(cam->view_to_world, o + r * t);
+    const float3 vw = -mat4_dir(cam->view_to_world, r);
+    const float3 n = oct_decode((float2)(ssr_half_to_float((uint)nrm[j]),
+                                         ssr_half_to_float((uint)nrm[npix + j])));
+    const float3 f0 = (float3)(ssr_half_to_float((uint)f0s[j]), ssr_half_to_float((uint)f0s[npix + j]),
+                               ssr_half_to_float((uint)f0s[2 * npix + j]));
+    const float rough = ssr_half_to_float((uint)mat[j]);
+#if SSR_LIGHT_MASK
+    const uint mask = masks[j];
+#else
+    const uint mask = 0xffffffffu;
+#endif
+    return v3_to(specular_lights_v3(v3_from(pw), v3_from(n), v3_from(vw), v3_from(f0), rough, mask,
+                                    lights, n_lights));
+}
+#endif
+
 SSR_INLINE ushort3 ssr_hit_color(__constant const Camera *cam, int width, int height, int npix,
                                  float2 hp, float rough, float t_hit, __global const float *depth,
-                                 __global const ushort *col SSR_MIPS_PARAM) {
+                                 __global const ushort *col SSR_MIPS_PARAM SSR_RESHADE_PARAM) {
     const int j = (int)hp.y * width + (int)hp.x;
+#if SSR_RESHADE
+    /* ssr_color holds the view-independent part; the lights' highlights are shaded here */
+    const float3 spec = ssr_reshade(cam, npix, j, t_hit, o, r, lights, n_lights, f0s, masks, nrm, mat);
+#else
+    const float3 spec = (float3)(0.0f);
+#endif
 #if SSR_CONE
     const float a = rough * rough;
     const float diam = 2.0f * SSR_CONE_TAN * a * t_hit * SSR_SY(cam) / depth[j]; /* pixels */
@@ -427,13 +488,20 @@ SSR_INLINE ushort3 ssr_hit_color(__constant const Camera *cam, int width, int he
         int l0 = (int)lev;
         int l1 = min(l0 + 1, top);
         float3 c = mix(ssr_mips_bilinear(mips, width, height, l0, hp),
-                       ssr_mips_bilinear(mips, width, height, l1, hp), lev - (float)l0);
+                       ssr_mips_bilinear(mips, width, height, l1, hp), lev - (float)l0) + spec;
         c = fmin(fmax(c, 0.0f), 65504.0f); /* NaN -> 0 */
         return (ushort3)(ssr_float_to_half(c.x), ssr_float_to_half(c.y), ssr_float_to_half(c.z));
     }
 #endif
+#if SSR_RESHADE
+    float3 c = (float3)(ssr_half_to_float((uint)col[j]), ssr_half_to_float((uint)col[npix + j]),
+                        ssr_half_to_float((uint)col[2 * npix + j])) + spec;
+    c = fmin(fmax(c, 0.0f), 65504.0f); /* NaN -> 0; a negative colour is not light */
+    return (ushort3)(ssr_float_to_half(c.x), ssr_float_to_half(c.y), ssr_float_to_half(c.z));
+#else
     return (ushort3)(ssr_half_bits_safe(col[j]), ssr_half_bits_safe(col[npix + j]),
                      ssr_half_bits_safe(col[2 * npix + j]));
+#endif
 }
 
 /* Writes the outputs of pixel i: colour c (half bits) and confidence when status is a hit. */
@@ -468,7 +536,8 @@ SSR_INLINE void ssr_write(int i, int npix, int status, float2 hp, float conf, in
     ssr_write(i, npix, status, hp, conf, steps,                                                 \
               (status) == SSR_HIT ? ssr_hit_color(cam, width, height, npix, hp,                 \
                                                   ssr_half_to_float((uint)ssr_material[i]), t,  \
-                                                  ssr_depth, ssr_color SSR_MIPS_ARG)             \
+                                                  ssr_depth, ssr_color SSR_MIPS_ARG             \
+                                                  SSR_RESHADE_ARG(o, r))                           \
                                   : (ushort3)(0),                                               \
               ssr SSR_DEBUG_OUT)
 
@@ -481,7 +550,7 @@ SSR_INLINE int ssr_linear_count(float max_distance, float step_length, int max_s
     return *capped ? cap : (int)n_dist;
 }
 
-__kernel void ssr_linear(SSR_KERNEL_ARGS) {
+__kernel void ssr_linear(SSR_KERNEL_ARGS SSR_RESHADE_ARGS) {
     SSR_PIXEL_OF_ITEM(x, y);
     if (x >= width || y >= height) return;
     const int npix = width * height;
@@ -577,7 +646,7 @@ SSR_INLINE int ssr_screen_ray(__constant const Camera *cam, float3 o, float3 r, 
     return clipped;
 }
 
-__kernel void ssr_dda(SSR_KERNEL_ARGS) {
+__kernel void ssr_dda(SSR_KERNEL_ARGS SSR_RESHADE_ARGS) {
     SSR_PIXEL_OF_ITEM(x, y);
     if (x >= width || y >= height) return;
     const int npix = width * height;
@@ -746,7 +815,7 @@ SSR_INLINE int hiz_plane_hit(__constant const Camera *cam, int ix, int iy, float
     return f <= th;
 }
 
-__kernel void ssr_hiz(SSR_KERNEL_ARGS, __global const float *ssr_hiz) {
+__kernel void ssr_hiz(SSR_KERNEL_ARGS, __global const float *ssr_hiz SSR_RESHADE_ARGS) {
     SSR_PIXEL_OF_ITEM(x, y);
     if (x >= width || y >= height) return;
     const int npix = width * height;
@@ -912,7 +981,7 @@ typedef union {
         }                                                                                     \
     } while (0)
 
-__kernel void ssr_linear8(SSR_KERNEL_ARGS) {
+__kernel void ssr_linear8(SSR_KERNEL_ARGS SSR_RESHADE_ARGS) {
     SSR_SEGMENT_OF_ITEM(x0, y);
     if (x0 >= width || y >= height) return;
     const int npix = width * height;
@@ -1064,7 +1133,7 @@ __kernel void ssr_linear8(SSR_KERNEL_ARGS) {
             float conf = ssr_confidence(hp, width, height, t_hit, max_distance, edge_fade, distance_fade);
             ushort3 c = ssr_hit_color(cam, width, height, npix, hp,
                                       ssr_half_to_float((uint)ssr_material[i0 + k]), t_hit,
-                                      ssr_depth, ssr_color SSR_MIPS_ARG);
+                                      ssr_depth, ssr_color SSR_MIPS_ARG SSR_RESHADE_ARG(o, r));
             cr.a[k] = c.x;
             cg.a[k] = c.y;
             cb.a[k] = c.z;

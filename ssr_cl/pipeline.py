@@ -130,6 +130,8 @@ class Schedule:
         """Lights for the frames enqueued from now on (``bench.ramp``'s load)."""
         self.scene = dataclasses.replace(self.scene, lights=tuple(lights))
         self.passes["lighting"].set_lights(lights)
+        if getattr(self.passes.get("ssr"), "reshade", False):
+            self.passes["ssr"].set_lights(lights)
 
     def write_trace(self, path) -> None:
         self.trace.write(path)

@@ -34,19 +34,27 @@ OUTPUT_IMAGES = ("beauty", "depth", "normal", "position", "albedo", "orm", "mate
 NO_OUTPUT_IMAGES = ("beauty",)  # --aov with no group: the frame is made, nothing read back
 
 
+# Lights up to which SSR re-shades its hits (``RenderSettings.reshade``): the bits of the
+# lighting pass's shadow mask. A scene with more (or none) reflects the colour the camera saw.
+RESHADE_MAX_LIGHTS = 32
+
+
 def build_passes(scene, settings: RenderSettings, features: SceneFeatures | None = None) -> dict[str, object]:
     """The pass objects this scene needs, by name; the graph connects them by port names.
     A scene with no surface smoother than the roughness cut-off gets no pack, compact or SSR pass;
-    otherwise the SSR pass marches only the segments the compact pass lists."""
+    otherwise the SSR pass marches only the segments the compact pass lists, and with lights
+    (at most ``RESHADE_MAX_LIGHTS``) it re-shades the lights' highlights at its hits."""
     features = features or scene_features(scene, settings.roughness_cutoff)
     reflects = features.reflective
+    reshade = reflects and settings.reshade and 0 < len(scene.lights) <= RESHADE_MAX_LIGHTS
     passes = {
         "gbuffer": GBufferPass(emission=features.emission),
-        "lighting": LightingPass(scene.lights, scene.environment, with_emission=features.emission),
+        "lighting": LightingPass(scene.lights, scene.environment, with_emission=features.emission,
+                                 split=reshade),
         "merge": MergePass(scene.environment, with_ssr=reflects, roughness_cutoff=settings.roughness_cutoff),
     }
     if reflects:
-        passes["pack"] = PackPass()
+        passes["pack"] = PackPass(reshade=reshade)
         if settings.compact:
             passes["compact"] = CompactPass(settings.ssr_method, settings.ssr, scene.camera.far)
         if ssr_method(settings.ssr_method).pyramid:
@@ -55,7 +63,9 @@ def build_passes(scene, settings: RenderSettings, features: SceneFeatures | None
         if cone:
             passes["mips"] = MipsPass()
         passes["ssr"] = SsrPass(settings.ssr_method, settings.ssr, debug=settings.ssr_debug,
-                                compact=settings.compact, lanes="auto", cone=cone)
+                                compact=settings.compact, lanes="auto", cone=cone,
+                                reshade_lights=scene.lights if reshade else None,
+                                light_mask=reshade and passes["lighting"].masked)
     if settings.reference:
         passes["reference"] = ReferencePass(scene.lights, scene.environment, settings.roughness_cutoff,
                                             spp=settings.reference_spp)
@@ -122,8 +132,10 @@ class SingleDeviceRenderer:
 
     def set_lights(self, lights) -> None:
         """Lights for the next frames (``bench.ramp``'s load); the lighting program of the new
-        table is built on first use, once per table."""
+        table is built on first use, once per table (so is a re-shading SSR pass's)."""
         self.passes["lighting"].set_lights(lights)
+        if getattr(self.passes.get("ssr"), "reshade", False):
+            self.passes["ssr"].set_lights(lights)
         self.build_options["lighting"] = build_options({"lighting": self.passes["lighting"]},
                                                        self.features.as_dict(), self.stage.queue.device)["lighting"]
 

@@ -27,6 +27,7 @@ class RenderSettings:
     lag: int | None = None  # hybrid: 0 synchronous, 1 pipelined (None: 0 for stills)
     half: bool = False
     cone: bool = True  # glossy reflections read a colour pyramid over their cone (else the mirror ray's pixel)
+    reshade: bool = True  # SSR shades the lights' highlights at each hit along the reflected ray (else the camera's colour)
     compact: bool = True  # SSR marches (and a hybrid frame copies) only what reflective pixels need
     adapt: bool = False  # tune SSR parameters at run time to balance the devices (--adapt)
     ssr_debug: bool = False  # SSR also writes ssr_status, ssr_hit_px, ssr_steps (tests, sweeps)

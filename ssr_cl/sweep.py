@@ -23,10 +23,9 @@ gives SSR to), against
 
 Metrics from ``ssr_cl.metrics.compare`` (RMSE, PSNR, SSIM; FLIP when ``flip_evaluator``
 imports) on the tone-mapped reflection, ``tonemap(x) = x / (1 + x)`` per channel (data range
-1): in linear radiance a few specular highlights seen in a mirror (the reference shades the
-hit as seen along the reflected ray, SSR reuses the colour the camera saw there) dominate the
-RMSE and no SSR setting moves them (glossy_corridor: 22.7 linear RMSE at every setting);
-display-referred values weigh every pixel alike. ``ref_linear_rmse`` keeps the linear RMSE. Rates over
+1): in linear radiance a few specular highlights seen in a mirror dominate the RMSE (before
+re-shading, when SSR reused the colour the camera saw there, glossy_corridor had 22.7 linear
+RMSE at every setting); display-referred values weigh every pixel alike. ``ref_linear_rmse`` keeps the linear RMSE. Rates over
 the reflective pixels: ``hit_rate`` (status 1), ``step_cap_rate`` (status 4: ``max_steps``
 ran out first), ``offscreen_rate`` (2), ``max_distance_rate`` (3); ``visible_rate`` is the
 fraction whose reference hit is visible on screen (``ref.A``), the ceiling of a perfect SSR.
@@ -174,13 +173,19 @@ def merged_reflection(ssr: np.ndarray, env) -> np.ndarray:
 class _SsrRunner:
     """The SSR pass alone on a rendered frame's packed inputs, for any parameters."""
 
-    def __init__(self, stage, width, height):
+    def __init__(self, stage, width, height, template=None, cone: bool = False):
+        """``template``: the frame's ``SsrPass``, whose re-shading every run keeps
+        (``SsrPass.variant``), and its cone only with ``cone``: the sweep's errors are against
+        the mirror-ray reference, which a cone's blur would count as error; None: the hit
+        pixel's colour as it is."""
         from ssr_cl.passes.base import allocate
         from ssr_cl.passes.ssr import SsrPass
 
         from ssr_cl.passes.hiz import HizPass
 
         self.stage, self.w, self.h = stage, width, height
+        self.template = template
+        self.cone = bool(cone)
         self.ctx = dataclasses.replace(stage.ctx, settings=None)
         dbg = SsrPass("linear", debug=True)
         self.hiz = HizPass()  # the pyramid of the methods that march through one
@@ -188,6 +193,14 @@ class _SsrRunner:
         self.images = {**stage.images, **allocate(stage.device.context, extra, width, height)}
         self.debug_images = {**self.images, **allocate(stage.device.context, list(dbg.outputs), width, height)}
         self.host = {p.name: p.empty(width, height) for p in dbg.outputs}
+
+    def make(self, method, params=None, debug=False):
+        """The SSR pass of one run: the template's variant, or a plain ``SsrPass``."""
+        from ssr_cl.passes.ssr import SsrPass
+
+        if self.template is not None:
+            return self.template.variant(method, params, debug=debug, cone=self.cone)
+        return SsrPass(method, params, debug=debug)
 
     def _run(self, p, images) -> list:
         """The events of one SSR run: the pyramid build first where the method needs one (its
@@ -202,7 +215,7 @@ class _SsrRunner:
         for debug in (False, True):
             before = dict(self.stage.programs.build_seconds)
             t0 = time.perf_counter()
-            self._run(SsrPass(method, debug=debug), self.debug_images)[-1].wait()
+            self._run(self.make(method, debug=debug), self.debug_images)[-1].wait()
             new = {k: v for k, v in self.stage.programs.build_seconds.items() if k not in before}
             out["debug" if debug else "production"] = sum(new.values()) if new else 0.0
             out[("debug" if debug else "production") + "_first_run_s"] = time.perf_counter() - t0
@@ -212,7 +225,7 @@ class _SsrRunner:
         from ssr_cl.passes.ssr import SsrPass
         from ssr_cl.stage import event_ms
 
-        p = SsrPass(method, params)
+        p = self.make(method, params)
         for _ in range(warmup):
             self._run(p, self.images)[-1].wait()
         samples = []
@@ -227,7 +240,7 @@ class _SsrRunner:
 
         from ssr_cl.passes.ssr import SsrPass
 
-        p = SsrPass(method, params, debug=True)
+        p = self.make(method, params, debug=True)
         ev = self._run(p, self.debug_images)[-1]
         reads = [cl.enqueue_copy(self.stage.queue, self.host[o.name], self.debug_images[o.name],
                                  wait_for=[ev], is_blocking=False) for o in p.outputs]
@@ -312,7 +325,7 @@ class SweepSession:
         t0 = time.perf_counter()
         self.ref_px = _reference_hits(scene, images, frame.camera, self.mask)
         self.ref_hits_s = time.perf_counter() - t0
-        self.runner = _SsrRunner(renderer.stage, self.w, self.h)
+        self.runner = _SsrRunner(renderer.stage, self.w, self.h, renderer.passes.get("ssr"))
 
     def build_seconds(self, method: str) -> dict:
         return self.runner.build_seconds(method)

@@ -52,7 +52,10 @@ def test_kernels_and_copies(suite):
     copies = {c["copy"]: c for c in dev["copies"]["copies"]}
     assert {"download_to_shared", "upload_to_ssr", "download_from_ssr", "upload_from_shared", "readback"} <= set(copies)
     px = dev["width"] * dev["height"]
-    assert copies["upload_to_ssr"]["bytes"] / px <= 20 and copies["download_from_ssr"]["bytes"] / px <= 8
+    # to the SSR device: depth 4, normal 4, material 4, colour 6 bytes, and for re-shading f0 6
+    # and the shadow mask 4 (the bench scene's light casts shadows), plus the segment list (at
+    # most 4 bytes an 8-pixel segment); back: 4 half planes
+    assert copies["upload_to_ssr"]["bytes"] / px <= 28.5 and copies["download_from_ssr"]["bytes"] / px <= 8
     lim = data["sections"]["limits"]["devices"][0]
     for k in ("host_to_device", "device_to_host", "stream_copy", "gather_random", "gather_local"):
         assert lim[k]["gb_s"] > 0

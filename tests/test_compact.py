@@ -61,14 +61,18 @@ def test_work_and_bytes_follow_the_reflective_area(device):
                                   warn=lambda m: None)
         _, frame = next(schedule.frames(1))
         region = frame.extra.get("ssr_region", {"segments": 0})
-        stats.append((side, region["segments"], frame.extra.get("bytes_to_ssr", 0), frame.extra.get("bytes_to_main", 0)))
+        stats.append((side, region["segments"], frame.extra.get("bytes_to_ssr", 0), frame.extra.get("bytes_to_main", 0),
+                      schedule.bytes_per_frame["to_ssr"]))
     segments = [s[1] for s in stats]
     to_ssr = [s[2] for s in stats]
     assert segments[0] == 0 and to_ssr[0] == 0  # no mirror: nothing marched, nothing copied
     assert segments == sorted(segments) and len(set(segments)) == len(segments)
     assert to_ssr == sorted(to_ssr) and to_ssr[1] < to_ssr[-1]
-    full = 18.5 * 64 * 48
-    assert to_ssr[1] < 0.5 * full  # a small mirror copies a fraction of the full frame's bytes
+    full = stats[1][4]  # the whole frame's inputs (24.5 bytes a pixel with re-shading)
+    # a small mirror copies a fraction of them: the rows its rays can reach (61 % of the image
+    # for this one, whose rays rise to the top of the frame; every input is read at the hit
+    # pixel, so all of them cross for those rows; test_hybrid checks the exact count)
+    assert to_ssr[1] < 0.7 * full
 
 
 def _run_compact(env, cam, packed, params):

@@ -130,7 +130,9 @@ def test_two_devices_copy_regions_and_fill():
     assert _copies(plan) == [("ssr_depth", "main", "igpu"), ("ssr_normal", "main", "igpu"),
                              ("ssr_material", "main", "igpu"), ("ssr_color", "main", "igpu"),
                              ("ssr_segments", "main", "igpu"), ("ssr", "igpu", "main")]
-    assert by_image["ssr_depth"].region == "reach_rows" and by_image["ssr_material"].region == "rows"
+    # every input is read at the hit pixel too (material by re-shading), so it crosses for the
+    # rows the rays can reach; the reflection comes back for the reflective rows
+    assert by_image["ssr_depth"].region == "reach_rows" and by_image["ssr_material"].region == "reach_rows"
     assert by_image["ssr_segments"].region == "segments"
     assert by_image["ssr"].region == "rows" and by_image["ssr"].fill == np.uint16(0)
     assert "ssr_region" not in by_image, "a record reaches the other device through the host"

@@ -61,22 +61,26 @@ def test_lag1_merges_previous_frames_reflection(device):
         np.testing.assert_array_equal(hybrid[k].images["depth"], single[k].images["depth"])
 
 
-def test_bytes_that_cross_match_the_packed_layout(device):
+@pytest.mark.parametrize("reshade", [True, False])
+def test_bytes_that_cross_match_the_packed_layout(device, reshade):
     w, h = 48, 30
     scene = load_scene(SCENES / "mirror_floor.toml").with_size(w, h)
-    schedule = HybridSchedule(scene, RenderSettings(mode="hybrid"), _roles(device))
+    schedule = HybridSchedule(scene, RenderSettings(mode="hybrid", reshade=reshade), _roles(device))
     pixels, segments = w * h, h * -(-w // 8)
     # at most: depth f32 + octahedral normal 2xf16 + roughness/metalness 2xf16 + colour 3xf16,
-    # and one int per 8-pixel segment: 18.5 bytes a pixel out; rgb + confidence in f16 back
-    assert schedule.bytes_per_frame == {"to_ssr": 18 * pixels + 4 * segments, "to_main": 8 * pixels}
+    # and one int per 8-pixel segment: 18.5 bytes a pixel out; re-shading adds f0 3xf16 and
+    # (mirror_floor's light casts shadows) the shadow mask u32: 28.5; rgb + confidence in f16 back
+    per_pixel = 28 if reshade else 18
+    assert schedule.bytes_per_frame == {"to_ssr": per_pixel * pixels + 4 * segments, "to_main": 8 * pixels}
     frames = _frames(schedule, 3)
     for frame in frames:
         r = frame.extra["ssr_region"]
         reach = r["reach_rows"][1] - r["reach_rows"][0]
         rows = r["rows"][1] - r["rows"][0]
-        # only the rows the rays can read (depth, colour, and normal: the hit test reads the hit
-        # pixel's) and the reflective rows (material)
-        assert frame.extra["bytes_to_ssr"] == (4 + 6 + 4) * w * reach + 4 * w * rows + 4 * r["segments"]
+        # only the rows the rays can read (every input is read at the hit pixel: depth, colour,
+        # normal for the hit test, material, f0 and mask for re-shading); the reflection comes
+        # back for the reflective rows
+        assert frame.extra["bytes_to_ssr"] == per_pixel * w * reach + 4 * r["segments"]
         assert frame.extra["bytes_to_main"] == 8 * w * rows
         assert 0 < r["segments"] <= segments and rows <= reach <= h
     # what the SSR device uploaded is what the main device put into Shared Data, frame by frame

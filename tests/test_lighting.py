@@ -413,6 +413,65 @@ def test_shadow_rays(cl_env, kind):
     np.testing.assert_allclose(off.T, expect, rtol=1e-4)
 
 
+def run_split(cl_env, pass_obj, arrays, cam, scene_buffers=None, features=None):
+    """All outputs of a split lighting pass, by name."""
+    ctx, m = pass_context(cl_env, cam, scene_buffers, features)
+    images = upload_images(cl_env, (*pass_obj.inputs, *pass_obj.outputs), arrays, m.width, m.height)
+    pass_obj.run(ctx, images).wait()
+    return {p.name: read(cl_env, images, p, m.width, m.height) for p in pass_obj.outputs}
+
+
+def test_split_lighting_diffuse_is_direct_without_the_specular(cl_env):
+    """``LightingPass(split=True)``: ``direct`` bit for bit as unsplit, and ``diffuse`` = the numpy
+    shade minus its specular part (the shade of a metal of base f0: F D V (n.l) E alone), both in
+    float64, so the difference is exact there; rtol as test_lighting_pass_matches_numpy."""
+    rng = np.random.default_rng(17)
+    cam = camera(width=37, height=23)
+    m = CameraMatrices.from_camera(cam)
+    g, bg = synthetic_gbuffer(rng, m.width, m.height, m)
+    whole = run_lighting(cl_env, LightingPass(LIGHTS, ENV), g, cam)
+    p = LightingPass(LIGHTS, ENV, split=True)
+    assert [q.name for q in p.outputs] == ["direct", "diffuse"]  # no light casts shadows: no mask
+    out = run_split(cl_env, p, g, cam)
+    np.testing.assert_array_equal(out["direct"], whole)
+    fg = ~bg
+    P = g["position"].reshape(3, -1).T.astype(np.float64)[fg]
+    N = g["normal"].reshape(3, -1).T[fg]
+    A = g["albedo"].reshape(3, -1).T[fg]
+    occ, rough, metal = (g["orm"][c].ravel()[fg] for c in range(3))
+    total = ref.shade(P, N, m.position - P, A, rough, metal, occ, LIGHTS, ENV.color)
+    spec = ref.shade(P, N, m.position - P, ref.f0_metallic(A, metal), rough, 1.0, 0.0, LIGHTS, (0, 0, 0))
+    got = out["diffuse"].reshape(3, -1).T
+    np.testing.assert_allclose(got[fg], total - spec, rtol=2e-3, atol=1e-5)
+    assert (spec > 10 * np.abs(total - spec) + 1e-3).any()  # some samples are mostly highlight
+    np.testing.assert_array_equal(got[bg], np.broadcast_to(np.float32(ENV.color), got[bg].shape))
+
+
+def test_split_lighting_shadow_mask(cl_env):
+    """The mask of a split pass: bit 0 (the shadowing light) clear under the occluder, set
+    outside it; bit 1 (a light without shadows) always set; the diffuse part under the occluder
+    is the ambient term alone. Shadows turned off for a render: every bit set."""
+    scene = occluder_scene()
+    sb = upload_scene(cl_env.context, scene, build_bvh(scene.triangles))
+    cam = camera(position=(0.0, 3.0, 6.0), look_at=(0.0, 0.0, 0.0), width=16, height=4)
+    m = CameraMatrices.from_camera(cam)
+    g = one_point_gbuffer(m.width, m.height, [(0.0, 0.0, 0.0), (0.3, 0.0, -0.2), (5.0, 0.0, 0.0)])
+    L = (light("point", position=(0.0, 3.0, 0.0), intensity=20.0, shadows=True),
+         light("point", position=(0.0, -3.0, 0.0), intensity=5.0, shadows=False))  # below: n.l < 0
+    env = SimpleNamespace(color=(0.1, 0.1, 0.1))
+    p = LightingPass(L, env, split=True)
+    assert [q.name for q in p.outputs] == ["direct", "diffuse", "light_mask"]
+    out = run_split(cl_env, p, g, cam, sb)
+    mask = out["light_mask"].ravel()
+    idx = np.arange(m.width * m.height) % 3
+    under, outside = idx < 2, idx == 2
+    assert ((mask[under] & 1) == 0).all() and ((mask[outside] & 1) == 1).all()
+    assert ((mask >> 1) & 1 == 1).all()
+    np.testing.assert_allclose(out["diffuse"].reshape(3, -1)[:, under], 0.1 * 0.8, rtol=1e-5)
+    disabled = run_split(cl_env, p, g, cam, sb, {"shadows": False})
+    assert (disabled["light_mask"] == 0xFFFFFFFF).all()
+
+
 def test_shadow_needs_scene(cl_env):
     cam = camera(width=8, height=4)
     m = CameraMatrices.from_camera(cam)

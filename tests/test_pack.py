@@ -22,8 +22,8 @@ from ssr_cl.passes.pack import (
 MF = cl.mem_flags
 
 
-def run_pack(env, inputs, width, height):
-    p = PackPass()
+def run_pack(env, inputs, width, height, reshade=False):
+    p = PackPass(reshade=reshade)
     dummy_camera = cl.Buffer(env.context, MF.READ_ONLY, 512)
     ctx = PassContext(env.queue, env.programs, width, height, dummy_camera)
     images = allocate(env.context, p.inputs + p.outputs, width, height)
@@ -164,3 +164,27 @@ def test_pack_picks_the_best_half_code(cl_env):
     # cross product of O(1) terms carries an absolute error ~1e-7 on a sine ~1e-4)
     assert np.all(a_got <= a_ref + 2e-6)
     assert a_got.max() < 7e-4
+
+
+def test_pack_f0_for_reshading(cl_env):
+    """``PackPass(reshade=True)``: the colour comes from ``diffuse``, and ``ssr_f0`` =
+    mix(0.04, albedo, metalness) to within one half ulp of numpy's float64 (the kernel computes
+    it in float32 before rounding), albedo clamped to [0, 1] and NaN to 0."""
+    rng = np.random.default_rng(11)
+    w, h = 29, 7  # a partial 8-pixel block at the end of each row
+    g = gbuffer(rng, w, h)
+    g["diffuse"] = g.pop("direct")
+    g["albedo"] = rng.uniform(-0.5, 1.5, (3, h, w)).astype(np.float32)
+    g["albedo"][0, 0, :3] = np.nan
+    p = PackPass(reshade=True)
+    assert [x.name for x in p.inputs] == ["depth", "normal", "orm", "diffuse", "albedo"]
+    assert [x.name for x in p.outputs][-1] == "ssr_f0"
+    out = run_pack(cl_env, g, w, h, reshade=True)
+    expect = pack_reference(g["depth"], g["normal"], g["orm"], g["diffuse"], g["albedo"])
+    np.testing.assert_array_equal(out["ssr_color"], expect["ssr_color"])
+    got, want = out["ssr_f0"].astype(np.float64), expect["ssr_f0"].astype(np.float64)
+    ulp = np.spacing(expect["ssr_f0"]).astype(np.float64)
+    assert (np.abs(got - want) <= ulp).all()
+    assert (got >= 0.0).all() and (got <= 1.0).all() and np.isfinite(got).all()
+    metal = out["ssr_material"][1].astype(np.float64)
+    np.testing.assert_allclose(got[0, 0, :3], 0.04 * (1 - metal[0, :3]), atol=1e-3)  # NaN albedo: 0

@@ -91,7 +91,7 @@ def _table(*ports: Port) -> dict[str, Port]:
     return table
 
 
-f32, f16, i32 = np.float32, np.float16, np.int32
+f32, f16, i32, u32 = np.float32, np.float16, np.int32, np.uint32
 
 IMAGES: dict[str, Port] = _table(
     # G-buffer (primary rays through the BVH)
@@ -106,12 +106,20 @@ IMAGES: dict[str, Port] = _table(
          "emissive materials only", producer="gbuffer"),
     # lighting
     Port("direct", 3, f32, "direct + ambient radiance; environment on the background", producer="lighting"),
+    Port("diffuse", 3, f32, "direct without the lights' specular reflection: the view-independent part "
+         "(SSR re-shading)", producer="lighting"),
+    Port("light_mask", 1, u32, "bit k set when light k < 32 is not shadowed (SSR re-shading, scenes "
+         "with shadows)", producer="lighting", crossing="reach_rows"),  # read at hit pixels
     # pack: the SSR inputs, the only data that crosses to the SSR device
     Port("ssr_depth", 1, f32, "view-axis depth, +inf on a miss", producer="pack", crossing="reach_rows"),
     Port("ssr_normal", 2, f16, "octahedral world normal in [-1, 1]^2", producer="pack",
          crossing="reach_rows"),  # the hit test reads the hit pixel's normal
-    Port("ssr_material", 2, f16, "roughness, metalness", producer="pack", crossing="rows"),
-    Port("ssr_color", 3, f16, "lit colour, clamped to the half range", producer="pack", crossing="reach_rows"),
+    Port("ssr_material", 2, f16, "roughness, metalness", producer="pack",
+         crossing="reach_rows"),  # re-shading reads the hit pixel's roughness
+    Port("ssr_color", 3, f16, "lit colour (its diffuse part when SSR re-shades), clamped to the half range",
+         producer="pack", crossing="reach_rows"),
+    Port("ssr_f0", 3, f16, "Fresnel f0 = mix(0.04, albedo, metalness) (SSR re-shading)", producer="pack",
+         crossing="reach_rows"),
     # compact: which 8-pixel segments reflect, and the rows that matter
     Port("ssr_segments", 1, i32, "indices of the reflective 8-pixel row segments", per_segment=True,
          producer="compact", crossing="segments"),

@@ -178,21 +178,30 @@ class LightingPass:
     outputs = ports("direct")
     needs_geometry = True  # shadow rays (when a light casts them)
 
-    def __init__(self, lights=(), environment=None, with_emission: bool = False):
+    def __init__(self, lights=(), environment=None, with_emission: bool = False, split: bool = False):
         """``with_emission`` (scenes with emissive materials): also read the G-buffer's
         ``emission`` image and add it to ``direct`` (-DHAS_EMISSION=1), so that the beauty and
-        the SSR reflections (which reuse the lit colour) show emissive surfaces."""
+        the SSR reflections (which reuse the lit colour) show emissive surfaces.
+
+        ``split`` (the SSR pass re-shades its hits): also write ``diffuse``, direct without the
+        lights' specular reflection, and, when a light casts shadows, ``light_mask`` (bit k:
+        light k is not shadowed; -DSHADE_SPLIT=1)."""
         self.with_emission = bool(with_emission)
         if self.with_emission:
             self.inputs = LightingPass.inputs + ports("emission")
+        self.split = bool(split)
         self.lights = tuple(lights)
         self.table = pack_lights(self.lights)
         self.env = environment_color(environment)
         self._buffers = LightBuffers(self.table)
+        if self.split:
+            casts = bool(len(self.table)) and bool(self.table[:, 10].any())
+            self.outputs = LightingPass.outputs + ports("diffuse", *(("light_mask",) if casts else ()))
 
     def set_lights(self, lights) -> None:
         """Replace the lights (a load ramp, a moving light): the table is repacked, so the
-        defines change and each context's ``ProgramCache`` builds the new variant once."""
+        defines change and each context's ``ProgramCache`` builds the new variant once. The
+        ports stay as built: a ``split`` pass that writes no ``light_mask`` keeps writing none."""
         self.lights = tuple(lights)
         self.table = pack_lights(self.lights)
         self._buffers = LightBuffers(self.table)
@@ -201,7 +210,15 @@ class LightingPass:
         d = shadow_defines(self.table, features)
         d["SHADE_LANES"] = 1 if d["HAS_SHADOWS"] else choose_lanes(features, device)
         d["HAS_EMISSION"] = int(self.with_emission)
+        if self.split:
+            d["SHADE_SPLIT"] = 1
+            d["SHADE_MASK"] = int(self.masked)
         return d
+
+    @property
+    def masked(self) -> bool:
+        """Whether this pass writes ``light_mask`` (split, and a light cast shadows when built)."""
+        return any(p.name == "light_mask" for p in self.outputs)
 
     def run(self, ctx: PassContext, images, wait_for=None) -> cl.Event:
         defines = self.defines(ctx.features, ctx.queue.device)
@@ -216,4 +233,14 @@ class LightingPass:
             *(images[p.name] for p in self.inputs),
             images["direct"],
         ]
-        return launch(kernel, lane_grid(ctx, defines["SHADE_LANES"]), args, wait_for)
+        masked = self.masked
+        if self.split:
+            args.append(images["diffuse"])
+            if masked and defines["HAS_SHADOWS"]:
+                args.append(images["light_mask"])
+        event = launch(kernel, lane_grid(ctx, defines["SHADE_LANES"]), args, wait_for)
+        if masked and not defines["HAS_SHADOWS"]:  # shadows turned off for this render: all lit
+            mask = images["light_mask"]
+            return cl.enqueue_fill_buffer(ctx.queue, mask, np.uint32(0xFFFFFFFF), 0, mask.size,
+                                          wait_for=[event])
+        return event

@@ -1,7 +1,8 @@
 """Pack pass: G-buffer + lit image -> the compact SSR inputs (kernels/pack.cl).
 
-Runs on the main device. Its outputs are the only data that crosses to the SSR device, 18 bytes
-a pixel (``PACKED_BYTES_PER_PIXEL``):
+Runs on the main device. Its outputs (and, for re-shading in a scene with shadows, the lighting
+pass's ``light_mask``) are the only data that crosses to the SSR device, 18 bytes
+a pixel (``PACKED_BYTES_PER_PIXEL``; 24 with ``reshade``):
 
 ========== ====== ======= ====================================================================
 port       planes dtype   meaning
@@ -11,6 +12,10 @@ ssr_normal 2      float16 octahedral world normal (:func:`oct_encode_half`), ``(
 ssr_material 2    float16 roughness, metalness, clamped to [0, 1] (NaN roughness -> 1)
 ssr_color  3      float16 lit colour clamped to [-65504, 65504], NaN -> 0
 ========== ====== ======= ====================================================================
+
+``PackPass(reshade=True)`` (the SSR pass re-shades its hits, ``SsrPass(reshade=...)``): the
+colour is the lighting pass's ``diffuse`` (view-independent) part instead of ``direct``, and
+``ssr_f0`` (3 x float16, Fresnel f0 = mix(0.04, albedo, metalness)) is added: 24 bytes a pixel.
 
 The kernel packs 8 consecutive pixels of a row per work-item (float8 lanes) and makes the half
 bits in integer arithmetic, rounded to nearest even (as ``vstore_half_rte`` and numpy), into
@@ -39,8 +44,14 @@ class PackPass:
     inputs = ports("depth", "normal", "orm", "direct")
     outputs = ports("ssr_depth", "ssr_normal", "ssr_material", "ssr_color")
 
+    def __init__(self, reshade: bool = False):
+        self.reshade = bool(reshade)
+        if self.reshade:
+            self.inputs = ports("depth", "normal", "orm", "diffuse", "albedo")
+            self.outputs = PackPass.outputs + ports("ssr_f0")
+
     def defines(self, features, device=None) -> dict:
-        return {}
+        return {"PACK_F0": 1} if self.reshade else {}
 
     def run(self, ctx: PassContext, images, wait_for=None):
         kernel = ctx.programs.kernel("pack", defines=self.defines(ctx.features))
@@ -110,8 +121,9 @@ def oct_encode_half(n: np.ndarray) -> np.ndarray:
     return best.astype(np.float16)
 
 
-def pack_reference(depth, normal, orm, direct) -> dict[str, np.ndarray]:
-    """What the pack kernel writes, computed in numpy (planar inputs as the ports describe)."""
+def pack_reference(depth, normal, orm, direct, albedo=None) -> dict[str, np.ndarray]:
+    """What the pack kernel writes, computed in numpy (planar inputs as the ports describe);
+    with ``albedo`` also ``ssr_f0`` (``PackPass(reshade=True)``, ``direct`` then the diffuse part)."""
     depth = np.asarray(depth, dtype=np.float32)
     with np.errstate(invalid="ignore"):
         d = np.where(depth > 0, depth, np.float32(np.inf)).astype(np.float32)
@@ -125,9 +137,15 @@ def pack_reference(depth, normal, orm, direct) -> dict[str, np.ndarray]:
     metal = np.where(np.isnan(orm[2]), 0.0, np.clip(orm[2], 0, 1))
     c = np.asarray(direct, dtype=np.float32)
     c = np.where(np.isnan(c), 0.0, np.clip(c, -HALF_MAX, HALF_MAX))
-    return {
+    out = {
         "ssr_depth": d,
         "ssr_normal": np.moveaxis(e, -1, 0).astype(np.float16),
         "ssr_material": np.stack([rough, metal]).astype(np.float16),
         "ssr_color": c.astype(np.float16),
     }
+    if albedo is not None:
+        b = np.asarray(albedo, dtype=np.float64)
+        b = np.where(np.isnan(b), 0.0, np.clip(b, 0.0, 1.0))
+        m = metal.astype(np.float32).astype(np.float64)
+        out["ssr_f0"] = (0.04 + (b - 0.04) * m).astype(np.float16)
+    return out

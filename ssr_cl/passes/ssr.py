@@ -10,6 +10,12 @@ reads. ``cone=True`` (scenes with glossy reflective materials) reads the colour 
 ``ssr_color_mips`` (the ``mips`` pass) over each glossy pixel's reflection cone instead of the
 hit pixel's colour (``-DSSR_CONE=1``).
 
+``reshade_lights`` (a scene's lights; the pack pass then ships the colour's diffuse part and
+``ssr_f0``): a hit's colour is the hit pixel's diffuse colour plus the lights' specular
+reflection there seen along the reflected ray, with the hit pixel's shadow mask
+(``light_mask``) when ``light_mask`` is set (``-DSSR_RESHADE=1``, kernels/ssr.cl): the
+highlights the reflected ray sees, as the ray-traced reference shades them, not the camera's.
+
 ``SsrPass(debug=True)`` builds the kernel with ``-DSSR_WRITE_DEBUG=1`` and adds the debug
 outputs ``ssr_status`` (int32, the ``STATUS_*`` codes below), ``ssr_hit_px`` (2 float32 planes,
 continuous pixel coordinates of the hit, -1 when none) and ``ssr_steps`` (int32, steps taken):
@@ -53,7 +59,8 @@ class SsrPass:
     FILL = {p.name: p.fill for p in (*main_outputs, *debug_outputs)}
 
     def __init__(self, method: str = "linear", params: SsrParams | None = None, debug: bool = False,
-                 lanes: int | str = 8, compact: bool = False, cone: bool = False):
+                 lanes: int | str = 8, compact: bool = False, cone: bool = False,
+                 reshade_lights=None, light_mask: bool = False):
         entry = ssr_method(method)
         if lanes not in (1, 8, "auto"):
             raise UsageError(f"SsrPass lanes must be 1, 8 or 'auto', got {lanes!r}")
@@ -69,8 +76,16 @@ class SsrPass:
         self.cone = bool(cone)  # glossy pixels read the colour pyramid over their cone (MipsPass)
         self.cone_inputs = ports("ssr_color_mips") if self.cone else ()
         self.pyramid_inputs = ports("ssr_hiz") if entry.pyramid else ()
+        # re-shading: the lights' highlights at each hit, seen along the reflected ray
+        self.reshade = reshade_lights is not None
+        self.light_mask = self.reshade and bool(light_mask)
+        self.reshade_inputs = (ports("ssr_f0", *(("light_mask",) if self.light_mask else ()))
+                               if self.reshade else ())
+        self._lights = None
+        if self.reshade:
+            self.set_lights(reshade_lights)
         self.inputs = (type(self).inputs + (self.compact_inputs if self.compact else ())
-                       + self.cone_inputs + self.pyramid_inputs)
+                       + self.cone_inputs + self.pyramid_inputs + self.reshade_inputs)
         self.outputs = self.main_outputs + (self.debug_outputs if self.debug else ())
         self._no_segments: dict = {}  # context -> a 4-byte stand-in for ssr_segments
 
@@ -89,12 +104,37 @@ class SsrPass:
     def kernel_name_for(self, device) -> str:
         return self.entry.vector_kernel if self.lanes_for(device) == 8 else self.entry.kernel
 
+    def set_lights(self, lights) -> None:
+        """The lights a re-shading pass shades its hits with (``Light`` objects, or a table packed
+        by ``pack_lights``); a load ramp replaces them as it does the lighting pass's."""
+        from ssr_cl.passes.lighting import LightBuffers, pack_lights
+
+        table = lights if isinstance(lights, np.ndarray) else pack_lights(tuple(lights))
+        self._lights = LightBuffers(np.asarray(table, np.float32))
+
+    def variant(self, method: str, params: SsrParams | None = None, debug: bool = False,
+                cone: bool | None = None) -> "SsrPass":
+        """The same pass (re-shading, and the cone unless ``cone`` says otherwise) for another
+        method, parameters or debug flag, marching every pixel (no compaction): what the sweep
+        runs."""
+        return SsrPass(method, params, debug=debug, lanes="auto" if self.auto_lanes else self.lanes,
+                       cone=self.cone if cone is None else bool(cone) and self.cone,
+                       reshade_lights=self._lights.table if self.reshade else None,
+                       light_mask=self.light_mask)
+
     def defines(self, features, device=None) -> dict:
         d = {"SSR_WRITE_DEBUG": 1} if self.debug else {}
         if self.compact:
             d["SSR_COMPACT"] = 1
         if self.cone:
             d["SSR_CONE"] = 1
+        if self.reshade:
+            from ssr_cl.passes.lighting import MAX_BAKED_LIGHTS, light_table_literal
+
+            table = self._lights.table
+            d.update(SSR_RESHADE=1, SSR_LIGHT_MASK=int(self.light_mask), N_LIGHTS=len(table))
+            if 0 < len(table) <= MAX_BAKED_LIGHTS:
+                d["LIGHT_TABLE"] = light_table_literal(table)
         return d
 
     def params_for(self, ctx: PassContext) -> SsrParams:
@@ -125,6 +165,10 @@ class SsrPass:
             *(images[p.name] for p in self.outputs),
             *(images[p.name] for p in self.cone_inputs + self.pyramid_inputs),  # after the outputs
         ]
+        if self.reshade:  # after everything else
+            lights, stand_in = self._lights.get(ctx.context)
+            args += [lights, np.int32(len(self._lights.table)), images["ssr_f0"],
+                     images["light_mask"] if self.light_mask else stand_in]
         if self.compact:
             fills = [cl.enqueue_fill_buffer(ctx.queue, images[p.name], self.FILL[p.name], 0,
                                             p.nbytes(ctx.width, ctx.height), wait_for=waits)
