@@ -7,6 +7,8 @@
  *   work-items, so a BVH walk of one ray per work-item runs scalar; here one work-item walks
  *   the tree once for 8 rays with one shared stack, entering a node when any lane's ray
  *   reaches it, and every box and triangle test is one float8 expression (8 AVX lanes).
+ * - bvh_occluded8_origin: the same walk as any-hit queries: the shadow rays of a point light
+ *   to 8 surface points, traced from the light (their shared origin).
  *
  * Node layout (32 bytes, ssr_cl.bvh.NODE_DTYPE): count > 0 is a leaf holding triangles
  * [left_first, left_first + count) in BVH order; count == 0 is an inner node with children
@@ -256,10 +258,11 @@ inline void intersect_triangle8(__global const float4 *tris, int slot, float3 o,
  * (float16 packets, sign-specialised slabs and branch-free steps measured no faster): the
  * child's two rows loaded for its test are carried into the next step instead of loading
  * the node again (~7%). */
-inline Hit8 bvh_trace8_origin(__global const BvhNode *nodes, __global const float4 *tris,
-                              float3 o, float8 dx, float8 dy, float8 dz, float tmin,
-                              float8 tmax BVH_ALPHA_PARAMS) {
+inline Hit8 bvh_walk8_origin(__global const BvhNode *nodes, __global const float4 *tris,
+                             float3 o, float8 dx, float8 dy, float8 dz, float tmin,
+                             float8 tmax, int any_hit BVH_ALPHA_PARAMS) {
     Hit8 h;
+    const int8 idle = tmax <= tmin; /* lanes that take no part */
     h.t = tmax;
     h.u = (float8)(0.0f);
     h.v = (float8)(0.0f);
@@ -279,6 +282,8 @@ inline Hit8 bvh_trace8_origin(__global const BvhNode *nodes, __global const floa
         if (count > 0) {
             for (int k = 0; k < count; ++k)
                 intersect_triangle8(tris, first + k, o, dx, dy, dz, tmin, &h BVH_ALPHA_ARGS);
+            /* any-hit (shadow rays): done when every lane taking part is blocked */
+            if (any_hit && !bvh_any8(~idle & (h.tri < 0))) break;
         } else {
             float4 alo = nb[2 * first], ahi = nb[2 * first + 1];
             float4 blo = nb[2 * first + 2], bhi = nb[2 * first + 3];
@@ -313,6 +318,22 @@ inline Hit8 bvh_trace8_origin(__global const BvhNode *nodes, __global const floa
         if (!found) break;
     }
     return h;
+}
+
+/* Nearest hits of 8 rays from one origin (module header): the G-buffer's primary rays. */
+inline Hit8 bvh_trace8_origin(__global const BvhNode *nodes, __global const float4 *tris,
+                              float3 o, float8 dx, float8 dy, float8 dz, float tmin,
+                              float8 tmax BVH_ALPHA_PARAMS) {
+    return bvh_walk8_origin(nodes, tris, o, dx, dy, dz, tmin, tmax, 0 BVH_ALPHA_ARGS);
+}
+
+/* Whether each of 8 rays from one origin hits anything in (tmin, tmax[lane]) (-1 / 0 a lane):
+ * the shadow rays of a point light, traced from the light towards 8 points, as a packet.
+ * Stops at the first leaf after which every lane taking part is blocked. */
+inline int8 bvh_occluded8_origin(__global const BvhNode *nodes, __global const float4 *tris,
+                                 float3 o, float8 dx, float8 dy, float8 dz, float tmin,
+                                 float8 tmax BVH_ALPHA_PARAMS) {
+    return bvh_walk8_origin(nodes, tris, o, dx, dy, dz, tmin, tmax, 1 BVH_ALPHA_ARGS).tri >= 0;
 }
 
 #endif

@@ -19,8 +19,8 @@
  *         cut-out texels of alphaMode MASK materials: the texture arguments are read).
  *
  * Work-items: with SHADE_LANES = L, work-item (xb, y) shades pixels x = L*xb ... L*xb + L-1 of
- * row y (the host launches ceil(width / L) x height items); L = 8 on CPU devices without
- * shadows (block access: LOAD / STORE in shading.h). The body has no branch apart from the bounds guard, the partial block and
+ * row y (the host launches ceil(width / L) x height items); L = 8 on CPU devices (block
+ * access: LOAD / STORE in shading.h; a point light's shadow rays go as one packet). The body has no branch apart from the bounds guard, the partial block and
  * the shadow rays: every pixel is shaded (inputs are sanitised in shade_point_v3) and the
  * background is a select.
  */
@@ -76,7 +76,7 @@ __kernel void lighting(__constant const Camera *cam,
     sfloat metalness = LOAD(orm, 2);
     Vec3 eye = v3(cam->position[0], cam->position[1], cam->position[2]);
     Vec3 env = v3(env_r, env_g, env_b);
-#if HAS_SHADOWS
+#if HAS_SHADOWS && SHADE_LANES == 1
     if (!geometry) { /* no shadow rays for the background */
         STORE(direct, 0, env.x);
         STORE(direct, 1, env.y);
@@ -94,7 +94,8 @@ __kernel void lighting(__constant const Camera *cam,
 #endif
 
     LightParts parts = shade_point_parts_v3(p, nrm, v3_sub(eye, p), base, roughness, metalness,
-                                            occlusion, lights, n_lights, env, nodes, tris BVH_ALPHA_ARGS);
+                                            occlusion, lights, n_lights, env, nodes, tris,
+                                            geometry BVH_ALPHA_ARGS);
     Vec3 c = parts.total;
 #if SHADE_SPLIT
     Vec3 dif = parts.diffuse;
@@ -118,6 +119,10 @@ __kernel void lighting(__constant const Camera *cam,
     STORE(diffuse, 2, dif.z);
 #endif
 #if SHADE_MASK_OUT
+#if SHADE_LANES == 1
     light_mask[i0] = geometry ? (uint)parts.mask : 0xffffffffu;
+#else /* the mask's bits through the float block store */
+    STORE((__global float *)light_mask, 0, as_float8(sh_seli(geometry, parts.mask, (int8)(-1))));
+#endif
 #endif
 }

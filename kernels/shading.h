@@ -62,8 +62,8 @@
  * Mpix/s with one light). Explicit float8 does not depend on either vectoriser. Selects are bit
  * operations (sh_sel), clamps are comparisons, and square roots use sh_rsqrt, a bit-level
  * estimate with two Newton steps (relative error < 5e-6) in plain arithmetic: PoCL 3.0 from
- * PyPI calls sqrt, rsqrt, fmax, clamp, select ... out of line. SHADE_LANES = 8 requires
- * HAS_SHADOWS = 0 (shadow rays walk the BVH one ray at a time).
+ * PyPI calls sqrt, rsqrt, fmax, clamp, select ... out of line. With shadows, SHADE_LANES = 8
+ * traces a point light's 8 shadow rays as one packet from the light (shadow_blocked).
  *
  * Per light the BRDF costs 3 sh_rsqrt and one division (the view part of V is per pixel): D and V are fused into one quotient,
  * and the half vector is never normalised: with H = v + l, (n.h)^2 = (n.H)^2 / H.H and
@@ -122,9 +122,6 @@ typedef int sint; /* comparisons give 1 / 0 */
 #define SH_AS_INT as_int
 SH_INLINE sfloat sh_sel(sint c, sfloat a, sfloat b) { return c ? a : b; }
 #elif SHADE_LANES == 8
-#if HAS_SHADOWS
-#error "SHADE_LANES=8 needs HAS_SHADOWS=0"
-#endif
 typedef float8 sfloat;
 typedef int8 sint; /* comparisons give -1 / 0 per lane */
 #define SH_AS_FLOAT as_float8
@@ -293,6 +290,63 @@ SH_INLINE void scatter8(__global float *p, int n, float8 v) {
     } while (0)
 #endif
 
+/* ---- shadow rays --------------------------------------------------------------------------- */
+SH_INLINE sfloat sh_abs(sfloat x) { return sh_sel(x < 0.0f, -x, x); }
+SH_INLINE sfloat sh_max(sfloat a, sfloat b) { return sh_sel(a > b, a, b); }
+/* a where c, else b (c: a comparison result, 1 / 0 for scalars, -1 / 0 a lane) */
+#if SHADE_LANES == 1
+SH_INLINE sint sh_seli(sint c, sint a, sint b) { return c ? a : b; }
+#else
+SH_INLINE sint sh_seli(sint c, sint a, sint b) { return (a & c) | (b & ~c); }
+#endif
+
+#if HAS_SHADOWS
+/* Whether the light at `lpos` (a point light; is_dir: directional, along l) is blocked from
+ * the surface point(s) p with normal n (true: 1 scalar, -1 a lane), for the lanes in `want`
+ * (n.l > 0). The ray leaves p + n bias and stops 0.1 % short of a point light (directional:
+ * at infinity), ignoring hits closer than bias to its start.
+ * Scalar: one any-hit ray a pixel (bvh_trace). 8 lanes: a point light's 8 rays share the
+ * light as their origin, so they are traced from it as one packet (bvh_occluded8_origin): the
+ * segment from the light to q = p + n bias, without its first 0.1 % and its last `bias`
+ * metres; a directional light's rays share no point and go one at a time. */
+SH_INLINE sint shadow_blocked(__global const BvhNode *nodes, __global const float4 *tris, Vec3 p,
+                              Vec3 n, Vec3 l, sfloat d2, sfloat inv_d, sfloat bias, int is_dir,
+                              Vec3 lpos, sint want BVH_ALPHA_PARAMS) {
+    Vec3 q = v3_add(p, v3_scale(n, bias));
+#if SHADE_LANES == 1
+    if (!want) return 0;
+    float dist = is_dir ? 1e30f : d2 * inv_d * 0.999f - bias;
+    Hit hit = bvh_trace(nodes, tris, (float3)(q.x, q.y, q.z), (float3)(l.x, l.y, l.z), bias, dist,
+                        1 BVH_ALPHA_ARGS);
+    return hit.tri >= 0;
+#else
+    if (!bvh_any8(want)) return (sint)(0);
+    if (!is_dir) {
+        Vec3 d = v3_sub(q, lpos); /* light -> surface, t in (0.001, 1 - bias / |d|) */
+        sfloat len = v3_dot(d, d) * sh_rsqrt(sh_sel(v3_dot(d, d) > 1e-30f, v3_dot(d, d), (sfloat)(1.0f)));
+        sfloat tmax = 1.0f - bias / sh_sel(len > 1e-30f, len, (sfloat)(1.0f));
+        tmax = sh_sel(want, tmax, (sfloat)(0.0f)); /* lanes that do not take part */
+        return bvh_occluded8_origin(nodes, tris, (float3)(lpos.x.s0, lpos.y.s0, lpos.z.s0), d.x, d.y,
+                                    d.z, 0.001f, tmax BVH_ALPHA_ARGS) & want;
+    }
+    float qx[8], qy[8], qz[8], lx[8], ly[8], lz[8], bs[8];
+    int wl[8], out[8];
+    vstore8(q.x, 0, qx); vstore8(q.y, 0, qy); vstore8(q.z, 0, qz);
+    vstore8(l.x, 0, lx); vstore8(l.y, 0, ly); vstore8(l.z, 0, lz);
+    vstore8(bias, 0, bs);
+    vstore8(want, 0, wl);
+    for (int j = 0; j < 8; ++j) {
+        out[j] = 0;
+        if (!wl[j]) continue;
+        Hit hit = bvh_trace(nodes, tris, (float3)(qx[j], qy[j], qz[j]), (float3)(lx[j], ly[j], lz[j]),
+                            bs[j], 1e30f, 1 BVH_ALPHA_ARGS);
+        out[j] = hit.tri >= 0 ? -1 : 0;
+    }
+    return vload8(0, out);
+#endif
+}
+#endif
+
 /* ---- the light loop ----------------------------------------------------------------------- */
 /* Light k's unit direction l from `position` and its irradiance e at normal incidence there
  * (falloff and spot cone applied; 0 for a light at the point); *d2, *inv_d: the squared
@@ -336,12 +390,12 @@ typedef struct {
 /* Outgoing radiance towards the viewer of a surface point lit by `n_lights` packed lights
  * (see the header; -DN_LIGHTS fixes the count at build time and n_lights is then ignored)
  * and the ambient environment, with its parts (LightParts). view_dir points from the surface
- * towards the viewer. */
+ * towards the viewer; only `active` points (pixels that see geometry) cast shadow rays. */
 SH_INLINE LightParts shade_point_parts_v3(Vec3 position, Vec3 normal, Vec3 view_dir, Vec3 base_color,
                                           sfloat roughness, sfloat metalness, sfloat occlusion,
                                           __global const float *lights, int n_lights, Vec3 env,
-                                          __global const BvhNode *nodes, __global const float4 *tris
-                                          BVH_ALPHA_PARAMS) {
+                                          __global const BvhNode *nodes, __global const float4 *tris,
+                                          sint active BVH_ALPHA_PARAMS) {
     Vec3 v = v3_normalize_or(view_dir, v3(0.0f, 1.0f, 0.0f));
     Vec3 n = v3_normalize_or(normal, v3(0.0f, 1.0f, 0.0f));
     n = v3_select(v3_dot(n, v) < 0.0f, v3_neg(n), n); /* two-sided */
@@ -357,8 +411,8 @@ SH_INLINE LightParts shade_point_parts_v3(Vec3 position, Vec3 normal, Vec3 view_
     Vec3 dif = lo;
     sint mask = (sint)(-1);
 #if HAS_SHADOWS
-    float pmax = fmax(fmax(fabs(position.x), fabs(position.y)), fabs(position.z));
-    float bias = SHADOW_BIAS * (1.0f + (pmax <= SHADING_MAX_FLOAT ? pmax : 0.0f));
+    sfloat pmax = sh_max(sh_max(sh_abs(position.x), sh_abs(position.y)), sh_abs(position.z));
+    sfloat bias = SHADOW_BIAS * (1.0f + sh_sel(pmax <= SHADING_MAX_FLOAT, pmax, (sfloat)(0.0f)));
 #endif
 #ifdef N_LIGHTS
 #pragma unroll
@@ -372,17 +426,16 @@ SH_INLINE LightParts shade_point_parts_v3(Vec3 position, Vec3 normal, Vec3 view_
         Vec3 contrib = v3_mul(v3_brdf_cos_vt(n, v, l, diffuse_albedo, f0, alpha, vt), e);
         Vec3 lambert = v3_mul(v3_scale(diffuse_albedo, sh_sat(v3_dot(n, l)) * SHADING_INV_PI), e);
 #if HAS_SHADOWS
-        if (LIGHT_AT(lights, k, 10) > 0.5f && v3_dot(n, l) > 0.0f) {
-            float dist = LIGHT_AT(lights, k, 0) > 0.5f ? 1e30f : d2 * inv_d * 0.999f - bias;
-            float3 o = (float3)(position.x + n.x * bias, position.y + n.y * bias,
-                                position.z + n.z * bias);
+        if (LIGHT_AT(lights, k, 10) > 0.5f) {
             /* with BVH_ALPHA, cut-out texels of alphaMode MASK materials cast no shadow */
-            Hit hit = bvh_trace(nodes, tris, o, (float3)(l.x, l.y, l.z), bias, dist, 1 BVH_ALPHA_ARGS);
-            if (hit.tri >= 0) {
-                contrib = v3s(0.0f);
-                lambert = v3s(0.0f);
-                if (k < SHADE_MASK_LIGHTS) mask &= ~(1 << k);
-            }
+            sint blocked = shadow_blocked(nodes, tris, position, n, l, d2, inv_d, bias,
+                                          LIGHT_AT(lights, k, 0) > 0.5f,
+                                          v3(LIGHT_AT(lights, k, 1), LIGHT_AT(lights, k, 2),
+                                             LIGHT_AT(lights, k, 3)),
+                                          (v3_dot(n, l) > 0.0f) & active BVH_ALPHA_ARGS);
+            contrib = v3_select(blocked, v3s(0.0f), contrib);
+            lambert = v3_select(blocked, v3s(0.0f), lambert);
+            if (k < SHADE_MASK_LIGHTS) mask = sh_seli(blocked, mask & ~(1 << k), mask);
         }
 #endif
         lo = v3_add(lo, contrib);
@@ -400,7 +453,7 @@ SH_INLINE Vec3 shade_point_v3(Vec3 position, Vec3 normal, Vec3 view_dir, Vec3 ba
                               __global const BvhNode *nodes, __global const float4 *tris
                               BVH_ALPHA_PARAMS) {
     return shade_point_parts_v3(position, normal, view_dir, base_color, roughness, metalness,
-                                occlusion, lights, n_lights, env, nodes, tris BVH_ALPHA_ARGS).total;
+                                occlusion, lights, n_lights, env, nodes, tris, (sint)(-1) BVH_ALPHA_ARGS).total;
 }
 
 /* The lights' specular reflection towards view_dir (from the surface to the viewer) of a

@@ -472,6 +472,40 @@ def test_split_lighting_shadow_mask(cl_env):
     assert (disabled["light_mask"] == 0xFFFFFFFF).all()
 
 
+@pytest.mark.parametrize("lanes", [1, 8])
+def test_shadow_packets_match_the_analytic_shadow(cl_env, lanes):
+    """Shadow rays in both builds (8 lanes: a point light's 8 rays as one packet from the light,
+    a directional light's one at a time) against the analytic shadow of the 2 x 2 occluder at
+    y = 1 on a 40 x 24 grid of floor points: a point is shadowed when its segment to the light
+    crosses the quad. Points whose crossing lies within 1 mm of the quad's edge are left out
+    (the offsets decide those). Lanes 1 and 8 then agree on every point."""
+    scene = occluder_scene()
+    sb = upload_scene(cl_env.context, scene, build_bvh(scene.triangles))
+    w, h = 40, 24
+    cam = camera(position=(0.0, 3.0, 6.0), look_at=(0.0, 0.0, 0.0), width=w, height=h)
+    x, z = np.meshgrid(np.linspace(-2.5, 2.5, w), np.linspace(-2.0, 2.0, h))
+    pts = np.stack([x.ravel(), np.zeros(w * h), z.ravel()], axis=1)
+    g = one_point_gbuffer(w, h, pts)
+    L = (light("point", position=(0.4, 3.0, 0.3), intensity=20.0, shadows=True),
+         light("directional", direction=(0.3, -1.0, -0.2), intensity=2.0, shadows=True))
+    env = SimpleNamespace(color=(0.1, 0.1, 0.1))
+    p = LightingPass(L, env, split=True)
+    mask = run_split(cl_env, p, g, cam, sb, {"shade_lanes": lanes})["light_mask"].ravel()
+    # analytic: where the segment (point light) or the ray (directional) meets y = 1
+    lp = np.array([0.4, 3.0, 0.3])
+    t = 1.0 / lp[1]
+    cross_pt = pts + t * (lp - pts)
+    to_sun = -np.array([0.3, -1.0, -0.2])
+    cross_dir = pts + (1.0 / to_sun[1]) * to_sun
+    for bit, c in ((0, cross_pt), (1, cross_dir)):
+        margin = np.minimum(1.0 - np.abs(c[:, 0]), 1.0 - np.abs(c[:, 2]))
+        shadowed = margin > 0
+        clear = np.abs(margin) > 1e-3
+        got = ((mask >> bit) & 1) == 0
+        assert clear.mean() > 0.95 and shadowed[clear].any() and (~shadowed[clear]).any()
+        np.testing.assert_array_equal(got[clear], shadowed[clear], err_msg=f"light {bit}, lanes {lanes}")
+
+
 def test_shadow_needs_scene(cl_env):
     cam = camera(width=8, height=4)
     m = CameraMatrices.from_camera(cam)
@@ -496,7 +530,8 @@ def test_defines_specialise_light_count_and_shadows(cl_env):
     assert p.defines({"shade_lanes": 1}, cpu)["SHADE_LANES"] == 1
     s = LightingPass((light(shadows=True),), ENV)
     d = s.defines({}, cpu)
-    assert (d["N_LIGHTS"], d["HAS_SHADOWS"], d["SHADE_LANES"]) == (1, 1, 1)
+    # with shadows too: a point light's shadow rays go as packets of 8 (shading.h shadow_blocked)
+    assert (d["N_LIGHTS"], d["HAS_SHADOWS"], d["SHADE_LANES"]) == (1, 1, expected_lanes)
     assert s.defines({"shadows": False}, cpu)["HAS_SHADOWS"] == 0
     with pytest.raises(ValueError):
         p.defines({"shade_lanes": 4})

@@ -24,9 +24,10 @@ The kernel is built with ``-DN_LIGHTS=<L>`` (the light loop then has a constant 
 is unrolled), ``-DLIGHT_TABLE=...`` (up to 16 lights: the table itself as exact hex-float
 constants, which fold into the unrolled loop; lights are fixed for a scene, so this builds
 once) and ``-DHAS_SHADOWS=1`` only when a light casts shadows; ``features["shadows"] =
-False`` turns shadow rays off for a whole render. On CPU devices without shadows it is built
-with ``-DSHADE_LANES=8``: each work-item shades 8 pixels of a row with explicit float8 maths
-(see kernels/shading.h for why PoCL needs it); ``features["shade_lanes"]`` overrides (1 or 8).
+False`` turns shadow rays off for a whole render. On CPU devices it is built with
+``-DSHADE_LANES=8``: each work-item shades 8 pixels of a row with explicit float8 maths (see
+kernels/shading.h for why PoCL needs it), a point light's 8 shadow rays traced from the light
+as one packet; ``features["shade_lanes"]`` overrides (1 or 8).
 """
 
 from __future__ import annotations
@@ -208,7 +209,7 @@ class LightingPass:
 
     def defines(self, features, device: cl.Device | None = None) -> dict:
         d = shadow_defines(self.table, features)
-        d["SHADE_LANES"] = 1 if d["HAS_SHADOWS"] else choose_lanes(features, device)
+        d["SHADE_LANES"] = choose_lanes(features, device)
         d["HAS_EMISSION"] = int(self.with_emission)
         if self.split:
             d["SHADE_SPLIT"] = 1
