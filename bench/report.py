@@ -80,7 +80,8 @@ def plot_hybrid(hybrid: dict, path: Path) -> Path | None:
         ax.set_yscale("log")
         ax.set_xlabel("load K (lights with shadows, intensity / K)")
         ax.set_ylabel("steady-state frame time, ms")
-        ax.set_title(f"{setup}: main {r['roles']['main']}, ssr {r['roles']['ssr']}", fontsize=9)
+        # one line a role: the device labels are long, and two columns' titles must not meet
+        ax.set_title(f"{setup}\nmain {r['roles']['main']}\nssr {r['roles']['ssr']}", fontsize=8)
         ax.grid(True, which="both", alpha=0.3)
         ax.legend(fontsize=7)
         ax = axes[1][col]
