@@ -499,9 +499,8 @@ def plot(data, summary, path, baseline=None) -> Path:
     h1, l1 = ax.get_legend_handles_labels()
     h2, l2 = ax2.get_legend_handles_labels()
     ax.legend(h1 + h2, l1 + l2, fontsize=8, loc="upper left")
-    ax.set_title(f"{Path(data['scene']).stem} {data['width']}x{data['height']}: load ramp "
-                 f"(main {data['roles']['main']}, SSR {data['roles']['ssr']}); shaded: auto ran hybrid",
-                 fontsize=9)
+    ax.set_title(f"{Path(data['scene']).stem} {data['width']}x{data['height']}: load ramp; shaded: auto ran hybrid\n"
+                 f"main {data['roles']['main']}, SSR {data['roles']['ssr']}", fontsize=9)
     for name in ("hybrid", "adapt", "auto"):
         r = series.get(name)
         if r and "error_reflective" in r:
