@@ -815,30 +815,35 @@ SSR_INLINE int hiz_plane_hit(__constant const Camera *cam, int ix, int iy, float
     return f <= th;
 }
 
-__kernel void ssr_hiz(SSR_KERNEL_ARGS, __global const float *ssr_hiz SSR_RESHADE_ARGS) {
-    SSR_PIXEL_OF_ITEM(x, y);
-    if (x >= width || y >= height) return;
-    const int npix = width * height;
-    const int i = y * width + x;
-    const float near = cam->near_plane, far = cam->far_plane;
-
-    float3 o, r;
+/* The per-pixel state of a hiz march: the screen-space ray (ssr_screen_ray, clipped to the
+ * screen), 1/w along it (k0 + dk u), a hundredth of a pixel in u (eps), 1 / delta, and the
+ * view-space ray and tangent plane (for the finish and the self-hit test). */
+typedef struct {
+    float3 o, r, q0, dq;
     float4 plane;
-    if (!ssr_setup(cam, x, y, i, npix, ssr_depth, ssr_normal, ssr_material, roughness_cutoff,
-                   start_offset, &o, &r, &plane)) {
-        SSR_WRITE_NONE(SSR_SKIPPED);
-        return;
-    }
-    const float d0 = -o.z;
-    if (!(d0 >= near && d0 <= far)) {
-        SSR_WRITE_NONE(SSR_OFFSCREEN);
-        return;
-    }
+    float2 p0, delta;
+    float k0, dk, eps, idx, idy;
+    int clipped;
+} HizRay;
 
+#define HIZ_RUNNING (-1)
+
+/* The start of pixel (x, y)'s march: HIZ_RUNNING with *ray set, or the final status
+ * (skipped; offscreen when the start offset left the frustum). */
+SSR_INLINE int hiz_ray(__constant const Camera *cam, int x, int y, int i, int npix, int width,
+                       int height, __global const float *ssr_depth, __global const ushort *ssr_normal,
+                       __global const ushort *ssr_material, float roughness_cutoff,
+                       float start_offset, float max_distance, HizRay *ray) {
+    const float near = cam->near_plane, far = cam->far_plane;
+    if (!ssr_setup(cam, x, y, i, npix, ssr_depth, ssr_normal, ssr_material, roughness_cutoff,
+                   start_offset, &ray->o, &ray->r, &ray->plane))
+        return SSR_SKIPPED;
+    const float d0 = -ray->o.z;
+    if (!(d0 >= near && d0 <= far)) return SSR_OFFSCREEN;
     float2 p0, delta;
     float k0, k1;
     float3 q0, dq;
-    int clipped = ssr_screen_ray(cam, o, r, max_distance, &p0, &delta, &k0, &k1, &q0, &dq);
+    int clipped = ssr_screen_ray(cam, ray->o, ray->r, max_distance, &p0, &delta, &k0, &k1, &q0, &dq);
     /* and to the screen: u = 1 is then on its border, and a step of 0.01 px stays a step */
     float ucx = delta.x > 0.0f ? ((float)width - p0.x) / delta.x : delta.x < 0.0f ? -p0.x / delta.x : INFINITY;
     float ucy = delta.y > 0.0f ? ((float)height - p0.y) / delta.y : delta.y < 0.0f ? -p0.y / delta.y : INFINITY;
@@ -849,12 +854,21 @@ __kernel void ssr_hiz(SSR_KERNEL_ARGS, __global const float *ssr_hiz SSR_RESHADE
         dq *= uc;
         clipped = 1;
     }
-    const float dk = k1 - k0;
-    const float len = fmax(fabs(delta.x), fabs(delta.y));
-    const float eps = 0.01f / len; /* a hundredth of a pixel along the major axis */
-    const float idx = 1.0f / delta.x, idy = 1.0f / delta.y; /* +-inf on an axis-parallel ray */
+    ray->p0 = p0;
+    ray->delta = delta;
+    ray->k0 = k0;
+    ray->dk = k1 - k0;
+    ray->q0 = q0;
+    ray->dq = dq;
+    ray->clipped = clipped;
+    ray->eps = 0.01f / fmax(fabs(delta.x), fabs(delta.y)); /* a hundredth of a pixel along the major axis */
+    ray->idx = 1.0f / delta.x; /* +-inf on an axis-parallel ray */
+    ray->idy = 1.0f / delta.y;
+    return HIZ_RUNNING;
+}
 
-    int off[HIZ_MAX_LEVELS];
+/* Offsets (in cells) of the pyramid's levels in off[], and the number of levels. */
+SSR_INLINE int hiz_offsets(int width, int height, int *off) {
     int nlev = 0, acc = 0;
     for (int l = 0; l < HIZ_MAX_LEVELS; ++l) {
         off[l] = acc;
@@ -863,6 +877,75 @@ __kernel void ssr_hiz(SSR_KERNEL_ARGS, __global const float *ssr_hiz SSR_RESHADE
         if (cw == 1 && ch == 1) break;
         acc += cw * ch;
     }
+    return nlev;
+}
+
+/* The level-0 test of a march at pixel (ix, iy) whose span the ray's depth interval [za, zb]
+ * over u .. ub overlaps: 1 on a hit, with where (u_hit, hp) and its fades (behind, facing). */
+SSR_INLINE int hiz_level0(__constant const Camera *cam, const HizRay *ray, int ix, int iy, float u,
+                          float ub, float za, float zb, int width, int npix,
+                          __global const float *ssr_depth, __global const ushort *ssr_normal,
+                          float self_hit, float th0, float thickness_depth, float *u_hit,
+                          float *behind, float *facing, float2 *hp) {
+    const int j = iy * width + ix;
+    const float db = ssr_depth[j];
+    float bh, fc;
+    const float2 p = ray->p0 + ray->delta * u;
+    if (ssr_self_hit(cam, ray->plane, ix, iy, db, self_hit) ||
+        !hiz_plane_hit(cam, ix, iy, db, ssr_half_to_float((uint)ssr_normal[j]),
+                       ssr_half_to_float((uint)ssr_normal[npix + j]), p, ray->p0 + ray->delta * ub,
+                       za, zb, th0 + thickness_depth * db, &bh, &fc))
+        return 0;
+    /* where the ray meets the pixel's depth, kept inside the pixel's part of it */
+    float uh = (1.0f / db - ray->k0) / ray->dk;
+    uh = fmax(u, fmin(uh, ub - ray->eps)); /* NaN (dk = 0) -> u */
+    *u_hit = uh;
+    *behind = bh;
+    *facing = fc;
+    float2 h = ray->p0 + ray->delta * uh;
+    h.x = fmin(fmax(h.x, (float)ix), (float)ix + 0.99990f);
+    h.y = fmin(fmax(h.y, (float)iy), (float)iy + 0.99990f);
+    *hp = h;
+    return 1;
+}
+
+/* The end of a hiz march that hit at u_hit: the hit's distance along the ray (*t_hit), the
+ * verdict on it (ssr_accept) and its confidence. A ray that passes behind a surface (rather
+ * than through its depth span) is a guess that fades out over the thickness, so that the edge
+ * of what rays behind an object "hit" is a ramp, not a ragged line of pixels. */
+SSR_INLINE int hiz_finish(__constant const Camera *cam, const HizRay *ray, int width, int height,
+                          int npix, float2 hp, float u_hit, float behind, float facing,
+                          float max_distance, float edge_fade, float distance_fade,
+                          __global const float *ssr_depth, __global const ushort *ssr_normal,
+                          float *t_hit, float *conf) {
+    float kh = ray->k0 + ray->dk * u_hit;
+    float3 ph = (ray->q0 + ray->dq * u_hit) / kh; /* perspective-correct view-space hit point */
+    *t_hit = length(ph - ray->o);
+    int status = ssr_accept(cam, width, npix, hp, ssr_depth, ssr_normal, ray->r);
+    *conf = status == SSR_HIT
+                ? ssr_confidence(hp, width, height, *t_hit, max_distance, edge_fade, distance_fade) *
+                      (1.0f - ssr_smoothstep01(behind)) * facing
+                : 0.0f;
+    return status;
+}
+
+__kernel void ssr_hiz(SSR_KERNEL_ARGS, __global const float *ssr_hiz SSR_RESHADE_ARGS) {
+    SSR_PIXEL_OF_ITEM(x, y);
+    if (x >= width || y >= height) return;
+    const int npix = width * height;
+    const int i = y * width + x;
+
+    HizRay ray;
+    const int start = hiz_ray(cam, x, y, i, npix, width, height, ssr_depth, ssr_normal, ssr_material,
+                              roughness_cutoff, start_offset, max_distance, &ray);
+    if (start != HIZ_RUNNING) {
+        SSR_WRITE_NONE(start);
+        return;
+    }
+    const float2 p0 = ray.p0, delta = ray.delta;
+    const float k0 = ray.k0, dk = ray.dk, eps = ray.eps, idx = ray.idx, idy = ray.idy;
+    int off[HIZ_MAX_LEVELS];
+    const int nlev = hiz_offsets(width, height, off);
 
     const int cap = min(max_steps, SSR_MAX_STEPS);
     const float th0 = thickness;
@@ -872,7 +955,7 @@ __kernel void ssr_hiz(SSR_KERNEL_ARGS, __global const float *ssr_hiz SSR_RESHADE
     int level = 0;
     float2 hp = (float2)(-1.0f);
     for (int s = 1; s <= cap; ++s) {
-        if (u > 1.0f) { status = clipped ? SSR_OFFSCREEN : SSR_MAX_DISTANCE; steps = s - 1; break; }
+        if (u > 1.0f) { status = ray.clipped ? SSR_OFFSCREEN : SSR_MAX_DISTANCE; steps = s - 1; break; }
         float2 p = p0 + delta * u;
         if (!ssr_on_screen(p, width, height)) { status = SSR_OFFSCREEN; steps = s; break; }
         const int ix = (int)p.x, iy = (int)p.y;
@@ -890,46 +973,21 @@ __kernel void ssr_hiz(SSR_KERNEL_ARGS, __global const float *ssr_hiz SSR_RESHADE
         const int own = level == 0 && ix == x && iy == y; /* the starting pixel: never tested */
         const int overlap = !own && zhi >= c.x && zlo <= c.y + (th0 + thickness_depth * c.y);
         if (overlap && level > 0) { --level; continue; }
-        if (overlap) {
-            const int j = iy * width + ix;
-            const float db = ssr_depth[j];
-            float bh, fc;
-            if (!ssr_self_hit(cam, plane, ix, iy, db, self_hit) &&
-                hiz_plane_hit(cam, ix, iy, db, ssr_half_to_float((uint)ssr_normal[j]),
-                              ssr_half_to_float((uint)ssr_normal[npix + j]), p, p0 + delta * ub,
-                              za, zb, th0 + thickness_depth * db, &bh, &fc)) {
-                /* where the ray meets the pixel's depth, kept inside the pixel's part of it */
-                float uh = (1.0f / db - k0) / dk;
-                uh = fmax(u, fmin(uh, ub - eps)); /* NaN (dk = 0) -> u */
-                status = SSR_HIT;
-                steps = s;
-                u_hit = uh;
-                behind = bh;
-                facing = fc;
-                hp = p0 + delta * uh;
-                hp.x = fmin(fmax(hp.x, (float)ix), (float)ix + 0.99990f);
-                hp.y = fmin(fmax(hp.y, (float)iy), (float)iy + 0.99990f);
-                break;
-            }
+        if (overlap && hiz_level0(cam, &ray, ix, iy, u, ub, za, zb, width, npix, ssr_depth, ssr_normal,
+                                  self_hit, th0, thickness_depth, &u_hit, &behind, &facing, &hp)) {
+            status = SSR_HIT;
+            steps = s;
+            break;
         }
         u = ue + eps;
         level = level + 1 < nlev ? level + 1 : level;
     }
 
-    float t_hit = 0.0f;
-    if (status == SSR_HIT) {
-        float kh = k0 + dk * u_hit;
-        float3 ph = (q0 + dq * u_hit) / kh; /* perspective-correct view-space hit point */
-        t_hit = length(ph - o);
-        status = ssr_accept(cam, width, npix, hp, ssr_depth, ssr_normal, r);
-    }
-    /* a ray that passes behind a surface (rather than through its depth span) is a guess
-     * that fades out over the thickness, so that the edge of what rays behind an object
-     * "hit" is a ramp, not a ragged line of pixels */
-    float conf = status == SSR_HIT
-                     ? ssr_confidence(hp, width, height, t_hit, max_distance, edge_fade, distance_fade) *
-                           (1.0f - ssr_smoothstep01(behind)) * facing
-                     : 0.0f;
+    float t_hit = 0.0f, conf = 0.0f;
+    if (status == SSR_HIT)
+        status = hiz_finish(cam, &ray, width, height, npix, hp, u_hit, behind, facing, max_distance,
+                            edge_fade, distance_fade, ssr_depth, ssr_normal, &t_hit, &conf);
+    const float3 o = ray.o, r = ray.r;
     SSR_WRITE(status, hp, conf, steps, t_hit);
 }
 
