@@ -1039,6 +1039,151 @@ typedef union {
         }                                                                                     \
     } while (0)
 
+#pragma OPENCL FP_CONTRACT ON
+/* ssr_hiz over the 8 pixels of a row segment a work-item, for CPU devices (PoCL runs one
+ * pixel's march per work-item scalar). Set-up, level-0 tests and finishes are the scalar
+ * kernel's functions, a lane at a time; the march's steps are float8 expressions over the 8
+ * rays, each lane on its own level and cell, and the pyramid reads are 8 gathers. A step
+ * costs the packet as much as its slowest lane, so the loop runs while any lane marches.
+ * The arithmetic is the scalar kernel's, operation for operation, so that both find the same
+ * hits; fmin / fmax / division are the same builtins in float8, and it is built with
+ * contraction on, as the scalar kernel is. */
+SSR_INLINE int ssr_any8(int8 m) {
+    int4 a = m.lo | m.hi;
+    int2 b = a.lo | a.hi;
+    return (b.x | b.y) != 0;
+}
+
+__kernel void ssr_hiz8(SSR_KERNEL_ARGS, __global const float *ssr_hiz SSR_RESHADE_ARGS) {
+    SSR_SEGMENT_OF_ITEM(x0, y);
+    if (x0 >= width || y >= height) return;
+    const int npix = width * height;
+    const int nl = width - x0 < 8 ? width - x0 : 8; /* lanes in the image */
+
+    HizRay rays[8];
+    SsrInt8 st, sp, lv;
+    SsrFloat8 fp0x, fp0y, fdx, fdy, fk0, fdk, fidx, fidy, feps, fu;
+    float u_hit[8], behind[8], facing[8];
+    float2 hps[8];
+    int clip[8];
+    for (int k = 0; k < 8; ++k) {
+        const int x = x0 + (k < nl ? k : nl - 1);
+        st.a[k] = k < nl ? hiz_ray(cam, x, y, y * width + x, npix, width, height, ssr_depth, ssr_normal,
+                                   ssr_material, roughness_cutoff, start_offset, max_distance, &rays[k])
+                         : SSR_SKIPPED;
+        const int run = st.a[k] == HIZ_RUNNING;
+        fp0x.a[k] = run ? rays[k].p0.x : 0.0f;
+        fp0y.a[k] = run ? rays[k].p0.y : 0.0f;
+        fdx.a[k] = run ? rays[k].delta.x : 1.0f;
+        fdy.a[k] = run ? rays[k].delta.y : 1.0f;
+        fk0.a[k] = run ? rays[k].k0 : 1.0f;
+        fdk.a[k] = run ? rays[k].dk : 0.0f;
+        fidx.a[k] = run ? rays[k].idx : 1.0f;
+        fidy.a[k] = run ? rays[k].idy : 1.0f;
+        feps.a[k] = run ? rays[k].eps : 1.0f;
+        clip[k] = run ? rays[k].clipped : 0;
+        u_hit[k] = behind[k] = 0.0f;
+        facing[k] = 1.0f;
+        hps[k] = (float2)(-1.0f);
+    }
+    int off[HIZ_MAX_LEVELS];
+    const int nlev = hiz_offsets(width, height, off);
+    const int cap = min(max_steps, SSR_MAX_STEPS);
+    const float th0 = thickness;
+    const float8 p0x = fp0x.v, p0y = fp0y.v, dx = fdx.v, dy = fdy.v, k0 = fk0.v, dk = fdk.v;
+    const float8 idx = fidx.v, idy = fidy.v, eps = feps.v;
+    const int8 lane_x = (int8)(x0) + (int8)(0, 1, 2, 3, 4, 5, 6, 7);
+    int8 status = st.v; /* HIZ_RUNNING while a lane marches */
+    int8 steps = status == (int8)(HIZ_RUNNING) ? (int8)(cap) : (int8)(0);
+    int8 level = (int8)(0);
+    float8 u = (float8)(0.0f);
+    for (int s = 1; s <= cap; ++s) {
+        int8 run = status == (int8)(HIZ_RUNNING);
+        if (!ssr_any8(run)) break;
+        /* past the end of the ray */
+        const int8 over = run & (u > 1.0f);
+        SsrInt8 cl;
+        for (int k = 0; k < 8; ++k) cl.a[k] = clip[k] ? SSR_OFFSCREEN : SSR_MAX_DISTANCE;
+        status = over ? cl.v : status;
+        steps = over ? (int8)(s - 1) : steps;
+        run &= ~over;
+        const float8 px = p0x + dx * u, py = p0y + dy * u;
+        const int8 on = (px >= 0.0f) & (px < (float)width) & (py >= 0.0f) & (py < (float)height);
+        const int8 left = run & ~on;
+        status = left ? (int8)(SSR_OFFSCREEN) : status;
+        steps = left ? (int8)(s) : steps;
+        run &= on;
+        if (!ssr_any8(run)) continue;
+        const int8 ix = run ? convert_int8(px) : (int8)(0), iy = run ? convert_int8(py) : (int8)(0);
+        const int8 cx = ix >> level, cy = iy >> level;
+        const float8 size = convert_float8((int8)(1) << level);
+        float8 ux = ((dx > 0.0f ? convert_float8(cx + 1) : convert_float8(cx)) * size - p0x) * idx;
+        float8 uy = ((dy > 0.0f ? convert_float8(cy + 1) : convert_float8(cy)) * size - p0y) * idy;
+        ux = dx != 0.0f ? ux : (float8)(INFINITY);
+        uy = dy != 0.0f ? uy : (float8)(INFINITY);
+        const float8 ue = fmax(fmin(ux, uy), u); /* where the ray leaves the cell */
+        const float8 ub = fmin(ue, 1.0f);
+        const float8 za = 1.0f / (k0 + dk * u), zb = 1.0f / (k0 + dk * ub);
+        const float8 zlo = fmin(za, zb), zhi = fmax(za, zb);
+        SsrFloat8 clo, chi;
+        SsrInt8 lvl, cxs, cys, rn;
+        lvl.v = level; cxs.v = cx; cys.v = cy; rn.v = run;
+        for (int k = 0; k < 8; ++k) {
+            const float2 c = rn.a[k] ? vload2(off[lvl.a[k]] + cys.a[k] * hiz_cells(width, lvl.a[k]) + cxs.a[k],
+                                             ssr_hiz)
+                                     : (float2)(INFINITY, -INFINITY);
+            clo.a[k] = c.x;
+            chi.a[k] = c.y;
+        }
+        const int8 own = (level == 0) & (ix == lane_x) & (iy == (int8)(y));
+        const int8 overlap = run & ~own & (zhi >= clo.v) & (zlo <= chi.v + (th0 + thickness_depth * chi.v));
+        const int8 down = overlap & (level > 0);
+        int8 hit = (int8)(0);
+        const int8 test0 = overlap & (level == 0);
+        if (ssr_any8(test0)) {
+            SsrInt8 t0, ixs, iys, h;
+            SsrFloat8 us, ubs, zas, zbs;
+            t0.v = test0; ixs.v = ix; iys.v = iy; us.v = u; ubs.v = ub; zas.v = za; zbs.v = zb;
+            for (int k = 0; k < 8; ++k) {
+                h.a[k] = 0;
+                if (t0.a[k] && hiz_level0(cam, &rays[k], ixs.a[k], iys.a[k], us.a[k], ubs.a[k], zas.a[k],
+                                          zbs.a[k], width, npix, ssr_depth, ssr_normal, self_hit, th0,
+                                          thickness_depth, &u_hit[k], &behind[k], &facing[k], &hps[k]))
+                    h.a[k] = -1;
+            }
+            hit = h.v;
+        }
+        status = hit ? (int8)(SSR_HIT) : status;
+        steps = hit ? (int8)(s) : steps;
+        level = down ? level - 1 : level;
+        const int8 on_ = run & ~down & ~hit; /* the lanes that move on to the next cell */
+        u = on_ ? ue + eps : u;
+        level = on_ ? (level + 1 < nlev ? level + 1 : level) : level;
+    }
+    status = status == (int8)(HIZ_RUNNING) ? (int8)(SSR_STEP_CAP) : status;
+
+    SsrInt8 fs, fsteps;
+    fs.v = status;
+    fsteps.v = steps;
+    for (int k = 0; k < nl; ++k) {
+        const int i = y * width + x0 + k;
+        float t_hit = 0.0f, conf = 0.0f;
+        int stat = fs.a[k];
+        if (stat == SSR_HIT)
+            stat = hiz_finish(cam, &rays[k], width, height, npix, hps[k], u_hit[k], behind[k], facing[k],
+                              max_distance, edge_fade, distance_fade, ssr_depth, ssr_normal, &t_hit, &conf);
+        if (st.a[k] != HIZ_RUNNING) { /* never marched: skipped, or the start left the frustum */
+            SSR_WRITE_NONE(st.a[k]);
+            continue;
+        }
+        const float3 o = rays[k].o, r = rays[k].r;
+        const float2 hp = hps[k];
+        SSR_WRITE(stat, hp, conf, fsteps.a[k], t_hit);
+    }
+}
+
+#pragma OPENCL FP_CONTRACT OFF
+
 __kernel void ssr_linear8(SSR_KERNEL_ARGS SSR_RESHADE_ARGS) {
     SSR_SEGMENT_OF_ITEM(x0, y);
     if (x0 >= width || y >= height) return;

@@ -47,6 +47,7 @@ from ssr_cl.features import build_options
 from ssr_cl.graph.plan import Copy, Plan, ReadBack, ReadRecord, RunPass
 from ssr_cl.graph.region import Region
 from ssr_cl.programs import ProgramCache
+from ssr_cl.passes.base import timed_events
 from ssr_cl.stage import DeviceStage, Frame, event_ms
 from ssr_cl.trace import Trace
 from ssr_cl.transfer import CopyLedger, Staging, bridge, span_bytes
@@ -290,7 +291,8 @@ class FrameExecutor:
                 ev = self._guard(step.device, lambda: stage.run(step.pass_name, waits))
                 for p in obj.outputs:
                     ready[(p.name, step.device)] = [ev]
-                item = _Timed(step.device, step.pass_name, step.pass_name, [ev], f"{step.device} device")
+                item = _Timed(step.device, step.pass_name, step.pass_name, timed_events(obj, ev),
+                              f"{step.device} device")
                 (state.late if step.device in lagged_devices else timed).append(item)
                 if step.device != plan.home:
                     state.keep.append(ev)

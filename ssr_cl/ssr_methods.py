@@ -72,7 +72,7 @@ REGISTRY: dict[str, SsrMethod] = {
             description="McGuire and Mara's screen-space DDA (stride pixels a step)",
         ),
         SsrMethod(
-            "hiz", kernel="ssr_hiz", vector_kernel=None, sweep_axis="max_steps",
+            "hiz", kernel="ssr_hiz", vector_kernel="ssr_hiz8", sweep_axis="max_steps",
             converged={"step_length": 0.05, "stride": 1.0, "max_distance": INF, "max_steps": 4096},
             reference="pixels",  # the numpy mirror visits every pixel: the pyramid must not change it
             description="hierarchical traversal of a min-max depth pyramid (Hi-Z, Uludag 2014)",

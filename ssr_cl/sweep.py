@@ -205,8 +205,10 @@ class _SsrRunner:
     def _run(self, p, images) -> list:
         """The events of one SSR run: the pyramid build first where the method needs one (its
         time counts: it is part of the method's cost)."""
-        events = [self.hiz.run(self.ctx, images)] if p.entry.pyramid else []
-        return events + [p.run(self.ctx, images, wait_for=events or None)]
+        from ssr_cl.passes.base import timed_events
+
+        events = timed_events(self.hiz, self.hiz.run(self.ctx, images)) if p.entry.pyramid else []
+        return events + [p.run(self.ctx, images, wait_for=events[-1:] or None)]
 
     def build_seconds(self, method: str) -> dict:
         from ssr_cl.passes.ssr import SsrPass

@@ -217,6 +217,31 @@ def test_vector_linear_matches_scalar(cl_env, params):
     assert (vec["ssr_status"] == STATUS_HIT).sum() > 100
 
 
+@pytest.mark.parametrize("params", PARAM_SETS[:2] + PARAM_SETS[3:4] + EXTREME_FOR_LANES,
+                         ids=["default", "thin-coarse", "seed-selfhit", "inf-jitter", "cap3"])
+def test_vector_hiz_matches_scalar(cl_env, params):
+    """ssr_hiz8 (8 rays of a row a work-item, each on its own pyramid level, the default for
+    "hiz" on CPU devices) gives the results of the scalar ssr_hiz bit for bit, on the mirror
+    room and on random bits (NaN, Inf, subnormals in every input plane); 37x23 leaves a partial
+    group of lanes at the end of each row."""
+    cam = make_camera(width=37, height=23)
+    packed = pack_reference(**trace_gbuffer(cam, mirror_room()))
+    rng = np.random.default_rng(7)
+    noisy = {k: v.copy() for k, v in packed.items()}
+    for name in ("ssr_normal", "ssr_material", "ssr_color"):
+        mask = rng.random(noisy[name].shape) < 0.1
+        bits = rng.integers(0, 2**16, noisy[name].shape, dtype=np.uint16).view(np.float16)
+        noisy[name][mask] = bits[mask]
+    bad = rng.random(noisy["ssr_depth"].shape) < 0.05
+    noisy["ssr_depth"][bad] = rng.choice([np.nan, np.inf, -1.0, 0.0, 1e-40], bad.sum())
+    for inputs, hits in ((packed, 100), (noisy, 50)):
+        vec = run_ssr(cl_env, cam, inputs, "hiz", params, lanes=8)
+        one = run_ssr(cl_env, cam, inputs, "hiz", params, lanes=1)
+        for name in vec:
+            assert np.array_equal(vec[name].view(np.uint8), one[name].view(np.uint8)), name
+        assert (vec["ssr_status"] == STATUS_HIT).sum() > (hits if params.max_steps > 3 else 0)
+
+
 def test_vector_linear_matches_scalar_on_garbage(cl_env):
     """The float8 setup (half bits decoded in integer arithmetic, Newton rsqrt) and the half
     writes (colour bits copied, Inf -> 65504, NaN -> 0; confidence rounded to nearest even)
@@ -422,6 +447,7 @@ def test_ports_and_defines():
     assert plain.defines({}) == {} and debug.defines({}) == {"SSR_WRITE_DEBUG": 1}
     assert plain.kernel_name == "ssr_linear8" and debug.kernel_name == "ssr_dda"
     assert SsrPass(lanes=1).kernel_name == "ssr_linear" and SsrPass("dda", lanes=8).lanes == 1
+    assert SsrPass("hiz").kernel_name == "ssr_hiz8" and SsrPass("hiz", lanes=1).kernel_name == "ssr_hiz"
     with pytest.raises(UsageError, match="lanes"):
         SsrPass(lanes=4)
 

@@ -23,6 +23,34 @@ from ssr_cl.programs import ProgramCache
 LOCAL_SIZE = (16, 4)
 
 
+class EventChain:
+    """The commands of a pass that launches several kernels in order (a pyramid: a base and a
+    kernel a level). ``run`` returns the last one, which is what later commands wait for;
+    ``timed(last)`` gives all of them, so that the pass's time is the sum of its kernels' and
+    not the last level's alone. Chains are kept by their last event until asked for, at most
+    ``keep`` of them (older ones are dropped: a caller that never asks leaks nothing)."""
+
+    def __init__(self, keep: int = 64):
+        self.keep = keep
+        self._chains: dict[int, list] = {}
+
+    def record(self, events: Sequence[cl.Event]) -> cl.Event:
+        last = events[-1]
+        self._chains[last.int_ptr] = list(events)
+        while len(self._chains) > self.keep:
+            self._chains.pop(next(iter(self._chains)))
+        return last
+
+    def timed(self, last: cl.Event) -> list:
+        return self._chains.pop(last.int_ptr, [last])
+
+
+def timed_events(pass_obj, event: cl.Event) -> list:
+    """The commands that ``event`` (what ``pass_obj.run`` returned) stands for, for timing."""
+    chain = getattr(pass_obj, "chain", None)
+    return chain.timed(event) if isinstance(chain, EventChain) else [event]
+
+
 
 
 @dataclass

@@ -17,23 +17,24 @@ import numpy as np
 import pyopencl as cl
 
 from ssr_cl.graph.images import hiz_levels, ports
-from ssr_cl.passes.base import LOCAL_SIZE, PassContext, global_size, launch
+from ssr_cl.passes.base import LOCAL_SIZE, EventChain, PassContext, global_size, launch
 from ssr_cl.passes.pack import oct_decode
 
 SLOPE_MAX = 8.0  # kernels/hiz.cl HIZ_SLOPE_MAX: the steepest tangent plane a pixel's span follows
 
 
-def reduce_levels(ctx: PassContext, kernel: cl.Kernel, pyramid: cl.Buffer, event: cl.Event) -> cl.Event:
+def reduce_levels(ctx: PassContext, kernel: cl.Kernel, pyramid: cl.Buffer, event: cl.Event) -> list:
     """Level after level of a pyramid (``hiz_levels``), each from the one below by ``kernel``
     (``hiz_reduce`` or ``mips_reduce``: source and destination sizes and offsets, the buffer),
-    in order after ``event``; the last level's event."""
+    in order after ``event``; ``event`` and every level's event, in order."""
+    events = [event]
     levels = hiz_levels(ctx.width, ctx.height)
     for (sw, sh, so), (dw, dh, do) in zip(levels, levels[1:]):
         kernel.set_args(np.int32(sw), np.int32(sh), np.int32(so), np.int32(dw), np.int32(dh),
                         np.int32(do), pyramid)
-        event = cl.enqueue_nd_range_kernel(ctx.queue, kernel, global_size(dw, dh), LOCAL_SIZE,
-                                           wait_for=[event])
-    return event
+        events.append(cl.enqueue_nd_range_kernel(ctx.queue, kernel, global_size(dw, dh), LOCAL_SIZE,
+                                                 wait_for=[events[-1]]))
+    return events
 
 
 class HizPass:
@@ -41,6 +42,9 @@ class HizPass:
     kernel_file = "hiz"
     inputs = ports("ssr_depth", "ssr_normal")
     outputs = ports("ssr_hiz")
+
+    def __init__(self):
+        self.chain = EventChain()  # the spans kernel and a reduction a level: all of them are timed
 
     def defines(self, features, device=None) -> dict:
         return {}
@@ -50,7 +54,8 @@ class HizPass:
         spans = ctx.programs.kernel(self.kernel_file, "hiz_spans")
         event = launch(spans, ctx, [ctx.camera, np.int32(ctx.width), np.int32(ctx.height),
                                     images["ssr_depth"], images["ssr_normal"], pyr], wait_for)
-        return reduce_levels(ctx, ctx.programs.kernel(self.kernel_file, "hiz_reduce"), pyr, event)
+        return self.chain.record(reduce_levels(ctx, ctx.programs.kernel(self.kernel_file, "hiz_reduce"),
+                                               pyr, event))
 
 
 class MipsPass:
@@ -62,6 +67,9 @@ class MipsPass:
     inputs = ports("ssr_color")
     outputs = ports("ssr_color_mips")
 
+    def __init__(self):
+        self.chain = EventChain()
+
     def defines(self, features, device=None) -> dict:
         return {}
 
@@ -70,7 +78,8 @@ class MipsPass:
         base = ctx.programs.kernel(self.kernel_file, "mips_base")
         event = launch(base, ctx, [np.int32(ctx.width), np.int32(ctx.height), images["ssr_color"], mips],
                        wait_for)
-        return reduce_levels(ctx, ctx.programs.kernel(self.kernel_file, "mips_reduce"), mips, event)
+        return self.chain.record(reduce_levels(ctx, ctx.programs.kernel(self.kernel_file, "mips_reduce"),
+                                               mips, event))
 
 
 def color_mips_reference(ssr_color) -> list[np.ndarray]:
