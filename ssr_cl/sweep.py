@@ -520,6 +520,7 @@ def plot_sweep(rows: Sequence[dict], path, title: str | None = None) -> Path | N
     if plot_unavailable() is not None:
         return None
     import matplotlib.pyplot as plt
+    import matplotlib.ticker
 
     from ssr_cl.ssr_methods import METHODS
 
@@ -545,6 +546,8 @@ def plot_sweep(rows: Sequence[dict], path, title: str | None = None) -> Path | N
                 ax.axhline(conv[0]["ref"]["rmse"] * 1.01, color=c, lw=0.8, ls=":")
                 ax.axvline(conv[0]["time_ms"] / 4, color=c, lw=0.8, ls="--")
         ax.set_xscale("log")
+        # a decade or less of time: matplotlib labels the minor ticks too, and they run together
+        ax.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
         ax.set_xlabel("SSR kernel time, ms (median, OpenCL profiling)")
         ax.set_ylabel(label)
         ax.set_yscale("log")
