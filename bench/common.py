@@ -76,18 +76,23 @@ def event_ms(event) -> float:
 
 
 def profile_events(enqueue: Callable[[], Any], warmup: int = 2, repeats: int = 5) -> Timing:
-    """Median of ``repeats`` runs of ``enqueue()`` (which returns a ``cl.Event``) after
-    ``warmup`` untimed ones. Each run is waited for before the next is enqueued, so the
-    samples do not overlap; the queue must have profiling enabled."""
+    """Median of ``repeats`` runs of ``enqueue()`` (which returns a ``cl.Event``, or a list of
+    them in order: a pass of several kernels, whose time is their sum) after ``warmup`` untimed
+    ones. Each run is waited for before the next is enqueued, so the samples do not overlap; the
+    queue must have profiling enabled."""
+    def run():
+        out = enqueue()
+        events = list(out) if isinstance(out, (list, tuple)) else [out]
+        events[-1].wait()
+        return events
+
     for _ in range(max(0, warmup)):
-        enqueue().wait()
+        run()
     samples = []
     n = max(1, repeats)
     cpu0 = _process_cpu_s()
     for _ in range(n):
-        ev = enqueue()
-        ev.wait()
-        samples.append(event_ms(ev))
+        samples.append(sum(event_ms(ev) for ev in run()))
     cpu = (_process_cpu_s() - cpu0) * 1e3 / n
     return Timing(samples, warmup, "opencl-profiling", cpu)
 

@@ -43,6 +43,7 @@ def _port_bytes(obj, w, h) -> int:
 
 def bench_passes(device, scene, warmup: int = 2, repeats: int = 5, settings=None) -> dict:
     """Every pass of ``scene`` on ``device`` (an opened ``ssr_cl.devices.Device``)."""
+    from ssr_cl.passes.base import timed_events
     from ssr_cl.passes.ssr import SsrPass
     from ssr_cl.renderer import SingleDeviceRenderer
     from ssr_cl.settings import RenderSettings
@@ -85,24 +86,26 @@ def bench_passes(device, scene, warmup: int = 2, repeats: int = 5, settings=None
                 "reference": int(reflective.sum()) * (1 + shadowed)}.get(name)
         if name == "ssr":
             continue
-        add(name, getattr(obj, "kernel_file", name), lambda n=name: stage.run(n), obj, rays)
+        # a pass of several kernels (the pyramids) is timed as all of them (EventChain)
+        add(name, getattr(obj, "kernel_file", name),
+            lambda n=name: timed_events(stage.passes[n], stage.run(n)), obj, rays)
 
     runner = _SsrRunner(stage, w, h)
-    ssr_variants = [("linear", dict(lanes=8)), ("linear-scalar", dict(lanes=1)), ("dda", {})]
+    ssr_variants = [("linear", "linear", dict(lanes=8)), ("linear-scalar", "linear", dict(lanes=1)),
+                    ("dda", "dda", {}), ("hiz", "hiz", dict(lanes=8)), ("hiz-scalar", "hiz", dict(lanes=1))]
     if "ssr" in r.plan.passes:
         params = settings.ssr
-        for label, kw in ssr_variants:
-            method = "dda" if label == "dda" else "linear"
+        for label, method, kw in ssr_variants:
             p = SsrPass(method, params, **kw)
             before = set(stage.programs.build_seconds)
             t0 = time.perf_counter()
-            p.run(runner.ctx, stage.images).wait()
+            runner._run(p, stage.images)[-1].wait()  # hiz: its pyramid first, timed with it
             first = time.perf_counter() - t0
             for k, v in stage.programs.build_seconds.items():
                 if k not in before:
                     builds.append({"program": k[0], "options": list(k[1]), "build_s": v})
             steps = int(runner.outputs(method, params)["ssr_steps"][reflective].sum())
-            add(f"ssr ({label})", p.kernel_name, lambda p=p: p.run(runner.ctx, stage.images), p,
+            add(f"ssr ({label})", p.kernel_name, lambda p=p: runner._run(p, stage.images), p,
                 None, steps, first)
     return {
         "scene": str(scene.source), "width": w, "height": h, "pixels": npix,
