@@ -125,9 +125,13 @@ devices.configure_cpu_split()
 from ssr_cl.pipeline import HybridSchedule
 from ssr_cl.scene import load_scene
 from ssr_cl.settings import RenderSettings
+from ssr_cl.ssr_params import SsrParams
 scene = load_scene(sys.argv[1]).with_size(160, 90)
 roles = devices.choose_roles(devices.list_devices())
-schedule = HybridSchedule(scene, RenderSettings(mode="hybrid", lag=1), roles)
+# a deliberately long SSR stage (the linear march at 5 mm steps, tens of ms against the main
+# stage's few): if the host does not wait for it, frame N+1's G-buffer starts while it runs
+slow = SsrParams(step_length=0.005, max_distance=float("inf"), max_steps=4096)
+schedule = HybridSchedule(scene, RenderSettings(mode="hybrid", lag=1, ssr_method="linear", ssr=slow), roles)
 for _ in schedule.frames(10):
     pass
 schedule.write_trace(sys.argv[2])
@@ -161,7 +165,9 @@ def test_cpu_split_pipelined_run_interleaves_devices_in_the_trace(tmp_path):
     Causality holds on any machine: the SSR of frame N starts after frame N's compaction (its
     inputs) and ends before the merge of frame N+1 (which uses it). And the host does not wait
     for it before the next frame: in at least one frame the SSR of frame N is still running when
-    the main device starts the G-buffer of frame N+1 (in a synchronous run, never). Slack: the
+    the main device starts the G-buffer of frame N+1 (in a synchronous run, never); the SSR
+    stage is made much longer than the main one, so that this does not depend on how fast
+    either is. Slack: the
     two devices' clocks are aligned to tens of microseconds (trace.clock_offset_ns), kernels here
     take milliseconds. Run without writing files (the writer thread would compete for the cores)."""
     trace = tmp_path / "t.json"
