@@ -379,8 +379,8 @@ SH_INLINE sint shadow_blocked(__global const BvhNode *nodes, __global const floa
 /* What shade_point_parts_v3 returns: the outgoing radiance (total), its view-independent part
  * (diffuse: ambient + the Lambert term of every light; total minus the lights' specular), and
  * the shadow mask: bit k set when light k (k < SHADE_MASK_LIGHTS) is not shadowed at the point
- * (always set for a light without shadows; with -DSHADE_LANES=8 there are no shadow rays and
- * every bit is set). The SSR pass re-shades a reflected hit from diffuse, mask and
+ * (always set for a light without shadows, and for every light in a build without
+ * -DHAS_SHADOWS). The SSR pass re-shades a reflected hit from diffuse, mask and
  * specular_lights_v3 (kernels/ssr.cl, SSR_RESHADE). */
 typedef struct {
     Vec3 total, diffuse;

@@ -1,7 +1,9 @@
 /* ssr.cl: the screen-space reflection ray march, run on the SSR device.
  *
- * Three kernels with one argument list (ssr_linear8 is ssr_linear over 8 pixels of a row per
- * work-item, float8 lanes in the march loop, bit for bit the same results; the default):
+ * Three marches with one argument list (ssr_hiz adds its pyramid), two of them also over 8
+ * pixels of a row a work-item for CPU devices, bit for bit the same results: ssr_linear8
+ * (float8 lanes in the march loop) and ssr_hiz8 (8 rays stepped together, each on its own
+ * pyramid level):
  *   ssr_linear  the paper's march: fixed steps of `step_length` metres in view space from the
  *               reconstructed position along R = reflect(V, N), at most
  *               min(ceil(max_distance / step_length), max_steps) steps, each sample projected

@@ -21,11 +21,14 @@ outputs ``ssr_status`` (int32, the ``STATUS_*`` codes below), ``ssr_hit_px`` (2 
 continuous pixel coordinates of the hit, -1 when none) and ``ssr_steps`` (int32, steps taken):
 the port list depends on the flag.
 
-``lanes`` (linear only): 8 (default) runs ``ssr_linear8``: setup, march and writes in float8
-over 8 pixels of a row per work-item (PoCL does not vectorise loops across work-items;
+``lanes`` (linear and hiz): 8 (default) runs ``ssr_linear8``: setup, march and writes in
+float8 over 8 pixels of a row per work-item (PoCL does not vectorise loops across work-items;
 measured ~2.5-2.7x faster than ``ssr_linear`` on both PoCL builds, ``python -m bench.ssr``),
 1 the scalar ``ssr_linear``; both give the same results bit for bit (kernels/ssr.cl builds
-with FP_CONTRACT OFF for that: contraction differs between scalar and vector code).
+with FP_CONTRACT OFF for that: contraction differs between scalar and vector code). For hiz,
+8 runs ``ssr_hiz8`` (8 rays stepped together, each on its own pyramid level; 1.5-1.7x faster
+than ``ssr_hiz`` at 1280x720), bit for bit the scalar kernel's results too (both with
+contraction on).
 
 Parameters: an :class:`SsrParams`. ``run`` takes ``ctx.settings.ssr`` when the render settings
 carry one (an ``SsrParams``, or a mapping of its fields), else the ``params`` given to the
