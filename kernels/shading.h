@@ -373,6 +373,14 @@ SH_INLINE sint shadow_blocked(__global const BvhNode *nodes, __global const floa
                      falloff_);                                                                \
     }
 
+/* The light loop of shading and re-shading: with -DN_LIGHTS a constant trip count, unrolled;
+ * else the n_lights argument. */
+#ifdef N_LIGHTS
+#define SHADE_FOR_EACH_LIGHT(k) _Pragma("unroll") for (int k = 0; k < N_LIGHTS; ++k)
+#else
+#define SHADE_FOR_EACH_LIGHT(k) for (int k = 0; k < n_lights; ++k)
+#endif
+
 /* Light bits of the shadow mask (LightParts.mask): lights 0 .. SHADE_MASK_LIGHTS - 1. */
 #define SHADE_MASK_LIGHTS 32
 
@@ -414,12 +422,7 @@ SH_INLINE LightParts shade_point_parts_v3(Vec3 position, Vec3 normal, Vec3 view_
     sfloat pmax = sh_max(sh_max(sh_abs(position.x), sh_abs(position.y)), sh_abs(position.z));
     sfloat bias = SHADOW_BIAS * (1.0f + sh_sel(pmax <= SHADING_MAX_FLOAT, pmax, (sfloat)(0.0f)));
 #endif
-#ifdef N_LIGHTS
-#pragma unroll
-    for (int k = 0; k < N_LIGHTS; ++k) {
-#else
-    for (int k = 0; k < n_lights; ++k) {
-#endif
+    SHADE_FOR_EACH_LIGHT(k) {
         Vec3 l, e;
         sfloat d2, inv_d;
         LIGHT_INCIDENCE(lights, k, position, n, l, e, d2, inv_d);
@@ -470,12 +473,7 @@ SH_INLINE Vec3 specular_lights_v3(Vec3 position, Vec3 normal, Vec3 view_dir, Vec
     ViewTerms vt = view_terms(n, v, alpha);
     Vec3 f = v3(sh_sat(f0.x), sh_sat(f0.y), sh_sat(f0.z));
     Vec3 lo = v3s(0.0f);
-#ifdef N_LIGHTS
-#pragma unroll
-    for (int k = 0; k < N_LIGHTS; ++k) {
-#else
-    for (int k = 0; k < n_lights; ++k) {
-#endif
+    SHADE_FOR_EACH_LIGHT(k) {
         Vec3 l, e;
         sfloat d2, inv_d;
         LIGHT_INCIDENCE(lights, k, position, n, l, e, d2, inv_d);
