@@ -830,6 +830,78 @@ typedef struct {
 
 #define HIZ_RUNNING (-1)
 
+/* The screen-space ray of a hiz march, written once for float and for float8 (as
+ * ssr_setup_lanes, so that ssr_hiz8 sets its 8 rays up in lanes and still finds what ssr_hiz
+ * finds, bit for bit): ssr_screen_ray's clip to the near and far planes and the frustum's
+ * reach, both ends projected, 1/w at both ends, and here also the clip to the screen (u = 1
+ * is then on its border, and a step of 0.01 px stays a step). From the view-space origin o
+ * (its depth -oz in the frustum) and unit direction r: p0, delta = p1 - p0 (at least 0.01 px
+ * long), k0 and dk (1/w = k0 + dk u), q0 and dq (q = p * k), eps (a hundredth of a pixel in u
+ * along the major axis), 1 / delta (+-inf on an axis-parallel ray); the mask of the rays that
+ * a clip (not max_distance) ends. Plain arithmetic and selects: no float3 builtins. */
+#define HIZ_DEFINE_RAY(F, I)                                                                   \
+    SSR_GENERIC I hiz_ray_lanes(__constant const Camera *cam, int width, int height,           \
+                                float max_distance, F ox, F oy, F oz, F rx, F ry, F rz,        \
+                                F *p0x, F *p0y, F *dx, F *dy, F *k0, F *dk, F *q0x, F *q0y,    \
+                                F *q0z, F *dqx, F *dqy, F *dqz, F *eps, F *idx, F *idy) {      \
+        const float near = cam->near_plane, far = cam->far_plane;                              \
+        const F d0 = -oz;                                                                      \
+        F len3 = (F)(max_distance);                                                            \
+        /* to the near plane (rz > 0) or the far one (rz < 0): one division; rz = 0 gives   \
+         * inf (d0 is inside), or NaN on the plane itself, and neither clips */                \
+        const F l = (rz > 0.0f ? d0 - near : far - d0) / ssr_abs(rz);                          \
+        I clipped = l < len3;                                                                  \
+        len3 = clipped ? l : len3;                                                             \
+        const float th = cam->tan_half_fov_y, ta = th * cam->aspect;                           \
+        const F reach = sqrt(ox * ox + oy * oy + oz * oz) + far * sqrt(1.0f + th * th + ta * ta); \
+        clipped |= reach < len3;                                                               \
+        len3 = reach < len3 ? reach : len3;                                                    \
+        len3 = fmax(len3, 0.0f);                                                               \
+        const F ex = ox + rx * len3, ey = oy + ry * len3, ez = oz + rz * len3;                 \
+        const F kk0 = 1.0f / d0, ib = 1.0f / -ez; /* 1/w at both ends, for ssr_project too */ \
+        F kk1 = -ez >= near ? ib : (F)(1.0f / near);                                            \
+        const F px0 = ox * kk0 * SSR_SX(cam) + SSR_CX(cam), py0 = -oy * kk0 * SSR_SY(cam) + SSR_CY(cam); \
+        F px1 = ex * ib * SSR_SX(cam) + SSR_CX(cam), py1 = -ey * ib * SSR_SY(cam) + SSR_CY(cam); \
+        F ddx = px1 - px0, ddy = py1 - py0;                                                    \
+        const I tiny = ddx * ddx + ddy * ddy < 1e-4f; /* degenerate: cover at least 0.01 px */ \
+        px1 = tiny ? px1 + 0.01f : px1;                                                        \
+        py1 = tiny ? py1 + 0.01f : py1;                                                        \
+        ddx = px1 - px0;                                                                       \
+        ddy = py1 - py0;                                                                       \
+        const F qx = ox * kk0, qy = oy * kk0, qz = oz * kk0;                                   \
+        F ux = ex * kk1 - qx, uy = ey * kk1 - qy, uz = ez * kk1 - qz;                          \
+        /* and to the screen */                                                                \
+        const F ucx = ddx != 0.0f ? (ddx > 0.0f ? (float)width - px0 : -px0) / ddx : (F)(INFINITY); \
+        const F ucy = ddy != 0.0f ? (ddy > 0.0f ? (float)height - py0 : -py0) / ddy : (F)(INFINITY); \
+        const F uc = fmin(ucx, ucy);                                                           \
+        const I screen = uc < 1.0f;                                                            \
+        kk1 = screen ? kk0 + (kk1 - kk0) * uc : kk1;                                           \
+        ddx = screen ? ddx * uc : ddx;                                                         \
+        ddy = screen ? ddy * uc : ddy;                                                         \
+        ux = screen ? ux * uc : ux;                                                            \
+        uy = screen ? uy * uc : uy;                                                            \
+        uz = screen ? uz * uc : uz;                                                            \
+        *p0x = px0;                                                                            \
+        *p0y = py0;                                                                            \
+        *dx = ddx;                                                                             \
+        *dy = ddy;                                                                             \
+        *k0 = kk0;                                                                             \
+        *dk = kk1 - kk0;                                                                       \
+        *q0x = qx;                                                                             \
+        *q0y = qy;                                                                             \
+        *q0z = qz;                                                                             \
+        *dqx = ux;                                                                             \
+        *dqy = uy;                                                                             \
+        *dqz = uz;                                                                             \
+        *eps = 0.01f / fmax(ssr_abs(ddx), ssr_abs(ddy));                                       \
+        *idx = 1.0f / ddx;                                                                     \
+        *idy = 1.0f / ddy;                                                                     \
+        return clipped | screen;                                                               \
+    }
+
+HIZ_DEFINE_RAY(float, int)
+HIZ_DEFINE_RAY(float8, int8)
+
 /* The start of pixel (x, y)'s march: HIZ_RUNNING with *ray set, or the final status
  * (skipped; offscreen when the start offset left the frustum). */
 SSR_INLINE int hiz_ray(__constant const Camera *cam, int x, int y, int i, int npix, int width,
@@ -842,30 +914,15 @@ SSR_INLINE int hiz_ray(__constant const Camera *cam, int x, int y, int i, int np
         return SSR_SKIPPED;
     const float d0 = -ray->o.z;
     if (!(d0 >= near && d0 <= far)) return SSR_OFFSCREEN;
-    float2 p0, delta;
-    float k0, k1;
-    float3 q0, dq;
-    int clipped = ssr_screen_ray(cam, ray->o, ray->r, max_distance, &p0, &delta, &k0, &k1, &q0, &dq);
-    /* and to the screen: u = 1 is then on its border, and a step of 0.01 px stays a step */
-    float ucx = delta.x > 0.0f ? ((float)width - p0.x) / delta.x : delta.x < 0.0f ? -p0.x / delta.x : INFINITY;
-    float ucy = delta.y > 0.0f ? ((float)height - p0.y) / delta.y : delta.y < 0.0f ? -p0.y / delta.y : INFINITY;
-    float uc = fmin(ucx, ucy);
-    if (uc < 1.0f) {
-        k1 = k0 + (k1 - k0) * uc;
-        delta *= uc;
-        dq *= uc;
-        clipped = 1;
-    }
-    ray->p0 = p0;
-    ray->delta = delta;
-    ray->k0 = k0;
-    ray->dk = k1 - k0;
-    ray->q0 = q0;
-    ray->dq = dq;
-    ray->clipped = clipped;
-    ray->eps = 0.01f / fmax(fabs(delta.x), fabs(delta.y)); /* a hundredth of a pixel along the major axis */
-    ray->idx = 1.0f / delta.x; /* +-inf on an axis-parallel ray */
-    ray->idy = 1.0f / delta.y;
+    const float3 o = ray->o, r = ray->r;
+    float p0x, p0y, dx, dy, q0x, q0y, q0z, dqx, dqy, dqz;
+    ray->clipped = hiz_ray_lanes(cam, width, height, max_distance, o.x, o.y, o.z, r.x, r.y, r.z, &p0x,
+                                 &p0y, &dx, &dy, &ray->k0, &ray->dk, &q0x, &q0y, &q0z, &dqx, &dqy,
+                                 &dqz, &ray->eps, &ray->idx, &ray->idy);
+    ray->p0 = (float2)(p0x, p0y);
+    ray->delta = (float2)(dx, dy);
+    ray->q0 = (float3)(q0x, q0y, q0z);
+    ray->dq = (float3)(dqx, dqy, dqz);
     return HIZ_RUNNING;
 }
 
@@ -1062,28 +1119,61 @@ __kernel void ssr_hiz8(SSR_KERNEL_ARGS, __global const float *ssr_hiz SSR_RESHAD
     const int npix = width * height;
     const int nl = width - x0 < 8 ? width - x0 : 8; /* lanes in the image */
 
-    HizRay rays[8];
-    SsrInt8 st, sp, lv;
-    SsrFloat8 fp0x, fp0y, fdx, fdy, fk0, fdk, fidx, fidy, feps, fu;
+    const int i0 = y * width + x0;
+    const int8 lane = (int8)(0, 1, 2, 3, 4, 5, 6, 7);
+
+    /* ---- set-up, 8 rays at once (ssr_setup_lanes, hiz_ray_lanes: hiz_ray's arithmetic) */
+    float8 d;
+    uint8 hr, hx, hy;
+    if (nl == 8) {
+        d = (float8)SSR_LOAD8(ssr_depth + i0);
+        hr = convert_uint8((ushort8)SSR_LOAD8(ssr_material + i0));
+        hx = convert_uint8((ushort8)SSR_LOAD8(ssr_normal + i0));
+        hy = convert_uint8((ushort8)SSR_LOAD8(ssr_normal + npix + i0));
+    } else {
+        const int m = nl - 1;
+        d = (float8)SSR_LOADN(ssr_depth + i0, m);
+        d = lane < nl ? d : 0.0f; /* lanes past the row's end are skipped */
+        hr = convert_uint8((ushort8)SSR_LOADN(ssr_material + i0, m));
+        hx = convert_uint8((ushort8)SSR_LOADN(ssr_normal + i0, m));
+        hy = convert_uint8((ushort8)SSR_LOADN(ssr_normal + npix + i0, m));
+    }
+    const float8 pxc = (float8)((float)x0) + (float8)(0.5f, 1.5f, 2.5f, 3.5f, 4.5f, 5.5f, 6.5f, 7.5f);
+    SsrFloat8 o_x, o_y, o_z, r_x, r_y, r_z, n_x, n_y, n_z, n_p;
+    const int8 act = ssr_setup_lanes(cam, pxc, (float)y + 0.5f, d, ssr_half_to_float(hr),
+                                     ssr_half_to_float(hx), ssr_half_to_float(hy), roughness_cutoff,
+                                     start_offset, &o_x.v, &o_y.v, &o_z.v, &r_x.v, &r_y.v, &r_z.v,
+                                     &n_x.v, &n_y.v, &n_z.v, &n_p.v);
+    const float8 d0 = -o_z.v;
+    const int8 inside = (d0 >= cam->near_plane) & (d0 <= cam->far_plane);
+    SsrInt8 st; /* HIZ_RUNNING, or the final status of a lane that does not march */
+    st.v = act ? (inside ? (int8)(HIZ_RUNNING) : (int8)(SSR_OFFSCREEN)) : (int8)(SSR_SKIPPED);
+    const int8 go = st.v == (int8)(HIZ_RUNNING);
+    SsrFloat8 rp0x, rp0y, rdx, rdy, rk0, rdk, q0x, q0y, q0z, dqx, dqy, dqz, reps, ridx, ridy;
+    SsrInt8 clip;
+    clip.v = hiz_ray_lanes(cam, width, height, max_distance, o_x.v, o_y.v, o_z.v, r_x.v, r_y.v, r_z.v,
+                           &rp0x.v, &rp0y.v, &rdx.v, &rdy.v, &rk0.v, &rdk.v, &q0x.v, &q0y.v, &q0z.v,
+                           &dqx.v, &dqy.v, &dqz.v, &reps.v, &ridx.v, &ridy.v);
+    /* the ray of lane k, for the scalar level-0 tests and finishes */
+#define HIZ_LANE_RAY(ray, k)                                                                  \
+    do {                                                                                      \
+        (ray).o = (float3)(o_x.a[k], o_y.a[k], o_z.a[k]);                                     \
+        (ray).r = (float3)(r_x.a[k], r_y.a[k], r_z.a[k]);                                     \
+        (ray).plane = (float4)(n_x.a[k], n_y.a[k], n_z.a[k], n_p.a[k]);                       \
+        (ray).p0 = (float2)(rp0x.a[k], rp0y.a[k]);                                            \
+        (ray).delta = (float2)(rdx.a[k], rdy.a[k]);                                           \
+        (ray).q0 = (float3)(q0x.a[k], q0y.a[k], q0z.a[k]);                                    \
+        (ray).dq = (float3)(dqx.a[k], dqy.a[k], dqz.a[k]);                                    \
+        (ray).k0 = rk0.a[k];                                                                  \
+        (ray).dk = rdk.a[k];                                                                  \
+        (ray).eps = reps.a[k];                                                                \
+        (ray).idx = ridx.a[k];                                                                \
+        (ray).idy = ridy.a[k];                                                                \
+        (ray).clipped = clip.a[k];                                                            \
+    } while (0)
     float u_hit[8], behind[8], facing[8];
     float2 hps[8];
-    int clip[8];
     for (int k = 0; k < 8; ++k) {
-        const int x = x0 + (k < nl ? k : nl - 1);
-        st.a[k] = k < nl ? hiz_ray(cam, x, y, y * width + x, npix, width, height, ssr_depth, ssr_normal,
-                                   ssr_material, roughness_cutoff, start_offset, max_distance, &rays[k])
-                         : SSR_SKIPPED;
-        const int run = st.a[k] == HIZ_RUNNING;
-        fp0x.a[k] = run ? rays[k].p0.x : 0.0f;
-        fp0y.a[k] = run ? rays[k].p0.y : 0.0f;
-        fdx.a[k] = run ? rays[k].delta.x : 1.0f;
-        fdy.a[k] = run ? rays[k].delta.y : 1.0f;
-        fk0.a[k] = run ? rays[k].k0 : 1.0f;
-        fdk.a[k] = run ? rays[k].dk : 0.0f;
-        fidx.a[k] = run ? rays[k].idx : 1.0f;
-        fidy.a[k] = run ? rays[k].idy : 1.0f;
-        feps.a[k] = run ? rays[k].eps : 1.0f;
-        clip[k] = run ? rays[k].clipped : 0;
         u_hit[k] = behind[k] = 0.0f;
         facing[k] = 1.0f;
         hps[k] = (float2)(-1.0f);
@@ -1092,9 +1182,11 @@ __kernel void ssr_hiz8(SSR_KERNEL_ARGS, __global const float *ssr_hiz SSR_RESHAD
     const int nlev = hiz_offsets(width, height, off);
     const int cap = min(max_steps, SSR_MAX_STEPS);
     const float th0 = thickness;
-    const float8 p0x = fp0x.v, p0y = fp0y.v, dx = fdx.v, dy = fdy.v, k0 = fk0.v, dk = fdk.v;
-    const float8 idx = fidx.v, idy = fidy.v, eps = feps.v;
-    const int8 lane_x = (int8)(x0) + (int8)(0, 1, 2, 3, 4, 5, 6, 7);
+    const float8 p0x = go ? rp0x.v : 0.0f, p0y = go ? rp0y.v : 0.0f;
+    const float8 dx = go ? rdx.v : 1.0f, dy = go ? rdy.v : 1.0f;
+    const float8 k0 = go ? rk0.v : 1.0f, dk = go ? rdk.v : 0.0f;
+    const float8 idx = go ? ridx.v : 1.0f, idy = go ? ridy.v : 1.0f, eps = go ? reps.v : 1.0f;
+    const int8 lane_x = (int8)(x0) + lane;
     int8 status = st.v; /* HIZ_RUNNING while a lane marches */
     int8 steps = status == (int8)(HIZ_RUNNING) ? (int8)(cap) : (int8)(0);
     int8 level = (int8)(0);
@@ -1104,9 +1196,7 @@ __kernel void ssr_hiz8(SSR_KERNEL_ARGS, __global const float *ssr_hiz SSR_RESHAD
         if (!ssr_any8(run)) break;
         /* past the end of the ray */
         const int8 over = run & (u > 1.0f);
-        SsrInt8 cl;
-        for (int k = 0; k < 8; ++k) cl.a[k] = clip[k] ? SSR_OFFSCREEN : SSR_MAX_DISTANCE;
-        status = over ? cl.v : status;
+        status = over ? (clip.v ? (int8)(SSR_OFFSCREEN) : (int8)(SSR_MAX_DISTANCE)) : status;
         steps = over ? (int8)(s - 1) : steps;
         run &= ~over;
         const float8 px = p0x + dx * u, py = p0y + dy * u;
@@ -1148,7 +1238,10 @@ __kernel void ssr_hiz8(SSR_KERNEL_ARGS, __global const float *ssr_hiz SSR_RESHAD
             t0.v = test0; ixs.v = ix; iys.v = iy; us.v = u; ubs.v = ub; zas.v = za; zbs.v = zb;
             for (int k = 0; k < 8; ++k) {
                 h.a[k] = 0;
-                if (t0.a[k] && hiz_level0(cam, &rays[k], ixs.a[k], iys.a[k], us.a[k], ubs.a[k], zas.a[k],
+                if (!t0.a[k]) continue;
+                HizRay ray;
+                HIZ_LANE_RAY(ray, k);
+                if (hiz_level0(cam, &ray, ixs.a[k], iys.a[k], us.a[k], ubs.a[k], zas.a[k],
                                           zbs.a[k], width, npix, ssr_depth, ssr_normal, self_hit, th0,
                                           thickness_depth, &u_hit[k], &behind[k], &facing[k], &hps[k]))
                     h.a[k] = -1;
@@ -1164,24 +1257,58 @@ __kernel void ssr_hiz8(SSR_KERNEL_ARGS, __global const float *ssr_hiz SSR_RESHAD
     }
     status = status == (int8)(HIZ_RUNNING) ? (int8)(SSR_STEP_CAP) : status;
 
+    steps = go ? steps : (int8)(0);
+    status = go ? status : st.v; /* skipped, or the start left the frustum */
+
+    /* ---- hits, lane by lane: the finish (verdict, confidence) and the colour; the outputs
+     * are written 8 pixels at a time */
     SsrInt8 fs, fsteps;
     fs.v = status;
     fsteps.v = steps;
-    for (int k = 0; k < nl; ++k) {
-        const int i = y * width + x0 + k;
-        float t_hit = 0.0f, conf = 0.0f;
-        int stat = fs.a[k];
-        if (stat == SSR_HIT)
-            stat = hiz_finish(cam, &rays[k], width, height, npix, hps[k], u_hit[k], behind[k], facing[k],
-                              max_distance, edge_fade, distance_fade, ssr_depth, ssr_normal, &t_hit, &conf);
-        if (st.a[k] != HIZ_RUNNING) { /* never marched: skipped, or the start left the frustum */
-            SSR_WRITE_NONE(st.a[k]);
-            continue;
+    SsrHalf8 cr, cg, cb, cf;
+    cr.v = cg.v = cb.v = cf.v = (ushort8)(0);
+#if SSR_WRITE_DEBUG
+    SsrFloat8 hx8, hy8;
+    hx8.v = hy8.v = (float8)(-1.0f);
+#endif
+    if (ssr_any8(status == (int8)(SSR_HIT))) {
+        for (int k = 0; k < 8; ++k) {
+            if (fs.a[k] != SSR_HIT) continue;
+            const int i = i0 + k;
+            HizRay ray;
+            HIZ_LANE_RAY(ray, k);
+            float t_hit, conf;
+            const int stat = hiz_finish(cam, &ray, width, height, npix, hps[k], u_hit[k], behind[k],
+                                        facing[k], max_distance, edge_fade, distance_fade, ssr_depth,
+                                        ssr_normal, &t_hit, &conf);
+            fs.a[k] = stat;
+            if (stat != SSR_HIT) continue;
+            const float3 o = ray.o, r = ray.r;
+            const ushort3 c = ssr_hit_color(cam, width, height, npix, hps[k],
+                                            ssr_half_to_float((uint)ssr_material[i]), t_hit, ssr_depth,
+                                            ssr_color SSR_MIPS_ARG SSR_RESHADE_ARG(o, r));
+            cr.a[k] = c.x;
+            cg.a[k] = c.y;
+            cb.a[k] = c.z;
+            cf.a[k] = ssr_float_to_half(conf);
+#if SSR_WRITE_DEBUG
+            hx8.a[k] = hps[k].x;
+            hy8.a[k] = hps[k].y;
+#endif
         }
-        const float3 o = rays[k].o, r = rays[k].r;
-        const float2 hp = hps[k];
-        SSR_WRITE(stat, hp, conf, fsteps.a[k], t_hit);
     }
+    const int full = nl == 8;
+    SSR_STORE_LANES(SsrHalf8, ssr + i0, cr.v);
+    SSR_STORE_LANES(SsrHalf8, ssr + npix + i0, cg.v);
+    SSR_STORE_LANES(SsrHalf8, ssr + 2 * npix + i0, cb.v);
+    SSR_STORE_LANES(SsrHalf8, ssr + 3 * npix + i0, cf.v);
+#if SSR_WRITE_DEBUG
+    SSR_STORE_LANES(SsrInt8, ssr_status + i0, fs.v);
+    SSR_STORE_LANES(SsrInt8, ssr_steps + i0, fsteps.v);
+    SSR_STORE_LANES(SsrFloat8, ssr_hit_px + i0, hx8.v);
+    SSR_STORE_LANES(SsrFloat8, ssr_hit_px + npix + i0, hy8.v);
+#endif
+#undef HIZ_LANE_RAY
 }
 
 #pragma OPENCL FP_CONTRACT OFF
