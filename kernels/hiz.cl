@@ -18,12 +18,16 @@
  *               tested at the centre only, a ray slips between the two (dotted misses); tested
  *               against its span, the surface is closed.
  *               Background (depth not in (0, inf)) is (+inf, -inf): empty, never overlapped.
+ *   hiz_spans8  the same over 8 pixels of a row a work-item in float8 lanes, for CPU devices
+ *               (PoCL does not vectorise across work-items); global size (ceil(W / 8), H).
+ *               The normal is not normalised: rho is a ratio of two terms linear in it.
  *   hiz_reduce  level l from level l - 1: min of the zlo and max of the zhi of the (up to) 2x2
  *               children that exist.
  *
  * The numpy mirror is ssr_cl.passes.hiz.pyramid_reference.
  */
 #include "common.h"
+#include "lanes.h"
 #pragma OPENCL FP_CONTRACT OFF
 
 #ifndef HIZ_SLOPE_MAX
@@ -64,6 +68,54 @@ __kernel void hiz_spans(__constant const Camera *cam, const int width, const int
     }
     ssr_hiz[2 * i] = lo;
     ssr_hiz[2 * i + 1] = hi;
+}
+
+__kernel void hiz_spans8(__constant const Camera *cam, const int width, const int height,
+                         __global const float *ssr_depth, __global const ushort *ssr_normal,
+                         __global float *ssr_hiz) {
+    const int x0 = 8 * get_global_id(0), y = get_global_id(1);
+    if (x0 >= width || y >= height) return;
+    const int npix = width * height, i0 = y * width + x0;
+    const int nl = width - x0 < 8 ? width - x0 : 8;
+    const float8 db = LANES_LOAD(float8, ssr_depth + i0, nl);
+    const float8 ex = lanes_half_to_float(convert_uint8(LANES_LOAD(ushort8, ssr_normal + i0, nl)));
+    const float8 ey = lanes_half_to_float(convert_uint8(LANES_LOAD(ushort8, ssr_normal + npix + i0, nl)));
+    const int8 geo = (db > 0.0f) & (db < INFINITY);
+    const float8 ax = lanes_abs(ex), ay = lanes_abs(ey);
+    const int8 valid = geo & (ax <= 1.0f) & (ay <= 1.0f);
+    /* oct_decode without its normalisation */
+    const float8 nz = 1.0f - ax - ay;
+    const float8 t = nz < 0.0f ? -nz : 0.0f;
+    const float8 nx = ex >= 0.0f ? ex - t : ex + t, ny = ey >= 0.0f ? ey - t : ey + t;
+    __constant const float *m = cam->world_to_view;
+    const float8 vx = m[0] * nx + m[1] * ny + m[2] * nz;
+    const float8 vy = m[4] * nx + m[5] * ny + m[6] * nz;
+    const float8 vz = m[8] * nx + m[9] * ny + m[10] * nz;
+    const float ta = cam->tan_half_fov_y * cam->aspect, tt = cam->tan_half_fov_y;
+    const float8 px = (float8)((float)x0) + (float8)(0.5f, 1.5f, 2.5f, 3.5f, 4.5f, 5.5f, 6.5f, 7.5f);
+    const float8 dx = (px * (2.0f / cam->width) - 1.0f) * ta;
+    const float dy = (1.0f - ((float)y + 0.5f) * (2.0f / cam->height)) * tt;
+    const float8 ndir = lanes_abs(vx * dx + vy * dy - vz);
+    const float8 slope = 0.5f * (lanes_abs(vx) * (2.0f * ta / cam->width) +
+                                 lanes_abs(vy) * (2.0f * tt / cam->height));
+    const float rho_max = fmin(HIZ_SLOPE_MAX * tt / cam->height, 0.5f);
+    const float8 rho = slope < rho_max * ndir ? slope / ndir : (float8)(rho_max);
+    float8 lo = db / (1.0f + rho), hi = db / (1.0f - rho);
+    lo = valid & (lo < db) ? lo : db;
+    hi = valid & (hi > db) ? hi : db;
+    lo = geo ? lo : (float8)(INFINITY);
+    hi = geo ? hi : (float8)(-INFINITY);
+    union {
+        float16 v;
+        float a[16];
+    } pair;
+    pair.v = (float16)(lo.s0, hi.s0, lo.s1, hi.s1, lo.s2, hi.s2, lo.s3, hi.s3, lo.s4, hi.s4, lo.s5, hi.s5,
+                       lo.s6, hi.s6, lo.s7, hi.s7);
+    __global float *out = ssr_hiz + 2 * i0;
+    if (nl == 8)
+        for (int k = 0; k < 16; ++k) out[k] = pair.a[k];
+    else
+        for (int k = 0; k < 2 * nl; ++k) out[k] = pair.a[k];
 }
 
 __kernel void hiz_reduce(const int src_w, const int src_h, const int src_off, const int dst_w,

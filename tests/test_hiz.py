@@ -27,9 +27,9 @@ from ssr_cl.passes.ssr import STATUS_HIT, SsrParams
 MF = cl.mem_flags
 
 
-def build_pyramid(env, cam, packed):
+def build_pyramid(env, cam, packed, lanes=None):
     W, H = cam.width, cam.height
-    p = HizPass()
+    p = HizPass(lanes)
     cbuf = cl.Buffer(env.context, MF.READ_ONLY | MF.COPY_HOST_PTR, hostbuf=cam.pack())
     ctx = PassContext(env.queue, env.programs, W, H, cbuf)
     images = allocate(env.context, p.inputs + p.outputs, W, H)
@@ -50,10 +50,12 @@ def test_levels_and_size():
     assert IMAGES["ssr_hiz"].nbytes(w, h) == cells * 8 and cells < 1.34 * w * h
 
 
+@pytest.mark.parametrize("lanes", [1, 8], ids=["hiz_spans", "hiz_spans8"])
 @pytest.mark.parametrize("size", [(32, 24), (17, 5), (3, 1), (1, 1)])
-def test_pyramid_matches_numpy(cl_env, size):
-    """Every level, odd sizes included (the last cell of a row has one child column), on the
-    analytic room and on garbage bits (NaN, Inf, negative depths: background, never a span)."""
+def test_pyramid_matches_numpy(cl_env, size, lanes):
+    """Every level, odd sizes included (the last cell of a row has one child column; 17 and 3
+    leave hiz_spans8 a partial group of lanes), on the analytic room and on garbage bits (NaN,
+    Inf, negative depths: background, never a span), by both level-0 kernels."""
     W, H = size
     cam = make_camera(width=W, height=H)
     _, _, packed = scene("room") if size == (32, 24) else (None, None, None)
@@ -65,7 +67,7 @@ def test_pyramid_matches_numpy(cl_env, size):
     garbage = dict(packed, ssr_depth=rng.integers(0, 2**32, (H, W), dtype=np.uint32).view(np.float32),
                    ssr_normal=rng.integers(0, 2**16, (2, H, W), dtype=np.uint16).view(np.float16))
     for inputs in (packed, garbage):
-        got = build_pyramid(cl_env, cam, inputs)
+        got = build_pyramid(cl_env, cam, inputs, lanes)
         ref = pyramid_reference(cam, inputs["ssr_depth"], inputs["ssr_normal"])
         assert len(got) == len(ref) == len(hiz_levels(W, H))
         for (glo, ghi), (rlo, rhi) in zip(got, ref):

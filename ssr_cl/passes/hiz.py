@@ -43,7 +43,12 @@ class HizPass:
     inputs = ports("ssr_depth", "ssr_normal")
     outputs = ports("ssr_hiz")
 
-    def __init__(self):
+    def __init__(self, lanes: int | None = None):
+        """``lanes``: pixels a work-item of the level-0 kernel, 1 (``hiz_spans``) or 8
+        (``hiz_spans8``); None: 8 on CPU devices, 1 on others."""
+        if lanes not in (None, 1, 8):
+            raise ValueError(f"HizPass lanes must be 1 or 8, got {lanes!r}")
+        self.lanes = lanes
         self.chain = EventChain()  # the spans kernel and a reduction a level: all of them are timed
 
     def defines(self, features, device=None) -> dict:
@@ -51,9 +56,16 @@ class HizPass:
 
     def run(self, ctx: PassContext, images, wait_for=None) -> cl.Event:
         pyr = images["ssr_hiz"]
-        spans = ctx.programs.kernel(self.kernel_file, "hiz_spans")
-        event = launch(spans, ctx, [ctx.camera, np.int32(ctx.width), np.int32(ctx.height),
-                                    images["ssr_depth"], images["ssr_normal"], pyr], wait_for)
+        args = [ctx.camera, np.int32(ctx.width), np.int32(ctx.height), images["ssr_depth"],
+                images["ssr_normal"], pyr]
+        lanes = self.lanes or (8 if ctx.queue.device.type & cl.device_type.CPU else 1)
+        if lanes == 8:  # 8 pixels of a row a work-item
+            spans = ctx.programs.kernel(self.kernel_file, "hiz_spans8")
+            spans.set_args(*args)
+            event = cl.enqueue_nd_range_kernel(ctx.queue, spans, global_size(-(-ctx.width // 8), ctx.height),
+                                               LOCAL_SIZE, wait_for=list(wait_for) if wait_for else None)
+        else:
+            event = launch(ctx.programs.kernel(self.kernel_file, "hiz_spans"), ctx, args, wait_for)
         return self.chain.record(reduce_levels(ctx, ctx.programs.kernel(self.kernel_file, "hiz_reduce"),
                                                pyr, event))
 
