@@ -1182,6 +1182,7 @@ __kernel void ssr_hiz8(SSR_KERNEL_ARGS, __global const float *ssr_hiz SSR_RESHAD
     const int nlev = hiz_offsets(width, height, off);
     const int cap = min(max_steps, SSR_MAX_STEPS);
     const float th0 = thickness;
+    int8 base = (int8)(0); /* off[level] of each lane, kept as the level moves (gathers in lanes) */
     const float8 p0x = go ? rp0x.v : 0.0f, p0y = go ? rp0y.v : 0.0f;
     const float8 dx = go ? rdx.v : 1.0f, dy = go ? rdy.v : 1.0f;
     const float8 k0 = go ? rk0.v : 1.0f, dk = go ? rdk.v : 0.0f;
@@ -1208,7 +1209,9 @@ __kernel void ssr_hiz8(SSR_KERNEL_ARGS, __global const float *ssr_hiz SSR_RESHAD
         if (!ssr_any8(run)) continue;
         const int8 ix = run ? convert_int8(px) : (int8)(0), iy = run ? convert_int8(py) : (int8)(0);
         const int8 cx = ix >> level, cy = iy >> level;
-        const float8 size = convert_float8((int8)(1) << level);
+        const int8 isz = (int8)(1) << level;
+        const int8 cw = ((int8)(width) + isz - 1) >> level, ch = ((int8)(height) + isz - 1) >> level;
+        const float8 size = convert_float8(isz);
         float8 ux = ((dx > 0.0f ? convert_float8(cx + 1) : convert_float8(cx)) * size - p0x) * idx;
         float8 uy = ((dy > 0.0f ? convert_float8(cy + 1) : convert_float8(cy)) * size - p0y) * idy;
         ux = dx != 0.0f ? ux : (float8)(INFINITY);
@@ -1217,18 +1220,16 @@ __kernel void ssr_hiz8(SSR_KERNEL_ARGS, __global const float *ssr_hiz SSR_RESHAD
         const float8 ub = fmin(ue, 1.0f);
         const float8 za = 1.0f / (k0 + dk * u), zb = 1.0f / (k0 + dk * ub);
         const float8 zlo = fmin(za, zb), zhi = fmax(za, zb);
-        SsrFloat8 clo, chi;
-        SsrInt8 lvl, cxs, cys, rn;
-        lvl.v = level; cxs.v = cx; cys.v = cy; rn.v = run;
-        for (int k = 0; k < 8; ++k) {
-            const float2 c = rn.a[k] ? vload2(off[lvl.a[k]] + cys.a[k] * hiz_cells(width, lvl.a[k]) + cxs.a[k],
-                                             ssr_hiz)
-                                     : (float2)(INFINITY, -INFINITY);
-            clo.a[k] = c.x;
-            chi.a[k] = c.y;
-        }
+        /* the cell's (lowest, highest): two gathers (lanes that do not run read cell 0) */
+        const int8 j = run ? 2 * (base + cy * cw + cx) : (int8)(0), j1 = j + 1;
+        float8 clo = (float8)(ssr_hiz[j.s0], ssr_hiz[j.s1], ssr_hiz[j.s2], ssr_hiz[j.s3], ssr_hiz[j.s4],
+                              ssr_hiz[j.s5], ssr_hiz[j.s6], ssr_hiz[j.s7]);
+        float8 chi = (float8)(ssr_hiz[j1.s0], ssr_hiz[j1.s1], ssr_hiz[j1.s2], ssr_hiz[j1.s3],
+                              ssr_hiz[j1.s4], ssr_hiz[j1.s5], ssr_hiz[j1.s6], ssr_hiz[j1.s7]);
+        clo = run ? clo : (float8)(INFINITY);
+        chi = run ? chi : (float8)(-INFINITY);
         const int8 own = (level == 0) & (ix == lane_x) & (iy == (int8)(y));
-        const int8 overlap = run & ~own & (zhi >= clo.v) & (zlo <= chi.v + (th0 + thickness_depth * chi.v));
+        const int8 overlap = run & ~own & (zhi >= clo) & (zlo <= chi + (th0 + thickness_depth * chi));
         const int8 down = overlap & (level > 0);
         int8 hit = (int8)(0);
         const int8 test0 = overlap & (level == 0);
@@ -1250,10 +1251,15 @@ __kernel void ssr_hiz8(SSR_KERNEL_ARGS, __global const float *ssr_hiz SSR_RESHAD
         }
         status = hit ? (int8)(SSR_HIT) : status;
         steps = hit ? (int8)(s) : steps;
+        /* down a level: its cells are half the size; up: past this level's cells */
+        const int8 lm = down ? level - 1 : (int8)(0), hsz = isz >> 1;
+        base = down ? base - (((int8)(width) + hsz - 1) >> lm) * (((int8)(height) + hsz - 1) >> lm) : base;
         level = down ? level - 1 : level;
         const int8 on_ = run & ~down & ~hit; /* the lanes that move on to the next cell */
         u = on_ ? ue + eps : u;
-        level = on_ ? (level + 1 < nlev ? level + 1 : level) : level;
+        const int8 up = on_ & (level + 1 < nlev);
+        base = up ? base + cw * ch : base;
+        level = up ? level + 1 : level;
     }
     status = status == (int8)(HIZ_RUNNING) ? (int8)(SSR_STEP_CAP) : status;
 
