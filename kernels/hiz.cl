@@ -148,6 +148,31 @@ __kernel void mips_base(const int width, const int height, __global const half *
     vstore3(c, i, ssr_color_mips);
 }
 
+/* mips_base over 8 pixels of a row a work-item (float8 lanes), for CPU devices. */
+__kernel void mips_base8(const int width, const int height, __global const ushort *ssr_color,
+                         __global float *ssr_color_mips) {
+    const int x0 = 8 * get_global_id(0), y = get_global_id(1);
+    if (x0 >= width || y >= height) return;
+    const int npix = width * height, i0 = y * width + x0;
+    const int nl = width - x0 < 8 ? width - x0 : 8;
+    union {
+        float8 v;
+        float a[8];
+    } c[3];
+    for (int ch = 0; ch < 3; ++ch) {
+        float8 v = lanes_half_to_float(convert_uint8(LANES_LOAD(ushort8, ssr_color + ch * npix + i0, nl)));
+        v = v == v ? v : 0.0f; /* NaN -> 0, first: clamp of NaN is not defined */
+        v = v < -65504.0f ? -65504.0f : v > 65504.0f ? 65504.0f : v; /* Inf -> +-65504 */
+        c[ch].v = v;
+    }
+    __global float *out = ssr_color_mips + 3 * i0;
+    for (int k = 0; k < nl; ++k) {
+        out[3 * k] = c[0].a[k];
+        out[3 * k + 1] = c[1].a[k];
+        out[3 * k + 2] = c[2].a[k];
+    }
+}
+
 __kernel void mips_reduce(const int src_w, const int src_h, const int src_off, const int dst_w,
                           const int dst_h, const int dst_off, __global float *ssr_color_mips) {
     const int x = get_global_id(0), y = get_global_id(1);

@@ -85,12 +85,14 @@ def test_reference_spp_is_validated():
             RenderSettings(reference=True, reference_spp=bad)
 
 
-def test_color_pyramid_matches_numpy(cl_env):
+@pytest.mark.parametrize("lanes", [1, 8], ids=["mips_base", "mips_base8"])
+def test_color_pyramid_matches_numpy(cl_env, lanes):
+    """Both base kernels (17 leaves mips_base8 a partial group of lanes) and every level."""
     rng = np.random.default_rng(3)
     for w, h in ((17, 5), (32, 24)):
         col = rng.normal(0.5, 0.4, (3, h, w)).astype(np.float16)
         col[0, 0, 0], col[1, 1, 1], col[2, 2, 2] = np.inf, np.nan, -np.inf
-        p = MipsPass()
+        p = MipsPass(lanes)
         ctx = PassContext(cl_env.queue, cl_env.programs, w, h, None)
         images = allocate(cl_env.context, p.inputs + p.outputs, w, h)
         cl.enqueue_copy(cl_env.queue, images["ssr_color"], col)

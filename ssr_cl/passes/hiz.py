@@ -23,6 +23,24 @@ from ssr_cl.passes.pack import oct_decode
 SLOPE_MAX = 8.0  # kernels/hiz.cl HIZ_SLOPE_MAX: the steepest tangent plane a pixel's span follows
 
 
+def _check_lanes(lanes):
+    if lanes not in (None, 1, 8):
+        raise ValueError(f"pyramid lanes must be 1 or 8, got {lanes!r}")
+    return lanes
+
+
+def _launch_base(ctx: PassContext, file: str, kernel: str, lanes, args, wait_for) -> cl.Event:
+    """A pyramid's base level: ``kernel`` a pixel, or ``kernel + "8"`` over 8 pixels of a row a
+    work-item (``lanes`` 8, or None on a CPU device: PoCL does not vectorise across items)."""
+    lanes = lanes or (8 if ctx.queue.device.type & cl.device_type.CPU else 1)
+    if lanes == 1:
+        return launch(ctx.programs.kernel(file, kernel), ctx, args, wait_for)
+    k = ctx.programs.kernel(file, kernel + "8")
+    k.set_args(*args)
+    return cl.enqueue_nd_range_kernel(ctx.queue, k, global_size(-(-ctx.width // 8), ctx.height), LOCAL_SIZE,
+                                      wait_for=list(wait_for) if wait_for else None)
+
+
 def reduce_levels(ctx: PassContext, kernel: cl.Kernel, pyramid: cl.Buffer, event: cl.Event) -> list:
     """Level after level of a pyramid (``hiz_levels``), each from the one below by ``kernel``
     (``hiz_reduce`` or ``mips_reduce``: source and destination sizes and offsets, the buffer),
@@ -46,9 +64,7 @@ class HizPass:
     def __init__(self, lanes: int | None = None):
         """``lanes``: pixels a work-item of the level-0 kernel, 1 (``hiz_spans``) or 8
         (``hiz_spans8``); None: 8 on CPU devices, 1 on others."""
-        if lanes not in (None, 1, 8):
-            raise ValueError(f"HizPass lanes must be 1 or 8, got {lanes!r}")
-        self.lanes = lanes
+        self.lanes = _check_lanes(lanes)
         self.chain = EventChain()  # the spans kernel and a reduction a level: all of them are timed
 
     def defines(self, features, device=None) -> dict:
@@ -58,14 +74,7 @@ class HizPass:
         pyr = images["ssr_hiz"]
         args = [ctx.camera, np.int32(ctx.width), np.int32(ctx.height), images["ssr_depth"],
                 images["ssr_normal"], pyr]
-        lanes = self.lanes or (8 if ctx.queue.device.type & cl.device_type.CPU else 1)
-        if lanes == 8:  # 8 pixels of a row a work-item
-            spans = ctx.programs.kernel(self.kernel_file, "hiz_spans8")
-            spans.set_args(*args)
-            event = cl.enqueue_nd_range_kernel(ctx.queue, spans, global_size(-(-ctx.width // 8), ctx.height),
-                                               LOCAL_SIZE, wait_for=list(wait_for) if wait_for else None)
-        else:
-            event = launch(ctx.programs.kernel(self.kernel_file, "hiz_spans"), ctx, args, wait_for)
+        event = _launch_base(ctx, self.kernel_file, "hiz_spans", self.lanes, args, wait_for)
         return self.chain.record(reduce_levels(ctx, ctx.programs.kernel(self.kernel_file, "hiz_reduce"),
                                                pyr, event))
 
@@ -79,7 +88,10 @@ class MipsPass:
     inputs = ports("ssr_color")
     outputs = ports("ssr_color_mips")
 
-    def __init__(self):
+    def __init__(self, lanes: int | None = None):
+        """``lanes``: pixels a work-item of the base level's kernel, 1 (``mips_base``) or 8
+        (``mips_base8``); None: 8 on CPU devices, 1 on others."""
+        self.lanes = _check_lanes(lanes)
         self.chain = EventChain()
 
     def defines(self, features, device=None) -> dict:
@@ -87,9 +99,8 @@ class MipsPass:
 
     def run(self, ctx: PassContext, images, wait_for=None) -> cl.Event:
         mips = images["ssr_color_mips"]
-        base = ctx.programs.kernel(self.kernel_file, "mips_base")
-        event = launch(base, ctx, [np.int32(ctx.width), np.int32(ctx.height), images["ssr_color"], mips],
-                       wait_for)
+        args = [np.int32(ctx.width), np.int32(ctx.height), images["ssr_color"], mips]
+        event = _launch_base(ctx, self.kernel_file, "mips_base", self.lanes, args, wait_for)
         return self.chain.record(reduce_levels(ctx, ctx.programs.kernel(self.kernel_file, "mips_reduce"),
                                                mips, event))
 
