@@ -461,11 +461,11 @@ SH_INLINE Vec3 shade_point_v3(Vec3 position, Vec3 normal, Vec3 view_dir, Vec3 ba
 
 /* The lights' specular reflection towards view_dir (from the surface to the viewer) of a
  * point with normal `normal`, Fresnel f0 and `roughness`: sum over lights k with bit k of
- * `mask` set (lights from SHADE_MASK_LIGHTS on count as unshadowed) of F D V (n.l) E, the part
+ * `mask` set (a mask a lane; lights from SHADE_MASK_LIGHTS on count as unshadowed) of F D V (n.l) E, the part
  * of shade_point_parts_v3's total that its diffuse leaves out. No shadow rays: `mask` says
  * which lights the point sees. */
 SH_INLINE Vec3 specular_lights_v3(Vec3 position, Vec3 normal, Vec3 view_dir, Vec3 f0, sfloat roughness,
-                                  uint mask, __global const float *lights, int n_lights) {
+                                  sint mask, __global const float *lights, int n_lights) {
     Vec3 v = v3_normalize_or(view_dir, v3(0.0f, 1.0f, 0.0f));
     Vec3 n = v3_normalize_or(normal, v3(0.0f, 1.0f, 0.0f));
     n = v3_select(v3_dot(n, v) < 0.0f, v3_neg(n), n); /* two-sided */
@@ -477,7 +477,8 @@ SH_INLINE Vec3 specular_lights_v3(Vec3 position, Vec3 normal, Vec3 view_dir, Vec
         Vec3 l, e;
         sfloat d2, inv_d;
         LIGHT_INCIDENCE(lights, k, position, n, l, e, d2, inv_d);
-        const float lit = (k >= SHADE_MASK_LIGHTS || ((mask >> k) & 1u)) ? 1.0f : 0.0f;
+        const sfloat lit = k >= SHADE_MASK_LIGHTS ? (sfloat)(1.0f)
+                                                  : sh_sel(((mask >> k) & 1) != 0, (sfloat)(1.0f), (sfloat)(0.0f));
         lo = v3_add(lo, v3_scale(v3_mul(v3_brdf_cos_vt(n, v, l, v3s(0.0f), f, alpha, vt), e), lit));
     }
     return v3(sh_finite_pos(lo.x), sh_finite_pos(lo.y), sh_finite_pos(lo.z));

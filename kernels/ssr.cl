@@ -407,7 +407,9 @@ SSR_INLINE int hiz_cells(int n, int level) { return (n + (1 << level) - 1) >> le
 #define SSR_CONE_ARGS , __global const float *ssr_color_mips
 #define SSR_MIPS_ARG , ssr_color_mips
 #define SSR_MIPS_PARAM , __global const float *mips
+#define SSR_MIPS_FWD , mips /* a function with SSR_MIPS_PARAM passing it on */
 #else
+#define SSR_MIPS_FWD
 #define SSR_CONE_ARGS
 #define SSR_MIPS_ARG
 #define SSR_MIPS_PARAM
@@ -448,25 +450,74 @@ SSR_INLINE float3 ssr_mips_bilinear(__global const float *mips, int width, int h
  * the level of the footprint's diameter (Uludag's cone tracing, without its occlusion steps). */
 #if SSR_RESHADE
 /* The lights' specular reflection at the ray's hit point o + t r (view space) seen along -r,
- * with the normal, roughness, f0 and shadow mask of hit pixel j. The point is the ray's, not
- * the pixel centre's: a sharp highlight on a surface seen at a grazing angle changes within
- * a pixel, and the pixel centre would draw it as steps. */
+ * with the hit pixel's octahedral normal (ex, ey), f0, roughness and shadow mask: one text for
+ * a lane and for the 8 lanes of a vector kernel (sfloat of shading.h, -DSHADE_LANES). The
+ * point is the ray's, not the pixel centre's: a sharp highlight on a surface seen at a grazing
+ * angle changes within a pixel, and the pixel centre would draw it as steps. The normal is
+ * decoded without normalising it: specular_lights_v3 normalises. */
+SSR_INLINE Vec3 ssr_reshade_lanes(__constant const Camera *cam, sfloat ox, sfloat oy, sfloat oz,
+                                  sfloat rx, sfloat ry, sfloat rz, sfloat t, sfloat ex, sfloat ey,
+                                  Vec3 f0, sfloat rough, sint mask, __global const float *lights,
+                                  int n_lights) {
+    __constant const float *m = cam->view_to_world;
+    const sfloat px = ox + rx * t, py = oy + ry * t, pz = oz + rz * t;
+    const Vec3 pw = v3(m[0] * px + m[1] * py + m[2] * pz + m[3], m[4] * px + m[5] * py + m[6] * pz + m[7],
+                       m[8] * px + m[9] * py + m[10] * pz + m[11]);
+    const Vec3 vw = v3(-(m[0] * rx + m[1] * ry + m[2] * rz), -(m[4] * rx + m[5] * ry + m[6] * rz),
+                       -(m[8] * rx + m[9] * ry + m[10] * rz));
+    const sfloat nz = 1.0f - sh_abs(ex) - sh_abs(ey);
+    const sfloat ft = sh_max(-nz, (sfloat)(0.0f));
+    const Vec3 n = v3(ex + sh_sel(ex >= 0.0f, -ft, ft), ey + sh_sel(ey >= 0.0f, -ft, ft), nz);
+    return specular_lights_v3(pw, n, vw, f0, rough, mask, lights, n_lights);
+}
+
+/* ssr_reshade_lanes for one hit, of hit pixel j (in a -DSHADE_LANES=8 build, the build of the
+ * vector kernels, the scalar kernels' hits go through lane 0 of it). */
 SSR_INLINE float3 ssr_reshade(__constant const Camera *cam, int npix, int j, float t
                               SSR_RESHADE_PARAM) {
-    const float3 pw = mat4_point(cam->view_to_world, o + r * t);
-    const float3 vw = -mat4_dir(cam->view_to_world, r);
-    const float3 n = oct_decode((float2)(ssr_half_to_float((uint)nrm[j]),
-                                         ssr_half_to_float((uint)nrm[npix + j])));
-    const float3 f0 = (float3)(ssr_half_to_float((uint)f0s[j]), ssr_half_to_float((uint)f0s[npix + j]),
-                               ssr_half_to_float((uint)f0s[2 * npix + j]));
-    const float rough = ssr_half_to_float((uint)mat[j]);
 #if SSR_LIGHT_MASK
-    const uint mask = masks[j];
+    const int mask = (int)masks[j];
 #else
-    const uint mask = 0xffffffffu;
+    const int mask = -1;
 #endif
-    return v3_to(specular_lights_v3(v3_from(pw), v3_from(n), v3_from(vw), v3_from(f0), rough, mask,
-                                    lights, n_lights));
+    const Vec3 s = ssr_reshade_lanes(cam, (sfloat)(o.x), (sfloat)(o.y), (sfloat)(o.z), (sfloat)(r.x),
+                                     (sfloat)(r.y), (sfloat)(r.z), (sfloat)(t),
+                                     (sfloat)(ssr_half_to_float((uint)nrm[j])),
+                                     (sfloat)(ssr_half_to_float((uint)nrm[npix + j])),
+                                     v3((sfloat)(ssr_half_to_float((uint)f0s[j])),
+                                        (sfloat)(ssr_half_to_float((uint)f0s[npix + j])),
+                                        (sfloat)(ssr_half_to_float((uint)f0s[2 * npix + j]))),
+                                     (sfloat)(ssr_half_to_float((uint)mat[j])), (sint)(mask), lights,
+                                     n_lights);
+#if SHADE_LANES == 1
+    return (float3)(s.x, s.y, s.z);
+#else
+    return (float3)(s.x.s0, s.y.s0, s.z.s0);
+#endif
+}
+
+/* The colour of a hit at hp before the lights' highlights: the cone's mean over the colour
+ * pyramid (SSR_CONE, a glossy pixel whose cone is wider than a pixel at the hit) or the hit
+ * pixel's view-independent colour (ssr_color). */
+SSR_INLINE float3 ssr_hit_base(__constant const Camera *cam, int width, int height, int npix, float2 hp,
+                               float rough, float t_hit, __global const float *depth,
+                               __global const ushort *col SSR_MIPS_PARAM) {
+    const int j = (int)hp.y * width + (int)hp.x;
+#if SSR_CONE
+    const float a = rough * rough;
+    const float diam = 2.0f * SSR_CONE_TAN * a * t_hit * SSR_SY(cam) / depth[j]; /* pixels */
+    if (diam > 1.0f) { /* NaN: the mirror lookup */
+        int top = 0;
+        while (top + 1 < HIZ_MAX_LEVELS && (hiz_cells(width, top) > 1 || hiz_cells(height, top) > 1)) ++top;
+        float lev = fmin(log2(diam), (float)top);
+        int l0 = (int)lev;
+        int l1 = min(l0 + 1, top);
+        return mix(ssr_mips_bilinear(mips, width, height, l0, hp),
+                   ssr_mips_bilinear(mips, width, height, l1, hp), lev - (float)l0);
+    }
+#endif
+    return (float3)(ssr_half_to_float((uint)col[j]), ssr_half_to_float((uint)col[npix + j]),
+                    ssr_half_to_float((uint)col[2 * npix + j]));
 }
 #endif
 
@@ -476,10 +527,11 @@ SSR_INLINE ushort3 ssr_hit_color(__constant const Camera *cam, int width, int he
     const int j = (int)hp.y * width + (int)hp.x;
 #if SSR_RESHADE
     /* ssr_color holds the view-independent part; the lights' highlights are shaded here */
-    const float3 spec = ssr_reshade(cam, npix, j, t_hit, o, r, lights, n_lights, f0s, masks, nrm, mat);
+    float3 c = ssr_hit_base(cam, width, height, npix, hp, rough, t_hit, depth, col SSR_MIPS_FWD) +
+               ssr_reshade(cam, npix, j, t_hit, o, r, lights, n_lights, f0s, masks, nrm, mat);
+    c = fmin(fmax(c, 0.0f), 65504.0f); /* NaN -> 0; a negative colour is not light */
+    return (ushort3)(ssr_float_to_half(c.x), ssr_float_to_half(c.y), ssr_float_to_half(c.z));
 #else
-    const float3 spec = (float3)(0.0f);
-#endif
 #if SSR_CONE
     const float a = rough * rough;
     const float diam = 2.0f * SSR_CONE_TAN * a * t_hit * SSR_SY(cam) / depth[j]; /* pixels */
@@ -490,17 +542,12 @@ SSR_INLINE ushort3 ssr_hit_color(__constant const Camera *cam, int width, int he
         int l0 = (int)lev;
         int l1 = min(l0 + 1, top);
         float3 c = mix(ssr_mips_bilinear(mips, width, height, l0, hp),
-                       ssr_mips_bilinear(mips, width, height, l1, hp), lev - (float)l0) + spec;
+                       ssr_mips_bilinear(mips, width, height, l1, hp), lev - (float)l0) +
+                   (float3)(0.0f); /* -0 -> +0 before the conversion */
         c = fmin(fmax(c, 0.0f), 65504.0f); /* NaN -> 0 */
         return (ushort3)(ssr_float_to_half(c.x), ssr_float_to_half(c.y), ssr_float_to_half(c.z));
     }
 #endif
-#if SSR_RESHADE
-    float3 c = (float3)(ssr_half_to_float((uint)col[j]), ssr_half_to_float((uint)col[npix + j]),
-                        ssr_half_to_float((uint)col[2 * npix + j])) + spec;
-    c = fmin(fmax(c, 0.0f), 65504.0f); /* NaN -> 0; a negative colour is not light */
-    return (ushort3)(ssr_float_to_half(c.x), ssr_float_to_half(c.y), ssr_float_to_half(c.z));
-#else
     return (ushort3)(ssr_half_bits_safe(col[j]), ssr_half_bits_safe(col[npix + j]),
                      ssr_half_bits_safe(col[2 * npix + j]));
 #endif
@@ -1098,6 +1145,54 @@ typedef union {
         }                                                                                     \
     } while (0)
 
+/* Re-shading of a vector kernel's hits in lanes (-DSHADE_LANES=8 with SSR_RESHADE: the build
+ * SsrPass makes for CPU devices): the hit lanes' base colours (ssr_hit_base), pixels and
+ * distances are collected lane by lane, then all 8 get the lights' highlights at once
+ * (ssr_reshade_lanes) and are converted as ssr_hit_color converts one. */
+#if SSR_RESHADE && SHADE_LANES == 8
+#define SSR_RESHADE_LANES 1
+typedef struct {
+    SsrInt8 hit, j;
+    SsrFloat8 t, br, bg, bb;
+} SsrReshade8;
+
+SSR_INLINE float8 ssr_gather_half8(__global const ushort *p, int8 j) {
+    return ssr_half_to_float(convert_uint8((ushort8)(p[j.s0], p[j.s1], p[j.s2], p[j.s3], p[j.s4], p[j.s5],
+                                                     p[j.s6], p[j.s7])));
+}
+
+SSR_INLINE void ssr_reshade8(__constant const Camera *cam, int npix, const SsrReshade8 *rh, float8 ox,
+                             float8 oy, float8 oz, float8 rx, float8 ry, float8 rz,
+                             __global const float *lights, int n_lights, __global const ushort *f0s,
+                             __global const uint *masks, __global const ushort *nrm,
+                             __global const ushort *mat, SsrHalf8 *cr, SsrHalf8 *cg, SsrHalf8 *cb) {
+    const int8 j = rh->hit.v ? rh->j.v : (int8)(0); /* lanes without a hit read pixel 0 */
+#if SSR_LIGHT_MASK
+    const int8 mask = as_int8((uint8)(masks[j.s0], masks[j.s1], masks[j.s2], masks[j.s3], masks[j.s4],
+                                      masks[j.s5], masks[j.s6], masks[j.s7]));
+#else
+    const int8 mask = (int8)(-1);
+#endif
+    const Vec3 f0 = v3(ssr_gather_half8(f0s, j), ssr_gather_half8(f0s + npix, j),
+                       ssr_gather_half8(f0s + 2 * npix, j));
+    const Vec3 spec = ssr_reshade_lanes(cam, ox, oy, oz, rx, ry, rz, rh->t.v, ssr_gather_half8(nrm, j),
+                                        ssr_gather_half8(nrm + npix, j), f0, ssr_gather_half8(mat, j),
+                                        mask, lights, n_lights);
+    SsrFloat8 c[3];
+    c[0].v = fmin(fmax(rh->br.v + spec.x, 0.0f), 65504.0f); /* NaN -> 0; negative is not light */
+    c[1].v = fmin(fmax(rh->bg.v + spec.y, 0.0f), 65504.0f);
+    c[2].v = fmin(fmax(rh->bb.v + spec.z, 0.0f), 65504.0f);
+    for (int k = 0; k < 8; ++k) {
+        if (!rh->hit.a[k]) continue;
+        cr->a[k] = ssr_float_to_half(c[0].a[k]);
+        cg->a[k] = ssr_float_to_half(c[1].a[k]);
+        cb->a[k] = ssr_float_to_half(c[2].a[k]);
+    }
+}
+#else
+#define SSR_RESHADE_LANES 0
+#endif
+
 #pragma OPENCL FP_CONTRACT ON
 /* ssr_hiz over the 8 pixels of a row segment a work-item, for CPU devices (PoCL runs one
  * pixel's march per work-item scalar). Set-up, level-0 tests and finishes are the scalar
@@ -1278,6 +1373,11 @@ __kernel void ssr_hiz8(SSR_KERNEL_ARGS, __global const float *ssr_hiz SSR_RESHAD
     hx8.v = hy8.v = (float8)(-1.0f);
 #endif
     if (ssr_any8(status == (int8)(SSR_HIT))) {
+#if SSR_RESHADE_LANES
+        SsrReshade8 rh;
+        rh.hit.v = rh.j.v = (int8)(0);
+        rh.t.v = rh.br.v = rh.bg.v = rh.bb.v = (float8)(0.0f);
+#endif
         for (int k = 0; k < 8; ++k) {
             if (fs.a[k] != SSR_HIT) continue;
             const int i = i0 + k;
@@ -1289,6 +1389,17 @@ __kernel void ssr_hiz8(SSR_KERNEL_ARGS, __global const float *ssr_hiz SSR_RESHAD
                                         ssr_normal, &t_hit, &conf);
             fs.a[k] = stat;
             if (stat != SSR_HIT) continue;
+#if SSR_RESHADE_LANES
+            const float3 c = ssr_hit_base(cam, width, height, npix, hps[k],
+                                          ssr_half_to_float((uint)ssr_material[i]), t_hit, ssr_depth,
+                                          ssr_color SSR_MIPS_ARG);
+            rh.hit.a[k] = -1;
+            rh.j.a[k] = (int)hps[k].y * width + (int)hps[k].x;
+            rh.t.a[k] = t_hit;
+            rh.br.a[k] = c.x;
+            rh.bg.a[k] = c.y;
+            rh.bb.a[k] = c.z;
+#else
             const float3 o = ray.o, r = ray.r;
             const ushort3 c = ssr_hit_color(cam, width, height, npix, hps[k],
                                             ssr_half_to_float((uint)ssr_material[i]), t_hit, ssr_depth,
@@ -1296,12 +1407,17 @@ __kernel void ssr_hiz8(SSR_KERNEL_ARGS, __global const float *ssr_hiz SSR_RESHAD
             cr.a[k] = c.x;
             cg.a[k] = c.y;
             cb.a[k] = c.z;
+#endif
             cf.a[k] = ssr_float_to_half(conf);
 #if SSR_WRITE_DEBUG
             hx8.a[k] = hps[k].x;
             hy8.a[k] = hps[k].y;
 #endif
         }
+#if SSR_RESHADE_LANES
+        ssr_reshade8(cam, npix, &rh, o_x.v, o_y.v, o_z.v, r_x.v, r_y.v, r_z.v, lights, n_lights, ssr_f0,
+                     light_mask, ssr_normal, ssr_material, &cr, &cg, &cb);
+#endif
     }
     const int full = nl == 8;
     SSR_STORE_LANES(SsrHalf8, ssr + i0, cr.v);

@@ -134,3 +134,35 @@ def test_shadow_mask_keeps_shadowed_highlights_dark(device, shadows):
         r.stage.queue.finish()
         wall = np.abs(im["normal"][2]) > 0.99
         assert ((mask & 1) == 0)[wall].any() and ((mask & 1) == 1)[wall].any()
+
+
+@pytest.mark.parametrize("method", ["hiz", "linear"])
+def test_lanes_reshade_matches_the_scalar_kernel_bit_for_bit(device, method):
+    """On CPU devices the vector kernels re-shade their hits 8 at once (-DSHADE_LANES=8,
+    ssr_reshade8); the scalar kernel shades one hit at a time. Both give the same bits, with
+    the shadow mask and the cone on (the wall's highlight half in shadow of the card)."""
+    from ssr_cl.passes.base import allocate
+    from ssr_cl.passes.ssr import SsrPass
+
+    if not device.queue.device.type & cl.device_type.CPU:
+        pytest.skip("the lanes build is the CPU devices'")
+    r, _ = render(device, wall_scene(shadows=True, blocker=True), True)
+    prod = r.passes["ssr"]
+    assert prod.reshade and prod.light_mask and prod.cone
+    stage = r.stage
+    outs = {}
+    for lanes in (8, 1):
+        p = SsrPass(method, prod.params, debug=True, lanes=lanes, cone=True,
+                    reshade_lights=prod._lights.table, light_mask=True)
+        images = {**stage.images, **allocate(stage.device.context, list(p.outputs), stage.ctx.width,
+                                             stage.ctx.height)}
+        if p.entry.pyramid:
+            stage.passes["hiz"].run(stage.ctx, images).wait()
+        p.run(stage.ctx, images).wait()
+        outs[lanes] = {o.name: o.empty(stage.ctx.width, stage.ctx.height) for o in p.outputs}
+        for name, host in outs[lanes].items():
+            cl.enqueue_copy(stage.queue, host, images[name])
+        stage.queue.finish()
+    for name in outs[8]:
+        assert np.array_equal(outs[8][name].view(np.uint8), outs[1][name].view(np.uint8)), name
+    assert (outs[8]["ssr_status"] == 1).sum() > 200

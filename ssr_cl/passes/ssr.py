@@ -136,6 +136,8 @@ class SsrPass:
 
             table = self._lights.table
             d.update(SSR_RESHADE=1, SSR_LIGHT_MASK=int(self.light_mask), N_LIGHTS=len(table))
+            if self.lanes_for(device) == 8:  # the vector kernels re-shade their hits in lanes
+                d["SHADE_LANES"] = 8
             if 0 < len(table) <= MAX_BAKED_LIGHTS:
                 d["LIGHT_TABLE"] = light_table_literal(table)
         return d
@@ -157,7 +159,7 @@ class SsrPass:
         filled with ``FILL``)."""
         lanes = self.lanes_for(ctx.queue.device)
         kernel = ctx.programs.kernel("ssr", self.kernel_name_for(ctx.queue.device),
-                                     defines=self.defines(ctx.features))
+                                     defines=self.defines(ctx.features, ctx.queue.device))
         waits = list(wait_for) if wait_for else None
         n_segments = ctx.records["ssr_region"].segments if self.compact else 0
         args = [
