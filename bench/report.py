@@ -370,8 +370,10 @@ def write_report(data: dict, out_dir, json_path=None) -> Path:
                             ("same", "same triangle"), ("build", "build s")]), ""]
         if "error" in e:
             md += [e["error"], ""]
+    from bench.frame_budget import report_section as frame_budget_section
     from bench.pack_compact import report_section as pack_compact_section
 
+    md += frame_budget_section(out)
     md += pack_compact_section(out)
     md += ramp_section(out)
     md += output_section(out)
