@@ -1244,6 +1244,21 @@ __kernel void ssr_hiz8(SSR_KERNEL_ARGS, __global const float *ssr_hiz SSR_RESHAD
     SsrInt8 st; /* HIZ_RUNNING, or the final status of a lane that does not march */
     st.v = act ? (inside ? (int8)(HIZ_RUNNING) : (int8)(SSR_OFFSCREEN)) : (int8)(SSR_SKIPPED);
     const int8 go = st.v == (int8)(HIZ_RUNNING);
+    const int full = nl == 8;
+    if (!ssr_any8(go)) { /* no ray starts here (outside a compacted run: a segment with no reflector) */
+        const ushort8 z8 = (ushort8)(0);
+        SSR_STORE_LANES(SsrHalf8, ssr + i0, z8);
+        SSR_STORE_LANES(SsrHalf8, ssr + npix + i0, z8);
+        SSR_STORE_LANES(SsrHalf8, ssr + 2 * npix + i0, z8);
+        SSR_STORE_LANES(SsrHalf8, ssr + 3 * npix + i0, z8);
+#if SSR_WRITE_DEBUG
+        SSR_STORE_LANES(SsrInt8, ssr_status + i0, st.v);
+        SSR_STORE_LANES(SsrInt8, ssr_steps + i0, (int8)(0));
+        SSR_STORE_LANES(SsrFloat8, ssr_hit_px + i0, (float8)(-1.0f));
+        SSR_STORE_LANES(SsrFloat8, ssr_hit_px + npix + i0, (float8)(-1.0f));
+#endif
+        return;
+    }
     SsrFloat8 rp0x, rp0y, rdx, rdy, rk0, rdk, q0x, q0y, q0z, dqx, dqy, dqz, reps, ridx, ridy;
     SsrInt8 clip;
     clip.v = hiz_ray_lanes(cam, width, height, max_distance, o_x.v, o_y.v, o_z.v, r_x.v, r_y.v, r_z.v,
@@ -1419,7 +1434,6 @@ __kernel void ssr_hiz8(SSR_KERNEL_ARGS, __global const float *ssr_hiz SSR_RESHAD
                      light_mask, ssr_normal, ssr_material, &cr, &cg, &cb);
 #endif
     }
-    const int full = nl == 8;
     SSR_STORE_LANES(SsrHalf8, ssr + i0, cr.v);
     SSR_STORE_LANES(SsrHalf8, ssr + npix + i0, cg.v);
     SSR_STORE_LANES(SsrHalf8, ssr + 2 * npix + i0, cb.v);
