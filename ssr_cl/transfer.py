@@ -92,18 +92,18 @@ class Staging:
         """The source device's image -> the frame's slot, non-blocking; returns the events.
         ``span`` limits an image to rows [a, b) (a list to its elements [a, b))."""
         stage = self.src
-        return [cl.enqueue_copy(stage.queue, view, stage.images[name], src_offset=offset,
-                                is_blocking=False, wait_for=wait_for or None)
-                for offset, view in _pieces(self.slot(frame).arrays[name], span)]
+        return [cl.enqueue_copy(stage.queue, view, stage.images[name], is_blocking=False,
+                                wait_for=wait_for or None, **where)
+                for view, where in _pieces(self.slot(frame).arrays[name], span, "src_offset")]
 
     def upload(self, name: str, frame: int, wait_for=None,
                span: tuple[int, int] | None = None) -> list[cl.Event]:
         """The frame's slot -> the destination's image, non-blocking; the events become the
         slot's readers."""
         stage, slot = self.dst, self.slot(frame)
-        events = [cl.enqueue_copy(stage.queue, stage.images[name], view, dst_offset=offset,
-                                  is_blocking=False, wait_for=wait_for or None)
-                  for offset, view in _pieces(slot.arrays[name], span)]
+        events = [cl.enqueue_copy(stage.queue, stage.images[name], view, is_blocking=False,
+                                  wait_for=wait_for or None, **where)
+                  for view, where in _pieces(slot.arrays[name], span, "dst_offset")]
         slot.readers.extend(events)
         return events
 
@@ -133,30 +133,41 @@ class CopyLedger:
 
     def count(self, frame: int, direction: str, device: str, nbytes: int) -> None:
         key = (frame, direction, device)
+        if key not in self.moved:  # a new key: the time to forget old frames (not every copy)
+            for old in [k for k in self.moved if k[0] < frame - self.KEEP_FRAMES]:
+                del self.moved[old]
         self.moved[key] = self.moved.get(key, 0) + nbytes
-        for old in [k for k in self.moved if k[0] < frame - self.KEEP_FRAMES]:
-            del self.moved[old]
 
     def bytes_moved(self, frame: int, direction: str, device: str) -> int:
         """Bytes of ``frame`` copied in ``direction`` by the device ``device`` (recent frames)."""
         return self.moved.get((frame, direction, device), 0)
 
 
-def _pieces(host: np.ndarray, span: tuple[int, int] | None):
-    """(byte offset, contiguous host view) pieces of ``host`` to copy: all of it, or rows
-    [a, b) of each plane of a planar image, or elements [a, b) of a list. An empty span
-    copies nothing."""
+def _pieces(host: np.ndarray, span: tuple[int, int] | None, offset_key: str):
+    """(host view, ``enqueue_copy`` keywords) of the one command that copies ``host``: all of
+    it, elements [a, b) of a list, or rows [a, b) of each plane of a planar image; an empty
+    span copies nothing. One command an image, not one a plane: every enqueue costs the host
+    tens of microseconds (PoCL, NVIDIA alike), so rows of several planes go as one
+    rectangular copy (OpenCL 1.1), and a span of whole planes as one contiguous range.
+    ``offset_key``: "src_offset" (a download) or "dst_offset" (an upload)."""
     if span is None:
-        return [(0, host)]
+        return [(host, {})]
     a, b = span
     if b <= a:
         return []
     if host.ndim == 1:
-        return [(a * host.itemsize, host[a:b])]
+        return [(host[a:b], {offset_key: a * host.itemsize})]
     planes = host if host.ndim == 3 else host[None]
-    plane_bytes = planes[0].nbytes
     row_bytes = planes.shape[2] * host.itemsize
-    return [(c * plane_bytes + a * row_bytes, planes[c, a:b]) for c in range(planes.shape[0])]
+    if planes.shape[0] == 1:
+        return [(planes[0, a:b], {offset_key: a * row_bytes})]
+    if a == 0 and b == planes.shape[1]:
+        return [(host, {})]
+    origin = (0, a, 0)  # bytes across, rows down, planes deep: the same place on both sides
+    pitches = (row_bytes, planes[0].nbytes)
+    return [(host, {"buffer_origin": origin, "host_origin": origin,
+                    "region": (row_bytes, b - a, planes.shape[0]),
+                    "buffer_pitches": pitches, "host_pitches": pitches})]
 
 
 def bridge(events: Sequence[cl.Event], context: cl.Context) -> cl.UserEvent:

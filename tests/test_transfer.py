@@ -1,0 +1,62 @@
+"""Shared Data copies (``ssr_cl.transfer``): a copy limited to a region is one command an image
+and moves exactly the rows (or list elements) of its span."""
+
+from __future__ import annotations
+
+from types import SimpleNamespace
+
+import numpy as np
+import pyopencl as cl
+import pytest
+
+from ssr_cl.graph.images import Port
+from ssr_cl.transfer import Staging, span_bytes
+
+W, H = 13, 11
+PORTS = [Port("planes", 3, np.float16), Port("plane", 1, np.float32), Port("pair", 2, np.uint32),
+         Port("list", 2, np.int32, per_segment=True)]
+
+
+def _stage(device, fill):
+    """A stand-in for a DeviceStage: its queue and one device buffer an image."""
+    images = {}
+    for p in PORTS:
+        host = (np.arange(int(np.prod(p.shape(W, H)))) * 7 + 3).astype(p.dtype).reshape(p.shape(W, H))
+        images[p.name] = cl.Buffer(device.context, cl.mem_flags.READ_WRITE | cl.mem_flags.COPY_HOST_PTR,
+                                   hostbuf=host if fill is None else np.full_like(host, fill))
+    return SimpleNamespace(device=device, queue=device.queue, images=images)
+
+
+def _read(stage, port):
+    host = port.empty(W, H)
+    cl.enqueue_copy(stage.queue, host, stage.images[port.name])
+    return host
+
+
+@pytest.mark.parametrize("span", [None, (0, H), (3, 8), (0, 1), (H - 1, H), (5, 5)])
+def test_region_copy_is_one_command_an_image_and_moves_its_rows_only(device, span):
+    src, dst = _stage(device, None), _stage(device, 9)
+    staging = Staging(src, dst, PORTS, W, H)
+    for port in PORTS:
+        part = span
+        if span is not None and port.per_segment:  # a list's span counts elements
+            part = (span[0] * 4, span[1] * 4)
+        downloads = staging.download(port.name, 0, None, part)
+        empty = part is not None and part[1] <= part[0]
+        assert len(downloads) == (0 if empty else 1), port.name
+        uploads = staging.upload(port.name, 0, downloads, part)
+        assert len(uploads) == len(downloads)
+        if uploads:
+            cl.wait_for_events(uploads)
+        want, got = _read(src, port), _read(dst, port)
+        expect = np.full_like(want, 9)
+        if part is None:
+            expect = want
+        elif port.per_segment:
+            expect[part[0]:part[1]] = want[part[0]:part[1]]
+        else:
+            expect[..., part[0]:part[1], :] = want[..., part[0]:part[1], :]
+        np.testing.assert_array_equal(got, expect, err_msg=f"{port.name} {part}")
+        if part is not None and not port.per_segment:
+            assert span_bytes(port, W, H, part) == want[..., part[0]:part[1], :].nbytes
+
