@@ -48,9 +48,11 @@ from ssr_cl.graph.plan import Copy, Plan, ReadBack, ReadRecord, RunPass
 from ssr_cl.graph.region import Region
 from ssr_cl.programs import ProgramCache
 from ssr_cl.passes.base import timed_events
-from ssr_cl.stage import DeviceStage, Frame, event_ms
+from ssr_cl.stage import DeviceStage, Frame, event_ms, event_span_ns
 from ssr_cl.trace import Trace
 from ssr_cl.transfer import CopyLedger, Staging, bridge, span_bytes
+
+_STATUS = cl.event_info.COMMAND_EXECUTION_STATUS
 
 FAULT_ENV = "SSR_CL_FAULT"  # test hook: "build" or "copy:K" (fail the other devices at frame K)
 
@@ -132,6 +134,7 @@ class FrameExecutor:
         self.settings = settings
         self.passes = dict(passes)
         self.features = features
+        self._features = features.as_dict()  # frozen (features.SceneFeatures)
         self.fault = fault
         self.warn = warn or (lambda message: None)
         self.home = home
@@ -270,8 +273,9 @@ class FrameExecutor:
         timed: list[_Timed] = []  # reported with this frame
         ready: dict[tuple[str, str], list] = {}  # (image, device) -> events that make it valid there
         cameras = {}
+        packed = cam.pack()
         for key in plan.device_keys:
-            cameras[key] = ev = self.stages[key].set_camera(cam)
+            cameras[key] = ev = self.stages[key].set_camera(cam, packed=packed)
             state.keep.append(ev)
         extra: dict = {"copies": []}
         reads: list[cl.Event] = []
@@ -430,6 +434,10 @@ class FrameExecutor:
         ``basic`` device), else a user event of its context completed by the downloads."""
         if not downloads:
             return []
+        if all(ev.get_info(_STATUS) == cl.command_execution_status.COMPLETE for ev in downloads):
+            # finished already (PoCL's basic device runs a copy inside its enqueue): there is
+            # nothing to order, and a bridge (a user event and a callback an event) costs more
+            return []
         dst_info = self.stages[step.dst].device.info
         if step.dst == plan.home or getattr(dst_info, "pocl_driver", "") == "basic":
             try:
@@ -442,26 +450,29 @@ class FrameExecutor:
         return [bridge(downloads, self.stages[step.dst].device.context)]
 
     def _report(self, items: Sequence[_Timed], frame: int, timings: dict) -> None:
-        """Add finished commands to ``timings`` and the trace; a failed one is its device's."""
+        """Add finished commands to ``timings`` and the trace; a failed one is its device's.
+        Each event's profiling counters are read once, for both (a frame has tens of events)."""
         for item in items:
-            for ev in item.events:
-                try:
-                    ev.wait()
-                except cl.Error as error:
-                    raise DeviceFailure(item.device, f"a command of device {item.device} failed ({error})") from None
-                if ev.command_execution_status < 0:
-                    raise DeviceFailure(item.device, f"a command of device {item.device} ended with status "
-                                                     f"{ev.command_execution_status}")
             if not item.events:
                 continue
-            ms = sum(event_ms(e) for e in item.events)
+            try:
+                cl.wait_for_events(item.events)  # one device's commands: one context
+            except cl.Error as error:
+                raise DeviceFailure(item.device, f"a command of device {item.device} failed ({error})") from None
+            for ev in item.events:
+                status = ev.get_info(_STATUS)
+                if status < 0:
+                    raise DeviceFailure(item.device, f"a command of device {item.device} ended with status "
+                                                     f"{status}")
+            spans = [event_span_ns(ev) for ev in item.events]
+            ms = sum((end - start) * 1e-6 for start, end in spans)
             timings[item.key] = timings.get(item.key, 0.0) + ms
             if item.device != self.home:
                 remote = self._remote.setdefault(frame, {}).setdefault(item.device, {})
                 remote[item.key] = remote.get(item.key, 0.0) + ms
             clock = f"{item.device} device"
-            for ev in item.events:
-                self.trace.add_event(item.track, item.name, ev, clock=clock, frame=frame)
+            for start, end in spans:
+                self.trace.add_command(item.track, item.name, start, end, clock=clock, frame=frame)
 
     def _retire(self, k: int) -> None:
         """Forget the frames whose events are all reported: those before k, and k itself when
@@ -506,11 +517,12 @@ class FrameExecutor:
     def describe(self, plan: Plan) -> dict:
         """Features and build options of the passes ``plan`` runs, for the EXR header and -v."""
         options = {}
+        features = self._features  # made once: ``as_dict`` deep-copies, and this runs every frame
         for key in plan.device_keys:
             stage = self.stages[key]
             options.update(build_options({p: self.passes[p] for p in plan.passes_on(key)},
-                                         self.features.as_dict(), stage.queue.device))
-        return {"features": self.features.as_dict(),
+                                         features, stage.queue.device))
+        return {"features": dict(features),
                 "build_options": {k: " ".join(v) or "(none)" for k, v in options.items()}}
 
 

@@ -20,9 +20,19 @@ from ssr_cl.programs import ProgramCache
 from ssr_cl.settings import RenderSettings
 
 
+_START, _END = cl.profiling_info.START, cl.profiling_info.END
+
+
+def event_span_ns(event: cl.Event) -> tuple[int, int]:
+    """(start, end) device nanoseconds of a finished command, each counter read once and
+    directly (``event.profile.start`` costs a Python attribute lookup more each)."""
+    return event.get_profiling_info(_START), event.get_profiling_info(_END)
+
+
 def event_ms(event: cl.Event) -> float:
     """Device time of a finished command from its profiling counters, in milliseconds."""
-    return (event.profile.end - event.profile.start) * 1e-6
+    start, end = event_span_ns(event)
+    return (end - start) * 1e-6
 
 
 @dataclass
@@ -88,9 +98,11 @@ class DeviceStage:
     def queue(self) -> cl.CommandQueue:
         return self.device.queue
 
-    def set_camera(self, camera: CameraMatrices, wait_for=None) -> cl.Event:
-        return cl.enqueue_copy(self.queue, self.camera, camera.pack(), is_blocking=False,
-                               wait_for=wait_for)
+    def set_camera(self, camera: CameraMatrices, wait_for=None, packed=None) -> cl.Event:
+        """Upload ``camera``; ``packed``: its ``pack()`` made already (one a frame for every
+        stage: it inverts two matrices)."""
+        return cl.enqueue_copy(self.queue, self.camera, camera.pack() if packed is None else packed,
+                               is_blocking=False, wait_for=wait_for)
 
     def run(self, name: str, wait_for=None) -> cl.Event:
         return self.passes[name].run(self.ctx, self.images, wait_for)

@@ -30,11 +30,16 @@ def clock_offset_ns(queue: cl.CommandQueue, tries: int = 5) -> int:
 
 @dataclass
 class Trace:
-    """Slices of device commands and host spans, written as Chrome trace JSON."""
+    """Slices of device commands and host spans, written as Chrome trace JSON.
+
+    Device commands are kept raw, (tid, name, start, end, clock offset, args), and made into
+    slice dictionaries only when the trace is read (``slices``, ``to_json``): a frame adds
+    tens of them, and most runs never write a trace."""
 
     tracks: dict[str, int] = field(default_factory=dict)  # track name -> tid
     offsets: dict[str, int] = field(default_factory=dict)  # device track -> clock offset
-    slices: list[dict] = field(default_factory=list)
+    spans: list[dict] = field(default_factory=list)  # host spans, as slices
+    events: list[tuple] = field(default_factory=list)  # device commands, raw
 
     def add_device(self, track: str, queue: cl.CommandQueue) -> None:
         self.tracks.setdefault(track, len(self.tracks) + 1)
@@ -42,18 +47,31 @@ class Trace:
 
     def add_event(self, track: str, name: str, event: cl.Event, clock: str | None = None, **args) -> None:
         """A finished OpenCL command as a slice on ``track``, timed on ``clock``'s device."""
-        tid = self.tracks.setdefault(track, len(self.tracks) + 1)
-        offset = self.offsets[clock or track]
-        start = (event.profile.start + offset) / 1e3
-        end = (event.profile.end + offset) / 1e3
-        self.slices.append({"name": name, "ph": "X", "pid": 1, "tid": tid, "ts": start,
-                            "dur": max(end - start, 0.001), "args": args})
+        from ssr_cl.stage import event_span_ns
+
+        self.add_command(track, name, *event_span_ns(event), clock=clock, **args)
+
+    def add_command(self, track: str, name: str, start_ns: int, end_ns: int, clock: str | None = None,
+                    **args) -> None:
+        """A finished command from its profiling counters (device nanoseconds of ``clock``)."""
+        tid = self.tracks.get(track) or self.tracks.setdefault(track, len(self.tracks) + 1)
+        self.events.append((tid, name, start_ns, end_ns, self.offsets[clock or track], args))
 
     def add_span(self, track: str, name: str, start_ns: int, end_ns: int, **args) -> None:
         """A host-measured span (``time.perf_counter_ns``) as a slice on ``track``."""
         tid = self.tracks.setdefault(track, len(self.tracks) + 1)
-        self.slices.append({"name": name, "ph": "X", "pid": 1, "tid": tid, "ts": start_ns / 1e3,
-                            "dur": max((end_ns - start_ns) / 1e3, 0.001), "args": args})
+        self.spans.append({"name": name, "ph": "X", "pid": 1, "tid": tid, "ts": start_ns / 1e3,
+                           "dur": max((end_ns - start_ns) / 1e3, 0.001), "args": args})
+
+    @property
+    def slices(self) -> list[dict]:
+        """Every slice: the device commands (on the host clock) and the host spans."""
+        commands = []
+        for tid, name, start_ns, end_ns, offset, args in list(self.events):
+            start, end = (start_ns + offset) / 1e3, (end_ns + offset) / 1e3
+            commands.append({"name": name, "ph": "X", "pid": 1, "tid": tid, "ts": start,
+                             "dur": max(end - start, 0.001), "args": args})
+        return commands + list(self.spans)
 
     def to_json(self) -> dict:
         meta = [{"name": "process_name", "ph": "M", "pid": 1, "args": {"name": "ssr-cl"}}]

@@ -1,5 +1,5 @@
 """Shared Data copies (``ssr_cl.transfer``): a copy limited to a region is one command an image
-and moves exactly the rows (or list elements) of its span."""
+and moves exactly the rows (or list elements) of its span; and the trace's raw commands."""
 
 from __future__ import annotations
 
@@ -10,6 +10,7 @@ import pyopencl as cl
 import pytest
 
 from ssr_cl.graph.images import Port
+from ssr_cl.trace import Trace
 from ssr_cl.transfer import Staging, span_bytes
 
 W, H = 13, 11
@@ -60,3 +61,17 @@ def test_region_copy_is_one_command_an_image_and_moves_its_rows_only(device, spa
         if part is not None and not port.per_segment:
             assert span_bytes(port, W, H, part) == want[..., part[0]:part[1], :].nbytes
 
+
+def test_trace_keeps_commands_raw_and_writes_them_as_slices():
+    trace = Trace()
+    trace.tracks["gpu device"] = 1
+    trace.offsets["gpu device"] = 1_000
+    trace.add_command("copies", "a copy", 5_000, 5_000, clock="gpu device", frame=3)
+    trace.add_command("gpu device", "gbuffer", 2_000, 4_500, frame=3)
+    trace.add_span("host", "write f.exr", 10_000, 12_000, frame=3)
+    slices = trace.to_json()["traceEvents"]
+    names = {s["args"]["name"]: s["tid"] for s in slices if s["ph"] == "M" and s["name"] == "thread_name"}
+    got = [(s["name"], s["tid"], s["ts"], s["dur"], s["args"]) for s in slices if s["ph"] == "X"]
+    assert got == [("gbuffer", names["gpu device"], 3.0, 2.5, {"frame": 3}),
+                   ("a copy", names["copies"], 6.0, 0.001, {"frame": 3}),
+                   ("write f.exr", names["host"], 10.0, 2.0, {"frame": 3})]

@@ -18,6 +18,7 @@ No OpenCL here: the graph, ``memory`` and the tests use it without a device.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Any
 
@@ -50,7 +51,9 @@ class Port:
         return (height, width) if self.channels == 1 else (self.channels, height, width)
 
     def nbytes(self, width: int, height: int) -> int:
-        return int(np.prod(self.shape(width, height))) * np.dtype(self.dtype).itemsize
+        # math.prod, not np.prod: the same integer, without numpy's ~20 us a call (copies
+        # and launches ask this every frame)
+        return math.prod(self.shape(width, height)) * np.dtype(self.dtype).itemsize
 
     def empty(self, width: int, height: int) -> np.ndarray:
         return np.empty(self.shape(width, height), dtype=self.dtype)
