@@ -155,6 +155,9 @@ SSR_INLINE float2 ssr_project(__constant const Camera *cam, float3 q) {
         return y;                                                                              \
     }                                                                                          \
     SSR_GENERIC F ssr_abs(F x) { return AS_F(AS_U(x) & 0x7fffffffu); }                         \
+    /* min / max as selects (fmin / fmax are calls on PyPI's PoCL); NaN in b gives b */         \
+    SSR_GENERIC F ssr_min(F a, F b) { return a < b ? a : b; }                                  \
+    SSR_GENERIC F ssr_max(F a, F b) { return a > b ? a : b; }                                  \
     /* a half (its bits, in the low 16 bits) to float, exactly: normals, subnormals, Inf, NaN */ \
     SSR_GENERIC F ssr_half_to_float(U h) {                                                     \
         U em = h & 0x7fffu;                                                                    \
@@ -1071,10 +1074,10 @@ __kernel void ssr_hiz(SSR_KERNEL_ARGS, __global const float *ssr_hiz SSR_RESHADE
         float uy = ((delta.y > 0.0f ? (float)(cy + 1) : (float)cy) * size - p0.y) * idy;
         ux = delta.x != 0.0f ? ux : INFINITY;
         uy = delta.y != 0.0f ? uy : INFINITY;
-        const float ue = fmax(fmin(ux, uy), u); /* where the ray leaves the cell */
-        const float ub = fmin(ue, 1.0f);
+        const float ue = ssr_max(ssr_min(ux, uy), u); /* where the ray leaves the cell */
+        const float ub = ssr_min(ue, 1.0f);
         const float za = 1.0f / (k0 + dk * u), zb = 1.0f / (k0 + dk * ub);
-        const float zlo = fmin(za, zb), zhi = fmax(za, zb);
+        const float zlo = ssr_min(za, zb), zhi = ssr_max(za, zb);
         const float2 c = vload2(off[level] + cy * hiz_cells(width, level) + cx, ssr_hiz);
         const int own = level == 0 && ix == x && iy == y; /* the starting pixel: never tested */
         const int overlap = !own && zhi >= c.x && zlo <= c.y + (th0 + thickness_depth * c.y);
@@ -1119,6 +1122,15 @@ __kernel void ssr_hiz(SSR_KERNEL_ARGS, __global const float *ssr_hiz SSR_RESHADE
         (p)[0] = (v).s0; (p)[1] = (v).s1; (p)[2] = (v).s2; (p)[3] = (v).s3;                   \
         (p)[4] = (v).s4; (p)[5] = (v).s5; (p)[6] = (v).s6; (p)[7] = (v).s7;                   \
     } while (0)
+
+/* Lane-wise conversions by casts (convert_int8 / convert_float8 are calls on PyPI's PoCL);
+ * float to int truncates, as convert_int8 does. */
+#define SSR_TO_INT8(v)                                                                        \
+    ((int8)((int)(v).s0, (int)(v).s1, (int)(v).s2, (int)(v).s3, (int)(v).s4, (int)(v).s5,     \
+            (int)(v).s6, (int)(v).s7))
+#define SSR_TO_FLOAT8(v)                                                                      \
+    ((float8)((float)(v).s0, (float)(v).s1, (float)(v).s2, (float)(v).s3, (float)(v).s4,      \
+              (float)(v).s5, (float)(v).s6, (float)(v).s7))
 
 typedef union {
     int8 v;
@@ -1317,19 +1329,19 @@ __kernel void ssr_hiz8(SSR_KERNEL_ARGS, __global const float *ssr_hiz SSR_RESHAD
         steps = left ? (int8)(s) : steps;
         run &= on;
         if (!ssr_any8(run)) continue;
-        const int8 ix = run ? convert_int8(px) : (int8)(0), iy = run ? convert_int8(py) : (int8)(0);
+        const int8 ix = run ? SSR_TO_INT8(px) : (int8)(0), iy = run ? SSR_TO_INT8(py) : (int8)(0);
         const int8 cx = ix >> level, cy = iy >> level;
         const int8 isz = (int8)(1) << level;
         const int8 cw = ((int8)(width) + isz - 1) >> level, ch = ((int8)(height) + isz - 1) >> level;
-        const float8 size = convert_float8(isz);
-        float8 ux = ((dx > 0.0f ? convert_float8(cx + 1) : convert_float8(cx)) * size - p0x) * idx;
-        float8 uy = ((dy > 0.0f ? convert_float8(cy + 1) : convert_float8(cy)) * size - p0y) * idy;
+        const float8 size = SSR_TO_FLOAT8(isz);
+        float8 ux = (SSR_TO_FLOAT8(dx > 0.0f ? cx + 1 : cx) * size - p0x) * idx;
+        float8 uy = (SSR_TO_FLOAT8(dy > 0.0f ? cy + 1 : cy) * size - p0y) * idy;
         ux = dx != 0.0f ? ux : (float8)(INFINITY);
         uy = dy != 0.0f ? uy : (float8)(INFINITY);
-        const float8 ue = fmax(fmin(ux, uy), u); /* where the ray leaves the cell */
-        const float8 ub = fmin(ue, 1.0f);
+        const float8 ue = ssr_max(ssr_min(ux, uy), u); /* where the ray leaves the cell */
+        const float8 ub = ssr_min(ue, (float8)(1.0f));
         const float8 za = 1.0f / (k0 + dk * u), zb = 1.0f / (k0 + dk * ub);
-        const float8 zlo = fmin(za, zb), zhi = fmax(za, zb);
+        const float8 zlo = ssr_min(za, zb), zhi = ssr_max(za, zb);
         /* the cell's (lowest, highest): two gathers (lanes that do not run read cell 0) */
         const int8 j = run ? 2 * (base + cy * cw + cx) : (int8)(0), j1 = j + 1;
         float8 clo = (float8)(ssr_hiz[j.s0], ssr_hiz[j.s1], ssr_hiz[j.s2], ssr_hiz[j.s3], ssr_hiz[j.s4],
