@@ -26,6 +26,7 @@ from importlib import resources
 from pathlib import Path
 from typing import Mapping
 
+import numpy as np
 import pyopencl as cl
 
 from ssr_cl.errors import KernelBuildError
@@ -61,6 +62,28 @@ def kernel_files() -> list[str]:
     )
 
 
+def quick_scalar_args(kernel: cl.Kernel) -> cl.Kernel:
+    """``kernel`` whose ``set_args`` hands numpy scalars (``np.int32(n)``...) straight to
+    ``clSetKernelArg`` as their bytes: pyopencl's generic ``set_arg`` first tries each one as a
+    memory object, SVM pointer, local memory and sampler and only then takes its buffer, the
+    same bytes, at about 8 us a scalar (pyopencl 2026.1; 0.1 us this way): 50 us a pyramid
+    level's launch, a millisecond a frame. Every other argument goes through ``set_arg`` as
+    before. Kept as it is where pyopencl has no ``_set_arg_buf``."""
+    set_buf = getattr(kernel, "_set_arg_buf", None)
+    if set_buf is None:
+        return kernel
+    set_arg, count, generic = kernel.set_arg, kernel.num_args, np.generic
+
+    def set_args(*args):
+        if len(args) != count:
+            raise TypeError(f"{kernel.function_name}: {len(args)} arguments given, the kernel takes {count}")
+        for index, arg in enumerate(args):
+            (set_buf if isinstance(arg, generic) else set_arg)(index, arg)
+
+    kernel.set_args = set_args
+    return kernel
+
+
 def define_options(defines: Mapping[str, object] | None) -> tuple[str, ...]:
     """``{"HAS_SHADOWS": 1}`` -> ``("-DHAS_SHADOWS=1",)``, sorted so equal sets give equal keys."""
     if not defines:
@@ -93,7 +116,7 @@ class ProgramCache:
         so one cache must serve one thread (each device has its own)."""
         key = (name, kernel_name or name, define_options(defines))
         if key not in self._kernels:
-            self._kernels[key] = cl.Kernel(self.program(name, defines), kernel_name or name)
+            self._kernels[key] = quick_scalar_args(cl.Kernel(self.program(name, defines), kernel_name or name))
         return self._kernels[key]
 
     def _build(self, name: str, options: tuple[str, ...]) -> cl.Program:
