@@ -88,7 +88,7 @@ SSR_PARAMS = (
 )
 SSR_KERNELS = (("linear", 8), ("linear", 1), ("dda", 1), ("hiz", 1))
 PASSES = ("gbuffer", "lighting", "pack", "compact", "hiz", "ssr", "merge", "reference")
-UNINIT_TARGETS = ("gbuffer", "lighting", "pack", "compact", "hiz", "merge", "reference", "ssr_linear8",
+UNINIT_TARGETS = ("gbuffer", "lighting", "pack", "compact", "hiz", "merge", "reference", "ssr_linear8", "ssr_hiz8",
                   "ssr_linear", "ssr_dda", "ssr_hiz")
 # The build of every kernel under the uninitialized-value plugin. -cl-opt-disable: an optimised
 # build folds an uninitialised read into a constant and the plugin reports nothing (the
@@ -315,7 +315,7 @@ def run_uninitialized(info, target: str, options: tuple[str, ...] = UNINIT_OPTIO
     log(f"{target} with the uninitialized-value plugin on, built with {' '.join(options) or 'no extra options'}")
     if target.startswith("ssr_"):
         method, lanes = {"ssr_linear8": ("linear", 8), "ssr_linear": ("linear", 1),
-                         "ssr_dda": ("dda", 1), "ssr_hiz": ("hiz", 1)}[target]
+                         "ssr_dda": ("dda", 1), "ssr_hiz": ("hiz", 1), "ssr_hiz8": ("hiz", 8)}[target]
         for params in SSR_PARAMS:
             for debug in (False, True):
                 run_ssr(device, cam, packed_of(host), method, lanes, debug, params, programs)
