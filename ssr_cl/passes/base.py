@@ -18,9 +18,20 @@ import pyopencl as cl
 from ssr_cl.graph.images import Port  # noqa: F401 - the ports of a pass (re-exported)
 from ssr_cl.programs import ProgramCache
 
-# Work-group shape of every 2D image kernel. PoCL vectorises across the work-items of a group
-# (docs/pocl.md), so the group must hold more than one; 64 items suit GPUs as well.
+# Work-group shape of every 2D image kernel on a GPU: 16 x 4 tiles (64 items; a warp covers
+# 16 x 2 pixels, coherent rays for the G-buffer).
 LOCAL_SIZE = (16, 4)
+# On a CPU device one row: PoCL runs a group's work-items one after another on one core, and a
+# group of one row streams each plane it reads or writes from one place, where 16 x 4 groups
+# (with 8 pixels an item: 128 x 4 pixels) keep four times the streams open. Measured at
+# 1280x720 on mirror_floor, Debian PoCL, 2-core Xeon, side by side: lighting 12.6 -> 6.4 ms,
+# merge 6.2 -> 3.3, gbuffer 13.1 -> 10.0 (the pack pass had found the same, kernels/pack.cl).
+CPU_LOCAL_SIZE = (64, 1)
+
+
+def local_size(device: cl.Device | None) -> tuple[int, int]:
+    """The 2D work-group shape of image kernels on ``device``: rows on CPU devices."""
+    return CPU_LOCAL_SIZE if device is not None and device.type & cl.device_type.CPU else LOCAL_SIZE
 
 
 class EventChain:
@@ -68,6 +79,11 @@ class PassContext:
     settings: Any = None  # RenderSettings
     features: Mapping[str, object] = field(default_factory=dict)
     records: dict = field(default_factory=dict)
+    local: tuple[int, int] | None = None  # the work-group shape; None: local_size(the queue's device)
+
+    def __post_init__(self):
+        if self.local is None:
+            self.local = local_size(self.queue.device) if self.queue is not None else LOCAL_SIZE
 
     @property
     def context(self) -> cl.Context:
@@ -90,8 +106,8 @@ def launch(
     return cl.enqueue_nd_range_kernel(
         ctx.queue,
         kernel,
-        global_size(ctx.width, ctx.height),
-        LOCAL_SIZE,
+        global_size(ctx.width, ctx.height, ctx.local),
+        ctx.local,
         wait_for=list(wait_for) if wait_for else None,
     )
 

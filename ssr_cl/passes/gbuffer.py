@@ -51,10 +51,12 @@ class GBufferPass:
                 "BVH_ALPHA": bool(f.get("alpha_mask", False)),
                 "HAS_EMISSION": self.emission}
 
-    def launch_shape(self, width: int, height: int, lanes: int = 8):
-        """(global size, local size) of the kernel for a ``width x height`` frame."""
+    def launch_shape(self, width: int, height: int, lanes: int = 8, local=None):
+        """(global size, local size) of the kernel for a ``width x height`` frame; ``local``:
+        the work-group shape (``PassContext.local``; default the GPU's 16 x 4)."""
         tw, th = TILES[lanes]
-        return global_size(-(-width // tw), -(-height // th), self.local_size), self.local_size
+        local = tuple(local or self.local_size)
+        return global_size(-(-width // tw), -(-height // th), local), local
 
     def run(self, ctx: PassContext, images, wait_for=None):
         lanes = self.lanes(ctx.features, ctx.queue.device)
@@ -67,6 +69,6 @@ class GBufferPass:
             s.tri_uv, s.tri_tangent, s.texels, s.tex_info, s.mat_maps,
             images["emission"] if self.emission else s.mat_maps,  # not written without emission
         )
-        gsize, lsize = self.launch_shape(ctx.width, ctx.height, lanes)
+        gsize, lsize = self.launch_shape(ctx.width, ctx.height, lanes, ctx.local)
         return cl.enqueue_nd_range_kernel(ctx.queue, kernel, gsize, lsize,
                                           wait_for=list(wait_for) if wait_for else None)

@@ -17,7 +17,7 @@ import numpy as np
 import pyopencl as cl
 
 from ssr_cl.graph.images import hiz_levels, ports
-from ssr_cl.passes.base import LOCAL_SIZE, EventChain, PassContext, global_size, launch
+from ssr_cl.passes.base import EventChain, PassContext, global_size, launch
 from ssr_cl.passes.pack import oct_decode
 
 SLOPE_MAX = 8.0  # kernels/hiz.cl HIZ_SLOPE_MAX: the steepest tangent plane a pixel's span follows
@@ -37,7 +37,7 @@ def _launch_base(ctx: PassContext, file: str, kernel: str, lanes, args, wait_for
         return launch(ctx.programs.kernel(file, kernel), ctx, args, wait_for)
     k = ctx.programs.kernel(file, kernel + "8")
     k.set_args(*args)
-    return cl.enqueue_nd_range_kernel(ctx.queue, k, global_size(-(-ctx.width // 8), ctx.height), LOCAL_SIZE,
+    return cl.enqueue_nd_range_kernel(ctx.queue, k, global_size(-(-ctx.width // 8), ctx.height, ctx.local), ctx.local,
                                       wait_for=list(wait_for) if wait_for else None)
 
 
@@ -50,7 +50,7 @@ def reduce_levels(ctx: PassContext, kernel: cl.Kernel, pyramid: cl.Buffer, event
     for (sw, sh, so), (dw, dh, do) in zip(levels, levels[1:]):
         kernel.set_args(np.int32(sw), np.int32(sh), np.int32(so), np.int32(dw), np.int32(dh),
                         np.int32(do), pyramid)
-        events.append(cl.enqueue_nd_range_kernel(ctx.queue, kernel, global_size(dw, dh), LOCAL_SIZE,
+        events.append(cl.enqueue_nd_range_kernel(ctx.queue, kernel, global_size(dw, dh, ctx.local), ctx.local,
                                                  wait_for=[events[-1]]))
     return events
 

@@ -44,7 +44,7 @@ import pyopencl as cl
 
 from ssr_cl.errors import UsageError
 from ssr_cl.graph.images import ports
-from ssr_cl.passes.base import LOCAL_SIZE, PassContext, global_size, launch
+from ssr_cl.passes.base import PassContext, global_size, launch
 from ssr_cl.ssr_methods import METHODS, method as ssr_method
 from ssr_cl.ssr_params import (  # noqa: F401 - the SSR records, re-exported for the pass's users
     MAX_REFINE_STEPS, MAX_STEPS_LIMIT, STATUS_BACKFACE, STATUS_HIT, STATUS_MAX_DISTANCE, STATUS_NAMES,
@@ -181,7 +181,7 @@ class SsrPass:
             if n_segments == 0:  # nothing reflects in this frame: no march at all
                 return cl.enqueue_marker(ctx.queue, wait_for=fills)
             items = n_segments * (8 // lanes)
-            group = LOCAL_SIZE[0] * LOCAL_SIZE[1]
+            group = ctx.local[0] * ctx.local[1]
             kernel.set_args(*args)
             return cl.enqueue_nd_range_kernel(ctx.queue, kernel, (-(-items // group) * group, 1),
                                               (group, 1), wait_for=fills)
@@ -189,7 +189,7 @@ class SsrPass:
             return launch(kernel, ctx, args, wait_for)
         kernel.set_args(*args)  # one work-item per 8 pixels of a row
         return cl.enqueue_nd_range_kernel(
-            ctx.queue, kernel, global_size(-(-ctx.width // lanes), ctx.height), LOCAL_SIZE,
+            ctx.queue, kernel, global_size(-(-ctx.width // lanes), ctx.height, ctx.local), ctx.local,
             wait_for=waits)
 
     def _stand_in(self, context: cl.Context) -> cl.Buffer:
