@@ -117,7 +117,7 @@ def bench_device(spec, scene, bvh, warmup: int, repeats: int, lanes: int | None 
     prim = stage.host["prim"].copy()
     lanes = gpass.lanes(features, dev.info.cl_device)
     if hasattr(gpass, "launch_shape"):
-        gsize, lsize = gpass.launch_shape(w, h, lanes)
+        gsize, lsize = gpass.launch_shape(w, h, lanes, stage.ctx.local)
     else:
         gsize, lsize = global_size(w, h), LOCAL_SIZE
     return {

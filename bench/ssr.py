@@ -136,7 +136,7 @@ class ProbeRig:
     def __init__(self, dev, packed, steps: int = PROBE_STEPS, step_px: float = 1.0):
         import pyopencl as cl
 
-        from ssr_cl.passes.base import LOCAL_SIZE, global_size
+        from ssr_cl.passes.base import global_size, local_size
         from ssr_cl.programs import ProgramCache
 
         depth = np.ascontiguousarray(packed["ssr_depth"], np.float32)
@@ -148,8 +148,8 @@ class ProbeRig:
         self.kernel = ProgramCache(dev.context).kernel("bench_probe", "gather_probe")
         self.kernel.set_args(np.int32(self.W), np.int32(self.H), np.int32(steps), np.float32(step_px),
                             self.depth, self.count)
-        self.gsize = global_size(-(-self.W // 8), self.H)
-        self.lsize = LOCAL_SIZE
+        self.lsize = local_size(dev.info.cl_device)  # as the passes launch on this device
+        self.gsize = global_size(-(-self.W // 8), self.H, self.lsize)
         self.dev = dev
 
     def run(self):
