@@ -403,6 +403,13 @@ SSR_INLINE int ssr_linear_finish(__constant const Camera *cam, int width, int he
 /* Cells across at a level: ceil(width / 2^level) (ceil of ceil of halves). */
 SSR_INLINE int hiz_cells(int n, int level) { return (n + (1 << level) - 1) >> level; }
 
+/* Levels of the pyramids: up to the first of 1 x 1 cells, at most HIZ_MAX_LEVELS. */
+SSR_INLINE int hiz_level_count(int width, int height) {
+    int n = 1;
+    while (n < HIZ_MAX_LEVELS && (hiz_cells(width, n - 1) > 1 || hiz_cells(height, n - 1) > 1)) ++n;
+    return n;
+}
+
 #ifndef SSR_CONE
 #define SSR_CONE 0
 #endif
@@ -510,8 +517,7 @@ SSR_INLINE float3 ssr_hit_base(__constant const Camera *cam, int width, int heig
     const float a = rough * rough;
     const float diam = 2.0f * SSR_CONE_TAN * a * t_hit * SSR_SY(cam) / depth[j]; /* pixels */
     if (diam > 1.0f) { /* NaN: the mirror lookup */
-        int top = 0;
-        while (top + 1 < HIZ_MAX_LEVELS && (hiz_cells(width, top) > 1 || hiz_cells(height, top) > 1)) ++top;
+        const int top = hiz_level_count(width, height) - 1;
         float lev = fmin(log2(diam), (float)top);
         int l0 = (int)lev;
         int l1 = min(l0 + 1, top);
@@ -539,8 +545,7 @@ SSR_INLINE ushort3 ssr_hit_color(__constant const Camera *cam, int width, int he
     const float a = rough * rough;
     const float diam = 2.0f * SSR_CONE_TAN * a * t_hit * SSR_SY(cam) / depth[j]; /* pixels */
     if (diam > 1.0f) { /* NaN: the mirror lookup */
-        int top = 0;
-        while (top + 1 < HIZ_MAX_LEVELS && (hiz_cells(width, top) > 1 || hiz_cells(height, top) > 1)) ++top;
+        const int top = hiz_level_count(width, height) - 1;
         float lev = fmin(log2(diam), (float)top);
         int l0 = (int)lev;
         int l1 = min(l0 + 1, top);
@@ -1300,8 +1305,7 @@ __kernel void ssr_hiz8(SSR_KERNEL_ARGS, __global const float *ssr_hiz SSR_RESHAD
         facing[k] = 1.0f;
         hps[k] = (float2)(-1.0f);
     }
-    int off[HIZ_MAX_LEVELS];
-    const int nlev = hiz_offsets(width, height, off);
+    const int nlev = hiz_level_count(width, height);
     const int cap = min(max_steps, SSR_MAX_STEPS);
     const float th0 = thickness;
     int8 base = (int8)(0); /* off[level] of each lane, kept as the level moves (gathers in lanes) */
