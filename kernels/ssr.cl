@@ -506,29 +506,40 @@ SSR_INLINE float3 ssr_reshade(__constant const Camera *cam, int npix, int j, flo
 #endif
 }
 
-/* The colour of a hit at hp before the lights' highlights: the cone's mean over the colour
- * pyramid (SSR_CONE, a glossy pixel whose cone is wider than a pixel at the hit) or the hit
- * pixel's view-independent colour (ssr_color). */
+#endif
+
+#if SSR_CONE
+/* The cone's colour of a glossy hit (roughness rough, t_hit metres away) at hp: the colour
+ * pyramid read trilinearly at the level of the footprint's diameter, when it is wider than a
+ * pixel (returns 1, *c set); else 0 (a NaN diameter too): the mirror lookup. */
+SSR_INLINE int ssr_hit_cone(__constant const Camera *cam, int width, int height, float2 hp, float rough,
+                            float t_hit, float depth_hit, __global const float *mips, float3 *c) {
+    const float a = rough * rough;
+    const float diam = 2.0f * SSR_CONE_TAN * a * t_hit * SSR_SY(cam) / depth_hit; /* pixels */
+    if (!(diam > 1.0f)) return 0;
+    const int top = hiz_level_count(width, height) - 1;
+    float lev = fmin(log2(diam), (float)top);
+    int l0 = (int)lev;
+    int l1 = min(l0 + 1, top);
+    *c = mix(ssr_mips_bilinear(mips, width, height, l0, hp), ssr_mips_bilinear(mips, width, height, l1, hp),
+             lev - (float)l0);
+    return 1;
+}
+#endif
+
+/* The colour of a hit at hp before the lights' highlights: the cone's mean (SSR_CONE) or the
+ * hit pixel's colour (ssr_color: with re-shading its view-independent part). */
 SSR_INLINE float3 ssr_hit_base(__constant const Camera *cam, int width, int height, int npix, float2 hp,
                                float rough, float t_hit, __global const float *depth,
                                __global const ushort *col SSR_MIPS_PARAM) {
     const int j = (int)hp.y * width + (int)hp.x;
 #if SSR_CONE
-    const float a = rough * rough;
-    const float diam = 2.0f * SSR_CONE_TAN * a * t_hit * SSR_SY(cam) / depth[j]; /* pixels */
-    if (diam > 1.0f) { /* NaN: the mirror lookup */
-        const int top = hiz_level_count(width, height) - 1;
-        float lev = fmin(log2(diam), (float)top);
-        int l0 = (int)lev;
-        int l1 = min(l0 + 1, top);
-        return mix(ssr_mips_bilinear(mips, width, height, l0, hp),
-                   ssr_mips_bilinear(mips, width, height, l1, hp), lev - (float)l0);
-    }
+    float3 c;
+    if (ssr_hit_cone(cam, width, height, hp, rough, t_hit, depth[j], mips, &c)) return c;
 #endif
     return (float3)(ssr_half_to_float((uint)col[j]), ssr_half_to_float((uint)col[npix + j]),
                     ssr_half_to_float((uint)col[2 * npix + j]));
 }
-#endif
 
 SSR_INLINE ushort3 ssr_hit_color(__constant const Camera *cam, int width, int height, int npix,
                                  float2 hp, float rough, float t_hit, __global const float *depth,
@@ -542,20 +553,13 @@ SSR_INLINE ushort3 ssr_hit_color(__constant const Camera *cam, int width, int he
     return (ushort3)(ssr_float_to_half(c.x), ssr_float_to_half(c.y), ssr_float_to_half(c.z));
 #else
 #if SSR_CONE
-    const float a = rough * rough;
-    const float diam = 2.0f * SSR_CONE_TAN * a * t_hit * SSR_SY(cam) / depth[j]; /* pixels */
-    if (diam > 1.0f) { /* NaN: the mirror lookup */
-        const int top = hiz_level_count(width, height) - 1;
-        float lev = fmin(log2(diam), (float)top);
-        int l0 = (int)lev;
-        int l1 = min(l0 + 1, top);
-        float3 c = mix(ssr_mips_bilinear(mips, width, height, l0, hp),
-                       ssr_mips_bilinear(mips, width, height, l1, hp), lev - (float)l0) +
-                   (float3)(0.0f); /* -0 -> +0 before the conversion */
-        c = fmin(fmax(c, 0.0f), 65504.0f); /* NaN -> 0 */
+    float3 c;
+    if (ssr_hit_cone(cam, width, height, hp, rough, t_hit, depth[j], mips, &c)) {
+        c = fmin(fmax(c + (float3)(0.0f), 0.0f), 65504.0f); /* -0 -> +0, NaN -> 0 */
         return (ushort3)(ssr_float_to_half(c.x), ssr_float_to_half(c.y), ssr_float_to_half(c.z));
     }
 #endif
+    /* the pixel's lit colour as it is (Inf clamped to +-65504, NaN to 0) */
     return (ushort3)(ssr_half_bits_safe(col[j]), ssr_half_bits_safe(col[npix + j]),
                      ssr_half_bits_safe(col[2 * npix + j]));
 #endif
