@@ -9,6 +9,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 from bench import frame_budget as fb
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -39,14 +41,19 @@ def test_groups_sum_their_passes_and_the_budget_says_which_are_over():
 
 
 def test_quick_run_writes_its_json_and_a_results_section(tmp_path):
+    from ssr_cl.devices import list_devices
+
+    pocl = [d.index for d in list_devices() if d.is_pocl]  # not a simulator (Oclgrind) CI may list
+    if not pocl:
+        pytest.skip("no PoCL device")
     env = dict(os.environ, PYTHONPATH=os.pathsep.join(filter(None, [str(ROOT), os.environ.get("PYTHONPATH")])))
     out = tmp_path / "frame_budget.json"
-    proc = subprocess.run([sys.executable, "-m", "bench.frame_budget", "--quick", "--device", "0:0", "--json", str(out)],
-                          cwd=ROOT, env=env, capture_output=True, text=True, timeout=300)
+    proc = subprocess.run([sys.executable, "-m", "bench.frame_budget", "--quick", "--device", pocl[0], "--json",
+                           str(out)], cwd=ROOT, env=env, capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr[-2000:]
     data = json.loads(out.read_text(encoding="utf-8"))
     dev = data["devices"][0]
-    assert data["before"] is None and dev["spec"] == "0:0"
+    assert data["before"] is None and dev["spec"] == pocl[0]
     assert {"gbuffer", "lighting", "pack", "compact", "ssr", "merge"} <= set(dev["after"]["passes"])
     assert all(v > 0 for v in dev["after"]["passes"].values())
     assert abs(dev["after"]["frame_passes"] - sum(dev["after"]["passes"].values())) <= 0.5 * dev["after"]["frame_passes"]
