@@ -1166,6 +1166,51 @@ typedef union {
         }                                                                                     \
     } while (0)
 
+/* The outputs of a vector kernel's 8 pixels (nl of them in the image): the 4 half planes of
+ * ssr (rgb, confidence) and, in a debug build, status, steps and the hit pixel. */
+#if SSR_WRITE_DEBUG
+#define SSR_STORE_DEBUG8(status, steps, hx, hy)                                               \
+    do {                                                                                      \
+        SSR_STORE_LANES(SsrInt8, ssr_status + i0, status);                                    \
+        SSR_STORE_LANES(SsrInt8, ssr_steps + i0, steps);                                      \
+        SSR_STORE_LANES(SsrFloat8, ssr_hit_px + i0, hx);                                      \
+        SSR_STORE_LANES(SsrFloat8, ssr_hit_px + npix + i0, hy);                               \
+    } while (0)
+#else
+#define SSR_STORE_DEBUG8(status, steps, hx, hy) do { } while (0)
+#endif
+#define SSR_STORE_OUT8(cr, cg, cb, cf, status, steps, hx, hy)                                 \
+    do {                                                                                      \
+        SSR_STORE_LANES(SsrHalf8, ssr + i0, cr);                                              \
+        SSR_STORE_LANES(SsrHalf8, ssr + npix + i0, cg);                                       \
+        SSR_STORE_LANES(SsrHalf8, ssr + 2 * npix + i0, cb);                                   \
+        SSR_STORE_LANES(SsrHalf8, ssr + 3 * npix + i0, cf);                                   \
+        SSR_STORE_DEBUG8(status, steps, hx, hy);                                              \
+    } while (0)
+/* No ray in any of the 8 pixels: zeros, and status `status`. */
+#define SSR_STORE_NONE8(status)                                                               \
+    SSR_STORE_OUT8((ushort8)(0), (ushort8)(0), (ushort8)(0), (ushort8)(0), status, (int8)(0), \
+                   (float8)(-1.0f), (float8)(-1.0f))
+
+/* The set-up inputs of the 8 pixels at i0 (nl in the image; lanes past the row's end get
+ * depth 0, so they are skipped): depth, and the half bits of roughness and the normal. */
+#define SSR_LOAD_SEGMENT8(d, hr, hx, hy)                                                      \
+    do {                                                                                      \
+        if (nl == 8) {                                                                        \
+            d = (float8)SSR_LOAD8(ssr_depth + i0);                                            \
+            hr = convert_uint8((ushort8)SSR_LOAD8(ssr_material + i0));                        \
+            hx = convert_uint8((ushort8)SSR_LOAD8(ssr_normal + i0));                          \
+            hy = convert_uint8((ushort8)SSR_LOAD8(ssr_normal + npix + i0));                   \
+        } else {                                                                              \
+            const int m_ = nl - 1;                                                            \
+            d = (float8)SSR_LOADN(ssr_depth + i0, m_);                                        \
+            d = lane < nl ? d : 0.0f;                                                         \
+            hr = convert_uint8((ushort8)SSR_LOADN(ssr_material + i0, m_));                    \
+            hx = convert_uint8((ushort8)SSR_LOADN(ssr_normal + i0, m_));                      \
+            hy = convert_uint8((ushort8)SSR_LOADN(ssr_normal + npix + i0, m_));               \
+        }                                                                                     \
+    } while (0)
+
 /* Re-shading of a vector kernel's hits in lanes (-DSHADE_LANES=8 with SSR_RESHADE: the build
  * SsrPass makes for CPU devices): the hit lanes' base colours (ssr_hit_base), pixels and
  * distances are collected lane by lane, then all 8 get the lights' highlights at once
@@ -1241,19 +1286,7 @@ __kernel void ssr_hiz8(SSR_KERNEL_ARGS, __global const float *ssr_hiz SSR_RESHAD
     /* ---- set-up, 8 rays at once (ssr_setup_lanes, hiz_ray_lanes: hiz_ray's arithmetic) */
     float8 d;
     uint8 hr, hx, hy;
-    if (nl == 8) {
-        d = (float8)SSR_LOAD8(ssr_depth + i0);
-        hr = convert_uint8((ushort8)SSR_LOAD8(ssr_material + i0));
-        hx = convert_uint8((ushort8)SSR_LOAD8(ssr_normal + i0));
-        hy = convert_uint8((ushort8)SSR_LOAD8(ssr_normal + npix + i0));
-    } else {
-        const int m = nl - 1;
-        d = (float8)SSR_LOADN(ssr_depth + i0, m);
-        d = lane < nl ? d : 0.0f; /* lanes past the row's end are skipped */
-        hr = convert_uint8((ushort8)SSR_LOADN(ssr_material + i0, m));
-        hx = convert_uint8((ushort8)SSR_LOADN(ssr_normal + i0, m));
-        hy = convert_uint8((ushort8)SSR_LOADN(ssr_normal + npix + i0, m));
-    }
+    SSR_LOAD_SEGMENT8(d, hr, hx, hy);
     const float8 pxc = (float8)((float)x0) + (float8)(0.5f, 1.5f, 2.5f, 3.5f, 4.5f, 5.5f, 6.5f, 7.5f);
     SsrFloat8 o_x, o_y, o_z, r_x, r_y, r_z, n_x, n_y, n_z, n_p;
     const int8 act = ssr_setup_lanes(cam, pxc, (float)y + 0.5f, d, ssr_half_to_float(hr),
@@ -1267,17 +1300,7 @@ __kernel void ssr_hiz8(SSR_KERNEL_ARGS, __global const float *ssr_hiz SSR_RESHAD
     const int8 go = st.v == (int8)(HIZ_RUNNING);
     const int full = nl == 8;
     if (!ssr_any8(go)) { /* no ray starts here (outside a compacted run: a segment with no reflector) */
-        const ushort8 z8 = (ushort8)(0);
-        SSR_STORE_LANES(SsrHalf8, ssr + i0, z8);
-        SSR_STORE_LANES(SsrHalf8, ssr + npix + i0, z8);
-        SSR_STORE_LANES(SsrHalf8, ssr + 2 * npix + i0, z8);
-        SSR_STORE_LANES(SsrHalf8, ssr + 3 * npix + i0, z8);
-#if SSR_WRITE_DEBUG
-        SSR_STORE_LANES(SsrInt8, ssr_status + i0, st.v);
-        SSR_STORE_LANES(SsrInt8, ssr_steps + i0, (int8)(0));
-        SSR_STORE_LANES(SsrFloat8, ssr_hit_px + i0, (float8)(-1.0f));
-        SSR_STORE_LANES(SsrFloat8, ssr_hit_px + npix + i0, (float8)(-1.0f));
-#endif
+        SSR_STORE_NONE8(st.v);
         return;
     }
     SsrFloat8 rp0x, rp0y, rdx, rdy, rk0, rdk, q0x, q0y, q0z, dqx, dqy, dqz, reps, ridx, ridy;
@@ -1454,16 +1477,7 @@ __kernel void ssr_hiz8(SSR_KERNEL_ARGS, __global const float *ssr_hiz SSR_RESHAD
                      light_mask, ssr_normal, ssr_material, &cr, &cg, &cb);
 #endif
     }
-    SSR_STORE_LANES(SsrHalf8, ssr + i0, cr.v);
-    SSR_STORE_LANES(SsrHalf8, ssr + npix + i0, cg.v);
-    SSR_STORE_LANES(SsrHalf8, ssr + 2 * npix + i0, cb.v);
-    SSR_STORE_LANES(SsrHalf8, ssr + 3 * npix + i0, cf.v);
-#if SSR_WRITE_DEBUG
-    SSR_STORE_LANES(SsrInt8, ssr_status + i0, fs.v);
-    SSR_STORE_LANES(SsrInt8, ssr_steps + i0, fsteps.v);
-    SSR_STORE_LANES(SsrFloat8, ssr_hit_px + i0, hx8.v);
-    SSR_STORE_LANES(SsrFloat8, ssr_hit_px + npix + i0, hy8.v);
-#endif
+    SSR_STORE_OUT8(cr.v, cg.v, cb.v, cf.v, fs.v, fsteps.v, hx8.v, hy8.v);
 #undef HIZ_LANE_RAY
 }
 
@@ -1481,19 +1495,7 @@ __kernel void ssr_linear8(SSR_KERNEL_ARGS SSR_RESHADE_ARGS) {
     /* ---- setup, 8 pixels at once */
     float8 d;
     uint8 hr, hx, hy;
-    if (full) {
-        d = (float8)SSR_LOAD8(ssr_depth + i0);
-        hr = convert_uint8((ushort8)SSR_LOAD8(ssr_material + i0));
-        hx = convert_uint8((ushort8)SSR_LOAD8(ssr_normal + i0));
-        hy = convert_uint8((ushort8)SSR_LOAD8(ssr_normal + npix + i0));
-    } else {
-        const int m = nl - 1;
-        d = (float8)SSR_LOADN(ssr_depth + i0, m);
-        d = lane < nl ? d : 0.0f; /* lanes past the row's end are skipped */
-        hr = convert_uint8((ushort8)SSR_LOADN(ssr_material + i0, m));
-        hx = convert_uint8((ushort8)SSR_LOADN(ssr_normal + i0, m));
-        hy = convert_uint8((ushort8)SSR_LOADN(ssr_normal + npix + i0, m));
-    }
+    SSR_LOAD_SEGMENT8(d, hr, hx, hy);
     const float8 pxc = (float8)((float)x0) + (float8)(0.5f, 1.5f, 2.5f, 3.5f, 4.5f, 5.5f, 6.5f, 7.5f);
     float8 o_x, o_y, o_z, r_x, r_y, r_z;
     SsrFloat8 n_x, n_y, n_z, n_p;
@@ -1504,17 +1506,7 @@ __kernel void ssr_linear8(SSR_KERNEL_ARGS SSR_RESHADE_ARGS) {
     int4 a4 = act.lo | act.hi;
     int2 a2 = a4.lo | a4.hi;
     if (!(a2.x | a2.y)) { /* every pixel skipped */
-        const ushort8 z8 = (ushort8)(0);
-        SSR_STORE_LANES(SsrHalf8, ssr + i0, z8);
-        SSR_STORE_LANES(SsrHalf8, ssr + npix + i0, z8);
-        SSR_STORE_LANES(SsrHalf8, ssr + 2 * npix + i0, z8);
-        SSR_STORE_LANES(SsrHalf8, ssr + 3 * npix + i0, z8);
-#if SSR_WRITE_DEBUG
-        SSR_STORE_LANES(SsrInt8, ssr_status + i0, (int8)(SSR_SKIPPED));
-        SSR_STORE_LANES(SsrInt8, ssr_steps + i0, (int8)(0));
-        SSR_STORE_LANES(SsrFloat8, ssr_hit_px + i0, (float8)(-1.0f));
-        SSR_STORE_LANES(SsrFloat8, ssr_hit_px + npix + i0, (float8)(-1.0f));
-#endif
+        SSR_STORE_NONE8((int8)(SSR_SKIPPED));
         return;
     }
 
@@ -1632,14 +1624,5 @@ __kernel void ssr_linear8(SSR_KERNEL_ARGS SSR_RESHADE_ARGS) {
 #endif
         }
     }
-    SSR_STORE_LANES(SsrHalf8, ssr + i0, cr.v);
-    SSR_STORE_LANES(SsrHalf8, ssr + npix + i0, cg.v);
-    SSR_STORE_LANES(SsrHalf8, ssr + 2 * npix + i0, cb.v);
-    SSR_STORE_LANES(SsrHalf8, ssr + 3 * npix + i0, cf.v);
-#if SSR_WRITE_DEBUG
-    SSR_STORE_LANES(SsrInt8, ssr_status + i0, st.v);
-    SSR_STORE_LANES(SsrInt8, ssr_steps + i0, sp.v);
-    SSR_STORE_LANES(SsrFloat8, ssr_hit_px + i0, hx8.v);
-    SSR_STORE_LANES(SsrFloat8, ssr_hit_px + npix + i0, hy8.v);
-#endif
+    SSR_STORE_OUT8(cr.v, cg.v, cb.v, cf.v, st.v, sp.v, hx8.v, hy8.v);
 }
