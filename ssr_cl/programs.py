@@ -6,10 +6,10 @@ The ``.cl`` and ``.h`` files ship inside the installed package as ``ssr_cl.kerne
 maps the top-level ``kernels/`` there) and are found through ``importlib.resources``, so a wheel
 install finds them too. Programs are built with ``-I`` pointing at that folder (``#include
 "common.h"``) and with sorted ``-D`` options; a ``ProgramCache`` belongs to one context and
-builds each (file, options) pair once. When ``ssr_cl`` is imported from a source checkout that
-is not the installed package (``python -m bench.run`` from the repository root with a
-non-editable install: the checkout's ``ssr_cl/`` shadows the installed one and has no
-``kernels`` subpackage), the checkout's own top-level ``kernels/`` is used.
+builds each (file, options) pair once. When ``ssr_cl`` is imported from a source tree (a
+checkout, an editable install, ``python -m bench.run`` from the repository root, another
+revision's tree first on ``PYTHONPATH``), that tree's own top-level ``kernels/`` is used, so
+the Python and the kernels always come from the same revision.
 """
 
 from __future__ import annotations
@@ -35,14 +35,17 @@ KERNEL_PACKAGE = "ssr_cl.kernels"
 
 
 def _kernel_files_root():
-    """The installed ``ssr_cl.kernels``, or the checkout's ``kernels/`` beside this package."""
-    try:
-        return resources.files(KERNEL_PACKAGE)
-    except ModuleNotFoundError:
-        checkout = Path(__file__).resolve().parent.parent / "kernels"
-        if (checkout / "common.h").is_file():
-            return checkout
-        raise
+    """The kernel sources that belong to this ``ssr_cl``: the ``kernels/`` beside the package
+    when it was imported from a source tree (a checkout, an editable install, a ``git archive``
+    of a revision on ``PYTHONPATH``), else the installed ``ssr_cl.kernels`` (a wheel).
+
+    The tree's own folder comes first: an editable install maps ``ssr_cl.kernels`` to *its*
+    checkout, so a second tree on ``PYTHONPATH`` (``bench.frame_budget --before``) would
+    otherwise run its Python against the installed checkout's kernels."""
+    beside = Path(__file__).resolve().parent.parent / "kernels"
+    if (beside / "common.h").is_file():
+        return beside
+    return resources.files(KERNEL_PACKAGE)
 
 
 def kernel_dir() -> Path:

@@ -58,3 +58,24 @@ def test_matplotlib_is_an_install_dependency():
     cfg = configparser.ConfigParser()
     cfg.read(ROOT / "setup.cfg")
     assert "matplotlib" in cfg["options"]["install_requires"]  # the sweep promises STEM.png
+
+
+def test_a_second_tree_on_the_path_runs_its_own_kernels(tmp_path):
+    """Another revision's ``ssr_cl`` first on PYTHONPATH (``bench.frame_budget --before``) builds
+    the kernels beside it, not those of the installed (possibly editable) checkout."""
+    import shutil
+
+    tree = tmp_path / "tree"
+    shutil.copytree(ROOT / "ssr_cl", tree / "ssr_cl", ignore=shutil.ignore_patterns("__pycache__"))
+    shutil.copytree(ROOT / "kernels", tree / "kernels")
+    marker = "/* this tree's own ssr.cl */\n"
+    (tree / "kernels" / "ssr.cl").write_text(marker + (ROOT / "kernels" / "ssr.cl").read_text())
+    code = ("import ssr_cl, ssr_cl.programs as p; print(ssr_cl.__file__); print(p.kernel_dir()); "
+            "print(p.kernel_source('ssr').startswith('/* this tree'))")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=tree, timeout=120,
+                       env={**__import__("os").environ, "PYTHONPATH": str(tree)})
+    assert r.returncode == 0, r.stderr[-2000:]
+    package, kernels, own = r.stdout.split("\n")[:3]
+    assert Path(package).resolve().is_relative_to(tree.resolve())
+    assert Path(kernels).resolve() == (tree / "kernels").resolve()
+    assert own == "True"
