@@ -51,9 +51,20 @@ FRAME_BUDGET_MS = 66.0
 NOT_PASSES = ("readback", "frame_wall", "total")
 
 
+def _without_editable_finders() -> None:
+    """Drop setuptools' editable-install finders from the import machinery: they map
+    ``ssr_cl.kernels`` to the installed checkout's ``kernels/``, which a revision older than the
+    fix in ``ssr_cl.programs`` (sources beside the package first) would otherwise build, running
+    its own Python against this checkout's kernels."""
+    sys.meta_path[:] = [f for f in sys.meta_path if "Editable" not in getattr(f, "__name__", type(f).__name__)]
+    sys.path_hooks[:] = [h for h in sys.path_hooks if "Editable" not in getattr(h, "__name__", repr(h))]
+    sys.path_importer_cache.clear()
+
+
 def measure(scene_path: str, width: int, height: int, spec: str | None, frames: int) -> dict:
     """One run in this process: the frames' pass times (ms) on device ``spec``."""
     import ssr_cl
+    import ssr_cl.programs
     from ssr_cl.devices import Device, list_devices, resolve_spec
     from ssr_cl.renderer import SingleDeviceRenderer
     from ssr_cl.scene import load_scene
@@ -70,7 +81,8 @@ def measure(scene_path: str, width: int, height: int, spec: str | None, frames: 
             rows.append({n: float(v) for n, v in timings.items() if isinstance(v, (int, float))})
     return {"device": info.index, "device_name": info.name,
             "platform_version": info.platform_version.split("  ")[0].strip(),
-            "ssr_cl": str(Path(ssr_cl.__file__).resolve().parent), "frames": rows}
+            "ssr_cl": str(Path(ssr_cl.__file__).resolve().parent),
+            "kernels": str(Path(str(ssr_cl.programs.kernel_dir())).resolve()), "frames": rows}
 
 
 def summarise(run: dict) -> dict:
@@ -110,7 +122,11 @@ def _run_worker(path: Path, args: list[str], timeout: float) -> dict:
                               cwd=path, env=env, capture_output=True, text=True, timeout=timeout)
         if proc.returncode != 0:
             raise SystemExit(f"bench.frame_budget: a run failed:\n{proc.stderr[-2000:]}")
-        return json.loads(out.read_text(encoding="utf-8"))
+        res = json.loads(out.read_text(encoding="utf-8"))
+        for what in ("ssr_cl", "kernels"):  # both sides of a comparison run their own tree
+            if not Path(res[what]).is_relative_to(path.resolve()):
+                raise SystemExit(f"bench.frame_budget: the run of {path} used {what} from {res[what]}")
+        return res
     finally:
         out.unlink(missing_ok=True)
 
@@ -134,7 +150,8 @@ def run(scene: str, width: int, height: int, specs: list[str], frames: int, roun
             devices.append({"spec": spec, "device": runs["after"][0]["device_name"],
                             "platform_version": runs["after"][0]["platform_version"],
                             **{side: _rounds([summarise(r) for r in rs]) for side, rs in runs.items()},
-                            "ssr_cl": {side: rs[0]["ssr_cl"] for side, rs in runs.items()}})
+                            "ssr_cl": {side: rs[0]["ssr_cl"] for side, rs in runs.items()},
+                            "kernels": {side: rs[0]["kernels"] for side, rs in runs.items()}})
     finally:
         if tmp is not None:
             tmp.cleanup()
@@ -245,6 +262,7 @@ def main(argv=None) -> int:
     w, h = a.width or (160 if a.quick else 1280), a.height or (90 if a.quick else 720)
     frames = a.frames or (2 if a.quick else 10)
     if a.worker:
+        _without_editable_finders()
         spec = a.device[0] if a.device else None
         Path(a.worker).write_text(json.dumps(measure(a.scene, w, h, spec, frames)), encoding="utf-8")
         return 0

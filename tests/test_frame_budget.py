@@ -59,3 +59,42 @@ def test_quick_run_writes_its_json_and_a_results_section(tmp_path):
     assert abs(dev["after"]["frame_passes"] - sum(dev["after"]["passes"].values())) <= 0.5 * dev["after"]["frame_passes"]
     md = "\n".join(fb.report_section(tmp_path))
     assert "## The frame against its budget" in md and "| SSR | 25 |" in md
+
+
+#: ``_kernel_files_root`` as revisions before the fix had it: the installed ``ssr_cl.kernels``
+#: first, which an editable install maps to *its* checkout's ``kernels/``
+OLD_KERNEL_ROOT = '''
+def _kernel_files_root():
+    try:
+        return resources.files(KERNEL_PACKAGE)
+    except ModuleNotFoundError:
+        checkout = Path(__file__).resolve().parent.parent / "kernels"
+        if (checkout / "common.h").is_file():
+            return checkout
+        raise
+'''
+
+
+def test_a_before_run_builds_its_own_revisions_kernels(tmp_path):
+    """A worker on another tree (``--before REV``) runs that tree's Python *and* kernels, even a
+    revision whose ``ssr_cl.programs`` looks for the installed package's kernels first."""
+    import re
+    import shutil
+
+    from ssr_cl.devices import list_devices
+
+    pocl = [d.index for d in list_devices() if d.is_pocl]
+    if not pocl:
+        pytest.skip("no PoCL device")
+    tree = tmp_path / "rev"
+    shutil.copytree(ROOT / "ssr_cl", tree / "ssr_cl", ignore=shutil.ignore_patterns("__pycache__"))
+    shutil.copytree(ROOT / "kernels", tree / "kernels")
+    programs = tree / "ssr_cl" / "programs.py"
+    text, n = re.subn(r"def _kernel_files_root\(\):.*?\n\n\n", OLD_KERNEL_ROOT.lstrip() + "\n\n", programs.read_text(),
+                      count=1, flags=re.S)
+    assert n == 1
+    programs.write_text(text)
+    res = fb._run_worker(tree, ["--width", "64", "--height", "36", "--device", pocl[0], "--frames", "1"], 300)
+    assert Path(res["ssr_cl"]).is_relative_to(tree.resolve())
+    assert Path(res["kernels"]) == (tree / "kernels").resolve()
+    assert res["frames"] and res["frames"][0]["ssr"] > 0
