@@ -8,8 +8,8 @@ and ``RenderSettings()``: what ``ssr-cl render`` runs on one device (hiz, re-sha
 compaction), no file written. A run renders 2 warm-up frames and then ``frames`` timed ones in
 a process of its own; per pass, the median over the run's frames of its kernels' time from
 profiling events (a pass of several kernels, the pyramids, counts all of them), and the median
-of the frames' sums of passes. ``rounds`` runs of each revision, interleaved (after, before,
-after, ...): the machine is shared, so the figures are medians over the rounds of the runs'
+of the frames' sums of passes. ``rounds`` runs of each revision, interleaved in ABBA order
+(after, before, before, after, ...): the machine is shared, so the figures are medians over the rounds of the runs'
 medians, and the comparison is side by side.
 
 ``--before REV`` (default: none) runs the same measurement with the ``ssr_cl`` and ``kernels``
@@ -142,8 +142,8 @@ def run(scene: str, width: int, height: int, specs: list[str], frames: int, roun
         devices = []
         for spec in specs:
             runs = {side: [] for side in sides}
-            for _ in range(rounds):
-                for side, path in sides.items():
+            for k in range(rounds):  # ABBA: neither side always runs first
+                for side, path in (list(sides.items()) if k % 2 == 0 else list(sides.items())[::-1]):
                     runs[side].append(_run_worker(path, ["--scene", str(Path(scene).resolve()), "--width",
                                                          str(width), "--height", str(height), "--device", spec,
                                                          "--frames", str(frames)], timeout))
