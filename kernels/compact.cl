@@ -11,7 +11,9 @@
  *                segment is marched independently);
  *   region[0]    the number of such segments,
  *   region[1,2]  first and last row holding a reflective pixel,
- *   region[3,4]  first and last row the reflected rays can reach on screen.
+ *   region[3,4]  first and last row the reflected rays can reach on screen (COMPACT_REACH,
+ *                the default; built with COMPACT_REACH 0, for frames that copy nothing to a
+ *                second device, they stay at the reset, INT_MAX and -1).
  * The host resets region to {0, INT_MAX, -1, INT_MAX, -1} before the launch.
  *
  * Work-group reduction: each group's flags and reachable rows go to local memory; its first
@@ -32,6 +34,9 @@
 #include "common.h"
 #include "lanes.h"
 
+#ifndef COMPACT_REACH
+#define COMPACT_REACH 1
+#endif
 #define ROW_MARGIN 2
 #define COMPACT_GROUP_X 64 /* the host's LOCAL (ssr_cl/passes/compact.py) */
 #define COMPACT_GROUP_Y 1
@@ -111,6 +116,9 @@ void ssr_compact(__constant const Camera *cam, const int width, const int height
         float8 rough = lanes_half_to_float(LANES_LOAD(uint8, ssr_material + i0, nl));
         int8 refl = (lane < nl) & (d > 0.0f) & (d < INFINITY) & (rough < roughness_cutoff);
         if (lanes_any(refl)) {
+            flag = 1;
+            r_lo = r_hi = y;
+#if COMPACT_REACH
             float8 ex = lanes_half_to_float(LANES_LOAD(uint8, ssr_normal + i0, nl));
             float8 ey = lanes_half_to_float(LANES_LOAD(uint8, ssr_normal + npix + i0, nl));
             const float8 pxc = (float8)((float)x0) + (float8)(0.5f, 1.5f, 2.5f, 3.5f, 4.5f, 5.5f, 6.5f, 7.5f);
@@ -118,9 +126,9 @@ void ssr_compact(__constant const Camera *cam, const int width, const int height
             compact_reach_rows(cam, pxc, (float)y + 0.5f, d, ex, ey, refl, reach, &row_lo, &row_hi);
             int lo = (int)clamp(floor(row_lo) - ROW_MARGIN, 0.0f, (float)(height - 1));
             int hi = (int)clamp(ceil(row_hi) + ROW_MARGIN, 0.0f, (float)(height - 1));
-            flag = 1;
             r_lo = min(lo, y);
             r_hi = max(hi, y);
+#endif
         }
     }
 
@@ -143,6 +151,10 @@ void ssr_compact(__constant const Camera *cam, const int width, const int height
             c += fk;
         }
         if (c > 0) { /* the group's place in the list, and its rows folded in */
+            s_base = atomic_add(&region[0], c);
+            atomic_min(&region[1], y);
+            atomic_max(&region[2], y);
+#if COMPACT_REACH
             int8 lo8 = s_rlo[0], hi8 = s_rhi[0];
             for (int k = 1; k < COMPACT_GROUP / 8; ++k) {
                 lo8 = s_rlo[k] < lo8 ? s_rlo[k] : lo8;
@@ -150,11 +162,9 @@ void ssr_compact(__constant const Camera *cam, const int width, const int height
             }
             int4 lo4 = lo8.lo < lo8.hi ? lo8.lo : lo8.hi, hi4 = hi8.lo > hi8.hi ? hi8.lo : hi8.hi;
             int2 lo2 = lo4.lo < lo4.hi ? lo4.lo : lo4.hi, hi2 = hi4.lo > hi4.hi ? hi4.lo : hi4.hi;
-            s_base = atomic_add(&region[0], c);
-            atomic_min(&region[1], y);
-            atomic_max(&region[2], y);
             atomic_min(&region[3], lo2.x < lo2.y ? lo2.x : lo2.y);
             atomic_max(&region[4], hi2.x > hi2.y ? hi2.x : hi2.y);
+#endif
         }
     }
     barrier(CLK_LOCAL_MEM_FENCE);

@@ -56,7 +56,9 @@ def build_passes(scene, settings: RenderSettings, features: SceneFeatures | None
     if reflects:
         passes["pack"] = PackPass(reshade=reshade)
         if settings.compact:
-            passes["compact"] = CompactPass(settings.ssr_method, settings.ssr, scene.camera.far)
+            # the reachable rows bound the copies to a second device: a single schedule has none
+            passes["compact"] = CompactPass(settings.ssr_method, settings.ssr, scene.camera.far,
+                                            reach=settings.mode != "single")
         if ssr_method(settings.ssr_method).pyramid:
             passes["hiz"] = HizPass()
         cone = settings.cone and features.glossy

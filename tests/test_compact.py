@@ -45,12 +45,19 @@ def test_segments_and_rows_match_numpy(device):
     region = frame.extra["ssr_region"]
     assert region["segments"] == seg.sum()
     assert region["rows"] == [ys.min(), ys.max() + 1]
-    # every pixel the SSR read for a hit lies in the rows that were declared reachable
-    hit = frame.images["ssr_status"] == STATUS_HIT
-    hit_rows = frame.images["ssr_hit_px"][1][hit]
+    assert region["reach_rows"] is None  # one device: no copy for the rows to bound
+    # a hybrid frame finds them: every pixel the SSR read for a hit lies in the rows that were
+    # declared reachable, and the rest of the record is the single frame's
+    settings = RenderSettings(mode="hybrid", lag=0, ssr_debug=True)
+    hybrid = next(HybridSchedule(scene, settings, _roles(device)).frames(1))[1]
+    both = hybrid.extra["ssr_region"]
+    assert both["segments"] == region["segments"] and both["rows"] == region["rows"]
+    hit = hybrid.images["ssr_status"] == STATUS_HIT
+    hit_rows = hybrid.images["ssr_hit_px"][1][hit]
     assert hit.any()
-    lo, hi = region["reach_rows"]
+    lo, hi = both["reach_rows"]
     assert lo <= np.floor(hit_rows).min() and np.floor(hit_rows).max() < hi
+    np.testing.assert_array_equal(hybrid.images["ssr"], frame.images["ssr"])
 
 
 def test_work_and_bytes_follow_the_reflective_area(device):
@@ -146,3 +153,19 @@ def test_compact_kernel_against_numpy(cl_env, size):
     g["orm"][1][:] = 1.0
     region, seg, _ = _run_compact(cl_env, cam, pack_reference(**g), params)
     assert region.tolist() == REGION_RESET.tolist() and len(seg) == 0
+
+
+def test_a_record_without_reach_rows_bounds_no_copy():
+    """COMPACT_REACH 0 leaves region[3,4] at the reset: the record says None, and a copy that
+    the reachable rows would bound carries the whole image instead."""
+    from ssr_cl.graph.region import REGION_RESET, Region
+
+    skipped = REGION_RESET.copy()
+    skipped[:3] = (12, 4, 9)
+    r = Region.from_array(skipped)
+    assert r.reach_rows is None and r.rows == (4, 10) and r.segments == 12
+    assert r.span("reach_rows") is None and r.span("rows") == (4, 10) and r.span("segments") == (0, 12)
+    assert r.as_header()["reach_rows"] is None
+    found = skipped.copy()
+    found[3:5] = (0, 20)
+    assert Region.from_array(found).span("reach_rows") == (0, 21)

@@ -21,13 +21,15 @@ class Region:
 
     segments: int  # reflective 8-pixel row segments
     rows: tuple[int, int]  # [first, end) rows with a reflective pixel
-    reach_rows: tuple[int, int]  # [first, end) rows the reflected rays can read
+    reach_rows: tuple[int, int] | None  # [first, end) rows the reflected rays can read; None:
+    # not computed (a frame whose schedule copies nothing to a second device skips it)
 
     @classmethod
     def from_array(cls, a: np.ndarray) -> "Region":
         if a[0] == 0:
             return cls(0, (0, 0), (0, 0))
-        return cls(int(a[0]), (int(a[1]), int(a[2]) + 1), (int(a[3]), int(a[4]) + 1))
+        reach = (int(a[3]), int(a[4]) + 1) if a[3] <= a[4] else None  # left at the reset: skipped
+        return cls(int(a[0]), (int(a[1]), int(a[2]) + 1), reach)
 
     @classmethod
     def whole(cls, width: int, height: int) -> "Region":
@@ -45,7 +47,9 @@ class Region:
             return None
         if crossing == "segments":
             return (0, self.segments)
-        return tuple(getattr(self, crossing))
+        rows = getattr(self, crossing)
+        return None if rows is None else tuple(rows)  # reach not computed: the whole image
 
     def as_header(self) -> dict:
-        return {"segments": self.segments, "rows": list(self.rows), "reach_rows": list(self.reach_rows)}
+        reach = None if self.reach_rows is None else list(self.reach_rows)
+        return {"segments": self.segments, "rows": list(self.rows), "reach_rows": reach}

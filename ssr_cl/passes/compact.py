@@ -32,19 +32,24 @@ class CompactPass:
     inputs = ports("ssr_depth", "ssr_normal", "ssr_material")
     outputs = ports("ssr_segments", "ssr_region")
 
-    def __init__(self, method: str, params, far: float):
+    def __init__(self, method: str, params, far: float, reach: bool = True):
+        """``reach``: also find the rows the reflected rays can reach (``Region.reach_rows``),
+        which bound the copies to a second device; a schedule with none (``--mode single``)
+        leaves them out (``-DCOMPACT_REACH=0``: about half the kernel's time at 1280x720) and
+        its record says None."""
         self.method = method
         self.params = params
         self.far = float(far)  # the scene camera's far plane (a camera path keeps it)
+        self.with_reach = bool(reach)
 
     def defines(self, features, device=None) -> dict:
-        return {}
+        return {} if self.with_reach else {"COMPACT_REACH": 0}
 
     def run(self, ctx: PassContext, images, wait_for=None) -> cl.Event:
         params = getattr(ctx.settings, "ssr", None) or self.params
         reset = cl.enqueue_copy(ctx.queue, images["ssr_region"], REGION_RESET, is_blocking=False,
                                 wait_for=list(wait_for) if wait_for else None)
-        kernel = ctx.programs.kernel(self.kernel_file, "ssr_compact")
+        kernel = ctx.programs.kernel(self.kernel_file, "ssr_compact", defines=self.defines(ctx.features, ctx.queue.device))
         kernel.set_args(ctx.camera, np.int32(ctx.width), np.int32(ctx.height),
                         np.float32(params.roughness_cutoff), np.float32(self.reach(ctx)),
                         *(images[p.name] for p in self.inputs), images["ssr_segments"], images["ssr_region"])
