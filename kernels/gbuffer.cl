@@ -224,14 +224,23 @@ __kernel void gbuffer(GBUFFER_KERNEL_ARGS) {
     vstore8(s, 0, sa);
     vstore8(h.u, 0, ua);
     vstore8(h.v, 0, va);
+    /* the 8 hits' corner normals first, so that their cache misses overlap */
+    float4 na[8], nb[8], nc[8];
+    for (int l = 0; l < 8; ++l) {
+        na[l] = tri_normals[3 * sa[l]];
+        nb[l] = tri_normals[3 * sa[l] + 1];
+        nc[l] = tri_normals[3 * sa[l] + 2];
+    }
     for (int l = 0; l < 8; ++l) {
         int k = sa[l];
-        float4 a = tri_normals[3 * k], b = tri_normals[3 * k + 1], c = tri_normals[3 * k + 2];
+        float4 a = na[l], b = nb[l], c = nc[l];
         float u = ua[l], v = va[l], w0 = 1.0f - u - v;
         n0[l] = w0 * a.x + u * b.x + v * c.x;
         n1[l] = w0 * a.y + u * b.y + v * c.y;
         n2[l] = w0 * a.z + u * b.z + v * c.z;
-        int mm = tri_material[k];
+        /* material and original index ride in the corners' w (ssr_cl.geometry.pack_triangles):
+         * lines the hit test has just read, where tri_material and tri_prim would miss */
+        int mm = as_int(tris[3 * k].w);
         __global const float *row = materials + 8 * mm;
         mat[0][l] = row[0];
         mat[1][l] = row[1];
@@ -240,7 +249,7 @@ __kernel void gbuffer(GBUFFER_KERNEL_ARGS) {
         mat[4][l] = row[3]; /* roughness */
         mat[5][l] = row[4]; /* metalness */
         mi[l] = mm;
-        pi[l] = tri_prim[k];
+        pi[l] = as_int(tris[3 * k + 1].w);
     }
     float8 nx = vload8(0, n0), ny = vload8(0, n1), nz = vload8(0, n2);
     float8 len2 = nx * nx + ny * ny + nz * nz;

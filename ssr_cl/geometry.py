@@ -85,10 +85,17 @@ def pack_surface(scene, bvh) -> dict[str, np.ndarray]:
 
 
 def pack_triangles(scene, bvh) -> dict[str, np.ndarray]:
-    """Host arrays in BVH order: corners and normals as float4, material and original index."""
+    """Host arrays in BVH order: corners and normals as float4, material and original index.
+    The corners' fourth components, which the intersection tests do not read, carry the
+    triangle's material (first corner) and original index (second) as int32 bits too, so that
+    the G-buffer reads them from the cache lines the hit test has just loaded rather than
+    missing on two more arrays."""
     order = bvh.order
     corners = np.zeros((len(order), 3, 4), dtype=np.float32)
     corners[:, :, :3] = scene.triangles[order]
+    ids = corners.view(np.int32)
+    ids[:, 0, 3] = scene.material_ids[order]
+    ids[:, 1, 3] = order
     normals = np.zeros((len(order), 3, 4), dtype=np.float32)
     normals[:, :, :3] = scene.normals[order]
     return {
