@@ -9,8 +9,8 @@ compaction), no file written. A run renders 2 warm-up frames and then ``frames``
 a process of its own; per pass, the median over the run's frames of its kernels' time from
 profiling events (a pass of several kernels, the pyramids, counts all of them), and the median
 of the frames' sums of passes. ``rounds`` runs of each revision, interleaved in ABBA order
-(after, before, before, after, ...): the machine is shared, so the figures are medians over the rounds of the runs'
-medians, and the comparison is side by side.
+(after, before, before, after, ...): the machine is shared, so the figures are medians over
+the rounds of the runs' medians, and the comparison is side by side.
 
 ``--before REV`` (default: none) runs the same measurement with the ``ssr_cl`` and ``kernels``
 of git revision REV (``git archive`` into a temporary folder, first on ``PYTHONPATH``), so

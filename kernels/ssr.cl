@@ -818,8 +818,9 @@ __kernel void ssr_dda(SSR_KERNEL_ARGS SSR_RESHADE_ARGS) {
  * cells (empty space is crossed in few steps; a ray that crossed into the second half of a
  * parent it was just sent down from stays, rather than testing the parent again and coming
  * back down: 18-24 % fewer visits on the bundled scenes, the same cells tested at level 0),
- * overlap: it goes down a level at the same place; at level 0 an overlap is a candidate hit in that pixel (not the
- * starting pixel, and not on the march's own surface: ssr_self_hit), placed where the ray
+ * overlap: it goes down a level at the same place; at level 0 an overlap is a candidate hit
+ * in that pixel (not the starting pixel, and not on the march's own surface: ssr_self_hit),
+ * placed where the ray
  * meets the pixel's depth. Level 0 holds each pixel's tangent-plane depth range, so a ray that
  * crosses a surface seen at a grazing angle cannot slip between two pixel centres. A ray
  * behind a surface by more than its thickness passes on; one that passes behind it by less is
