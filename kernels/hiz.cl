@@ -133,43 +133,64 @@ __kernel void hiz_reduce(const int src_w, const int src_h, const int src_off, co
 }
 
 /* The colour pyramid of cone-traced glossy reflections (SSR_CONE in ssr.cl), laid out as the
- * depth pyramid (hiz_levels) with 3 floats a cell: level 0 the lit colour (ssr_color, half,
- * Inf clamped to +-65504 and NaN to 0 as the mirror lookup does), each next level the mean of
- * the (up to) 2x2 cells below it. */
-__kernel void mips_base(const int width, const int height, __global const half *ssr_color,
-                        __global float *ssr_color_mips) {
-    const int x = get_global_id(0), y = get_global_id(1);
-    if (x >= width || y >= height) return;
-    const int npix = width * height, i = y * width + x;
-    float3 c = (float3)(vload_half(i, ssr_color), vload_half(npix + i, ssr_color),
-                        vload_half(2 * npix + i, ssr_color));
-    c = isnan(c) ? (float3)(0.0f) : c; /* NaN -> 0, first: clamp of NaN is not defined */
-    c = clamp(c, -65504.0f, 65504.0f); /* Inf -> +-65504 */
-    vstore3(c, i, ssr_color_mips);
+ * depth pyramid (hiz_levels) with 3 floats a cell but from level 1 on (pyramid_levels(W, H, 1):
+ * level 1 at offset 0): its level 0 would be the lit colour itself, which the cone reads from
+ * ssr_color (half; Inf clamped to +-65504 and NaN to 0, as the mirror lookup does), so it is
+ * not copied. Each level is the mean of the (up to) 2x2 cells below it. */
+
+/* One pixel of ssr_color as level 0 of the pyramid: NaN -> 0 first (clamp of NaN is not
+ * defined), then Inf -> +-65504. */
+inline float3 mips_texel(__global const half *ssr_color, int npix, int j) {
+    float3 c = (float3)(vload_half(j, ssr_color), vload_half(npix + j, ssr_color), vload_half(2 * npix + j, ssr_color));
+    c = isnan(c) ? (float3)(0.0f) : c;
+    return clamp(c, -65504.0f, 65504.0f);
 }
 
-/* mips_base over 8 pixels of a row a work-item (float8 lanes), for CPU devices. */
-__kernel void mips_base8(const int width, const int height, __global const ushort *ssr_color,
-                         __global float *ssr_color_mips) {
-    const int x0 = 8 * get_global_id(0), y = get_global_id(1);
-    if (x0 >= width || y >= height) return;
-    const int npix = width * height, i0 = y * width + x0;
+/* Level 1 (dst_w x dst_h cells at offset 0) straight from ssr_color: mips_reduce's sum of the
+ * 2x2 children in its order (a missing child repeats the one beside or above it), times 1/4. */
+__kernel void mips_level1(const int width, const int height, const int dst_w, const int dst_h,
+                          __global const half *ssr_color, __global float *ssr_color_mips) {
+    const int x = get_global_id(0), y = get_global_id(1);
+    if (x >= dst_w || y >= dst_h) return;
+    const int npix = width * height;
+    const int x0 = 2 * x, y0 = 2 * y;
+    const int x1 = x0 + 1 < width ? x0 + 1 : x0, y1 = y0 + 1 < height ? y0 + 1 : y0;
+    float3 c = mips_texel(ssr_color, npix, y0 * width + x0) + mips_texel(ssr_color, npix, y0 * width + x1) +
+               mips_texel(ssr_color, npix, y1 * width + x0) + mips_texel(ssr_color, npix, y1 * width + x1);
+    vstore3(0.25f * c, y * dst_w + x, ssr_color_mips);
+}
+
+/* mips_level1 for CPU devices: the 4 cells over 8 x 2 pixels a work-item (the rows 2 gy and
+ * 2 gy + 1 from x0 = 8 gx), in float8 lanes (PoCL does not vectorise across work-items);
+ * global size (ceil(W / 8), ceil(H / 2)); the same sums, bit for bit. */
+__kernel void mips_level1_8(const int width, const int height, const int dst_w, const int dst_h,
+                            __global const ushort *ssr_color, __global float *ssr_color_mips) {
+    const int x0 = 8 * get_global_id(0), y0 = 2 * get_global_id(1);
+    if (x0 >= width || y0 >= height) return;
+    const int npix = width * height;
     const int nl = width - x0 < 8 ? width - x0 : 8;
+    const int ya = y0 * width + x0, yb = (y0 + 1 < height ? y0 + 1 : y0) * width + x0;
+    const int4 odd_in = (int4)(1, 3, 5, 7) < (int4)(nl); /* else the child beside repeats */
     union {
-        float8 v;
-        float a[8];
-    } c[3];
+        float4 v;
+        float a[4];
+    } m[3];
     for (int ch = 0; ch < 3; ++ch) {
-        float8 v = lanes_half_to_float(convert_uint8(LANES_LOAD(ushort8, ssr_color + ch * npix + i0, nl)));
-        v = v == v ? v : 0.0f; /* NaN -> 0, first: clamp of NaN is not defined */
-        v = v < -65504.0f ? -65504.0f : v > 65504.0f ? 65504.0f : v; /* Inf -> +-65504 */
-        c[ch].v = v;
+        float8 r0 = lanes_half_to_float(convert_uint8(LANES_LOAD(ushort8, ssr_color + ch * npix + ya, nl)));
+        float8 r1 = lanes_half_to_float(convert_uint8(LANES_LOAD(ushort8, ssr_color + ch * npix + yb, nl)));
+        r0 = r0 == r0 ? r0 : 0.0f; /* mips_texel: NaN -> 0, then Inf -> +-65504 */
+        r0 = r0 < -65504.0f ? -65504.0f : r0 > 65504.0f ? 65504.0f : r0;
+        r1 = r1 == r1 ? r1 : 0.0f;
+        r1 = r1 < -65504.0f ? -65504.0f : r1 > 65504.0f ? 65504.0f : r1;
+        const float4 s = r0.even + (odd_in ? r0.odd : r0.even) + r1.even + (odd_in ? r1.odd : r1.even);
+        m[ch].v = 0.25f * s;
     }
-    __global float *out = ssr_color_mips + 3 * i0;
-    for (int k = 0; k < nl; ++k) {
-        out[3 * k] = c[0].a[k];
-        out[3 * k + 1] = c[1].a[k];
-        out[3 * k + 2] = c[2].a[k];
+    __global float *out = ssr_color_mips + 3 * ((y0 / 2) * dst_w + x0 / 2);
+    const int n = (nl + 1) / 2;
+    for (int k = 0; k < n; ++k) {
+        out[3 * k] = m[0].a[k];
+        out[3 * k + 1] = m[1].a[k];
+        out[3 * k + 2] = m[2].a[k];
     }
 }
 

@@ -434,10 +434,21 @@ SSR_INLINE int hiz_level_count(int width, int height) {
 #define SSR_CONE_TAN 0.65f
 
 #if SSR_CONE
-/* Bilinear lookup of level l of the colour pyramid at continuous pixel hp. */
-SSR_INLINE float3 ssr_mips_bilinear(__global const float *mips, int width, int height, int l, float2 hp) {
+/* Texel j of level 0 of the colour pyramid: the pixel's lit colour, NaN -> 0 and Inf ->
+ * +-65504 (hiz.cl's mips_texel: the pyramid does not store level 0). */
+SSR_INLINE float3 ssr_color_texel(__global const ushort *col, int npix, int j) {
+    float3 c = (float3)(ssr_half_to_float((uint)col[j]), ssr_half_to_float((uint)col[npix + j]),
+                        ssr_half_to_float((uint)col[2 * npix + j]));
+    c = c != c ? (float3)(0.0f) : c; /* selects, not isnan and clamp: PyPI's PoCL calls those */
+    return c < -65504.0f ? (float3)(-65504.0f) : c > 65504.0f ? (float3)(65504.0f) : c;
+}
+
+/* Bilinear lookup of level l of the colour pyramid at continuous pixel hp: level 0 from the
+ * colour itself (col), the others from mips, which starts at level 1 (pyramid_levels(W, H, 1)). */
+SSR_INLINE float3 ssr_mips_bilinear(__global const float *mips, __global const ushort *col, int width,
+                                    int height, int l, float2 hp) {
     int off = 0;
-    for (int k = 0; k < l; ++k) off += hiz_cells(width, k) * hiz_cells(height, k);
+    for (int k = 1; k < l; ++k) off += hiz_cells(width, k) * hiz_cells(height, k);
     const int lw = hiz_cells(width, l), lh = hiz_cells(height, l);
     const float sc = 1.0f / (float)(1 << l);
     float u = hp.x * sc - 0.5f, v = hp.y * sc - 0.5f;
@@ -446,9 +457,20 @@ SSR_INLINE float3 ssr_mips_bilinear(__global const float *mips, int width, int h
     int x0 = (int)u, y0 = (int)v;
     int x1 = min(x0 + 1, lw - 1), y1 = min(y0 + 1, lh - 1);
     float fx = u - (float)x0, fy = v - (float)y0;
-    __global const float *m = mips + 3 * off;
-    float3 a = vload3(y0 * lw + x0, m), b = vload3(y0 * lw + x1, m);
-    float3 c = vload3(y1 * lw + x0, m), d = vload3(y1 * lw + x1, m);
+    float3 a, b, c, d;
+    if (l == 0) {
+        const int npix = width * height;
+        a = ssr_color_texel(col, npix, y0 * lw + x0);
+        b = ssr_color_texel(col, npix, y0 * lw + x1);
+        c = ssr_color_texel(col, npix, y1 * lw + x0);
+        d = ssr_color_texel(col, npix, y1 * lw + x1);
+    } else {
+        __global const float *m = mips + 3 * off;
+        a = vload3(y0 * lw + x0, m);
+        b = vload3(y0 * lw + x1, m);
+        c = vload3(y1 * lw + x0, m);
+        d = vload3(y1 * lw + x1, m);
+    }
     return mix(mix(a, b, fx), mix(c, d, fx), fy);
 }
 #endif
@@ -513,7 +535,8 @@ SSR_INLINE float3 ssr_reshade(__constant const Camera *cam, int npix, int j, flo
  * pyramid read trilinearly at the level of the footprint's diameter, when it is wider than a
  * pixel (returns 1, *c set); else 0 (a NaN diameter too): the mirror lookup. */
 SSR_INLINE int ssr_hit_cone(__constant const Camera *cam, int width, int height, float2 hp, float rough,
-                            float t_hit, float depth_hit, __global const float *mips, float3 *c) {
+                            float t_hit, float depth_hit, __global const float *mips,
+                            __global const ushort *col, float3 *c) {
     const float a = rough * rough;
     const float diam = 2.0f * SSR_CONE_TAN * a * t_hit * SSR_SY(cam) / depth_hit; /* pixels */
     if (!(diam > 1.0f)) return 0;
@@ -521,8 +544,8 @@ SSR_INLINE int ssr_hit_cone(__constant const Camera *cam, int width, int height,
     float lev = fmin(log2(diam), (float)top);
     int l0 = (int)lev;
     int l1 = min(l0 + 1, top);
-    *c = mix(ssr_mips_bilinear(mips, width, height, l0, hp), ssr_mips_bilinear(mips, width, height, l1, hp),
-             lev - (float)l0);
+    *c = mix(ssr_mips_bilinear(mips, col, width, height, l0, hp),
+             ssr_mips_bilinear(mips, col, width, height, l1, hp), lev - (float)l0);
     return 1;
 }
 #endif
@@ -535,7 +558,7 @@ SSR_INLINE float3 ssr_hit_base(__constant const Camera *cam, int width, int heig
     const int j = (int)hp.y * width + (int)hp.x;
 #if SSR_CONE
     float3 c;
-    if (ssr_hit_cone(cam, width, height, hp, rough, t_hit, depth[j], mips, &c)) return c;
+    if (ssr_hit_cone(cam, width, height, hp, rough, t_hit, depth[j], mips, col, &c)) return c;
 #endif
     return (float3)(ssr_half_to_float((uint)col[j]), ssr_half_to_float((uint)col[npix + j]),
                     ssr_half_to_float((uint)col[2 * npix + j]));
@@ -554,7 +577,7 @@ SSR_INLINE ushort3 ssr_hit_color(__constant const Camera *cam, int width, int he
 #else
 #if SSR_CONE
     float3 c;
-    if (ssr_hit_cone(cam, width, height, hp, rough, t_hit, depth[j], mips, &c)) {
+    if (ssr_hit_cone(cam, width, height, hp, rough, t_hit, depth[j], mips, col, &c)) {
         c = fmin(fmax(c + (float3)(0.0f), 0.0f), 65504.0f); /* -0 -> +0, NaN -> 0 */
         return (ushort3)(ssr_float_to_half(c.x), ssr_float_to_half(c.y), ssr_float_to_half(c.z));
     }

@@ -88,8 +88,8 @@ SSR_PARAMS = (
 )
 SSR_KERNELS = (("linear", 8), ("linear", 1), ("dda", 1), ("hiz", 1))
 PASSES = ("gbuffer", "lighting", "pack", "compact", "hiz", "ssr", "merge", "reference")
-UNINIT_TARGETS = ("gbuffer", "lighting", "pack", "compact", "hiz", "merge", "reference", "ssr_linear8", "ssr_hiz8",
-                  "ssr_linear", "ssr_dda", "ssr_hiz")
+UNINIT_TARGETS = ("gbuffer", "lighting", "pack", "compact", "hiz", "mips", "merge", "reference", "ssr_linear8",
+                  "ssr_hiz8", "ssr_linear", "ssr_dda", "ssr_hiz")
 # The build of every kernel under the uninitialized-value plugin. -cl-opt-disable: an optimised
 # build folds an uninitialised read into a constant and the plugin reports nothing (the
 # injected kernel, tests/oclgrind_inject.cl, gives 0 reports without it). -DSH_INLINE=inline:

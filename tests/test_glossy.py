@@ -11,7 +11,7 @@ import numpy as np
 import pyopencl as cl
 import pytest
 
-from ssr_cl.graph.images import IMAGES, hiz_levels
+from ssr_cl.graph.images import IMAGES, hiz_levels, pyramid_levels
 from ssr_cl.passes.base import PassContext, allocate
 from ssr_cl.passes.hiz import MipsPass, color_mips_reference
 from ssr_cl.renderer import SingleDeviceRenderer
@@ -85,26 +85,43 @@ def test_reference_spp_is_validated():
             RenderSettings(reference=True, reference_spp=bad)
 
 
-@pytest.mark.parametrize("lanes", [1, 8], ids=["mips_base", "mips_base8"])
-def test_color_pyramid_matches_numpy(cl_env, lanes):
-    """Both base kernels (17 leaves mips_base8 a partial group of lanes) and every level."""
+@pytest.mark.parametrize("lanes", [1, 8], ids=["mips_level1", "mips_level1_8"])
+@pytest.mark.parametrize("size", [(17, 5), (32, 24), (3, 1), (1, 3), (1, 1)])
+def test_color_pyramid_matches_numpy(cl_env, size, lanes):
+    """Every stored level (1 and up: level 0 is ssr_color itself), odd sizes, single rows and
+    columns and a 1 x 1 image (nothing stored) included, with Inf and NaN texels."""
+    w, h = size
     rng = np.random.default_rng(3)
-    for w, h in ((17, 5), (32, 24)):
-        col = rng.normal(0.5, 0.4, (3, h, w)).astype(np.float16)
-        col[0, 0, 0], col[1, 1, 1], col[2, 2, 2] = np.inf, np.nan, -np.inf
-        p = MipsPass(lanes)
-        ctx = PassContext(cl_env.queue, cl_env.programs, w, h, None)
-        images = allocate(cl_env.context, p.inputs + p.outputs, w, h)
-        cl.enqueue_copy(cl_env.queue, images["ssr_color"], col)
-        p.run(ctx, images).wait()
-        flat = IMAGES["ssr_color_mips"].empty(w, h)
-        cl.enqueue_copy(cl_env.queue, flat, images["ssr_color_mips"])
-        got = [np.moveaxis(flat.reshape(-1, 3)[o:o + a * b].reshape(b, a, 3), -1, 0)
-               for a, b, o in hiz_levels(w, h)]
-        ref = color_mips_reference(col)
-        assert len(got) == len(ref)
-        for g, r in zip(got, ref):
-            np.testing.assert_allclose(g, r, rtol=1e-5, atol=1e-3)  # float32 sums of 65504s
+    col = rng.normal(0.5, 0.4, (3, h, w)).astype(np.float16)
+    col.reshape(3, -1)[0, 0] = np.inf
+    col.reshape(3, -1)[1, -1] = np.nan
+    col.reshape(3, -1)[2, (w * h) // 2] = -np.inf
+    flat = _color_pyramid(cl_env, col, lanes)
+    stored = pyramid_levels(w, h, 1)
+    got = [np.moveaxis(flat.reshape(-1, 3)[o:o + a * b].reshape(b, a, 3), -1, 0) for a, b, o in stored]
+    ref = color_mips_reference(col)
+    assert len(got) == len(ref) - 1 == len(hiz_levels(w, h)) - 1
+    for g, r in zip(got, ref[1:]):
+        np.testing.assert_allclose(g, r, rtol=1e-5, atol=1e-3)  # float32 sums of 65504s
+    if size == (1, 1):
+        assert flat.size == 3  # the port's one placeholder cell
+    else:  # both level-1 kernels and the reductions after them agree bit for bit, also on
+        # magnitudes over 29 octaves (where a float32 sum of four depends on its order)
+        np.testing.assert_array_equal(flat, _color_pyramid(cl_env, col, 9 - lanes))
+        wide = (rng.choice([-1.0, 1.0], col.shape) * 2.0 ** rng.uniform(-14, 15, col.shape)).astype(np.float16)
+        np.testing.assert_array_equal(_color_pyramid(cl_env, wide, lanes), _color_pyramid(cl_env, wide, 9 - lanes))
+
+
+def _color_pyramid(env, col, lanes):
+    h, w = col.shape[1:]
+    p = MipsPass(lanes)
+    ctx = PassContext(env.queue, env.programs, w, h, None)
+    images = allocate(env.context, p.inputs + p.outputs, w, h)
+    cl.enqueue_copy(env.queue, images["ssr_color"], col)
+    p.run(ctx, images).wait()
+    flat = IMAGES["ssr_color_mips"].empty(w, h)
+    cl.enqueue_copy(env.queue, flat, images["ssr_color_mips"])
+    return flat
 
 
 def test_cone_tracing_changes_only_glossy_pixels_and_moves_them_to_the_glossy_reference(device):

@@ -60,7 +60,7 @@ REPORT = re.compile(
     re.IGNORECASE,
 )
 
-UNINIT_TARGETS = ("gbuffer", "lighting", "pack", "compact", "hiz", "merge", "reference", "ssr_linear8",
+UNINIT_TARGETS = ("gbuffer", "lighting", "pack", "compact", "hiz", "mips", "merge", "reference", "ssr_linear8",
                   "ssr_linear", "ssr_dda", "ssr_hiz", "ssr_hiz8")
 
 pytestmark = pytest.mark.skipif(

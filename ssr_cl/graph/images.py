@@ -40,6 +40,7 @@ class Port:
     fill: Any = None  # the destination's value outside the copied part
     record: bool = False  # read to the host after its producer; never copied as an image
     pyramid: bool = False  # ``channels`` values a cell of every level of a 2x2 pyramid (hiz_levels)
+    pyramid_from: int = 0  # the first level stored (``pyramid_levels``): the levels below are read elsewhere
 
     def shape(self, width: int, height: int) -> tuple[int, ...]:
         if self.elements is not None:
@@ -47,7 +48,8 @@ class Port:
         if self.per_segment:
             return (self.channels * height * (-(-width // 8)),)
         if self.pyramid:
-            return (self.channels * sum(w * h for w, h, _ in hiz_levels(width, height)),)
+            cells = sum(w * h for w, h, _ in pyramid_levels(width, height, self.pyramid_from))
+            return (self.channels * max(cells, 1),)  # a 1 x 1 image's colour pyramid is empty: one cell
         return (height, width) if self.channels == 1 else (self.channels, height, width)
 
     def nbytes(self, width: int, height: int) -> int:
@@ -61,7 +63,8 @@ class Port:
     @property
     def layout(self) -> tuple:
         """What producer and consumer must agree on: channels, element type, size rule."""
-        return (self.channels, np.dtype(self.dtype).str, self.per_segment, self.elements, self.pyramid)
+        return (self.channels, np.dtype(self.dtype).str, self.per_segment, self.elements, self.pyramid,
+                self.pyramid_from)
 
     def describe_layout(self) -> str:
         size = (f"{self.elements} elements" if self.elements is not None
@@ -84,6 +87,15 @@ def hiz_levels(width: int, height: int) -> tuple[tuple[int, int, int], ...]:
             return tuple(levels)
         off += w * h
         w, h = -(-w // 2), -(-h // 2)
+
+
+def pyramid_levels(width: int, height: int, first: int = 0) -> tuple[tuple[int, int, int], ...]:
+    """``hiz_levels`` from level ``first`` on, offsets counted from that level's start: the
+    layout of a pyramid that does not store its lowest levels (the colour pyramid reads its
+    level 0 from ``ssr_color`` itself). Empty when the pyramid has no level ``first``."""
+    levels = hiz_levels(width, height)[first:]
+    base = levels[0][2] if levels else 0
+    return tuple((w, h, off - base) for w, h, off in levels)
 
 
 def _table(*ports: Port) -> dict[str, Port]:
@@ -131,8 +143,8 @@ IMAGES: dict[str, Port] = _table(
     # hiz: the min-max depth pyramid of the hiz method, built on the SSR device
     Port("ssr_hiz", 2, f32, "min-max depth pyramid: (lowest, highest) depth a cell, level 0 the "
          "depth range of each pixel's tangent plane", producer="hiz", pyramid=True),
-    Port("ssr_color_mips", 3, f32, "colour pyramid: the lit colour, each level the mean of 2x2 cells "
-         "below it (cone-traced glossy reflections)", producer="mips", pyramid=True),
+    Port("ssr_color_mips", 3, f32, "colour pyramid from level 1: the mean of 2x2 cells below (level 0 "
+         "is ssr_color itself; cone-traced glossy reflections)", producer="mips", pyramid=True, pyramid_from=1),
     # SSR (and its debug outputs); outside the reflective rows nothing was marched
     Port("ssr", 4, f16, "reflected radiance rgb, confidence in [0, 1]", producer="ssr", crossing="rows",
          fill=np.uint16(0)),

@@ -6,7 +6,8 @@ pass receives anyway (``ssr_depth``, ``ssr_normal``), so the copy between the de
 grow. Level 0 holds the depth range of each pixel's tangent plane inside the pixel (so that a
 surface seen at a grazing angle has no gaps between its pixel centres); each next level the
 lowest and highest depth of 2 x 2 cells below it (``ssr_cl.graph.images.hiz_levels`` gives the
-sizes). One launch a level: about 1.33 x the pixels of work in all.
+sizes). One launch a level: about 1.33 x the pixels of work in all. The colour pyramid starts
+at level 1 (``pyramid_levels(W, H, 1)``): its level 0 is ``ssr_color`` itself.
 
 :func:`pyramid_reference` is the numpy mirror of both kernels (tests).
 """
@@ -16,7 +17,7 @@ from __future__ import annotations
 import numpy as np
 import pyopencl as cl
 
-from ssr_cl.graph.images import hiz_levels, ports
+from ssr_cl.graph.images import hiz_levels, ports, pyramid_levels
 from ssr_cl.passes.base import EventChain, PassContext, global_size, launch
 from ssr_cl.passes.pack import oct_decode
 
@@ -41,12 +42,13 @@ def _launch_base(ctx: PassContext, file: str, kernel: str, lanes, args, wait_for
                                       wait_for=list(wait_for) if wait_for else None)
 
 
-def reduce_levels(ctx: PassContext, kernel: cl.Kernel, pyramid: cl.Buffer, event: cl.Event) -> list:
-    """Level after level of a pyramid (``hiz_levels``), each from the one below by ``kernel``
-    (``hiz_reduce`` or ``mips_reduce``: source and destination sizes and offsets, the buffer),
-    in order after ``event``; ``event`` and every level's event, in order."""
+def reduce_levels(ctx: PassContext, kernel: cl.Kernel, pyramid: cl.Buffer, event: cl.Event, first: int = 0) -> list:
+    """Level after level of a pyramid stored from level ``first`` (``pyramid_levels``), each
+    from the one below by ``kernel`` (``hiz_reduce`` or ``mips_reduce``: source and destination
+    sizes and offsets, the buffer), in order after ``event``, which wrote level ``first``;
+    ``event`` and every level's event, in order."""
     events = [event]
-    levels = hiz_levels(ctx.width, ctx.height)
+    levels = pyramid_levels(ctx.width, ctx.height, first)
     for (sw, sh, so), (dw, dh, do) in zip(levels, levels[1:]):
         kernel.set_args(np.int32(sw), np.int32(sh), np.int32(so), np.int32(dw), np.int32(dh),
                         np.int32(do), pyramid)
@@ -81,16 +83,19 @@ class HizPass:
 
 class MipsPass:
     """The colour pyramid of cone-traced glossy reflections (kernels/hiz.cl ``mips_*``), built
-    from ``ssr_color`` where the march runs; ``SsrPass(cone=True)`` reads it."""
+    from ``ssr_color`` where the march runs; ``SsrPass(cone=True)`` reads it. It stores levels
+    1 and up (``pyramid_levels(W, H, 1)``): level 0 would be a float copy of ``ssr_color``,
+    which the cone reads directly (11 MB less written and read back at 1280x720)."""
 
     name = "mips"
     kernel_file = "hiz"
     inputs = ports("ssr_color")
     outputs = ports("ssr_color_mips")
+    FIRST = 1  # the first level stored (the port's pyramid_from)
 
     def __init__(self, lanes: int | None = None):
-        """``lanes``: pixels a work-item of the base level's kernel, 1 (``mips_base``) or 8
-        (``mips_base8``); None: 8 on CPU devices, 1 on others."""
+        """``lanes``: 1 (``mips_level1``, a cell a work-item) or 8 (``mips_level1_8``, the 4
+        cells over 8 x 2 pixels); None: 8 on CPU devices, 1 on others."""
         self.lanes = _check_lanes(lanes)
         self.chain = EventChain()
 
@@ -99,10 +104,20 @@ class MipsPass:
 
     def run(self, ctx: PassContext, images, wait_for=None) -> cl.Event:
         mips = images["ssr_color_mips"]
-        args = [np.int32(ctx.width), np.int32(ctx.height), images["ssr_color"], mips]
-        event = _launch_base(ctx, self.kernel_file, "mips_base", self.lanes, args, wait_for)
+        levels = pyramid_levels(ctx.width, ctx.height, self.FIRST)
+        if not levels:  # a 1 x 1 image: level 0 is all there is; the placeholder cell is zeros
+            return cl.enqueue_fill_buffer(ctx.queue, mips, np.float32(0.0), 0, mips.size,
+                                          wait_for=list(wait_for) if wait_for else None)
+        w1, h1, _ = levels[0]
+        lanes = self.lanes or (8 if ctx.queue.device.type & cl.device_type.CPU else 1)
+        kernel = ctx.programs.kernel(self.kernel_file, "mips_level1" if lanes == 1 else "mips_level1_8")
+        kernel.set_args(np.int32(ctx.width), np.int32(ctx.height), np.int32(w1), np.int32(h1),
+                        images["ssr_color"], mips)
+        size = (w1, h1) if lanes == 1 else (-(-ctx.width // 8), h1)
+        event = cl.enqueue_nd_range_kernel(ctx.queue, kernel, global_size(*size, ctx.local), ctx.local,
+                                           wait_for=list(wait_for) if wait_for else None)
         return self.chain.record(reduce_levels(ctx, ctx.programs.kernel(self.kernel_file, "mips_reduce"),
-                                               mips, event))
+                                               mips, event, self.FIRST))
 
 
 def color_mips_reference(ssr_color) -> list[np.ndarray]:
