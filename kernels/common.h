@@ -96,4 +96,12 @@ inline float luminance(float3 c) { return 0.2126f * c.x + 0.7152f * c.y + 0.0722
 /* A finite float or `fallback`: keeps NaN and Inf of bad inputs out of outputs. */
 inline float finite_or(float v, float fallback) { return isfinite(v) ? v : fallback; }
 
+/* A colour as the SSR pass shows it from a half plane: NaN -> 0 first (clamp of NaN is not
+ * defined), then Inf -> +-65504; selects, not isnan and clamp (PyPI's PoCL calls those out of
+ * line). The colour pyramid's level 0 (hiz.cl mips_*, ssr.cl ssr_color_texel). */
+inline float3 colour_half_range(float3 c) {
+    c = c != c ? (float3)(0.0f) : c;
+    return c < -65504.0f ? (float3)(-65504.0f) : c > 65504.0f ? (float3)(65504.0f) : c;
+}
+
 #endif

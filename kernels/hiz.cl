@@ -138,12 +138,16 @@ __kernel void hiz_reduce(const int src_w, const int src_h, const int src_off, co
  * ssr_color (half; Inf clamped to +-65504 and NaN to 0, as the mirror lookup does), so it is
  * not copied. Each level is the mean of the (up to) 2x2 cells below it. */
 
-/* One pixel of ssr_color as level 0 of the pyramid: NaN -> 0 first (clamp of NaN is not
- * defined), then Inf -> +-65504. */
+/* One pixel of ssr_color as level 0 of the pyramid (colour_half_range of common.h). */
 inline float3 mips_texel(__global const half *ssr_color, int npix, int j) {
-    float3 c = (float3)(vload_half(j, ssr_color), vload_half(npix + j, ssr_color), vload_half(2 * npix + j, ssr_color));
-    c = isnan(c) ? (float3)(0.0f) : c;
-    return clamp(c, -65504.0f, 65504.0f);
+    return colour_half_range((float3)(vload_half(j, ssr_color), vload_half(npix + j, ssr_color),
+                                      vload_half(2 * npix + j, ssr_color)));
+}
+
+/* colour_half_range over 8 lanes. */
+LANES_INLINE float8 mips_half_range8(float8 v) {
+    v = v == v ? v : 0.0f;
+    return v < -65504.0f ? -65504.0f : v > 65504.0f ? 65504.0f : v;
 }
 
 /* Level 1 (dst_w x dst_h cells at offset 0) straight from ssr_color: mips_reduce's sum of the
@@ -176,12 +180,10 @@ __kernel void mips_level1_8(const int width, const int height, const int dst_w, 
         float a[4];
     } m[3];
     for (int ch = 0; ch < 3; ++ch) {
-        float8 r0 = lanes_half_to_float(convert_uint8(LANES_LOAD(ushort8, ssr_color + ch * npix + ya, nl)));
-        float8 r1 = lanes_half_to_float(convert_uint8(LANES_LOAD(ushort8, ssr_color + ch * npix + yb, nl)));
-        r0 = r0 == r0 ? r0 : 0.0f; /* mips_texel: NaN -> 0, then Inf -> +-65504 */
-        r0 = r0 < -65504.0f ? -65504.0f : r0 > 65504.0f ? 65504.0f : r0;
-        r1 = r1 == r1 ? r1 : 0.0f;
-        r1 = r1 < -65504.0f ? -65504.0f : r1 > 65504.0f ? 65504.0f : r1;
+        const float8 r0 = mips_half_range8(
+            lanes_half_to_float(convert_uint8(LANES_LOAD(ushort8, ssr_color + ch * npix + ya, nl))));
+        const float8 r1 = mips_half_range8(
+            lanes_half_to_float(convert_uint8(LANES_LOAD(ushort8, ssr_color + ch * npix + yb, nl))));
         const float4 s = r0.even + (odd_in ? r0.odd : r0.even) + r1.even + (odd_in ? r1.odd : r1.even);
         m[ch].v = 0.25f * s;
     }

@@ -434,13 +434,11 @@ SSR_INLINE int hiz_level_count(int width, int height) {
 #define SSR_CONE_TAN 0.65f
 
 #if SSR_CONE
-/* Texel j of level 0 of the colour pyramid: the pixel's lit colour, NaN -> 0 and Inf ->
- * +-65504 (hiz.cl's mips_texel: the pyramid does not store level 0). */
+/* Texel j of level 0 of the colour pyramid: the pixel's lit colour (colour_half_range, as
+ * hiz.cl's mips_texel: the pyramid does not store level 0). */
 SSR_INLINE float3 ssr_color_texel(__global const ushort *col, int npix, int j) {
-    float3 c = (float3)(ssr_half_to_float((uint)col[j]), ssr_half_to_float((uint)col[npix + j]),
-                        ssr_half_to_float((uint)col[2 * npix + j]));
-    c = c != c ? (float3)(0.0f) : c; /* selects, not isnan and clamp: PyPI's PoCL calls those */
-    return c < -65504.0f ? (float3)(-65504.0f) : c > 65504.0f ? (float3)(65504.0f) : c;
+    return colour_half_range((float3)(ssr_half_to_float((uint)col[j]), ssr_half_to_float((uint)col[npix + j]),
+                                      ssr_half_to_float((uint)col[2 * npix + j])));
 }
 
 /* Bilinear lookup of level l of the colour pyramid at continuous pixel hp: level 0 from the
