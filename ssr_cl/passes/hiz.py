@@ -91,7 +91,7 @@ class MipsPass:
     kernel_file = "hiz"
     inputs = ports("ssr_color")
     outputs = ports("ssr_color_mips")
-    FIRST = 1  # the first level stored (the port's pyramid_from)
+    FIRST = outputs[0].pyramid_from  # the first level stored (1: level 0 is ssr_color)
 
     def __init__(self, lanes: int | None = None):
         """``lanes``: 1 (``mips_level1``, a cell a work-item) or 8 (``mips_level1_8``, the 4
