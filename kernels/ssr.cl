@@ -1304,164 +1304,209 @@ SSR_INLINE int ssr_any8(int8 m) {
     return (b.x | b.y) != 0;
 }
 
-__kernel void ssr_hiz8(SSR_KERNEL_ARGS, __global const float *ssr_hiz SSR_RESHADE_ARGS) {
-    SSR_SEGMENT_OF_ITEM(x0, y);
-    if (x0 >= width || y >= height) return;
+/* One bundle of ssr_hiz8: the 8 rays of a row segment (nl of its pixels in the image), from
+ * the set-up to the outputs. The lanes that do not march hold rays that reach no cell
+ * (p0 = 0, delta = 1, 1/w = 1), so the step's arithmetic stays finite on them. */
+typedef struct {
+    int x0, y, i0, nl, valid; /* valid: the segment exists (a work-item's last may not) */
+    SsrFloat8 o_x, o_y, o_z, r_x, r_y, r_z, n_x, n_y, n_z, n_p;
+    SsrFloat8 rp0x, rp0y, rdx, rdy, rk0, rdk, q0x, q0y, q0z, dqx, dqy, dqz, reps, ridx, ridy;
+    SsrInt8 clip;
+    int8 st; /* HIZ_RUNNING, or the final status of a lane that does not march */
+    float8 p0x, p0y, dx, dy, k0, dk, idx, idy, eps; /* the march's constants */
+    int8 status, steps, level, base;                /* its state (base: off[level], in lanes) */
+    float8 u;
+    float u_hit[8], behind[8], facing[8]; /* the level-0 hit of each lane */
+    float2 hps[8];
+} Hiz8Bundle;
+
+/* the ray of lane k of bundle b, for the scalar level-0 tests and finishes */
+#define HIZ_LANE_RAY(ray, b, k)                                                               \
+    do {                                                                                      \
+        (ray).o = (float3)((b)->o_x.a[k], (b)->o_y.a[k], (b)->o_z.a[k]);                      \
+        (ray).r = (float3)((b)->r_x.a[k], (b)->r_y.a[k], (b)->r_z.a[k]);                      \
+        (ray).plane = (float4)((b)->n_x.a[k], (b)->n_y.a[k], (b)->n_z.a[k], (b)->n_p.a[k]);   \
+        (ray).p0 = (float2)((b)->rp0x.a[k], (b)->rp0y.a[k]);                                  \
+        (ray).delta = (float2)((b)->rdx.a[k], (b)->rdy.a[k]);                                 \
+        (ray).q0 = (float3)((b)->q0x.a[k], (b)->q0y.a[k], (b)->q0z.a[k]);                     \
+        (ray).dq = (float3)((b)->dqx.a[k], (b)->dqy.a[k], (b)->dqz.a[k]);                     \
+        (ray).k0 = (b)->rk0.a[k];                                                             \
+        (ray).dk = (b)->rdk.a[k];                                                             \
+        (ray).eps = (b)->reps.a[k];                                                           \
+        (ray).idx = (b)->ridx.a[k];                                                           \
+        (ray).idy = (b)->ridy.a[k];                                                           \
+        (ray).clipped = (b)->clip.a[k];                                                       \
+    } while (0)
+
+/* The set-up of the segment at (x0, y), 8 rays at once (ssr_setup_lanes, hiz_ray_lanes:
+ * hiz_ray's arithmetic); 1 when some lane marches. */
+SSR_INLINE int hiz8_setup(Hiz8Bundle *b, int x0, int y, int valid, __constant const Camera *cam,
+                          int width, int height, int cap, float max_distance,
+                          float roughness_cutoff, float start_offset,
+                          __global const float *ssr_depth, __global const ushort *ssr_normal,
+                          __global const ushort *ssr_material) {
     const int npix = width * height;
-    const int nl = width - x0 < 8 ? width - x0 : 8; /* lanes in the image */
-
-    const int i0 = y * width + x0;
     const int8 lane = (int8)(0, 1, 2, 3, 4, 5, 6, 7);
-
-    /* ---- set-up, 8 rays at once (ssr_setup_lanes, hiz_ray_lanes: hiz_ray's arithmetic) */
+    b->valid = valid && x0 < width && y < height;
+    b->x0 = x0;
+    b->y = y;
+    b->i0 = y * width + x0;
+    b->nl = width - x0 < 8 ? width - x0 : 8;
+    b->st = b->status = (int8)(SSR_SKIPPED);
+    if (!b->valid) return 0;
+    const int nl = b->nl, i0 = b->i0;
     float8 d;
     uint8 hr, hx, hy;
     SSR_LOAD_SEGMENT8(d, hr, hx, hy);
     const float8 pxc = (float8)((float)x0) + (float8)(0.5f, 1.5f, 2.5f, 3.5f, 4.5f, 5.5f, 6.5f, 7.5f);
-    SsrFloat8 o_x, o_y, o_z, r_x, r_y, r_z, n_x, n_y, n_z, n_p;
     const int8 act = ssr_setup_lanes(cam, pxc, (float)y + 0.5f, d, ssr_half_to_float(hr),
                                      ssr_half_to_float(hx), ssr_half_to_float(hy), roughness_cutoff,
-                                     start_offset, &o_x.v, &o_y.v, &o_z.v, &r_x.v, &r_y.v, &r_z.v,
-                                     &n_x.v, &n_y.v, &n_z.v, &n_p.v);
-    const float8 d0 = -o_z.v;
+                                     start_offset, &b->o_x.v, &b->o_y.v, &b->o_z.v, &b->r_x.v,
+                                     &b->r_y.v, &b->r_z.v, &b->n_x.v, &b->n_y.v, &b->n_z.v, &b->n_p.v);
+    const float8 d0 = -b->o_z.v;
     const int8 inside = (d0 >= cam->near_plane) & (d0 <= cam->far_plane);
-    SsrInt8 st; /* HIZ_RUNNING, or the final status of a lane that does not march */
-    st.v = act ? (inside ? (int8)(HIZ_RUNNING) : (int8)(SSR_OFFSCREEN)) : (int8)(SSR_SKIPPED);
-    const int8 go = st.v == (int8)(HIZ_RUNNING);
-    const int full = nl == 8;
-    if (!ssr_any8(go)) { /* no ray starts here (outside a compacted run: a segment with no reflector) */
-        SSR_STORE_NONE8(st.v);
+    b->st = act ? (inside ? (int8)(HIZ_RUNNING) : (int8)(SSR_OFFSCREEN)) : (int8)(SSR_SKIPPED);
+    b->status = b->st;
+    const int8 go = b->st == (int8)(HIZ_RUNNING);
+    if (!ssr_any8(go)) return 0; /* no ray starts here (outside a compacted run: no reflector) */
+    b->clip.v = hiz_ray_lanes(cam, width, height, max_distance, b->o_x.v, b->o_y.v, b->o_z.v,
+                              b->r_x.v, b->r_y.v, b->r_z.v, &b->rp0x.v, &b->rp0y.v, &b->rdx.v,
+                              &b->rdy.v, &b->rk0.v, &b->rdk.v, &b->q0x.v, &b->q0y.v, &b->q0z.v,
+                              &b->dqx.v, &b->dqy.v, &b->dqz.v, &b->reps.v, &b->ridx.v, &b->ridy.v);
+    for (int k = 0; k < 8; ++k) {
+        b->u_hit[k] = b->behind[k] = 0.0f;
+        b->facing[k] = 1.0f;
+        b->hps[k] = (float2)(-1.0f);
+    }
+    b->p0x = go ? b->rp0x.v : 0.0f;
+    b->p0y = go ? b->rp0y.v : 0.0f;
+    b->dx = go ? b->rdx.v : 1.0f;
+    b->dy = go ? b->rdy.v : 1.0f;
+    b->k0 = go ? b->rk0.v : 1.0f;
+    b->dk = go ? b->rdk.v : 0.0f;
+    b->idx = go ? b->ridx.v : 1.0f;
+    b->idy = go ? b->ridy.v : 1.0f;
+    b->eps = go ? b->reps.v : 1.0f;
+    b->steps = go ? (int8)(cap) : (int8)(0);
+    b->level = b->base = (int8)(0);
+    b->u = (float8)(0.0f);
+    return 1;
+}
+
+/* Step s of a bundle's march: every running lane tests its cell, then goes down a level, moves
+ * on to the next cell (and up a level at its parent's boundary), or stops. 0 when no lane was
+ * running (nothing done). */
+SSR_INLINE int hiz8_step(Hiz8Bundle *b, int s, __constant const Camera *cam, int width, int height,
+                         int nlev, float th0, float thickness_depth, float self_hit,
+                         __global const float *ssr_hiz, __global const float *ssr_depth,
+                         __global const ushort *ssr_normal) {
+    int8 run = b->status == (int8)(HIZ_RUNNING);
+    if (!ssr_any8(run)) return 0;
+    const int npix = width * height;
+    const int8 lane = (int8)(0, 1, 2, 3, 4, 5, 6, 7);
+    const float8 p0x = b->p0x, p0y = b->p0y, dx = b->dx, dy = b->dy, k0 = b->k0, dk = b->dk;
+    const float8 idx = b->idx, idy = b->idy, eps = b->eps;
+    int8 status = b->status, steps = b->steps, level = b->level, base = b->base;
+    float8 u = b->u;
+    /* past the end of the ray */
+    const int8 over = run & (u > 1.0f);
+    status = over ? (b->clip.v ? (int8)(SSR_OFFSCREEN) : (int8)(SSR_MAX_DISTANCE)) : status;
+    steps = over ? (int8)(s - 1) : steps;
+    run &= ~over;
+    const float8 px = p0x + dx * u, py = p0y + dy * u;
+    const int8 on = (px >= 0.0f) & (px < (float)width) & (py >= 0.0f) & (py < (float)height);
+    const int8 left = run & ~on;
+    status = left ? (int8)(SSR_OFFSCREEN) : status;
+    steps = left ? (int8)(s) : steps;
+    run &= on;
+    b->status = status;
+    b->steps = steps;
+    if (!ssr_any8(run)) return 1;
+    const int8 ix = run ? SSR_TO_INT8(px) : (int8)(0), iy = run ? SSR_TO_INT8(py) : (int8)(0);
+    const int8 cx = ix >> level, cy = iy >> level;
+    const int8 isz = (int8)(1) << level;
+    const int8 cw = ((int8)(width) + isz - 1) >> level, ch = ((int8)(height) + isz - 1) >> level;
+    const float8 size = SSR_TO_FLOAT8(isz);
+    const int8 bx = dx > 0.0f ? cx + 1 : cx, by = dy > 0.0f ? cy + 1 : cy; /* exits */
+    float8 ux = (SSR_TO_FLOAT8(bx) * size - p0x) * idx;
+    float8 uy = (SSR_TO_FLOAT8(by) * size - p0y) * idy;
+    ux = dx != 0.0f ? ux : (float8)(INFINITY);
+    uy = dy != 0.0f ? uy : (float8)(INFINITY);
+    const float8 ue = ssr_max(ssr_min(ux, uy), u); /* where the ray leaves the cell */
+    const float8 ub = ssr_min(ue, (float8)(1.0f));
+    const float8 za = 1.0f / (k0 + dk * u), zb = 1.0f / (k0 + dk * ub);
+    const float8 zlo = ssr_min(za, zb), zhi = ssr_max(za, zb);
+    /* the cell's (lowest, highest): two gathers (lanes that do not run read cell 0) */
+    const int8 j = run ? 2 * (base + cy * cw + cx) : (int8)(0), j1 = j + 1;
+    float8 clo = (float8)(ssr_hiz[j.s0], ssr_hiz[j.s1], ssr_hiz[j.s2], ssr_hiz[j.s3], ssr_hiz[j.s4],
+                          ssr_hiz[j.s5], ssr_hiz[j.s6], ssr_hiz[j.s7]);
+    float8 chi = (float8)(ssr_hiz[j1.s0], ssr_hiz[j1.s1], ssr_hiz[j1.s2], ssr_hiz[j1.s3],
+                          ssr_hiz[j1.s4], ssr_hiz[j1.s5], ssr_hiz[j1.s6], ssr_hiz[j1.s7]);
+    clo = run ? clo : (float8)(INFINITY);
+    chi = run ? chi : (float8)(-INFINITY);
+    const int8 own = (level == 0) & (ix == (int8)(b->x0) + lane) & (iy == (int8)(b->y));
+    const int8 overlap = run & ~own & (zhi >= clo) & (zlo <= chi + (th0 + thickness_depth * chi));
+    const int8 down = overlap & (level > 0);
+    int8 hit = (int8)(0);
+    const int8 test0 = overlap & (level == 0);
+    if (ssr_any8(test0)) {
+        SsrInt8 t0, ixs, iys, h;
+        SsrFloat8 us, ubs, zas, zbs;
+        t0.v = test0; ixs.v = ix; iys.v = iy; us.v = u; ubs.v = ub; zas.v = za; zbs.v = zb;
+        for (int k = 0; k < 8; ++k) {
+            h.a[k] = 0;
+            if (!t0.a[k]) continue;
+            HizRay ray;
+            HIZ_LANE_RAY(ray, b, k);
+            if (hiz_level0(cam, &ray, ixs.a[k], iys.a[k], us.a[k], ubs.a[k], zas.a[k], zbs.a[k],
+                           width, npix, ssr_depth, ssr_normal, self_hit, th0, thickness_depth,
+                           &b->u_hit[k], &b->behind[k], &b->facing[k], &b->hps[k]))
+                h.a[k] = -1;
+        }
+        hit = h.v;
+    }
+    status = hit ? (int8)(SSR_HIT) : status;
+    steps = hit ? (int8)(s) : steps;
+    /* down a level: its cells are half the size; up: past this level's cells */
+    const int8 lm = down ? level - 1 : (int8)(0), hsz = isz >> 1;
+    base = down ? base - (((int8)(width) + hsz - 1) >> lm) * (((int8)(height) + hsz - 1) >> lm) : base;
+    level = down ? level - 1 : level;
+    const int8 on_ = run & ~down & ~hit; /* the lanes that move on to the next cell */
+    u = on_ ? ue + eps : u;
+    const int8 up = on_ & (level + 1 < nlev) & HIZ_PARENT_EDGE(ux <= uy ? bx : by);
+    b->base = up ? base + cw * ch : base;
+    b->level = up ? level + 1 : level;
+    b->u = u;
+    b->status = status;
+    b->steps = steps;
+    return 1;
+}
+
+/* The end of a bundle: the finish (verdict, confidence) and colour of its hits, lane by lane,
+ * and its outputs, 8 pixels at a time. */
+SSR_INLINE void hiz8_finish(const Hiz8Bundle *b, __constant const Camera *cam, int width, int height,
+                            float max_distance, float edge_fade, float distance_fade,
+                            __global const float *ssr_depth, __global const ushort *ssr_normal,
+                            __global const ushort *ssr_material, __global const ushort *ssr_color,
+                            __global ushort *ssr SSR_DEBUG_ARGS SSR_CONE_ARGS SSR_RESHADE_ARGS) {
+    if (!b->valid) return;
+    const int npix = width * height, i0 = b->i0, nl = b->nl, full = nl == 8;
+    const int8 go = b->st == (int8)(HIZ_RUNNING);
+    if (!ssr_any8(go)) {
+        SSR_STORE_NONE8(b->st);
         return;
     }
-    SsrFloat8 rp0x, rp0y, rdx, rdy, rk0, rdk, q0x, q0y, q0z, dqx, dqy, dqz, reps, ridx, ridy;
-    SsrInt8 clip;
-    clip.v = hiz_ray_lanes(cam, width, height, max_distance, o_x.v, o_y.v, o_z.v, r_x.v, r_y.v, r_z.v,
-                           &rp0x.v, &rp0y.v, &rdx.v, &rdy.v, &rk0.v, &rdk.v, &q0x.v, &q0y.v, &q0z.v,
-                           &dqx.v, &dqy.v, &dqz.v, &reps.v, &ridx.v, &ridy.v);
-    /* the ray of lane k, for the scalar level-0 tests and finishes */
-#define HIZ_LANE_RAY(ray, k)                                                                  \
-    do {                                                                                      \
-        (ray).o = (float3)(o_x.a[k], o_y.a[k], o_z.a[k]);                                     \
-        (ray).r = (float3)(r_x.a[k], r_y.a[k], r_z.a[k]);                                     \
-        (ray).plane = (float4)(n_x.a[k], n_y.a[k], n_z.a[k], n_p.a[k]);                       \
-        (ray).p0 = (float2)(rp0x.a[k], rp0y.a[k]);                                            \
-        (ray).delta = (float2)(rdx.a[k], rdy.a[k]);                                           \
-        (ray).q0 = (float3)(q0x.a[k], q0y.a[k], q0z.a[k]);                                    \
-        (ray).dq = (float3)(dqx.a[k], dqy.a[k], dqz.a[k]);                                    \
-        (ray).k0 = rk0.a[k];                                                                  \
-        (ray).dk = rdk.a[k];                                                                  \
-        (ray).eps = reps.a[k];                                                                \
-        (ray).idx = ridx.a[k];                                                                \
-        (ray).idy = ridy.a[k];                                                                \
-        (ray).clipped = clip.a[k];                                                            \
-    } while (0)
-    float u_hit[8], behind[8], facing[8];
-    float2 hps[8];
-    for (int k = 0; k < 8; ++k) {
-        u_hit[k] = behind[k] = 0.0f;
-        facing[k] = 1.0f;
-        hps[k] = (float2)(-1.0f);
-    }
-    const int nlev = hiz_level_count(width, height);
-    const int cap = min(max_steps, SSR_MAX_STEPS);
-    const float th0 = thickness;
-    int8 base = (int8)(0); /* off[level] of each lane, kept as the level moves (gathers in lanes) */
-    const float8 p0x = go ? rp0x.v : 0.0f, p0y = go ? rp0y.v : 0.0f;
-    const float8 dx = go ? rdx.v : 1.0f, dy = go ? rdy.v : 1.0f;
-    const float8 k0 = go ? rk0.v : 1.0f, dk = go ? rdk.v : 0.0f;
-    const float8 idx = go ? ridx.v : 1.0f, idy = go ? ridy.v : 1.0f, eps = go ? reps.v : 1.0f;
-    const int8 lane_x = (int8)(x0) + lane;
-    int8 status = st.v; /* HIZ_RUNNING while a lane marches */
-    int8 steps = status == (int8)(HIZ_RUNNING) ? (int8)(cap) : (int8)(0);
-    int8 level = (int8)(0);
-    float8 u = (float8)(0.0f);
-    for (int s = 1; s <= cap; ++s) {
-        int8 run = status == (int8)(HIZ_RUNNING);
-        if (!ssr_any8(run)) break;
-        /* past the end of the ray */
-        const int8 over = run & (u > 1.0f);
-        status = over ? (clip.v ? (int8)(SSR_OFFSCREEN) : (int8)(SSR_MAX_DISTANCE)) : status;
-        steps = over ? (int8)(s - 1) : steps;
-        run &= ~over;
-        const float8 px = p0x + dx * u, py = p0y + dy * u;
-        const int8 on = (px >= 0.0f) & (px < (float)width) & (py >= 0.0f) & (py < (float)height);
-        const int8 left = run & ~on;
-        status = left ? (int8)(SSR_OFFSCREEN) : status;
-        steps = left ? (int8)(s) : steps;
-        run &= on;
-        if (!ssr_any8(run)) continue;
-        const int8 ix = run ? SSR_TO_INT8(px) : (int8)(0), iy = run ? SSR_TO_INT8(py) : (int8)(0);
-        const int8 cx = ix >> level, cy = iy >> level;
-        const int8 isz = (int8)(1) << level;
-        const int8 cw = ((int8)(width) + isz - 1) >> level, ch = ((int8)(height) + isz - 1) >> level;
-        const float8 size = SSR_TO_FLOAT8(isz);
-        const int8 bx = dx > 0.0f ? cx + 1 : cx, by = dy > 0.0f ? cy + 1 : cy; /* exits */
-        float8 ux = (SSR_TO_FLOAT8(bx) * size - p0x) * idx;
-        float8 uy = (SSR_TO_FLOAT8(by) * size - p0y) * idy;
-        ux = dx != 0.0f ? ux : (float8)(INFINITY);
-        uy = dy != 0.0f ? uy : (float8)(INFINITY);
-        const float8 ue = ssr_max(ssr_min(ux, uy), u); /* where the ray leaves the cell */
-        const float8 ub = ssr_min(ue, (float8)(1.0f));
-        const float8 za = 1.0f / (k0 + dk * u), zb = 1.0f / (k0 + dk * ub);
-        const float8 zlo = ssr_min(za, zb), zhi = ssr_max(za, zb);
-        /* the cell's (lowest, highest): two gathers (lanes that do not run read cell 0) */
-        const int8 j = run ? 2 * (base + cy * cw + cx) : (int8)(0), j1 = j + 1;
-        float8 clo = (float8)(ssr_hiz[j.s0], ssr_hiz[j.s1], ssr_hiz[j.s2], ssr_hiz[j.s3], ssr_hiz[j.s4],
-                              ssr_hiz[j.s5], ssr_hiz[j.s6], ssr_hiz[j.s7]);
-        float8 chi = (float8)(ssr_hiz[j1.s0], ssr_hiz[j1.s1], ssr_hiz[j1.s2], ssr_hiz[j1.s3],
-                              ssr_hiz[j1.s4], ssr_hiz[j1.s5], ssr_hiz[j1.s6], ssr_hiz[j1.s7]);
-        clo = run ? clo : (float8)(INFINITY);
-        chi = run ? chi : (float8)(-INFINITY);
-        const int8 own = (level == 0) & (ix == lane_x) & (iy == (int8)(y));
-        const int8 overlap = run & ~own & (zhi >= clo) & (zlo <= chi + (th0 + thickness_depth * chi));
-        const int8 down = overlap & (level > 0);
-        int8 hit = (int8)(0);
-        const int8 test0 = overlap & (level == 0);
-        if (ssr_any8(test0)) {
-            SsrInt8 t0, ixs, iys, h;
-            SsrFloat8 us, ubs, zas, zbs;
-            t0.v = test0; ixs.v = ix; iys.v = iy; us.v = u; ubs.v = ub; zas.v = za; zbs.v = zb;
-            for (int k = 0; k < 8; ++k) {
-                h.a[k] = 0;
-                if (!t0.a[k]) continue;
-                HizRay ray;
-                HIZ_LANE_RAY(ray, k);
-                if (hiz_level0(cam, &ray, ixs.a[k], iys.a[k], us.a[k], ubs.a[k], zas.a[k],
-                                          zbs.a[k], width, npix, ssr_depth, ssr_normal, self_hit, th0,
-                                          thickness_depth, &u_hit[k], &behind[k], &facing[k], &hps[k]))
-                    h.a[k] = -1;
-            }
-            hit = h.v;
-        }
-        status = hit ? (int8)(SSR_HIT) : status;
-        steps = hit ? (int8)(s) : steps;
-        /* down a level: its cells are half the size; up: past this level's cells */
-        const int8 lm = down ? level - 1 : (int8)(0), hsz = isz >> 1;
-        base = down ? base - (((int8)(width) + hsz - 1) >> lm) * (((int8)(height) + hsz - 1) >> lm) : base;
-        level = down ? level - 1 : level;
-        const int8 on_ = run & ~down & ~hit; /* the lanes that move on to the next cell */
-        u = on_ ? ue + eps : u;
-        const int8 up = on_ & (level + 1 < nlev) & HIZ_PARENT_EDGE(ux <= uy ? bx : by);
-        base = up ? base + cw * ch : base;
-        level = up ? level + 1 : level;
-    }
-    status = status == (int8)(HIZ_RUNNING) ? (int8)(SSR_STEP_CAP) : status;
-
-    steps = go ? steps : (int8)(0);
-    status = go ? status : st.v; /* skipped, or the start left the frustum */
-
-    /* ---- hits, lane by lane: the finish (verdict, confidence) and the colour; the outputs
-     * are written 8 pixels at a time */
     SsrInt8 fs, fsteps;
-    fs.v = status;
-    fsteps.v = steps;
+    fs.v = b->status == (int8)(HIZ_RUNNING) ? (int8)(SSR_STEP_CAP) : b->status;
+    fs.v = go ? fs.v : b->st; /* skipped, or the start left the frustum */
+    fsteps.v = go ? b->steps : (int8)(0);
     SsrHalf8 cr, cg, cb, cf;
     cr.v = cg.v = cb.v = cf.v = (ushort8)(0);
 #if SSR_WRITE_DEBUG
     SsrFloat8 hx8, hy8;
     hx8.v = hy8.v = (float8)(-1.0f);
 #endif
-    if (ssr_any8(status == (int8)(SSR_HIT))) {
+    if (ssr_any8(fs.v == (int8)(SSR_HIT))) {
 #if SSR_RESHADE_LANES
         SsrReshade8 rh;
         rh.hit.v = rh.j.v = (int8)(0);
@@ -1471,26 +1516,26 @@ __kernel void ssr_hiz8(SSR_KERNEL_ARGS, __global const float *ssr_hiz SSR_RESHAD
             if (fs.a[k] != SSR_HIT) continue;
             const int i = i0 + k;
             HizRay ray;
-            HIZ_LANE_RAY(ray, k);
+            HIZ_LANE_RAY(ray, b, k);
             float t_hit, conf;
-            const int stat = hiz_finish(cam, &ray, width, height, npix, hps[k], u_hit[k], behind[k],
-                                        facing[k], max_distance, edge_fade, distance_fade, ssr_depth,
-                                        ssr_normal, &t_hit, &conf);
+            const int stat = hiz_finish(cam, &ray, width, height, npix, b->hps[k], b->u_hit[k],
+                                        b->behind[k], b->facing[k], max_distance, edge_fade,
+                                        distance_fade, ssr_depth, ssr_normal, &t_hit, &conf);
             fs.a[k] = stat;
             if (stat != SSR_HIT) continue;
 #if SSR_RESHADE_LANES
-            const float3 c = ssr_hit_base(cam, width, height, npix, hps[k],
+            const float3 c = ssr_hit_base(cam, width, height, npix, b->hps[k],
                                           ssr_half_to_float((uint)ssr_material[i]), t_hit, ssr_depth,
                                           ssr_color SSR_MIPS_ARG);
             rh.hit.a[k] = -1;
-            rh.j.a[k] = (int)hps[k].y * width + (int)hps[k].x;
+            rh.j.a[k] = (int)b->hps[k].y * width + (int)b->hps[k].x;
             rh.t.a[k] = t_hit;
             rh.br.a[k] = c.x;
             rh.bg.a[k] = c.y;
             rh.bb.a[k] = c.z;
 #else
             const float3 o = ray.o, r = ray.r;
-            const ushort3 c = ssr_hit_color(cam, width, height, npix, hps[k],
+            const ushort3 c = ssr_hit_color(cam, width, height, npix, b->hps[k],
                                             ssr_half_to_float((uint)ssr_material[i]), t_hit, ssr_depth,
                                             ssr_color SSR_MIPS_ARG SSR_RESHADE_ARG(o, r));
             cr.a[k] = c.x;
@@ -1499,17 +1544,105 @@ __kernel void ssr_hiz8(SSR_KERNEL_ARGS, __global const float *ssr_hiz SSR_RESHAD
 #endif
             cf.a[k] = ssr_float_to_half(conf);
 #if SSR_WRITE_DEBUG
-            hx8.a[k] = hps[k].x;
-            hy8.a[k] = hps[k].y;
+            hx8.a[k] = b->hps[k].x;
+            hy8.a[k] = b->hps[k].y;
 #endif
         }
 #if SSR_RESHADE_LANES
-        ssr_reshade8(cam, npix, &rh, o_x.v, o_y.v, o_z.v, r_x.v, r_y.v, r_z.v, lights, n_lights, ssr_f0,
-                     light_mask, ssr_normal, ssr_material, &cr, &cg, &cb);
+        ssr_reshade8(cam, npix, &rh, b->o_x.v, b->o_y.v, b->o_z.v, b->r_x.v, b->r_y.v, b->r_z.v,
+                     lights, n_lights, ssr_f0, light_mask, ssr_normal, ssr_material, &cr, &cg, &cb);
 #endif
     }
     SSR_STORE_OUT8(cr.v, cg.v, cb.v, cf.v, fs.v, fsteps.v, hx8.v, hy8.v);
-#undef HIZ_LANE_RAY
+}
+
+/* The segments of a work-item: HIZ_BUNDLES of them, stepped together so that one bundle's
+ * arithmetic runs while the other waits on its gathers (a step is a chain of dependent
+ * operations, a gather in its middle). Without compaction the 8 * HIZ_BUNDLES pixels from
+ * x = 8 * HIZ_BUNDLES * id0 of row id1; with it, the listed segments HIZ_BUNDLES * id0 on. */
+#ifndef HIZ_BUNDLES
+#define HIZ_BUNDLES 2
+#endif
+#if SSR_COMPACT
+#define HIZ_BUNDLE_ORIGIN(k, x0, y, valid)                                                    \
+    const int item_##k = HIZ_BUNDLES * (int)get_global_id(0) + (k);                           \
+    const int valid = item_##k < n_segments;                                                  \
+    const int seg_##k = valid ? ssr_segments[item_##k] : 0, spr_##k = (width + 7) / 8;        \
+    const int y = seg_##k / spr_##k, x0 = (seg_##k - y * spr_##k) * 8
+#else
+#define HIZ_BUNDLE_ORIGIN(k, x0, y, valid)                                                    \
+    const int x0 = 8 * (HIZ_BUNDLES * (int)get_global_id(0) + (k)), y = get_global_id(1);     \
+    const int valid = 1
+#endif
+
+#if SSR_WRITE_DEBUG
+#define SSR_DEBUG_NAMES , ssr_status, ssr_hit_px, ssr_steps
+#else
+#define SSR_DEBUG_NAMES
+#endif
+#if SSR_RESHADE
+#define SSR_RESHADE_NAMES , lights, n_lights, ssr_f0, light_mask
+#else
+#define SSR_RESHADE_NAMES
+#endif
+
+__kernel void ssr_hiz8(SSR_KERNEL_ARGS, __global const float *ssr_hiz SSR_RESHADE_ARGS) {
+    const int nlev = hiz_level_count(width, height);
+    const int cap = min(max_steps, SSR_MAX_STEPS);
+    Hiz8Bundle bun[HIZ_BUNDLES];
+    int marching = 0;
+#define HIZ_SETUP(k)                                                                          \
+    do {                                                                                      \
+        HIZ_BUNDLE_ORIGIN(k, x0, y, valid);                                                   \
+        marching |= hiz8_setup(&bun[k], x0, y, valid, cam, width, height, cap, max_distance,  \
+                               roughness_cutoff, start_offset, ssr_depth, ssr_normal,         \
+                               ssr_material);                                                 \
+    } while (0)
+#define HIZ_STEP(k)                                                                           \
+    hiz8_step(&bun[k], s, cam, width, height, nlev, thickness, thickness_depth, self_hit,     \
+              ssr_hiz, ssr_depth, ssr_normal)
+#define HIZ_FINISH(k)                                                                         \
+    hiz8_finish(&bun[k], cam, width, height, max_distance, edge_fade, distance_fade, ssr_depth, \
+                ssr_normal, ssr_material, ssr_color, ssr SSR_DEBUG_NAMES SSR_MIPS_ARG         \
+                SSR_RESHADE_NAMES)
+    HIZ_SETUP(0);
+#if HIZ_BUNDLES >= 2
+    HIZ_SETUP(1);
+#endif
+#if HIZ_BUNDLES >= 3
+    HIZ_SETUP(2);
+#endif
+#if HIZ_BUNDLES >= 4
+    HIZ_SETUP(3);
+#endif
+    if (marching) {
+        for (int s = 1; s <= cap; ++s) {
+            int m = HIZ_STEP(0);
+#if HIZ_BUNDLES >= 2
+            m |= HIZ_STEP(1);
+#endif
+#if HIZ_BUNDLES >= 3
+            m |= HIZ_STEP(2);
+#endif
+#if HIZ_BUNDLES >= 4
+            m |= HIZ_STEP(3);
+#endif
+            if (!m) break;
+        }
+    }
+    HIZ_FINISH(0);
+#if HIZ_BUNDLES >= 2
+    HIZ_FINISH(1);
+#endif
+#if HIZ_BUNDLES >= 3
+    HIZ_FINISH(2);
+#endif
+#if HIZ_BUNDLES >= 4
+    HIZ_FINISH(3);
+#endif
+#undef HIZ_SETUP
+#undef HIZ_STEP
+#undef HIZ_FINISH
 }
 
 #pragma OPENCL FP_CONTRACT OFF

@@ -42,6 +42,8 @@ class SsrMethod:
     reference       the name of its numpy march in ``ssr_reference`` (a method of ``_Frame``)
     pyramid         True when it marches through the min-max depth pyramid of the ``hiz`` pass
                     (built on the SSR device: the pass runs wherever the march runs)
+    vector_segments the 8-pixel segments a work-item of ``vector_kernel`` marches together
+                    (its ``-DHIZ_BUNDLES``)
     """
 
     name: str
@@ -54,6 +56,7 @@ class SsrMethod:
     reference: str = ""
     description: str = ""
     pyramid: bool = False
+    vector_segments: int = 1
 
 
 REGISTRY: dict[str, SsrMethod] = {
@@ -76,7 +79,7 @@ REGISTRY: dict[str, SsrMethod] = {
             converged={"step_length": 0.05, "stride": 1.0, "max_distance": INF, "max_steps": 4096},
             reference="pixels",  # the numpy mirror visits every pixel: the pyramid must not change it
             description="hierarchical traversal of a min-max depth pyramid (Hi-Z, Uludag 2014)",
-            pyramid=True,
+            pyramid=True, vector_segments=2,
         ),
     )
 }

@@ -21,13 +21,17 @@ def _single(device, scene, **kw):
     return next(SingleSchedule(scene, settings, _roles(device)).frames(1))[1]
 
 
-@pytest.mark.parametrize("method", ["linear", "dda", "hiz"])
-def test_compaction_changes_nothing_in_the_image(device, method):
-    scene = growing_mirror(3.0, 61, 37)  # odd sizes: partial segments at the row ends
+@pytest.mark.parametrize("method, side, segments", [
+    ("linear", 3.0, 53), ("dda", 3.0, 53), ("hiz", 3.0, 53),
+    ("hiz", 2.4, 34),  # ssr_hiz8 marches two listed segments a work-item: an odd and an even count
+])
+def test_compaction_changes_nothing_in_the_image(device, method, side, segments):
+    scene = growing_mirror(side, 61, 37)  # odd sizes: partial segments at the row ends
     params = SsrParams(step_length=0.05, max_distance=6.0, max_steps=256)
     on = _single(device, scene, ssr_method=method, ssr=params, compact=True)
     off = _single(device, scene, ssr_method=method, ssr=params, compact=False)
     assert "compact" in on.passes and "compact" not in off.passes
+    assert on.extra["ssr_region"]["segments"] == segments
     for key in ("ssr", "ssr_status", "ssr_hit_px", "ssr_steps", "beauty"):
         np.testing.assert_array_equal(on.images[key], off.images[key], err_msg=key)
     assert (on.images["ssr_status"] == STATUS_HIT).sum() > 10  # the boxes are seen in the mirror

@@ -104,6 +104,10 @@ class SsrPass:
             return 1
         return self.lanes
 
+    def segments_for(self, lanes: int) -> int:
+        """8-pixel segments a work-item of the kernel for ``lanes`` marches."""
+        return self.entry.vector_segments if lanes == 8 else 1
+
     def kernel_name_for(self, device) -> str:
         return self.entry.vector_kernel if self.lanes_for(device) == 8 else self.entry.kernel
 
@@ -127,6 +131,8 @@ class SsrPass:
 
     def defines(self, features, device=None) -> dict:
         d = {"SSR_WRITE_DEBUG": 1} if self.debug else {}
+        if self.entry.vector_segments > 1 and self.lanes_for(device) == 8:
+            d["HIZ_BUNDLES"] = self.entry.vector_segments
         if self.compact:
             d["SSR_COMPACT"] = 1
         if self.cone:
@@ -180,17 +186,17 @@ class SsrPass:
                      for p in self.outputs]
             if n_segments == 0:  # nothing reflects in this frame: no march at all
                 return cl.enqueue_marker(ctx.queue, wait_for=fills)
-            items = n_segments * (8 // lanes)
+            items = n_segments * 8 // lanes if lanes == 1 else -(-n_segments // self.segments_for(lanes))
             group = ctx.local[0] * ctx.local[1]
             kernel.set_args(*args)
             return cl.enqueue_nd_range_kernel(ctx.queue, kernel, (-(-items // group) * group, 1),
                                               (group, 1), wait_for=fills)
         if lanes == 1:
             return launch(kernel, ctx, args, wait_for)
-        kernel.set_args(*args)  # one work-item per 8 pixels of a row
+        kernel.set_args(*args)  # one work-item per segments_for(8) 8-pixel segments of a row
+        across = -(-ctx.width // (lanes * self.segments_for(lanes)))
         return cl.enqueue_nd_range_kernel(
-            ctx.queue, kernel, global_size(-(-ctx.width // lanes), ctx.height, ctx.local), ctx.local,
-            wait_for=waits)
+            ctx.queue, kernel, global_size(across, ctx.height, ctx.local), ctx.local, wait_for=waits)
 
     def _stand_in(self, context: cl.Context) -> cl.Buffer:
         if context not in self._no_segments:
