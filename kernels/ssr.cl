@@ -3,7 +3,7 @@
  * Three marches with one argument list (ssr_hiz adds its pyramid), two of them also over 8
  * pixels of a row a work-item for CPU devices, bit for bit the same results: ssr_linear8
  * (float8 lanes in the march loop) and ssr_hiz8 (8 rays stepped together, each on its own
- * pyramid level):
+ * pyramid level, two segments of 8 a work-item):
  *   ssr_linear  the paper's march: fixed steps of `step_length` metres in view space from the
  *               reconstructed position along R = reflect(V, N), at most
  *               min(ceil(max_distance / step_length), max_steps) steps, each sample projected

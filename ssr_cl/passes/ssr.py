@@ -26,9 +26,10 @@ float8 over 8 pixels of a row per work-item (PoCL does not vectorise loops acros
 measured ~2.5-2.7x faster than ``ssr_linear`` on both PoCL builds, ``python -m bench.ssr``),
 1 the scalar ``ssr_linear``; both give the same results bit for bit (kernels/ssr.cl builds
 with FP_CONTRACT OFF for that: contraction differs between scalar and vector code). For hiz,
-8 runs ``ssr_hiz8`` (8 rays stepped together, each on its own pyramid level; 1.5-1.7x faster
-than ``ssr_hiz`` at 1280x720), bit for bit the scalar kernel's results too (both with
-contraction on).
+8 runs ``ssr_hiz8`` (8 rays stepped together, each on its own pyramid level, and two such
+8-pixel segments a work-item, ``SsrMethod.vector_segments``; 1.5-1.7x faster than ``ssr_hiz``
+at 1280x720 with one segment, 0.8x that with two), bit for bit the scalar kernel's results too
+(both with contraction on).
 
 Parameters: an :class:`SsrParams`. ``run`` takes ``ctx.settings.ssr`` when the render settings
 carry one (an ``SsrParams``, or a mapping of its fields), else the ``params`` given to the
