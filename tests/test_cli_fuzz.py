@@ -20,7 +20,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 from test_scene_fuzz import FILES, mutated_scenes
@@ -116,9 +116,14 @@ def check(result) -> None:
     assert "Traceback" not in result.stderr, what
     lines = [line for line in result.stderr.splitlines()
              if line.strip() and not line.split("\r")[-1].startswith("frames:")]
-    assert len(lines) <= 1, what
+    # a scene may earn several warnings (no lights, and no reflective surface), each one line
+    # and said once; anything else is at most one line, the error of a failed run
+    warnings = [line for line in lines if line.startswith("ssr-cl: warning: ")]
+    others = [line for line in lines if not line.startswith("ssr-cl: warning: ")]
+    assert len(set(warnings)) == len(warnings), what
+    assert len(others) <= 1, what
     if result.returncode:
-        assert len(lines) == 1 and lines[0].startswith("ssr-cl: "), what
+        assert len(others) == 1 and others[0].startswith("ssr-cl: "), what
 
 
 FUZZ = dict(deadline=None, suppress_health_check=list(HealthCheck), database=None)
@@ -130,8 +135,18 @@ def test_random_flag_sets(argv, tmp_path_factory):
     check(run_cli(argv, tmp_path_factory.mktemp("flags")))
 
 
+# found by this test: two warnings (no lights; nothing reflects, so nothing crosses devices)
+NO_LIGHTS_NO_MIRROR = {
+    "objects": [{"mesh": "box", "material": "m", "translate": [0.0, 0.0, 0.0]}],
+    "materials": [{"name": "m", "roughness": 1.0, "occlusion": 0.0, "base_color": [0.0, 0.0, 0.0]},
+                  {"name": "mirror", "base_color": [0.0, 0.0, 0.0]}],
+    "camera": {"position": [0.0, 0.0, 1.0]},
+}
+
+
 @settings(max_examples=15, **FUZZ)
 @given(scene=mutated_scenes, mode=st.sampled_from(["single", "hybrid"]))
+@example(scene=NO_LIGHTS_NO_MIRROR, mode="hybrid")
 def test_broken_scenes(scene, mode, tmp_path_factory):
     folder = tmp_path_factory.mktemp("scene")
     for name in ("ok.glb", "ok.ply", "badindex.ply", "huge.glb"):
