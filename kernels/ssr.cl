@@ -1563,6 +1563,9 @@ SSR_INLINE void hiz8_finish(const Hiz8Bundle *b, __constant const Camera *cam, i
 #ifndef HIZ_BUNDLES
 #define HIZ_BUNDLES 2
 #endif
+#if HIZ_BUNDLES != 1 && HIZ_BUNDLES != 2
+#error "HIZ_BUNDLES is 1 or 2 (three and four measured no faster than two: docs/architecture.md)"
+#endif
 #if SSR_COMPACT
 #define HIZ_BUNDLE_ORIGIN(k, x0, y, valid)                                                    \
     const int item_##k = HIZ_BUNDLES * (int)get_global_id(0) + (k);                           \
@@ -1606,39 +1609,22 @@ __kernel void ssr_hiz8(SSR_KERNEL_ARGS, __global const float *ssr_hiz SSR_RESHAD
                 ssr_normal, ssr_material, ssr_color, ssr SSR_DEBUG_NAMES SSR_MIPS_ARG         \
                 SSR_RESHADE_NAMES)
     HIZ_SETUP(0);
-#if HIZ_BUNDLES >= 2
+#if HIZ_BUNDLES == 2
     HIZ_SETUP(1);
-#endif
-#if HIZ_BUNDLES >= 3
-    HIZ_SETUP(2);
-#endif
-#if HIZ_BUNDLES >= 4
-    HIZ_SETUP(3);
 #endif
     if (marching) {
         for (int s = 1; s <= cap; ++s) {
-            int m = HIZ_STEP(0);
-#if HIZ_BUNDLES >= 2
-            m |= HIZ_STEP(1);
+#if HIZ_BUNDLES == 2
+            const int m0 = HIZ_STEP(0), m1 = HIZ_STEP(1); /* both bundles' steps, then the test */
+            if (!(m0 | m1)) break;
+#else
+            if (!HIZ_STEP(0)) break;
 #endif
-#if HIZ_BUNDLES >= 3
-            m |= HIZ_STEP(2);
-#endif
-#if HIZ_BUNDLES >= 4
-            m |= HIZ_STEP(3);
-#endif
-            if (!m) break;
         }
     }
     HIZ_FINISH(0);
-#if HIZ_BUNDLES >= 2
+#if HIZ_BUNDLES == 2
     HIZ_FINISH(1);
-#endif
-#if HIZ_BUNDLES >= 3
-    HIZ_FINISH(2);
-#endif
-#if HIZ_BUNDLES >= 4
-    HIZ_FINISH(3);
 #endif
 #undef HIZ_SETUP
 #undef HIZ_STEP
