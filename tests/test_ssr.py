@@ -11,6 +11,7 @@ Images are 32x24: one reference march is ~0.2 s of Python.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from functools import lru_cache
 from types import SimpleNamespace
@@ -48,10 +49,14 @@ def make_camera(position=(0.0, 1.0, 3.0), look_at=(0.0, 0.6, 0.0), fov_y=50.0, w
     return CameraMatrices.from_camera(cam)
 
 
-def run_ssr(env, cam: CameraMatrices, packed, method="linear", params=None, settings=None, lanes=8):
+def run_ssr(env, cam: CameraMatrices, packed, method="linear", params=None, settings=None, lanes=8,
+            segments=None):
     """Run SsrPass(debug=True) on numpy inputs (after the HizPass for a method that marches
-    through the depth pyramid); returns its outputs as numpy arrays."""
+    through the depth pyramid); returns its outputs as numpy arrays. ``segments``: the 8-pixel
+    segments a work-item of the vector kernel, instead of the method's own."""
     p = SsrPass(method, params, debug=True, lanes=lanes)
+    if segments is not None:
+        p.entry = dataclasses.replace(p.entry, vector_segments=segments)
     W, H = cam.width, cam.height
     cbuf = cl.Buffer(env.context, MF.READ_ONLY | MF.COPY_HOST_PTR, hostbuf=cam.pack())
     ctx = PassContext(env.queue, env.programs, W, H, cbuf, None, settings)
@@ -240,6 +245,20 @@ def test_vector_hiz_matches_scalar(cl_env, params):
         for name in vec:
             assert np.array_equal(vec[name].view(np.uint8), one[name].view(np.uint8)), name
         assert (vec["ssr_status"] == STATUS_HIT).sum() > (hits if params.max_steps > 3 else 0)
+
+
+def test_hiz8_two_segments_a_work_item_change_nothing(cl_env):
+    """ssr_hiz8 steps two 8-pixel segments a work-item together (-DHIZ_BUNDLES=2, the hiz
+    entry's vector_segments); one a work-item gives the same bits. 37x23: 5 segments a row, so
+    the last work-item of each row has one segment in the image and one past it."""
+    cam = make_camera(width=37, height=23)
+    packed = pack_reference(**trace_gbuffer(cam, mirror_room()))
+    assert SsrPass("hiz").entry.vector_segments == 2
+    two = run_ssr(cl_env, cam, packed, "hiz", PARAM_SETS[0], lanes=8)
+    one = run_ssr(cl_env, cam, packed, "hiz", PARAM_SETS[0], lanes=8, segments=1)
+    for name in two:
+        assert np.array_equal(two[name].view(np.uint8), one[name].view(np.uint8)), name
+    assert (two["ssr_status"] == STATUS_HIT).sum() > 100
 
 
 def test_vector_linear_matches_scalar_on_garbage(cl_env):
