@@ -18,9 +18,10 @@
  *               tested at the centre only, a ray slips between the two (dotted misses); tested
  *               against its span, the surface is closed.
  *               Background (depth not in (0, inf)) is (+inf, -inf): empty, never overlapped.
- *   hiz_spans8  the same over 8 pixels of a row a work-item in float8 lanes, for CPU devices
- *               (PoCL does not vectorise across work-items); global size (ceil(W / 8), H).
- *               The normal is not normalised: rho is a ratio of two terms linear in it.
+ *   hiz_spans8  the same over 8 x 2 pixels a work-item in float8 lanes, for CPU devices
+ *               (PoCL does not vectorise across work-items), and level 1's 4 cells above
+ *               them; global size (ceil(W / 8), ceil(H / 2)). The normal is not normalised:
+ *               rho is a ratio of two terms linear in it.
  *   hiz_reduce  level l from level l - 1: min of the zlo and max of the zhi of the (up to) 2x2
  *               children that exist.
  *
@@ -70,13 +71,12 @@ __kernel void hiz_spans(__constant const Camera *cam, const int width, const int
     ssr_hiz[2 * i + 1] = hi;
 }
 
-__kernel void hiz_spans8(__constant const Camera *cam, const int width, const int height,
-                         __global const float *ssr_depth, __global const ushort *ssr_normal,
-                         __global float *ssr_hiz) {
-    const int x0 = 8 * get_global_id(0), y = get_global_id(1);
-    if (x0 >= width || y >= height) return;
-    const int npix = width * height, i0 = y * width + x0;
-    const int nl = width - x0 < 8 ? width - x0 : 8;
+/* The spans of the 8 pixels of row y from x0 (nl of them in the image) in float8 lanes:
+ * hiz_spans' arithmetic, lane by lane. */
+LANES_INLINE void hiz_span_lanes(__constant const Camera *cam, int width, int npix, int x0, int y,
+                                 int nl, __global const float *ssr_depth,
+                                 __global const ushort *ssr_normal, float8 *lo_out, float8 *hi_out) {
+    const int i0 = y * width + x0;
     const float8 db = LANES_LOAD(float8, ssr_depth + i0, nl);
     const float8 ex = lanes_half_to_float(convert_uint8(LANES_LOAD(ushort8, ssr_normal + i0, nl)));
     const float8 ey = lanes_half_to_float(convert_uint8(LANES_LOAD(ushort8, ssr_normal + npix + i0, nl)));
@@ -103,19 +103,61 @@ __kernel void hiz_spans8(__constant const Camera *cam, const int width, const in
     float8 lo = db / (1.0f + rho), hi = db / (1.0f - rho);
     lo = valid & (lo < db) ? lo : db;
     hi = valid & (hi > db) ? hi : db;
-    lo = geo ? lo : (float8)(INFINITY);
-    hi = geo ? hi : (float8)(-INFINITY);
+    *lo_out = geo ? lo : (float8)(INFINITY);
+    *hi_out = geo ? hi : (float8)(-INFINITY);
+}
+
+/* The first n of the (lo, hi) pairs of 8 lanes, interleaved, at out. */
+LANES_INLINE void hiz_store_pairs(__global float *out, float8 lo, float8 hi, int n) {
     union {
         float16 v;
         float a[16];
     } pair;
     pair.v = (float16)(lo.s0, hi.s0, lo.s1, hi.s1, lo.s2, hi.s2, lo.s3, hi.s3, lo.s4, hi.s4, lo.s5, hi.s5,
                        lo.s6, hi.s6, lo.s7, hi.s7);
-    __global float *out = ssr_hiz + 2 * i0;
-    if (nl == 8)
+    if (n == 8)
         for (int k = 0; k < 16; ++k) out[k] = pair.a[k];
     else
-        for (int k = 0; k < 2 * nl; ++k) out[k] = pair.a[k];
+        for (int k = 0; k < 2 * n; ++k) out[k] = pair.a[k];
+}
+
+/* hiz_spans over 8 x 2 pixels a work-item (rows 2 gy and 2 gy + 1 from x0 = 8 gx) in float8
+ * lanes, for CPU devices, and from them the 4 cells of level 1 above them (hiz_reduce's min
+ * and max of the 2 x 2 children that exist), so that level 1 is not read back from level 0;
+ * global size (ceil(W / 8), ceil(H / 2)). A 1 x 1 image has no level 1. */
+__kernel void hiz_spans8(__constant const Camera *cam, const int width, const int height,
+                         __global const float *ssr_depth, __global const ushort *ssr_normal,
+                         __global float *ssr_hiz) {
+    const int x0 = 8 * get_global_id(0), y0 = 2 * get_global_id(1);
+    if (x0 >= width || y0 >= height) return;
+    const int npix = width * height;
+    const int nl = width - x0 < 8 ? width - x0 : 8;
+    float8 lo0, hi0, lo1, hi1;
+    hiz_span_lanes(cam, width, npix, x0, y0, nl, ssr_depth, ssr_normal, &lo0, &hi0);
+    hiz_store_pairs(ssr_hiz + 2 * (y0 * width + x0), lo0, hi0, nl);
+    if (y0 + 1 < height) {
+        hiz_span_lanes(cam, width, npix, x0, y0 + 1, nl, ssr_depth, ssr_normal, &lo1, &hi1);
+        hiz_store_pairs(ssr_hiz + 2 * ((y0 + 1) * width + x0), lo1, hi1, nl);
+    } else { /* no second row: the child below repeats the one above */
+        lo1 = lo0;
+        hi1 = hi0;
+    }
+    if (width == 1 && height == 1) return;
+    const int4 odd_in = (int4)(1, 3, 5, 7) < (int4)(nl); /* else the child beside repeats */
+    const float4 la = lo0.even, lb = odd_in ? lo0.odd : lo0.even;
+    const float4 lc = lo1.even, ld = odd_in ? lo1.odd : lo1.even;
+    const float4 ha = hi0.even, hb = odd_in ? hi0.odd : hi0.even;
+    const float4 hc = hi1.even, hd = odd_in ? hi1.odd : hi1.even;
+    const float4 lab = la < lb ? la : lb, lcd = lc < ld ? lc : ld;
+    const float4 hab = ha > hb ? ha : hb, hcd = hc > hd ? hc : hd;
+    union {
+        float8 v;
+        float a[8];
+    } pair;
+    pair.v.even = lab < lcd ? lab : lcd;
+    pair.v.odd = hab > hcd ? hab : hcd;
+    __global float *out = ssr_hiz + 2 * (npix + (y0 / 2) * ((width + 1) / 2) + x0 / 2);
+    for (int k = 0; k < 2 * ((nl + 1) / 2); ++k) out[k] = pair.a[k];
 }
 
 __kernel void hiz_reduce(const int src_w, const int src_h, const int src_off, const int dst_w,

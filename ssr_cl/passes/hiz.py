@@ -6,7 +6,8 @@ pass receives anyway (``ssr_depth``, ``ssr_normal``), so the copy between the de
 grow. Level 0 holds the depth range of each pixel's tangent plane inside the pixel (so that a
 surface seen at a grazing angle has no gaps between its pixel centres); each next level the
 lowest and highest depth of 2 x 2 cells below it (``ssr_cl.graph.images.hiz_levels`` gives the
-sizes). One launch a level: about 1.33 x the pixels of work in all. The colour pyramid starts
+sizes). One launch a level (on CPU devices levels 0 and 1 in one): about 1.33 x the pixels
+of work in all. The colour pyramid starts
 at level 1 (``pyramid_levels(W, H, 1)``): its level 0 is ``ssr_color`` itself.
 
 :func:`pyramid_reference` is the numpy mirror of both kernels (tests).
@@ -30,25 +31,20 @@ def _check_lanes(lanes):
     return lanes
 
 
-def _launch_base(ctx: PassContext, file: str, kernel: str, lanes, args, wait_for) -> cl.Event:
-    """A pyramid's base level: ``kernel`` a pixel, or ``kernel + "8"`` over 8 pixels of a row a
-    work-item (``lanes`` 8, or None on a CPU device: PoCL does not vectorise across items)."""
-    lanes = lanes or (8 if ctx.queue.device.type & cl.device_type.CPU else 1)
-    if lanes == 1:
-        return launch(ctx.programs.kernel(file, kernel), ctx, args, wait_for)
-    k = ctx.programs.kernel(file, kernel + "8")
-    k.set_args(*args)
-    return cl.enqueue_nd_range_kernel(ctx.queue, k, global_size(-(-ctx.width // 8), ctx.height, ctx.local), ctx.local,
-                                      wait_for=list(wait_for) if wait_for else None)
+def _lanes(ctx: PassContext, lanes) -> int:
+    """Pixels a work-item of a pyramid's base kernel: ``lanes``, or None: 8 on a CPU device
+    (PoCL does not vectorise across work-items), 1 on others."""
+    return lanes or (8 if ctx.queue.device.type & cl.device_type.CPU else 1)
 
 
-def reduce_levels(ctx: PassContext, kernel: cl.Kernel, pyramid: cl.Buffer, event: cl.Event, first: int = 0) -> list:
+def reduce_levels(ctx: PassContext, kernel: cl.Kernel, pyramid: cl.Buffer, event: cl.Event, first: int = 0,
+                  built: int | None = None) -> list:
     """Level after level of a pyramid stored from level ``first`` (``pyramid_levels``), each
     from the one below by ``kernel`` (``hiz_reduce`` or ``mips_reduce``: source and destination
-    sizes and offsets, the buffer), in order after ``event``, which wrote level ``first``;
-    ``event`` and every level's event, in order."""
+    sizes and offsets, the buffer), in order after ``event``, which wrote the levels up to
+    ``built`` (default ``first``); ``event`` and every level's event, in order."""
     events = [event]
-    levels = pyramid_levels(ctx.width, ctx.height, first)
+    levels = pyramid_levels(ctx.width, ctx.height, first)[(first if built is None else built) - first:]
     for (sw, sh, so), (dw, dh, do) in zip(levels, levels[1:]):
         kernel.set_args(np.int32(sw), np.int32(sh), np.int32(so), np.int32(dw), np.int32(dh),
                         np.int32(do), pyramid)
@@ -65,7 +61,8 @@ class HizPass:
 
     def __init__(self, lanes: int | None = None):
         """``lanes``: pixels a work-item of the level-0 kernel, 1 (``hiz_spans``) or 8
-        (``hiz_spans8``); None: 8 on CPU devices, 1 on others."""
+        (``hiz_spans8``: 8 x 2 pixels, and the 4 cells of level 1 above them); None: 8 on CPU
+        devices, 1 on others."""
         self.lanes = _check_lanes(lanes)
         self.chain = EventChain()  # the spans kernel and a reduction a level: all of them are timed
 
@@ -76,9 +73,17 @@ class HizPass:
         pyr = images["ssr_hiz"]
         args = [ctx.camera, np.int32(ctx.width), np.int32(ctx.height), images["ssr_depth"],
                 images["ssr_normal"], pyr]
-        event = _launch_base(ctx, self.kernel_file, "hiz_spans", self.lanes, args, wait_for)
+        waits = list(wait_for) if wait_for else None
+        if _lanes(ctx, self.lanes) == 1:
+            event, built = launch(ctx.programs.kernel(self.kernel_file, "hiz_spans"), ctx, args, wait_for), 0
+        else:  # 8 x 2 pixels a work-item, and level 1 above them
+            kernel = ctx.programs.kernel(self.kernel_file, "hiz_spans8")
+            kernel.set_args(*args)
+            size = global_size(-(-ctx.width // 8), -(-ctx.height // 2), ctx.local)
+            event = cl.enqueue_nd_range_kernel(ctx.queue, kernel, size, ctx.local, wait_for=waits)
+            built = min(1, len(hiz_levels(ctx.width, ctx.height)) - 1)
         return self.chain.record(reduce_levels(ctx, ctx.programs.kernel(self.kernel_file, "hiz_reduce"),
-                                               pyr, event))
+                                               pyr, event, built=built))
 
 
 class MipsPass:
@@ -109,7 +114,7 @@ class MipsPass:
             return cl.enqueue_fill_buffer(ctx.queue, mips, np.float32(0.0), 0, mips.size,
                                           wait_for=list(wait_for) if wait_for else None)
         w1, h1, _ = levels[0]
-        lanes = self.lanes or (8 if ctx.queue.device.type & cl.device_type.CPU else 1)
+        lanes = _lanes(ctx, self.lanes)
         kernel = ctx.programs.kernel(self.kernel_file, "mips_level1" if lanes == 1 else "mips_level1_8")
         kernel.set_args(np.int32(ctx.width), np.int32(ctx.height), np.int32(w1), np.int32(h1),
                         images["ssr_color"], mips)
