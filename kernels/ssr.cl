@@ -1560,8 +1560,8 @@ SSR_INLINE void hiz8_finish(const Hiz8Bundle *b, __constant const Camera *cam, i
  * arithmetic runs while the other waits on its gathers (a step is a chain of dependent
  * operations, a gather in its middle). Without compaction the 8 * HIZ_BUNDLES pixels from
  * x = 8 * HIZ_BUNDLES * id0 of row id1; with it, the listed segments HIZ_BUNDLES * id0 on. */
-#ifndef HIZ_BUNDLES
-#define HIZ_BUNDLES 2
+#ifndef HIZ_BUNDLES /* SsrPass passes the hiz entry's vector_segments (2) */
+#define HIZ_BUNDLES 1
 #endif
 #if HIZ_BUNDLES != 1 && HIZ_BUNDLES != 2
 #error "HIZ_BUNDLES is 1 or 2 (three and four measured no faster than two: docs/architecture.md)"

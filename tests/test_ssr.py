@@ -254,6 +254,7 @@ def test_hiz8_two_segments_a_work_item_change_nothing(cl_env):
     cam = make_camera(width=37, height=23)
     packed = pack_reference(**trace_gbuffer(cam, mirror_room()))
     assert SsrPass("hiz").entry.vector_segments == 2
+    assert SsrPass("hiz").defines(None)["HIZ_BUNDLES"] == 2  # the kernel's default is 1
     two = run_ssr(cl_env, cam, packed, "hiz", PARAM_SETS[0], lanes=8)
     one = run_ssr(cl_env, cam, packed, "hiz", PARAM_SETS[0], lanes=8, segments=1)
     for name in two:

@@ -187,7 +187,7 @@ class SsrPass:
                      for p in self.outputs]
             if n_segments == 0:  # nothing reflects in this frame: no march at all
                 return cl.enqueue_marker(ctx.queue, wait_for=fills)
-            items = n_segments * 8 // lanes if lanes == 1 else -(-n_segments // self.segments_for(lanes))
+            items = n_segments * 8 if lanes == 1 else -(-n_segments // self.segments_for(lanes))
             group = ctx.local[0] * ctx.local[1]
             kernel.set_args(*args)
             return cl.enqueue_nd_range_kernel(ctx.queue, kernel, (-(-items // group) * group, 1),
