@@ -73,14 +73,14 @@ class HizPass:
         pyr = images["ssr_hiz"]
         args = [ctx.camera, np.int32(ctx.width), np.int32(ctx.height), images["ssr_depth"],
                 images["ssr_normal"], pyr]
-        waits = list(wait_for) if wait_for else None
         if _lanes(ctx, self.lanes) == 1:
             event, built = launch(ctx.programs.kernel(self.kernel_file, "hiz_spans"), ctx, args, wait_for), 0
         else:  # 8 x 2 pixels a work-item, and level 1 above them
             kernel = ctx.programs.kernel(self.kernel_file, "hiz_spans8")
             kernel.set_args(*args)
             size = global_size(-(-ctx.width // 8), -(-ctx.height // 2), ctx.local)
-            event = cl.enqueue_nd_range_kernel(ctx.queue, kernel, size, ctx.local, wait_for=waits)
+            event = cl.enqueue_nd_range_kernel(ctx.queue, kernel, size, ctx.local,
+                                               wait_for=list(wait_for) if wait_for else None)
             built = min(1, len(hiz_levels(ctx.width, ctx.height)) - 1)
         return self.chain.record(reduce_levels(ctx, ctx.programs.kernel(self.kernel_file, "hiz_reduce"),
                                                pyr, event, built=built))
