@@ -17,7 +17,9 @@ of git revision REV (``git archive`` into a temporary folder, first on ``PYTHONP
 that a change's effect on the whole frame is measured against its base in one run.
 
 The budget (issue 13): gbuffer <= 12 ms, lighting <= 12, pack + compact <= 4, SSR (its pyramids
-and the march) <= 25, merge <= 3, the frame's passes <= 66 (15 frames/s). The read-back of the
+and the march) <= 25, merge <= 3, the frame's passes <= 66 (15 frames/s). Where the frame packs
+in the lighting pass's tail (``RenderSettings.fuse_pack``, the default), the pack's work is in
+the lighting row and "pack + compact" is the compaction alone; the report says so. The read-back of the
 output images is reported beside them, not in the budget. ``--quick`` is for CI: 160x90,
 2 frames, 1 round.
 """
@@ -213,6 +215,8 @@ def print_results(res: dict) -> None:
         print(f"\n{d['spec']} {d['device']} ({d['platform_version']}), {Path(res['scene']).name} "
               f"{res['width']}x{res['height']}, {res['frames']} frames x {res['rounds']} rounds")
         print("\n".join(table_md(d, res["before"] is not None)))
+        if "pack" not in d["after"]["passes"]:
+            print("(the pack runs in lighting's tail: its work is in the lighting row)")
         passes = d["after"]["passes"]
         print("passes now: " + ", ".join(f"{n} {_f(v)}" for n, v in passes.items())
               + f"; read-back {_f(d['after']['readback'])} ms (not in the budget)")
@@ -240,6 +244,11 @@ def report_section(out_dir) -> list[str]:
     for d in data["devices"]:
         md += [f"**{d['spec']} {d['device']}** ({d['platform_version']})", ""]
         md += table_md(d, before is not None) + [""]
+        if "pack" not in d["after"]["passes"]:
+            md += ["The pack runs in the lighting pass's tail (`RenderSettings.fuse_pack`): its work is in "
+                   "the lighting row, and pack + compact is the compaction alone"
+                   + (" (before: the pack as a pass of its own)." if "pack" in (d.get("before") or {}).get("passes", {})
+                      else "."), ""]
         md += ["Passes now (ms): " + ", ".join(f"{n} {_f(v)}" for n, v in d["after"]["passes"].items())
                + f"; the read-back of the output images {_f(d['after']['readback'])} ms (not in the budget).", ""]
     return md

@@ -49,7 +49,9 @@ def bench_passes(device, scene, warmup: int = 2, repeats: int = 5, settings=None
     from ssr_cl.settings import RenderSettings
     from ssr_cl.sweep import _SsrRunner
 
-    settings = settings or RenderSettings(reference=True)
+    # the pack as its own pass, so that each kernel has its row (frames fuse it into lighting's
+    # tail: bench.frame_budget times the frame as it runs)
+    settings = settings or RenderSettings(reference=True, fuse_pack=False)
     t0 = time.perf_counter()
     r = SingleDeviceRenderer(device, scene, settings)
     setup_s = time.perf_counter() - t0

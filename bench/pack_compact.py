@@ -78,8 +78,9 @@ def bench_one(device, scene, before: str, warmup: int, repeats: int) -> dict:
     from ssr_cl.renderer import SingleDeviceRenderer
     from ssr_cl.settings import RenderSettings
 
-    # without re-shading: the pack of the old revision has no f0 output, so both pack the same
-    settings = RenderSettings(reshade=False)
+    # without re-shading: the pack of the old revision has no f0 output, so both pack the same;
+    # the pack as its own pass (frames fuse it into lighting's tail), the stage measured here
+    settings = RenderSettings(reshade=False, fuse_pack=False)
     r = SingleDeviceRenderer(device, scene, settings)
     r.render()
     stage, ctx = r.stage, r.stage.ctx

@@ -2,6 +2,11 @@
  * for the kernels that PoCL does not vectorise across work-items (DESIGN.md), and half <-> float
  * conversions in integer arithmetic on those lanes.
  *
+ * The conversions are written over `lanef` / `laneu` / `lanei`: float8 / uint8 / int8 by
+ * default, float / uint / int with -DLANES_WIDTH=1 (the lighting pass's scalar build, GPU
+ * devices, packs its pixel with them: kernels/pack.h). The loads, stores and lanes_any are
+ * for 8 lanes only.
+ *
  * Plain arithmetic and bit operations only: PoCL 3.0 from PyPI calls builtins (vload_half,
  * vstore_half_rte, fabs, clamp, select, convert_*...) out of line, which stops vectorisation.
  * Masks are vector comparison results (-1 / 0), combined with & | and tested with ?:.
@@ -9,6 +14,41 @@
  */
 #ifndef SSR_CL_LANES_H
 #define SSR_CL_LANES_H
+
+#ifndef LANES_WIDTH
+#define LANES_WIDTH 8
+#endif
+#if LANES_WIDTH == 8
+typedef float8 lanef;
+typedef uint8 laneu;
+typedef int8 lanei; /* comparisons give -1 / 0 a lane */
+#define LANES_AS_F as_float8
+#define LANES_AS_U as_uint8
+#elif LANES_WIDTH == 1
+typedef float lanef;
+typedef uint laneu;
+typedef int lanei; /* comparisons give 1 / 0 */
+#define LANES_AS_F as_float
+#define LANES_AS_U as_uint
+#else
+#error "LANES_WIDTH must be 1 or 8"
+#endif
+
+/* Half conversions in hardware (F16C's vcvtps2ph / vcvtph2ps, one instruction for 8 lanes)
+ * where the compiler is clang for an x86 CPU that has them (PoCL on this kind of host): clang
+ * converts vectors of `half` without cl_khr_fp16. Elsewhere (-DLANES_HW_HALF=0, GPUs, the
+ * scalar width) the integer arithmetic below. Both round to nearest even, bit for bit alike
+ * (tests/test_lanes.py). */
+#ifndef LANES_HW_HALF
+#if LANES_WIDTH == 8 && defined(__clang__) && defined(__F16C__)
+#define LANES_HW_HALF 1
+#else
+#define LANES_HW_HALF 0
+#endif
+#endif
+#if LANES_HW_HALF
+typedef half lanes_half8 __attribute__((ext_vector_type(8)));
+#endif
 
 #if defined(__clang__) || defined(__GNUC__)
 #define LANES_INLINE inline __attribute__((always_inline))
@@ -42,17 +82,22 @@
         }                                                                                     \
     } while (0)
 
-LANES_INLINE float8 lanes_abs(float8 x) { return as_float8(as_uint8(x) & 0x7fffffffu); }
+LANES_INLINE lanef lanes_abs(lanef x) { return LANES_AS_F(LANES_AS_U(x) & 0x7fffffffu); }
 
 /* Half bits (low 16 bits of each lane) to float, exactly: normals, subnormals, Inf, NaN. */
-LANES_INLINE float8 lanes_half_to_float(uint8 h) {
-    uint8 em = h & 0x7fffu;
-    uint8 o = (em << 13) + (uint)((127 - 15) << 23);
-    uint8 e = em & 0x7c00u;
+LANES_INLINE lanef lanes_half_to_float(laneu h) {
+#if LANES_HW_HALF
+    ushort8 u = __builtin_convertvector(h, ushort8);
+    return __builtin_convertvector(__builtin_astype(u, lanes_half8), float8);
+#else
+    laneu em = h & 0x7fffu;
+    laneu o = (em << 13) + (uint)((127 - 15) << 23);
+    laneu e = em & 0x7c00u;
     o = e == 0x7c00u ? o + (uint)((128 - 16) << 23) : o;
-    float8 sub = as_float8(o + (uint)(1 << 23)) - as_float8((uint8)(113u << 23)); /* m * 2^-24 */
-    float8 f = e == 0u ? sub : as_float8(o);
-    return as_float8(as_uint8(f) | ((h & 0x8000u) << 16));
+    lanef sub = LANES_AS_F(o + (uint)(1 << 23)) - LANES_AS_F((laneu)(113u << 23)); /* m * 2^-24 */
+    lanef f = e == 0u ? sub : LANES_AS_F(o);
+    return LANES_AS_F(LANES_AS_U(f) | ((h & 0x8000u) << 16));
+#endif
 }
 
 /* Float to half bits, rounded to nearest even (what vstore_half_rte and numpy's float16 do),
@@ -60,32 +105,39 @@ LANES_INLINE float8 lanes_half_to_float(uint8 h) {
  * F. Giesen's float_to_half_fast3_rtne: below 2^-14 the FPU rounds v + 0.5 to a multiple of
  * 2^-24 (the half subnormal spacing); above, the 13 dropped mantissa bits are rounded by
  * adding 0xfff plus the lowest kept bit. */
-LANES_INLINE uint8 lanes_float_to_half(float8 v) {
-    uint8 f = as_uint8(v);
-    uint8 sign = (f >> 16) & 0x8000u;
+LANES_INLINE laneu lanes_float_to_half(lanef v) {
+#if LANES_HW_HALF
+    ushort8 u = __builtin_astype(__builtin_convertvector(v, lanes_half8), ushort8);
+    return __builtin_convertvector(u, uint8);
+#else
+    laneu f = LANES_AS_U(v);
+    laneu sign = (f >> 16) & 0x8000u;
     f &= 0x7fffffffu;
-    uint8 sub = as_uint8(as_float8(f) + 0.5f) - (126u << 23);
-    uint8 nrm = (f + ((uint)(15 - 127) << 23) + 0xfffu + ((f >> 13) & 1u)) >> 13;
+    laneu sub = LANES_AS_U(LANES_AS_F(f) + 0.5f) - (126u << 23);
+    laneu nrm = (f + ((uint)(15 - 127) << 23) + 0xfffu + ((f >> 13) & 1u)) >> 13;
     return (f < (113u << 23) ? sub : nrm) | sign;
+#endif
 }
 
 /* |v| (0 <= |v| <= 65504) rounded towards zero to half: its bits. Normal halves keep the top
  * 10 mantissa bits; below 2^-14 the half is subnormal, its mantissa floor(|v| * 2^24) = the
  * float's 24-bit significand shifted right by 126 - exponent (clamped to 31: 0 for the tiny). */
-LANES_INLINE uint8 lanes_half_trunc_abs(float8 v) {
-    uint8 b = as_uint8(v) & 0x7fffffffu;
-    uint8 nrm = (b >> 13) - (112u << 10);
-    uint8 sh = 126u - (b >> 23);
-    sh = sh > 31u ? (uint8)(31u) : sh;
-    uint8 sub = ((b & 0x7fffffu) | 0x800000u) >> sh;
+LANES_INLINE laneu lanes_half_trunc_abs(lanef v) {
+    laneu b = LANES_AS_U(v) & 0x7fffffffu;
+    laneu nrm = (b >> 13) - (112u << 10);
+    laneu sh = 126u - (b >> 23);
+    sh = sh > 31u ? (laneu)(31u) : sh;
+    laneu sub = ((b & 0x7fffffu) | 0x800000u) >> sh;
     return b < (113u << 23) ? sub : nrm;
 }
 
+#if LANES_WIDTH == 8
 /* Any lane of a mask set. */
 LANES_INLINE int lanes_any(int8 m) {
     int4 a = m.lo | m.hi;
     int2 b = a.lo | a.hi;
     return (b.x | b.y) != 0;
 }
+#endif
 
 #endif

@@ -14,6 +14,11 @@
  *         part of it that does not depend on the view (environment on the background); and
  *         with -DHAS_SHADOWS=1 light_mask (uint32): bit k set when light k < 32 is not
  *         shadowed at the pixel (shading.h LightParts; without shadows every bit would be).
+ *         With -DLIGHT_PACK=1 the pass also does the SSR input pack (kernels/pack.cl, the same
+ *         maths: kernels/pack.h) on the values it has in registers: ssr_depth, ssr_normal,
+ *         ssr_material, ssr_color (from direct, or from diffuse with SHADE_SPLIT) and, with
+ *         SHADE_SPLIT, ssr_f0; the diffuse planes are then not written (only the pack read
+ *         them). This saves the pack pass's 48 bytes a pixel of reads.
  * Build options: -DN_LIGHTS=<count> (light loop with a constant trip count, unrolled),
  *         -DHAS_SHADOWS=0|1, -DSHADE_LANES=1|8, -DBVH_ALPHA=1 (shadow rays pass through the
  *         cut-out texels of alphaMode MASK materials: the texture arguments are read).
@@ -27,6 +32,14 @@
 #include "common.h"
 #include "shading.h"
 
+#ifndef LIGHT_PACK
+#define LIGHT_PACK 0
+#endif
+#if LIGHT_PACK
+#define LANES_WIDTH SHADE_LANES
+#include "pack.h"
+#endif
+
 #ifndef HAS_EMISSION
 #define HAS_EMISSION 0
 #endif
@@ -38,6 +51,48 @@
 #endif
 /* the mask is written when the host asks for it (-DSHADE_MASK, the port exists) and shadow rays run */
 #define SHADE_MASK_OUT (SHADE_SPLIT && HAS_SHADOWS && SHADE_MASK)
+/* the diffuse planes are written for the separate pack pass only */
+#define SHADE_DIFFUSE_OUT (SHADE_SPLIT && !LIGHT_PACK)
+
+#if LIGHT_PACK
+/* a half plane's value of this block of pixels */
+#if SHADE_LANES == 1
+#define STORE_HALF(buf, c, v) ((buf)[(c) * npix + i0] = (ushort)(v))
+#else
+#define STORE_HALF(buf, c, v) LANES_STORE(ushort, (buf) + (c) * npix + i0, (v), n)
+#endif
+/* The pack of this block (the SSR inputs), from the G-buffer values as read and the colour
+ * that the pack would read (direct, or diffuse when SSR re-shades). */
+#if SHADE_SPLIT
+#define LIGHT_PACK_F0(base, metal)                                                           \
+    do {                                                                                     \
+        laneu f0r = pack_f0((base).x, metal), f0g = pack_f0((base).y, metal);                \
+        laneu f0b = pack_f0((base).z, metal);                                                \
+        STORE_HALF(ssr_f0, 0, f0r);                                                          \
+        STORE_HALF(ssr_f0, 1, f0g);                                                          \
+        STORE_HALF(ssr_f0, 2, f0b);                                                          \
+    } while (0)
+#else
+#define LIGHT_PACK_F0(base, metal) do { } while (0)
+#endif
+#define LIGHT_PACK_TAIL(z, nrm, base, roughness, metalness, col)                             \
+    do {                                                                                     \
+        STORE(ssr_depth, 0, pack_depth(z));                                                  \
+        laneu hx, hy;                                                                        \
+        pack_normal((nrm).x, (nrm).y, (nrm).z, &hx, &hy);                                    \
+        STORE_HALF(ssr_normal, 0, hx);                                                       \
+        STORE_HALF(ssr_normal, 1, hy);                                                       \
+        lanef pm = pack_metalness(metalness);                                                \
+        laneu hr = lanes_float_to_half(pack_roughness(roughness)), hm = lanes_float_to_half(pm); \
+        STORE_HALF(ssr_material, 0, hr);                                                     \
+        STORE_HALF(ssr_material, 1, hm);                                                     \
+        laneu cr = pack_color((col).x), cg = pack_color((col).y), cb = pack_color((col).z);  \
+        STORE_HALF(ssr_color, 0, cr);                                                        \
+        STORE_HALF(ssr_color, 1, cg);                                                        \
+        STORE_HALF(ssr_color, 2, cb);                                                        \
+        LIGHT_PACK_F0(base, pm);                                                             \
+    } while (0)
+#endif
 
 __kernel void lighting(__constant const Camera *cam,
                        __global const float *lights, const int n_lights,
@@ -57,11 +112,18 @@ __kernel void lighting(__constant const Camera *cam,
                        __global const float *emission,
 #endif
                        __global float *direct
-#if SHADE_SPLIT
+#if SHADE_DIFFUSE_OUT
                        , __global float *diffuse
 #endif
 #if SHADE_MASK_OUT
                        , __global uint *light_mask
+#endif
+#if LIGHT_PACK
+                       , __global float *ssr_depth, __global ushort *ssr_normal,
+                       __global ushort *ssr_material, __global ushort *ssr_color
+#if SHADE_SPLIT
+                       , __global ushort *ssr_f0
+#endif
 #endif
                        ) {
     SHADE_BLOCK_BEGIN;
@@ -81,13 +143,16 @@ __kernel void lighting(__constant const Camera *cam,
         STORE(direct, 0, env.x);
         STORE(direct, 1, env.y);
         STORE(direct, 2, env.z);
-#if SHADE_SPLIT
+#if SHADE_DIFFUSE_OUT
         STORE(diffuse, 0, env.x);
         STORE(diffuse, 1, env.y);
         STORE(diffuse, 2, env.z);
 #endif
 #if SHADE_MASK_OUT
         light_mask[i0] = 0xffffffffu;
+#endif
+#if LIGHT_PACK
+        LIGHT_PACK_TAIL(z, nrm, base, roughness, metalness, env);
 #endif
         return;
     }
@@ -114,6 +179,8 @@ __kernel void lighting(__constant const Camera *cam,
     STORE(direct, 2, c.z);
 #if SHADE_SPLIT
     dif = v3_select(geometry, dif, env);
+#endif
+#if SHADE_DIFFUSE_OUT
     STORE(diffuse, 0, dif.x);
     STORE(diffuse, 1, dif.y);
     STORE(diffuse, 2, dif.z);
@@ -123,6 +190,13 @@ __kernel void lighting(__constant const Camera *cam,
     light_mask[i0] = geometry ? (uint)parts.mask : 0xffffffffu;
 #else /* the mask's bits through the float block store */
     STORE((__global float *)light_mask, 0, as_float8(sh_seli(geometry, parts.mask, (int8)(-1))));
+#endif
+#endif
+#if LIGHT_PACK
+#if SHADE_SPLIT
+    LIGHT_PACK_TAIL(z, nrm, base, roughness, metalness, dif);
+#else
+    LIGHT_PACK_TAIL(z, nrm, base, roughness, metalness, c);
 #endif
 #endif
 }

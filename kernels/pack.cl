@@ -27,69 +27,44 @@
  * own).
  */
 #include "common.h"
-#include "lanes.h"
+#include "pack.h"
 
-#define PACK_HALF_MAX 65504.0f
 #ifndef PACK_F0
 #define PACK_F0 0
 #endif
 
-/* Octahedral code of the normals (nx, ny, nz) (finite, L1 norm l1 > 0) as half bits (hx, hy),
- * the best of the 4 half codes around the float code (Cigolle et al. 2014, "precise"
- * encoding): each coordinate's magnitude truncated to half and one half ulp above it; the
- * candidate whose decoded vector m makes the smallest angle with n wins (first one on a tie).
- * The angle is compared through sin^2 = |m x n|^2 / (|m|^2 |n|^2), cross-multiplied: the
- * cosine of angles ~1e-4 rad rounds to 1 in float32 and cannot tell the candidates apart,
- * the cross product can. Plain rounding to nearest gives up to ~1.03e-3 rad, this ~6.9e-4. */
-LANES_INLINE void pack_oct_encode_half(float8 nx, float8 ny, float8 nz, float8 l1, uint8 *hx,
-                                       uint8 *hy) {
-    /* oct_encode (common.h), then clamped to [-1, 1] */
-    float8 px = nx / l1, py = ny / l1, pz = nz / l1;
-    float8 fx = (1.0f - lanes_abs(py)) * (px >= 0.0f ? (float8)(1.0f) : (float8)(-1.0f));
-    float8 fy = (1.0f - lanes_abs(px)) * (py >= 0.0f ? (float8)(1.0f) : (float8)(-1.0f));
-    float8 ex = nz < 0.0f ? fx : px, ey = nz < 0.0f ? fy : py;
-    ex = ex > 1.0f ? 1.0f : ex < -1.0f ? -1.0f : ex;
-    ey = ey > 1.0f ? 1.0f : ey < -1.0f ? -1.0f : ey;
-    /* the brackets, as half bits of the magnitudes: lo and lo + 1 (the next half up) */
-    uint8 bx = lanes_half_trunc_abs(ex), by = lanes_half_trunc_abs(ey);
-    float8 sx = ex < 0.0f ? (float8)(-1.0f) : (float8)(1.0f);
-    float8 sy = ey < 0.0f ? (float8)(-1.0f) : (float8)(1.0f);
-    float8 cx0 = sx * lanes_half_to_float(bx), cx1 = sx * lanes_half_to_float(bx + 1u);
-    float8 cy0 = sy * lanes_half_to_float(by), cy1 = sy * lanes_half_to_float(by + 1u);
-    int8 x1_ok = bx < 0x3c00u, y1_ok = by < 0x3c00u; /* one ulp above stays <= 1 */
+/* The pack of the nl pixels from i0 (the body of the kernel). The kernel calls it with nl = 8
+ * for a full block, so that its copy of the body has constant loads: with nl unknown, LLVM
+ * merges the full and the partial load into one gather of clamped indices (1.2x slower). */
+LANES_INLINE void pack_block(const int npix, const int i0, const int nl,
+                             __global const float *depth, __global const float *normal,
+                             __global const float *orm, __global const float *direct,
+                             __global const float *albedo, __global float *ssr_depth,
+                             __global ushort *ssr_normal, __global ushort *ssr_material,
+                             __global ushort *ssr_color, __global ushort *ssr_f0) {
+    LANES_STORE(float, ssr_depth + i0, pack_depth(LANES_LOAD(float8, depth + i0, nl)), nl);
 
-    float8 best_x, best_l; /* |m x n|^2 and |m|^2 of the best so far */
-    uint8 best_hx = bx, best_hy = by;
-#define PACK_CANDIDATE(CX, CY, HX, HY, OK)                                                    \
-    {                                                                                         \
-        /* oct_decode (common.h) without its normalisation */                                 \
-        float8 mz = 1.0f - lanes_abs(CX) - lanes_abs(CY);                                     \
-        float8 t = mz < 0.0f ? -mz : 0.0f;                                                    \
-        float8 mx = CX >= 0.0f ? CX - t : CX + t;                                             \
-        float8 my = CY >= 0.0f ? CY - t : CY + t;                                             \
-        float8 qx = my * pz - mz * py, qy = mz * px - mx * pz, qz = mx * py - my * px;        \
-        float8 cr = qx * qx + qy * qy + qz * qz, ln = mx * mx + my * my + mz * mz;            \
-        int8 better = (OK) & (cr * best_l < best_x * ln);                                     \
-        best_x = better ? cr : best_x;                                                        \
-        best_l = better ? ln : best_l;                                                        \
-        best_hx = better ? (HX) : best_hx;                                                    \
-        best_hy = better ? (HY) : best_hy;                                                    \
+    uint8 hx, hy;
+    pack_normal(LANES_LOAD(float8, normal + i0, nl), LANES_LOAD(float8, normal + npix + i0, nl),
+                LANES_LOAD(float8, normal + 2 * npix + i0, nl), &hx, &hy);
+    LANES_STORE(ushort, ssr_normal + i0, hx, nl);
+    LANES_STORE(ushort, ssr_normal + npix + i0, hy, nl);
+
+    float8 rough = pack_roughness(LANES_LOAD(float8, orm + npix + i0, nl));
+    float8 metal = pack_metalness(LANES_LOAD(float8, orm + 2 * npix + i0, nl));
+    LANES_STORE(ushort, ssr_material + i0, lanes_float_to_half(rough), nl);
+    LANES_STORE(ushort, ssr_material + npix + i0, lanes_float_to_half(metal), nl);
+
+    for (int c = 0; c < 3; ++c) {
+        uint8 h = pack_color(LANES_LOAD(float8, direct + c * npix + i0, nl));
+        LANES_STORE(ushort, ssr_color + c * npix + i0, h, nl);
     }
-    {   /* the first candidate is always valid: it sets the best */
-        float8 mz = 1.0f - lanes_abs(cx0) - lanes_abs(cy0);
-        float8 t = mz < 0.0f ? -mz : 0.0f;
-        float8 mx = cx0 >= 0.0f ? cx0 - t : cx0 + t;
-        float8 my = cy0 >= 0.0f ? cy0 - t : cy0 + t;
-        float8 qx = my * pz - mz * py, qy = mz * px - mx * pz, qz = mx * py - my * px;
-        best_x = qx * qx + qy * qy + qz * qz;
-        best_l = mx * mx + my * my + mz * mz;
+#if PACK_F0
+    for (int c = 0; c < 3; ++c) {
+        uint8 h = pack_f0(LANES_LOAD(float8, albedo + c * npix + i0, nl), metal);
+        LANES_STORE(ushort, ssr_f0 + c * npix + i0, h, nl);
     }
-    PACK_CANDIDATE(cx1, cy0, bx + 1u, by, x1_ok)
-    PACK_CANDIDATE(cx0, cy1, bx, by + 1u, y1_ok)
-    PACK_CANDIDATE(cx1, cy1, bx + 1u, by + 1u, x1_ok & y1_ok)
-#undef PACK_CANDIDATE
-    *hx = best_hx | (ex < 0.0f ? (uint8)(0x8000u) : (uint8)(0u));
-    *hy = best_hy | (ey < 0.0f ? (uint8)(0x8000u) : (uint8)(0u));
+#endif
 }
 
 __kernel void pack(const int width, const int height,
@@ -108,50 +83,19 @@ __kernel void pack(const int width, const int height,
                    , __global ushort *ssr_f0
 #endif
                    ) {
+#if !PACK_F0
+    __global const float *albedo = 0; /* not read */
+    __global ushort *ssr_f0 = 0;
+#endif
     const int x0 = 8 * (int)get_global_id(0), y = get_global_id(1);
     if (x0 >= width || y >= height) return;
     const int npix = width * height;
     const int i0 = y * width + x0;
     const int nl = width - x0 < 8 ? width - x0 : 8; /* pixels of this work-item */
-
-    float8 d = LANES_LOAD(float8, depth + i0, nl);
-    d = d > 0.0f ? d : INFINITY; /* NaN compares false */
-    LANES_STORE(float, ssr_depth + i0, d, nl);
-
-    float8 nx = LANES_LOAD(float8, normal + i0, nl);
-    float8 ny = LANES_LOAD(float8, normal + npix + i0, nl);
-    float8 nz = LANES_LOAD(float8, normal + 2 * npix + i0, nl);
-    float8 l1 = lanes_abs(nx) + lanes_abs(ny) + lanes_abs(nz);
-    int8 ok = (l1 > 0.0f) & (l1 < INFINITY); /* NaN compares false */
-    nx = ok ? nx : 0.0f;
-    ny = ok ? ny : 0.0f;
-    nz = ok ? nz : 1.0f;
-    l1 = ok ? l1 : 1.0f;
-    uint8 hx, hy;
-    pack_oct_encode_half(nx, ny, nz, l1, &hx, &hy);
-    hx = ok ? hx : 0u;
-    hy = ok ? hy : 0u;
-    LANES_STORE(ushort, ssr_normal + i0, hx, nl);
-    LANES_STORE(ushort, ssr_normal + npix + i0, hy, nl);
-
-    float8 rough = LANES_LOAD(float8, orm + npix + i0, nl);
-    float8 metal = LANES_LOAD(float8, orm + 2 * npix + i0, nl);
-    rough = rough != rough ? 1.0f : rough < 0.0f ? 0.0f : rough > 1.0f ? 1.0f : rough;
-    metal = metal != metal ? 0.0f : metal < 0.0f ? 0.0f : metal > 1.0f ? 1.0f : metal;
-    LANES_STORE(ushort, ssr_material + i0, lanes_float_to_half(rough), nl);
-    LANES_STORE(ushort, ssr_material + npix + i0, lanes_float_to_half(metal), nl);
-
-    for (int c = 0; c < 3; ++c) {
-        float8 v = LANES_LOAD(float8, direct + c * npix + i0, nl);
-        v = v != v ? 0.0f : v < -PACK_HALF_MAX ? -PACK_HALF_MAX : v > PACK_HALF_MAX ? PACK_HALF_MAX : v;
-        LANES_STORE(ushort, ssr_color + c * npix + i0, lanes_float_to_half(v), nl);
-    }
-#if PACK_F0
-    for (int c = 0; c < 3; ++c) {
-        float8 b = LANES_LOAD(float8, albedo + c * npix + i0, nl);
-        b = b != b ? 0.0f : b < 0.0f ? 0.0f : b > 1.0f ? 1.0f : b;
-        float8 f0 = 0.04f + (b - 0.04f) * metal;
-        LANES_STORE(ushort, ssr_f0 + c * npix + i0, lanes_float_to_half(f0), nl);
-    }
-#endif
+    if (nl == 8)
+        pack_block(npix, i0, 8, depth, normal, orm, direct, albedo, ssr_depth, ssr_normal,
+                   ssr_material, ssr_color, ssr_f0);
+    else
+        pack_block(npix, i0, nl, depth, normal, orm, direct, albedo, ssr_depth, ssr_normal,
+                   ssr_material, ssr_color, ssr_f0);
 }

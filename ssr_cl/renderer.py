@@ -43,18 +43,22 @@ def build_passes(scene, settings: RenderSettings, features: SceneFeatures | None
     """The pass objects this scene needs, by name; the graph connects them by port names.
     A scene with no surface smoother than the roughness cut-off gets no pack, compact or SSR pass;
     otherwise the SSR pass marches only the segments the compact pass lists, and with lights
-    (at most ``RESHADE_MAX_LIGHTS``) it re-shades the lights' highlights at its hits."""
+    (at most ``RESHADE_MAX_LIGHTS``) it re-shades the lights' highlights at its hits. The pack
+    of the SSR inputs is the lighting pass's tail (``settings.fuse_pack``), or a pass of its own
+    when it is not fused or ``--place`` puts it somewhere."""
     features = features or scene_features(scene, settings.roughness_cutoff)
     reflects = features.reflective
     reshade = reflects and settings.reshade and 0 < len(scene.lights) <= RESHADE_MAX_LIGHTS
+    fused = reflects and settings.fuse_pack and "pack" not in settings.placement
     passes = {
         "gbuffer": GBufferPass(emission=features.emission),
         "lighting": LightingPass(scene.lights, scene.environment, with_emission=features.emission,
-                                 split=reshade),
+                                 split=reshade, pack=fused),
         "merge": MergePass(scene.environment, with_ssr=reflects, roughness_cutoff=settings.roughness_cutoff),
     }
     if reflects:
-        passes["pack"] = PackPass(reshade=reshade)
+        if not fused:
+            passes["pack"] = PackPass(reshade=reshade)
         if settings.compact:
             # the reachable rows bound the copies to a second device: a single schedule has none
             passes["compact"] = CompactPass(settings.ssr_method, settings.ssr, scene.camera.far,

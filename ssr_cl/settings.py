@@ -29,6 +29,7 @@ class RenderSettings:
     cone: bool = True  # glossy reflections read a colour pyramid over their cone (else the mirror ray's pixel)
     reshade: bool = True  # SSR shades the lights' highlights at each hit along the reflected ray (else the camera's colour)
     compact: bool = True  # SSR marches (and a hybrid frame copies) only what reflective pixels need
+    fuse_pack: bool = True  # lighting packs the SSR inputs in its tail (else a pack pass reads them back); --place pack=... unfuses
     adapt: bool = False  # tune SSR parameters at run time to balance the devices (--adapt)
     ssr_debug: bool = False  # SSR also writes ssr_status, ssr_hit_px, ssr_steps (tests, sweeps)
     place: tuple[tuple[str, str], ...] = ()  # (pass, device key) of --place; the rest on main

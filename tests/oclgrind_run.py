@@ -11,7 +11,8 @@ shadows and a directional light. Kernels run, by variant of the build options:
 - gbuffer with GBUFFER_LANES 8 (CPU packets) and 1 (GPU path);
 - lighting with shadows (SHADE_LANES 1), without shadows in 8 and 1 lanes, lights baked into
   the program and passed as a table;
-- pack, compact (the reflective segments; SSR then marches only those), hiz (the depth pyramid
+- the pack in lighting's tail (LIGHT_PACK, every lighting variant) and as its own pass,
+  compact (the reflective segments; SSR then marches only those), hiz (the depth pyramid
   of the default method), merge (SHADE_LANES 8 and 1), reference;
 - ssr: ssr_linear8, ssr_linear, ssr_dda and ssr_hiz (after its pyramid), each with and without
   SSR_WRITE_DEBUG, on the packed G-buffer of the frame and on one with NaN/Inf/garbage planted
@@ -158,9 +159,10 @@ def scene_of_size(width: int, height: int):
     return scene_from_dict(data, f"oclgrind_run {width}x{height}")
 
 
-def render_variant(device, scene, features) -> tuple[SingleDeviceRenderer, dict[str, np.ndarray]]:
-    """One frame with every pass, each output poisoned first and checked written after."""
-    renderer = SingleDeviceRenderer(device, scene, RenderSettings(reference=True))
+def render_variant(device, scene, features, fuse_pack: bool = True) -> tuple[SingleDeviceRenderer, dict[str, np.ndarray]]:
+    """One frame with every pass, each output poisoned first and checked written after;
+    ``fuse_pack`` False: the pack as a pass of its own instead of lighting's tail."""
+    renderer = SingleDeviceRenderer(device, scene, RenderSettings(reference=True, fuse_pack=fuse_pack))
     stage = renderer.stage
     stage.ctx.features = {**stage.ctx.features, **features}
     w, h = renderer.width, renderer.height
@@ -288,6 +290,9 @@ def run_all(device) -> None:
             _, host = render_variant(device, scene, features)
             packed = packed or packed_of(host)
             log(f"{width}x{height} {', '.join(PASSES)}: {label} ({time.perf_counter() - start:.1f} s)")
+        start = time.perf_counter()
+        render_variant(device, scene, {}, fuse_pack=False)
+        log(f"{width}x{height} the pack as its own pass ({time.perf_counter() - start:.1f} s)")
         for name, data in (("frame", packed), ("planted NaN/Inf", planted(packed))):
             start = time.perf_counter()
             for params in SSR_PARAMS:
@@ -308,7 +313,7 @@ def run_uninitialized(info, target: str, options: tuple[str, ...] = UNINIT_OPTIO
     width, height = SIZES[0]
     scene = scene_of_size(width, height)
     cam = CameraMatrices.from_camera(scene.camera)
-    renderer, host = render_variant(Device.open(info), scene, {})
+    renderer, host = render_variant(Device.open(info), scene, {}, fuse_pack=target != "pack")
     os.environ["OCLGRIND_UNINITIALIZED"] = "1"
     device = Device.open(info)
     programs = ProgramCache(device.context, extra_options=options)

@@ -26,7 +26,14 @@ def test_mirror_scene_runs_the_ssr_graph():
     f = scene_features(scene, 0.6)
     assert f.reflective and f.glossy and f.metals and f.point_lights >= 1 and f.vertex_normals
     passes, plan = _plan(scene)
-    assert plan.passes == ("gbuffer", "lighting", "pack", "compact", "hiz", "mips", "ssr", "merge")
+    # the pack is lighting's tail (RenderSettings.fuse_pack), its own pass when not fused
+    assert plan.passes == ("gbuffer", "lighting", "compact", "hiz", "mips", "ssr", "merge")
+    assert {p.name for p in passes["lighting"].outputs} >= {"ssr_depth", "ssr_normal", "ssr_color", "ssr_f0"}
+    _, separate = _plan(scene, RenderSettings(fuse_pack=False))
+    assert separate.passes == ("gbuffer", "lighting", "pack", "compact", "hiz", "mips", "ssr", "merge")
+    # --place pack=...: a pass of its own, where it was placed
+    placed, _ = _plan(scene, RenderSettings(place=(("pack", "p0d1"),)))
+    assert "pack" in placed and not any(p.name.startswith("ssr_") for p in placed["lighting"].outputs)
     opts = build_options(passes, f.as_dict())
     assert "-DHAS_SSR=1" in opts["merge"]
     assert any(o.startswith("-DN_LIGHTS=") for o in opts["lighting"])
@@ -38,7 +45,9 @@ def test_scene_without_reflections_prunes_pack_and_ssr():
     assert not f.reflective and f.roughness_min >= 0.6
     passes, plan = _plan(scene)
     assert plan.passes == ("gbuffer", "lighting", "merge")
-    assert "-DHAS_SSR=0" in build_options(passes, f.as_dict())["merge"]
+    opts = build_options(passes, f.as_dict())
+    assert "-DHAS_SSR=0" in opts["merge"]
+    assert not any("LIGHT_PACK" in o for o in opts["lighting"])  # nothing to pack for
 
 
 def test_options_are_sorted_and_follow_the_lights():

@@ -54,7 +54,9 @@ def test_quick_run_writes_its_json_and_a_results_section(tmp_path):
     data = json.loads(out.read_text(encoding="utf-8"))
     dev = data["devices"][0]
     assert data["before"] is None and dev["spec"] == pocl[0]
-    assert {"gbuffer", "lighting", "pack", "compact", "ssr", "merge"} <= set(dev["after"]["passes"])
+    # the pack is lighting's tail (RenderSettings.fuse_pack): no pass of its own
+    assert {"gbuffer", "lighting", "compact", "ssr", "merge"} <= set(dev["after"]["passes"])
+    assert "pack" not in dev["after"]["passes"]
     assert all(v > 0 for v in dev["after"]["passes"].values())
     assert abs(dev["after"]["frame_passes"] - sum(dev["after"]["passes"].values())) <= 0.5 * dev["after"]["frame_passes"]
     md = "\n".join(fb.report_section(tmp_path))

@@ -216,10 +216,10 @@ def test_unwritable_outputs(tmp_path, capsys):
 def test_kernel_build_failure_keeps_its_log(tmp_path, capsys, monkeypatch):
     real = programs.kernel_source
     monkeypatch.setattr(programs, "kernel_source",
-                        lambda name: real(name) + ("\nthis is not OpenCL;\n" if name == "pack" else ""))
+                        lambda name: real(name) + ("\nthis is not OpenCL;\n" if name == "merge" else ""))
     monkeypatch.setenv("SSR_CL_TEST_BREAK_KERNEL", "1")  # past the shared program cache
     status, _, err = run(["render", MIRROR, "-o", tmp_path / "o.exr", *TINY], capsys)
-    assert_one_line(status, err, 1, r"kernels/pack\.cl failed to build on .*; build log: ")
+    assert_one_line(status, err, 1, r"kernels/merge\.cl failed to build on .*; build log: ")
     log = Path(err.split("build log: ")[1].strip())
     assert log.is_file() and "error" in log.read_text().lower()
     with pytest.raises(Exception):  # --debug: the exception itself, with its traceback

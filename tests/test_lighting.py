@@ -17,6 +17,7 @@ from ssr_cl.camera import CameraMatrices
 from ssr_cl.geometry import upload_scene
 from ssr_cl.passes.base import PassContext, allocate
 from ssr_cl.passes.lighting import LIGHT_FLOATS, LightingPass, pack_lights
+from ssr_cl.passes.pack import PackPass, packed_ports
 from ssr_cl.programs import kernel_dir
 
 MF = cl.mem_flags
@@ -585,3 +586,58 @@ def lighting_throughput(cl_env, lights, width=1280, height=720, repeats=5, warmu
 def test_lighting_throughput(cl_env):
     for n in (1, 2, 4):
         print(f"\nlighting 1280x720, {n} lights: {lighting_throughput(cl_env, LIGHTS[:n] if n <= 3 else LIGHTS + LIGHTS[:1]):.0f} Mpix/s")
+
+
+# --------------------------------------------------------------------------------------------
+# the pack in lighting's tail (-DLIGHT_PACK=1)
+# --------------------------------------------------------------------------------------------
+def run_pack_pass(cl_env, arrays, cam, reshade):
+    """The separate pack pass (kernels/pack.cl, tested against numpy in test_pack.py) on
+    ``arrays``: what the lighting pass's tail must write."""
+    p = PackPass(reshade=reshade)
+    ctx, m = pass_context(cl_env, cam)
+    images = upload_images(cl_env, (*p.inputs, *p.outputs), {q.name: arrays[q.name] for q in p.inputs},
+                           m.width, m.height)
+    p.run(ctx, images).wait()
+    return {q.name: read(cl_env, images, q, m.width, m.height) for q in p.outputs}
+
+
+@pytest.mark.parametrize("lanes", [1, 8])
+@pytest.mark.parametrize("split", [False, True], ids=["direct", "reshade"])
+@pytest.mark.parametrize("shadows", [False, True], ids=["unshadowed", "shadowed"])
+def test_lighting_packs_in_its_tail_as_the_pack_pass_does(cl_env, lanes, split, shadows):
+    """``LightingPass(pack=True)`` against the lighting pass followed by the pack pass, on a
+    random G-buffer (37 wide: a partial block of 8) with NaN, Inf, zero and out-of-range values
+    planted: its own outputs are unchanged, and the SSR inputs are bit for bit the pack pass's
+    (the same pack.h maths, so no tolerance), in the scalar build (which returns early on the
+    background when it traces shadows) and the 8-lane one. With ``split`` the packed colour is
+    the diffuse part and no diffuse image is written."""
+    rng = np.random.default_rng(29)
+    cam = camera(width=37, height=23)
+    m = CameraMatrices.from_camera(cam)
+    g, _ = synthetic_gbuffer(rng, m.width, m.height, m)
+    nan, inf = np.float32(np.nan), np.float32(np.inf)
+    g["depth"][0, :5] = [nan, 0.0, -2.0, -inf, 1e30]
+    g["normal"][:, 1, :4] = [[0.0, nan, inf, 3.0], [0.0, 0.0, 0.0, -4.0], [0.0, 0.0, 0.0, 0.0]]
+    g["orm"][1:, 2, :4] = [[nan, -1.0, 2.0, 0.3], [nan, -1.0, 2.0, 0.3]]
+    g["albedo"][:, 3, :3] = [[nan, -1.0, 2.0]] * 3
+    lights = tuple(SimpleNamespace(**{**vars(lt), "shadows": shadows}) for lt in LIGHTS)
+    sb = None
+    if shadows:
+        scene = occluder_scene()
+        sb = upload_scene(cl_env.context, scene, build_bvh(scene.triangles))
+    features = {"shade_lanes": lanes}
+    plain = run_split(cl_env, LightingPass(lights, ENV, split=split), g, cam, sb, features)
+    fused_pass = LightingPass(lights, ENV, split=split, pack=True)
+    assert ("diffuse" in [q.name for q in fused_pass.outputs]) is False
+    fused = run_split(cl_env, fused_pass, g, cam, sb, features)
+    for name in ("direct", "light_mask"):
+        if name in plain:
+            np.testing.assert_array_equal(fused[name], plain[name], err_msg=name)
+    colour = plain["diffuse"] if split else plain["direct"]
+    want = run_pack_pass(cl_env, {**g, ("diffuse" if split else "direct"): colour}, cam, split)
+    assert sorted(want) == sorted(q.name for q in packed_ports(split))
+    for name, expect in want.items():
+        np.testing.assert_array_equal(fused[name].view(np.uint16) if expect.dtype == np.float16 else fused[name],
+                                      expect.view(np.uint16) if expect.dtype == np.float16 else expect,
+                                      err_msg=name)

@@ -49,8 +49,9 @@ def wall_scene(width=96, height=64, shadows=False, blocker=False):
     })
 
 
-def render(device, scene, reshade):
-    r = SingleDeviceRenderer(device, scene, RenderSettings(reference=True, ssr_debug=True, reshade=reshade))
+def render(device, scene, reshade, fuse_pack=True):
+    r = SingleDeviceRenderer(device, scene, RenderSettings(reference=True, ssr_debug=True, reshade=reshade,
+                                                           fuse_pack=fuse_pack))
     return r, r.render().images
 
 
@@ -77,8 +78,12 @@ def test_reshade_matches_the_reference_where_the_camera_colour_does_not(device):
     assert err_off[found].max() > 0.3 and (err_off[found] > 0.1).mean() > 0.01
     for im in (on, off):
         assert all(np.isfinite(im[k]).all() for k in ("beauty", "ssr", "direct", "ref"))
-    # the ports: the lighting pass splits, pack ships f0, no mask without shadows
-    assert [p.name for p in r.passes["lighting"].outputs] == ["direct", "diffuse"]
+    # the ports: the lighting pass splits and packs (its diffuse part goes into ssr_color, not
+    # an image of its own), f0 is shipped, no mask without shadows
+    assert [p.name for p in r.passes["lighting"].outputs] == [
+        "direct", "ssr_depth", "ssr_normal", "ssr_material", "ssr_color", "ssr_f0"]
+    r_separate, _ = render(device, wall_scene(16, 8), True, fuse_pack=False)
+    assert [p.name for p in r_separate.passes["lighting"].outputs] == ["direct", "diffuse"]
     assert "ssr_f0" in [p.name for p in r.passes["ssr"].inputs]
     assert "light_mask" not in [p.name for p in r.passes["ssr"].inputs]
 
@@ -90,7 +95,7 @@ def test_reshaded_colour_is_diffuse_plus_the_numpy_specular_at_the_analytic_hit(
     point is the ray's at its refined t, within millimetres of the plane; the highlight of
     roughness 0.15 changes by well under 1 % over a millimetre)."""
     scene = wall_scene()
-    r, im = render(device, scene, True)
+    r, im = render(device, scene, True, fuse_pack=False)  # the pack as its own pass reads diffuse
     _, found = floor_pool(im)
     stage = r.stage
     diffuse = np.empty((3, scene.camera.height, scene.camera.width), np.float32)

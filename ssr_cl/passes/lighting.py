@@ -1,6 +1,7 @@
 """Lighting pass: direct light and the ambient term of every G-buffer pixel (kernels/lighting.cl).
 
-Inputs ``depth, normal, position, albedo, orm``; output ``direct`` (3 planes, float32). The BRDF
+Inputs ``depth, normal, position, albedo, orm``; output ``direct`` (3 planes, float32), and
+with ``pack=True`` the SSR inputs (the pack in the kernel's tail, ``ssr_cl.passes.pack``). The BRDF
 and the light loop are in ``kernels/shading.h``; ``ssr_cl.shading_reference`` is the numpy
 version used by the tests.
 
@@ -40,6 +41,7 @@ import pyopencl as cl
 
 from ssr_cl.graph.images import ports
 from ssr_cl.passes.base import PassContext, Port, launch
+from ssr_cl.passes.pack import packed_ports
 
 LIGHT_FLOATS = 16
 LIGHT_TYPES = {"point": 0.0, "spot": 0.0, "directional": 1.0}
@@ -179,25 +181,34 @@ class LightingPass:
     outputs = ports("direct")
     needs_geometry = True  # shadow rays (when a light casts them)
 
-    def __init__(self, lights=(), environment=None, with_emission: bool = False, split: bool = False):
+    def __init__(self, lights=(), environment=None, with_emission: bool = False, split: bool = False,
+                 pack: bool = False):
         """``with_emission`` (scenes with emissive materials): also read the G-buffer's
         ``emission`` image and add it to ``direct`` (-DHAS_EMISSION=1), so that the beauty and
         the SSR reflections (which reuse the lit colour) show emissive surfaces.
 
         ``split`` (the SSR pass re-shades its hits): also write ``diffuse``, direct without the
         lights' specular reflection, and, when a light casts shadows, ``light_mask`` (bit k:
-        light k is not shadowed; -DSHADE_SPLIT=1)."""
+        light k is not shadowed; -DSHADE_SPLIT=1).
+
+        ``pack``: also write the SSR inputs of ``ssr_cl.passes.pack`` (``packed_ports``) from
+        the values the kernel holds, as ``PackPass`` would from memory (-DLIGHT_PACK=1); with
+        ``split`` the packed colour is the diffuse part, which is then not written as an image."""
         self.with_emission = bool(with_emission)
         if self.with_emission:
             self.inputs = LightingPass.inputs + ports("emission")
         self.split = bool(split)
+        self.pack = bool(pack)
         self.lights = tuple(lights)
         self.table = pack_lights(self.lights)
         self.env = environment_color(environment)
         self._buffers = LightBuffers(self.table)
         if self.split:
             casts = bool(len(self.table)) and bool(self.table[:, 10].any())
-            self.outputs = LightingPass.outputs + ports("diffuse", *(("light_mask",) if casts else ()))
+            diffuse = () if self.pack else ("diffuse",)
+            self.outputs = LightingPass.outputs + ports(*diffuse, *(("light_mask",) if casts else ()))
+        if self.pack:
+            self.outputs = self.outputs + packed_ports(reshade=self.split)
 
     def set_lights(self, lights) -> None:
         """Replace the lights (a load ramp, a moving light): the table is repacked, so the
@@ -214,6 +225,8 @@ class LightingPass:
         if self.split:
             d["SHADE_SPLIT"] = 1
             d["SHADE_MASK"] = int(self.masked)
+        if self.pack:
+            d["LIGHT_PACK"] = 1
         return d
 
     @property
@@ -235,10 +248,12 @@ class LightingPass:
             images["direct"],
         ]
         masked = self.masked
-        if self.split:
+        if self.split and not self.pack:
             args.append(images["diffuse"])
-            if masked and defines["HAS_SHADOWS"]:
-                args.append(images["light_mask"])
+        if masked and defines["HAS_SHADOWS"]:
+            args.append(images["light_mask"])
+        if self.pack:
+            args += [images[p.name] for p in packed_ports(reshade=self.split)]
         event = launch(kernel, lane_grid(ctx, defines["SHADE_LANES"]), args, wait_for)
         if masked and not defines["HAS_SHADOWS"]:  # shadows turned off for this render: all lit
             mask = images["light_mask"]

@@ -39,16 +39,26 @@ LANES = 8  # pixels of a row per work-item (kernels/pack.cl)
 LOCAL = (64, 1)
 
 
+def packed_ports(reshade: bool = False):
+    """The pack's outputs: the SSR inputs (``ssr_f0`` too when SSR re-shades its hits). The
+    lighting pass writes the same ports when it packs in its tail (``LightingPass(pack=True)``)."""
+    return ports("ssr_depth", "ssr_normal", "ssr_material", "ssr_color", *(("ssr_f0",) if reshade else ()))
+
+
 class PackPass:
+    """The pack as a pass of its own, reading the G-buffer and the lit image back from memory.
+    Frames pack in the lighting pass's tail (``RenderSettings.fuse_pack``); this pass is the
+    separate stage of the paper's graph, kept for ``fuse_pack=False`` and ``bench.pack_compact``."""
+
     name = "pack"
     inputs = ports("depth", "normal", "orm", "direct")
-    outputs = ports("ssr_depth", "ssr_normal", "ssr_material", "ssr_color")
+    outputs = packed_ports()
 
     def __init__(self, reshade: bool = False):
         self.reshade = bool(reshade)
         if self.reshade:
             self.inputs = ports("depth", "normal", "orm", "diffuse", "albedo")
-            self.outputs = PackPass.outputs + ports("ssr_f0")
+            self.outputs = packed_ports(reshade=True)
 
     def defines(self, features, device=None) -> dict:
         return {"PACK_F0": 1} if self.reshade else {}
