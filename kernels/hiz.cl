@@ -121,17 +121,14 @@ LANES_INLINE void hiz_store_pairs(__global float *out, float8 lo, float8 hi, int
         for (int k = 0; k < 2 * n; ++k) out[k] = pair.a[k];
 }
 
-/* hiz_spans over 8 x 2 pixels a work-item (rows 2 gy and 2 gy + 1 from x0 = 8 gx) in float8
- * lanes, for CPU devices, and from them the 4 cells of level 1 above them (hiz_reduce's min
- * and max of the 2 x 2 children that exist), so that level 1 is not read back from level 0;
- * global size (ceil(W / 8), ceil(H / 2)). A 1 x 1 image has no level 1. */
-__kernel void hiz_spans8(__constant const Camera *cam, const int width, const int height,
-                         __global const float *ssr_depth, __global const ushort *ssr_normal,
-                         __global float *ssr_hiz) {
-    const int x0 = 8 * get_global_id(0), y0 = 2 * get_global_id(1);
-    if (x0 >= width || y0 >= height) return;
+/* The body of hiz_spans8 for the nl pixels of its rows from x0 (nl = 8 passed as a constant
+ * for a full block: with nl unknown, LLVM merges the full and the partial loads into gathers
+ * of clamped indices, as in pack.cl). */
+LANES_INLINE void hiz_spans8_block(__constant const Camera *cam, const int width, const int height,
+                                   const int x0, const int y0, const int nl,
+                                   __global const float *ssr_depth, __global const ushort *ssr_normal,
+                                   __global float *ssr_hiz) {
     const int npix = width * height;
-    const int nl = width - x0 < 8 ? width - x0 : 8;
     float8 lo0, hi0, lo1, hi1;
     hiz_span_lanes(cam, width, npix, x0, y0, nl, ssr_depth, ssr_normal, &lo0, &hi0);
     hiz_store_pairs(ssr_hiz + 2 * (y0 * width + x0), lo0, hi0, nl);
@@ -158,6 +155,21 @@ __kernel void hiz_spans8(__constant const Camera *cam, const int width, const in
     pair.v.odd = hab > hcd ? hab : hcd;
     __global float *out = ssr_hiz + 2 * (npix + (y0 / 2) * ((width + 1) / 2) + x0 / 2);
     for (int k = 0; k < 2 * ((nl + 1) / 2); ++k) out[k] = pair.a[k];
+}
+
+/* hiz_spans over 8 x 2 pixels a work-item (rows 2 gy and 2 gy + 1 from x0 = 8 gx) in float8
+ * lanes, for CPU devices, and from them the 4 cells of level 1 above them (hiz_reduce's min
+ * and max of the 2 x 2 children that exist), so that level 1 is not read back from level 0;
+ * global size (ceil(W / 8), ceil(H / 2)). A 1 x 1 image has no level 1. */
+__kernel void hiz_spans8(__constant const Camera *cam, const int width, const int height,
+                         __global const float *ssr_depth, __global const ushort *ssr_normal,
+                         __global float *ssr_hiz) {
+    const int x0 = 8 * get_global_id(0), y0 = 2 * get_global_id(1);
+    if (x0 >= width || y0 >= height) return;
+    if (width - x0 >= 8)
+        hiz_spans8_block(cam, width, height, x0, y0, 8, ssr_depth, ssr_normal, ssr_hiz);
+    else
+        hiz_spans8_block(cam, width, height, x0, y0, width - x0, ssr_depth, ssr_normal, ssr_hiz);
 }
 
 __kernel void hiz_reduce(const int src_w, const int src_h, const int src_off, const int dst_w,
@@ -206,15 +218,12 @@ __kernel void mips_level1(const int width, const int height, const int dst_w, co
     vstore3(0.25f * c, y * dst_w + x, ssr_color_mips);
 }
 
-/* mips_level1 for CPU devices: the 4 cells over 8 x 2 pixels a work-item (the rows 2 gy and
- * 2 gy + 1 from x0 = 8 gx), in float8 lanes (PoCL does not vectorise across work-items);
- * global size (ceil(W / 8), ceil(H / 2)); the same sums, bit for bit. */
-__kernel void mips_level1_8(const int width, const int height, const int dst_w, const int dst_h,
-                            __global const ushort *ssr_color, __global float *ssr_color_mips) {
-    const int x0 = 8 * get_global_id(0), y0 = 2 * get_global_id(1);
-    if (x0 >= width || y0 >= height) return;
+/* The body of mips_level1_8 for the nl pixels of its rows from x0 (nl = 8 a constant for a
+ * full block, as in hiz_spans8). */
+LANES_INLINE void mips_level1_8_block(const int width, const int height, const int dst_w,
+                                      const int x0, const int y0, const int nl,
+                                      __global const ushort *ssr_color, __global float *ssr_color_mips) {
     const int npix = width * height;
-    const int nl = width - x0 < 8 ? width - x0 : 8;
     const int ya = y0 * width + x0, yb = (y0 + 1 < height ? y0 + 1 : y0) * width + x0;
     const int4 odd_in = (int4)(1, 3, 5, 7) < (int4)(nl); /* else the child beside repeats */
     union {
@@ -236,6 +245,19 @@ __kernel void mips_level1_8(const int width, const int height, const int dst_w, 
         out[3 * k + 1] = m[1].a[k];
         out[3 * k + 2] = m[2].a[k];
     }
+}
+
+/* mips_level1 for CPU devices: the 4 cells over 8 x 2 pixels a work-item (the rows 2 gy and
+ * 2 gy + 1 from x0 = 8 gx), in float8 lanes (PoCL does not vectorise across work-items);
+ * global size (ceil(W / 8), ceil(H / 2)); the same sums, bit for bit. */
+__kernel void mips_level1_8(const int width, const int height, const int dst_w, const int dst_h,
+                            __global const ushort *ssr_color, __global float *ssr_color_mips) {
+    const int x0 = 8 * get_global_id(0), y0 = 2 * get_global_id(1);
+    if (x0 >= width || y0 >= height) return;
+    if (width - x0 >= 8)
+        mips_level1_8_block(width, height, dst_w, x0, y0, 8, ssr_color, ssr_color_mips);
+    else
+        mips_level1_8_block(width, height, dst_w, x0, y0, width - x0, ssr_color, ssr_color_mips);
 }
 
 __kernel void mips_reduce(const int src_w, const int src_h, const int src_off, const int dst_w,
