@@ -10,6 +10,10 @@
  * Plain arithmetic and bit operations only: PoCL 3.0 from PyPI calls builtins (vload_half,
  * vstore_half_rte, fabs, clamp, select, convert_*...) out of line, which stops vectorisation.
  * Masks are vector comparison results (-1 / 0), combined with & | and tested with ?:.
+ * F16C's conversions (clang's __builtin_ia32_vcvtps2ph256, __builtin_convertvector on `half`
+ * vectors) were measured: float -> half made the separate pack 0.88x and the frame's lighting
+ * with the pack in its tail no faster; LLVM 14/15 split half -> float into 8 scalar conversions
+ * (hiz and mips 1.4-2.1x slower). Not kept.
  * Used by pack.cl and compact.cl (kernels/ssr.cl keeps its own scalar/float8 copies).
  */
 #ifndef SSR_CL_LANES_H
@@ -32,22 +36,6 @@ typedef int lanei; /* comparisons give 1 / 0 */
 #define LANES_AS_U as_uint
 #else
 #error "LANES_WIDTH must be 1 or 8"
-#endif
-
-/* Half conversions in hardware (F16C's vcvtps2ph / vcvtph2ps, one instruction for 8 lanes)
- * where the compiler is clang for an x86 CPU that has them (PoCL on this kind of host): clang
- * converts vectors of `half` without cl_khr_fp16. Elsewhere (-DLANES_HW_HALF=0, GPUs, the
- * scalar width) the integer arithmetic below. Both round to nearest even, bit for bit alike
- * (tests/test_lanes.py). */
-#ifndef LANES_HW_HALF
-#if LANES_WIDTH == 8 && defined(__clang__) && defined(__F16C__)
-#define LANES_HW_HALF 1
-#else
-#define LANES_HW_HALF 0
-#endif
-#endif
-#if LANES_HW_HALF
-typedef half lanes_half8 __attribute__((ext_vector_type(8)));
 #endif
 
 #if defined(__clang__) || defined(__GNUC__)
@@ -86,10 +74,6 @@ LANES_INLINE lanef lanes_abs(lanef x) { return LANES_AS_F(LANES_AS_U(x) & 0x7fff
 
 /* Half bits (low 16 bits of each lane) to float, exactly: normals, subnormals, Inf, NaN. */
 LANES_INLINE lanef lanes_half_to_float(laneu h) {
-#if LANES_HW_HALF
-    ushort8 u = __builtin_convertvector(h, ushort8);
-    return __builtin_convertvector(__builtin_astype(u, lanes_half8), float8);
-#else
     laneu em = h & 0x7fffu;
     laneu o = (em << 13) + (uint)((127 - 15) << 23);
     laneu e = em & 0x7c00u;
@@ -97,7 +81,6 @@ LANES_INLINE lanef lanes_half_to_float(laneu h) {
     lanef sub = LANES_AS_F(o + (uint)(1 << 23)) - LANES_AS_F((laneu)(113u << 23)); /* m * 2^-24 */
     lanef f = e == 0u ? sub : LANES_AS_F(o);
     return LANES_AS_F(LANES_AS_U(f) | ((h & 0x8000u) << 16));
-#endif
 }
 
 /* Float to half bits, rounded to nearest even (what vstore_half_rte and numpy's float16 do),
@@ -106,17 +89,12 @@ LANES_INLINE lanef lanes_half_to_float(laneu h) {
  * 2^-24 (the half subnormal spacing); above, the 13 dropped mantissa bits are rounded by
  * adding 0xfff plus the lowest kept bit. */
 LANES_INLINE laneu lanes_float_to_half(lanef v) {
-#if LANES_HW_HALF
-    ushort8 u = __builtin_astype(__builtin_convertvector(v, lanes_half8), ushort8);
-    return __builtin_convertvector(u, uint8);
-#else
     laneu f = LANES_AS_U(v);
     laneu sign = (f >> 16) & 0x8000u;
     f &= 0x7fffffffu;
     laneu sub = LANES_AS_U(LANES_AS_F(f) + 0.5f) - (126u << 23);
     laneu nrm = (f + ((uint)(15 - 127) << 23) + 0xfffu + ((f >> 13) & 1u)) >> 13;
     return (f < (113u << 23) ? sub : nrm) | sign;
-#endif
 }
 
 /* |v| (0 <= |v| <= 65504) rounded towards zero to half: its bits. Normal halves keep the top

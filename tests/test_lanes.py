@@ -1,9 +1,8 @@
 """kernels/lanes.h: the half <-> float conversions of the lane kernels (pack, compact, hiz, the
-lighting pass's pack tail) against numpy's float16, in every build: F16C instructions
-(``LANES_HW_HALF=1``, chosen by the header where clang compiles for an x86 CPU that has them),
-the integer arithmetic (``LANES_HW_HALF=0``, GPUs) and the scalar width (``LANES_WIDTH=1``, the
-lighting pass's scalar build). Exact: all 65536 half patterns one way, and the other way every
-float whose half rounding is a tie, a neighbour of a tie or a range edge, plus random ones."""
+lighting pass's pack tail) against numpy's float16, in both widths: 8 lanes and the scalar
+width (``LANES_WIDTH=1``, the lighting pass's scalar build on GPUs). Exact: all 65536 half
+patterns one way, and the other way every float whose half rounding is a tie, a neighbour of a
+tie or a range edge, plus random ones."""
 
 from __future__ import annotations
 
@@ -38,19 +37,10 @@ __kernel void to_float(__global const uint *h, __global uint *f) {
     const laneu v = LANES_AS_U(lanes_half_to_float(b));
     STORE(f, i, v);
 }
-__kernel void hw(__global int *out) { out[0] = LANES_HW_HALF; }
 """
 
-BUILDS = {"default": [], "integer": ["-DLANES_HW_HALF=0"], "scalar": ["-DLANES_WIDTH=1"]}
-WIDTH = {"default": 8, "integer": 8, "scalar": 1}  # pixels a work-item
-
-
-def host_has_f16c() -> bool:
-    try:
-        with open("/proc/cpuinfo") as f:
-            return any(line.startswith("flags") and " f16c" in line for line in f)
-    except OSError:
-        return False
+BUILDS = {"lanes8": [], "scalar": ["-DLANES_WIDTH=1"]}
+WIDTH = {"lanes8": 8, "scalar": 1}  # pixels a work-item
 
 
 def build(env, options):
@@ -116,17 +106,3 @@ def test_every_half_to_float_as_numpy(cl_env, build_name):
     nan = np.isnan(want)
     np.testing.assert_array_equal(got[~nan].view(np.uint32), want[~nan].view(np.uint32))
     assert np.isnan(got[nan]).all()  # NaN stays NaN (its payload is not part of the contract)
-
-
-def test_hardware_conversions_are_taken_on_pocl(cl_env):
-    """The header picks F16C on these hosts' PoCL (clang for x86 with F16C): the fast path is
-    the one the frame runs, so the tests above test it."""
-    prg = build(cl_env, [])
-    out = cl.Buffer(cl_env.context, cl.mem_flags.WRITE_ONLY, 4)
-    prg.hw(cl_env.queue, (1,), None, out)
-    got = np.zeros(1, np.int32)
-    cl.enqueue_copy(cl_env.queue, got, out)
-    dev = cl_env.queue.device
-    if "Portable Computing Language" not in dev.platform.name or not host_has_f16c():
-        pytest.skip("not PoCL on a host with F16C")
-    assert got[0] == 1
