@@ -249,8 +249,15 @@ def report_section(out_dir) -> list[str]:
                    "the lighting row, and pack + compact is the compaction alone"
                    + (" (before: the pack as a pass of its own)." if "pack" in (d.get("before") or {}).get("passes", {})
                       else "."), ""]
-        md += ["Passes now (ms): " + ", ".join(f"{n} {_f(v)}" for n, v in d["after"]["passes"].items())
-               + f"; the read-back of the output images {_f(d['after']['readback'])} ms (not in the budget).", ""]
+        prev = (d.get("before") or {}).get("passes")
+        if prev:
+            names = sorted(set(prev) | set(d["after"]["passes"]))
+            md += ["Passes before -> now (ms): " + ", ".join(
+                f"{n} {_f(prev.get(n))} -> {_f(d['after']['passes'].get(n))}" for n in names)
+                   + f"; the read-back of the output images {_f(d['after']['readback'])} ms now (not in the budget).", ""]
+        else:
+            md += ["Passes now (ms): " + ", ".join(f"{n} {_f(v)}" for n, v in d["after"]["passes"].items())
+                   + f"; the read-back of the output images {_f(d['after']['readback'])} ms (not in the budget).", ""]
     return md
 
 
