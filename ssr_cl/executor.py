@@ -47,6 +47,7 @@ from ssr_cl.features import build_options
 from ssr_cl.graph.plan import Copy, Plan, ReadBack, ReadRecord, RunPass
 from ssr_cl.graph.region import Region
 from ssr_cl.programs import ProgramCache
+from ssr_cl.scene import Camera as SceneCamera
 from ssr_cl.passes.base import timed_events
 from ssr_cl.stage import DeviceStage, Frame, event_ms, event_span_ns
 from ssr_cl.trace import Trace
@@ -144,6 +145,7 @@ class FrameExecutor:
         self.failed: set[str] = set()
         self.records: dict[str, object] = {}
         self._frames: dict[int, _FrameState] = {}
+        self._camera_memo: tuple | None = None  # (scene.Camera, its matrices, packed): see _matrices
         self._downloads: dict[tuple, dict[int, tuple]] = {}  # (image, src, dst) -> frame -> (events, span)
         self._remote: dict[int, dict[str, dict[str, float]]] = {}  # frame -> device -> times reported
         plans = list(plans)
@@ -264,16 +266,28 @@ class FrameExecutor:
                 slot.release()
             raise
 
+    def _matrices(self, camera) -> tuple[CameraMatrices, np.ndarray]:
+        """The camera's matrices and packed struct. A frozen ``scene.Camera`` (tuples inside)
+        that the last frame had is not built again: ~0.17 ms of numpy a frame, a tenth of a
+        GPU frame's host time."""
+        memo = self._camera_memo
+        if memo is not None and memo[0] is camera:
+            return memo[1], memo[2]
+        cam = CameraMatrices.from_camera(camera, self.width, self.height)
+        packed = cam.pack()
+        if isinstance(camera, SceneCamera):
+            self._camera_memo = (camera, cam, packed)
+        return cam, packed
+
     def _render(self, k: int, camera, plan: Plan, held: list) -> Frame:
         start = time.perf_counter()
-        cam = CameraMatrices.from_camera(camera, self.width, self.height)
+        cam, packed = self._matrices(camera)
         home = self.stages[plan.home]
         state = self._frames.setdefault(k, _FrameState())
         lagged_devices = {plan.devices[p] for p in plan.lagged_passes}
         timed: list[_Timed] = []  # reported with this frame
         ready: dict[tuple[str, str], list] = {}  # (image, device) -> events that make it valid there
         cameras = {}
-        packed = cam.pack()
         for key in plan.device_keys:
             cameras[key] = ev = self.stages[key].set_camera(cam, packed=packed)
             state.keep.append(ev)

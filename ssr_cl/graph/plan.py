@@ -26,6 +26,7 @@ reads back, a placement (pass or role -> device key) and the lag, it
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import cached_property
 from typing import Any, Mapping, Sequence
 
 from ssr_cl.graph.images import IMAGES, Port
@@ -114,20 +115,24 @@ class Plan:
     wanted: tuple[str, ...] = ()
     inputs: Mapping[str, tuple[str, ...]] = field(default_factory=dict)  # pass -> images it reads
 
-    @property
+    # Derived once (the plan is frozen): the executor asks for these every frame, and walking
+    # the steps each time cost ~0.1 ms a frame of host time (cProfile on an H100 host).
+    @cached_property
     def read_back(self) -> tuple[str, ...]:
         """The images this plan reads back to the host (its ``ReadBack`` steps)."""
         return tuple(s.image for s in self.steps if isinstance(s, ReadBack))
 
-    @property
+    @cached_property
     def passes(self) -> tuple[str, ...]:
         return tuple(s.pass_name for s in self.steps if isinstance(s, RunPass))
 
-    @property
+    @cached_property
     def transfers(self) -> tuple[Copy, ...]:
         return tuple(s for s in self.steps if isinstance(s, Copy))
 
-    copies = transfers
+    @property
+    def copies(self) -> tuple[Copy, ...]:
+        return self.transfers
 
     @property
     def device_keys(self) -> tuple[str, ...]:

@@ -15,6 +15,8 @@ at level 1 (``pyramid_levels(W, H, 1)``): its level 0 is ``ssr_color`` itself.
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 import pyopencl as cl
 
@@ -37,6 +39,15 @@ def _lanes(ctx: PassContext, lanes) -> int:
     return lanes or (8 if ctx.queue.device.type & cl.device_type.CPU else 1)
 
 
+@functools.lru_cache(maxsize=64)
+def _reduce_launches(width: int, height: int, first: int, built: int, local: tuple[int, int]) -> tuple:
+    """The launches of ``reduce_levels``: (scalar arguments, global size) a level, made once a
+    size (the frame asks every time: ~20 us a level of host time otherwise)."""
+    levels = pyramid_levels(width, height, first)[built - first:]
+    return tuple((tuple(np.int32(v) for v in (sw, sh, so, dw, dh, do)), global_size(dw, dh, local))
+                 for (sw, sh, so), (dw, dh, do) in zip(levels, levels[1:]))
+
+
 def reduce_levels(ctx: PassContext, kernel: cl.Kernel, pyramid: cl.Buffer, event: cl.Event, first: int = 0,
                   built: int | None = None) -> list:
     """Level after level of a pyramid stored from level ``first`` (``pyramid_levels``), each
@@ -44,12 +55,10 @@ def reduce_levels(ctx: PassContext, kernel: cl.Kernel, pyramid: cl.Buffer, event
     sizes and offsets, the buffer), in order after ``event``, which wrote the levels up to
     ``built`` (default ``first``); ``event`` and every level's event, in order."""
     events = [event]
-    levels = pyramid_levels(ctx.width, ctx.height, first)[(first if built is None else built) - first:]
-    for (sw, sh, so), (dw, dh, do) in zip(levels, levels[1:]):
-        kernel.set_args(np.int32(sw), np.int32(sh), np.int32(so), np.int32(dw), np.int32(dh),
-                        np.int32(do), pyramid)
-        events.append(cl.enqueue_nd_range_kernel(ctx.queue, kernel, global_size(dw, dh, ctx.local), ctx.local,
-                                                 wait_for=[events[-1]]))
+    local = tuple(ctx.local)
+    for scalars, gsize in _reduce_launches(ctx.width, ctx.height, first, first if built is None else built, local):
+        kernel.set_args(*scalars, pyramid)
+        events.append(cl.enqueue_nd_range_kernel(ctx.queue, kernel, gsize, local, wait_for=[events[-1]]))
     return events
 
 
