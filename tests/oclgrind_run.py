@@ -88,7 +88,7 @@ SSR_PARAMS = (
     SsrParams(step_length=100.0, max_distance=0.01, stride=1024.0, start_offset=0.0),
 )
 SSR_KERNELS = (("linear", 8), ("linear", 1), ("dda", 1), ("hiz", 1))
-PASSES = ("gbuffer", "lighting", "pack", "compact", "hiz", "ssr", "merge", "reference")
+PASSES = ("gbuffer", "lighting with the pack in its tail", "compact", "hiz", "ssr", "merge", "reference")  # a frame's, for the log
 UNINIT_TARGETS = ("gbuffer", "lighting", "pack", "compact", "hiz", "mips", "merge", "reference", "ssr_linear8",
                   "ssr_hiz8", "ssr_linear", "ssr_dda", "ssr_hiz")
 # The build of every kernel under the uninitialized-value plugin. -cl-opt-disable: an optimised
