@@ -34,6 +34,7 @@ as one packet; ``features["shade_lanes"]`` overrides (1 or 8).
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 
 import numpy as np
@@ -120,8 +121,14 @@ MAX_BAKED_LIGHTS = 16
 
 
 def light_table_literal(table: np.ndarray) -> str:
-    """The packed table as exact C hex-float literals, comma-separated (for -DLIGHT_TABLE)."""
-    values = np.asarray(table, np.float32).ravel()
+    """The packed table as exact C hex-float literals, comma-separated (for -DLIGHT_TABLE).
+    Made once a table: the lighting and SSR passes ask for their defines every frame."""
+    return _table_literal(np.ascontiguousarray(table, np.float32).tobytes())
+
+
+@functools.lru_cache(maxsize=32)
+def _table_literal(raw: bytes) -> str:
+    values = np.frombuffer(raw, np.float32)
     if not np.isfinite(values).all():
         raise ValueError("light parameters must be finite")
     return ",".join(float(v).hex() + "f" for v in values)
