@@ -95,7 +95,11 @@ def bench_one(device, scene, before: str, warmup: int, repeats: int) -> dict:
 
     flags = ["-I", str(kernel_dir())]
     old_pack = cl.Kernel(cl.Program(ctx.context, old_source(before, "pack")).build(options=flags), "pack")
-    old_comp = cl.Kernel(cl.Program(ctx.context, old_source(before, "compact")).build(options=flags), "ssr_compact")
+    old_comp_source = old_source(before, "compact")
+    old_comp = cl.Kernel(cl.Program(ctx.context, old_comp_source).build(options=flags), "ssr_compact")
+    # the work-group each revision launched with: a revision with the group reduction requires
+    # the compact pass's LOCAL, the first ones took the default
+    old_local = compact_local if "reqd_work_group_size" in old_comp_source else LOCAL_SIZE
     new_comp = cl.Kernel(ctx.programs.program("compact"), "ssr_compact")
     outs_old = allocate(ctx.context, pack.outputs, w, h)
     old_pack.set_args(np.int32(w), np.int32(h), *(img[p.name] for p in pack.inputs),
@@ -110,7 +114,7 @@ def bench_one(device, scene, before: str, warmup: int, repeats: int) -> dict:
                         *comp_in, seg[k], reg[k])
 
     def run_compact(k, kernel):
-        local = LOCAL_SIZE if k == "before" else compact_local  # the size each revision launched with
+        local = old_local if k == "before" else compact_local
         cl.enqueue_copy(q, reg[k], REGION_RESET, is_blocking=False)
         return cl.enqueue_nd_range_kernel(q, kernel, global_size(spr, h, local), local)
 
