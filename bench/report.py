@@ -371,8 +371,10 @@ def write_report(data: dict, out_dir, json_path=None) -> Path:
         if "error" in e:
             md += [e["error"], ""]
     from bench.frame_budget import report_section as frame_budget_section
+    from bench.gbuffer_embree import report_section as gbuffer_embree_section
     from bench.pack_compact import report_section as pack_compact_section
 
+    md += gbuffer_embree_section(out)
     md += frame_budget_section(out)
     md += pack_compact_section(out)
     md += ramp_section(out)

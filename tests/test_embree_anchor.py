@@ -79,3 +79,31 @@ def test_missing_compiler_is_one_line_skip(monkeypatch, capsys):
     assert main(["--scenes", "soup100", "--repeats", "1"]) == 0
     out = capsys.readouterr().out.strip()
     assert out.startswith("embree_anchor: skipped:") and "\n" not in out
+
+
+def test_gbuffer_against_embree_rounds_and_section(driver, tmp_path):
+    """bench.gbuffer_embree at a tiny size, 2 rounds on one PoCL device: each round's ratio is
+    ours / Embree of that round, the figure is their median, the target follows the PoCL build,
+    and the report section renders (no timing asserted)."""
+    import json
+    import statistics
+
+    from ssr_cl.devices import list_devices
+
+    pocl = [d for d in list_devices() if d.is_pocl]
+    if not pocl:
+        pytest.skip("no PoCL device")
+    from bench import gbuffer_embree as ge
+
+    spec = pocl[0].index
+    res = ge.run(str(ge.DEFAULT_SCENE), 64, 36, [spec], rounds=2)
+    d = res["devices"][spec]
+    assert len(res["embree_mrays_s"]) == 2 and len(d["ratios"]) == 2
+    for e, ours, r in zip(res["embree_mrays_s"], d["mrays_s"], d["ratios"]):
+        assert e > 0 and ours > 0 and r == pytest.approx(ours / e)
+    assert d["ratio"] == pytest.approx(statistics.median(d["ratios"]))
+    assert d["target"] == (0.75 if "debian" in d["device"]["platform_version"].lower() else 0.5)
+    assert d["met"] == (d["ratio"] >= d["target"])
+    (tmp_path / ge.JSON_NAME).write_text(json.dumps(res), encoding="utf-8")
+    md = "\n".join(ge.report_section(tmp_path))
+    assert md.startswith("## The G-buffer against native Embree 3") and f"| {spec} " in md
