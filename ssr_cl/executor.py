@@ -44,6 +44,7 @@ import pyopencl as cl
 from ssr_cl.camera import CameraMatrices
 from ssr_cl.errors import SsrError, UsageError
 from ssr_cl.features import build_options
+from ssr_cl.fill import fill
 from ssr_cl.graph.plan import Copy, Plan, ReadBack, ReadRecord, RunPass
 from ssr_cl.graph.region import Region
 from ssr_cl.programs import ProgramCache
@@ -423,9 +424,9 @@ class FrameExecutor:
         got = self._downloads[(step.image, step.src, step.dst)].get(source) if source >= 0 else None
         dst = self.stages[step.dst]
         fills = []
-        if step.fill is not None:
-            fills = [self._guard(step.dst, lambda: cl.enqueue_fill_buffer(
-                dst.queue, dst.images[step.image], step.fill, 0, port.nbytes(self.width, self.height)))]
+        if step.fill is not None:  # the rows the copy does not carry (kernels/fill.cl)
+            fills = self._guard(step.dst, lambda: fill(dst.queue, dst.programs, dst.images[step.image], step.fill,
+                                                       port.nbytes(self.width, self.height)))
         if got is None:  # nothing of that frame (the first frame of a pipelined run): the fill only
             ready[(step.image, step.dst)] = fills
             return -1
@@ -435,7 +436,7 @@ class FrameExecutor:
         self.ledger.count(source, "upload", step.dst, span_bytes(port, self.width, self.height, got_span))
         ready[(step.image, step.dst)] = [*fills, *uploads] if uploads else fills
         up = _Timed(step.dst, f"shared->{step.image} {step.dst}", _copy_key(step.dst, plan.home, "upload"),
-                    uploads, "copies")
+                    [*fills, *uploads], "copies")  # the fill of the rows not carried is the copy's work
         if step.dst != plan.home:
             state.keep.extend([*gate, *uploads, *fills])
         (state.late if step.dst in lagged_devices and step.dst != plan.home else timed).append(up)

@@ -19,6 +19,8 @@ shadows and a directional light. Kernels run, by variant of the build options:
   in it;
 - readback's to_half (the --half read-back) over a length that is not a multiple of its
   work-group, values beyond the half range included, against numpy's float16.
+- fill's fill_words (the SSR outputs outside the compacted segments, a copy's rows not
+  carried) over counts that end inside a work-item and a group, with a guard past the end.
 - the textured variant (HAS_TEXTURES, BVH_ALPHA, HAS_EMISSION): the scene plus a quad with a
   base colour texture of odd size whose alpha masks it, metallic-roughness, normal and emissive
   maps, UVs beyond [0, 1] (wrapping), in both G-buffer lane widths.
@@ -244,6 +246,21 @@ def run_to_half(device, programs, n: int = 1000) -> None:
     log(f"readback to_half over {n} values")
 
 
+def run_fill(device, programs) -> None:
+    """fill_words (ssr_cl.fill) over word counts that end inside a work-item and a group, with a
+    guard past the end."""
+    from ssr_cl.fill import fill
+
+    for count in (1, 7, 1283):  # 2-byte values: 0.5, 3.5 and 641.5 words (the tail a fill command)
+        out = np.full(count + 8, 0x7E01, np.uint16)
+        b = cl.Buffer(device.context, cl.mem_flags.READ_WRITE | cl.mem_flags.COPY_HOST_PTR, hostbuf=out)
+        cl.wait_for_events(fill(device.queue, programs, b, np.uint16(0x3C00), 2 * count))
+        cl.enqueue_copy(device.queue, out, b)
+        if not (out[:count] == 0x3C00).all() or not (out[count:] == 0x7E01).all():
+            fail(f"fill of {count} halves differs from np.full, or wrote past them")
+    log("fill_words over 1, 7 and 1283 halves")
+
+
 def textured_scene(width: int, height: int, folder):
     """SCENE plus a textured, masked, emissive quad (the texture code's paths)."""
     import trimesh
@@ -281,6 +298,7 @@ def run_all(device) -> None:
     run_textured(device)
     programs = ProgramCache(device.context)
     run_to_half(device, programs)
+    run_fill(device, programs)
     for width, height in SIZES:
         scene = scene_of_size(width, height)
         cam = CameraMatrices.from_camera(scene.camera)

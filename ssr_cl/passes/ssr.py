@@ -44,8 +44,9 @@ import numpy as np
 import pyopencl as cl
 
 from ssr_cl.errors import UsageError
+from ssr_cl.fill import fill
 from ssr_cl.graph.images import ports
-from ssr_cl.passes.base import PassContext, global_size, launch
+from ssr_cl.passes.base import EventChain, PassContext, global_size, launch
 from ssr_cl.ssr_methods import METHODS, method as ssr_method
 from ssr_cl.ssr_params import (  # noqa: F401 - the SSR records, re-exported for the pass's users
     MAX_REFINE_STEPS, MAX_STEPS_LIMIT, STATUS_BACKFACE, STATUS_HIT, STATUS_MAX_DISTANCE, STATUS_NAMES,
@@ -75,6 +76,7 @@ class SsrPass:
             raise UsageError(f"SsrPass params must be an SsrParams, got {type(params).__name__}")
         self.method = method
         self.params = params if params is not None else SsrParams()
+        self.chain = EventChain()  # with compaction: the outputs' fills and the march, all timed
         self.debug = bool(debug)
         self.compact = bool(compact)
         self.cone = bool(cone)  # glossy pixels read the colour pyramid over their cone (MipsPass)
@@ -182,16 +184,17 @@ class SsrPass:
             args += [lights, np.int32(len(self._lights.table)), images["ssr_f0"],
                      images["light_mask"] if self.light_mask else stand_in]
         if self.compact:
-            fills = [cl.enqueue_fill_buffer(ctx.queue, images[p.name], self.FILL[p.name], 0,
-                                            p.nbytes(ctx.width, ctx.height), wait_for=waits)
-                     for p in self.outputs]
+            fills = [ev for p in self.outputs
+                     for ev in fill(ctx.queue, ctx.programs, images[p.name], self.FILL[p.name],
+                                    p.nbytes(ctx.width, ctx.height), waits)]
             if n_segments == 0:  # nothing reflects in this frame: no march at all
-                return cl.enqueue_marker(ctx.queue, wait_for=fills)
+                return self.chain.record([*fills, cl.enqueue_marker(ctx.queue, wait_for=fills)])
             items = n_segments * 8 if lanes == 1 else -(-n_segments // self.segments_for(lanes))
             group = ctx.local[0] * ctx.local[1]
             kernel.set_args(*args)
-            return cl.enqueue_nd_range_kernel(ctx.queue, kernel, (-(-items // group) * group, 1),
-                                              (group, 1), wait_for=fills)
+            # the fills are the pass's work too: timed with the march (EventChain)
+            return self.chain.record([*fills, cl.enqueue_nd_range_kernel(
+                ctx.queue, kernel, (-(-items // group) * group, 1), (group, 1), wait_for=fills)])
         if lanes == 1:
             return launch(kernel, ctx, args, wait_for)
         kernel.set_args(*args)  # one work-item per segments_for(8) 8-pixel segments of a row
