@@ -70,6 +70,31 @@ class Timing:
         return d
 
 
+#: the halves of a copy as ``Frame.timings_ms`` names them, and whether each runs on the home
+#: device (``ssr_cl.executor._copy_key``)
+COPY_HALVES = {"download_to_shared": True, "upload_from_shared": True,
+               "upload_to_ssr": False, "download_from_ssr": False}
+NOT_A_STAGE = ("frame_wall", "readback", "bridge")
+
+
+def stage_split_ms(timings, placement, home: str = "main", readback: bool = False) -> tuple[float, float]:
+    """One frame's (home stage, second stage) in ms: every timed pass on the device it ran on
+    (``placement``, ``Frame.extra["placement"]``: pass -> device key; a pass not listed ran on
+    home), each half of a copy on its own device, and with ``readback`` the read-back on home.
+    The pipelined ideal of a hybrid sequence is the larger of the two. Every pass counts, the
+    SSR device's pyramids (``hiz``, ``mips``) too."""
+    first = second = 0.0
+    for key, ms in timings.items():
+        if key in NOT_A_STAGE and not (readback and key == "readback"):
+            continue
+        on_home = COPY_HALVES[key] if key in COPY_HALVES else placement.get(key, home) == home
+        if on_home:
+            first += ms
+        else:
+            second += ms
+    return first, second
+
+
 def event_ms(event) -> float:
     """Device time of a finished command (profiling end - start), in milliseconds."""
     return (event.profile.end - event.profile.start) * 1e-6

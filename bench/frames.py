@@ -16,9 +16,11 @@ state it is the sequence's throughput), the first ``WARMUP`` periods left out; `
 is the whole sequence, writers drained, over the frames. ``--rounds R`` repeats every run R
 times, interleaved, and reports medians across the rounds (a loaded machine drifts).
 
-The pipelined ideal of a run is max(main stage, SSR stage): main stage = its passes and its
-halves of the copies (``MAIN_KEYS``: no read-back, no writing), SSR stage = upload, SSR,
-download (``SSR_KEYS``), medians of the run's own profiling times; a single run has one
+The pipelined ideal of a run is max(main stage, SSR stage): each stage is every timed
+command of its device, its passes and its halves of the copies (``bench.common.stage_split_ms``:
+no read-back, no writing), the median of the frames' sums of the run's own profiling times; the
+SSR stage holds its pyramids (``hiz``, ``mips``) and the fills of the SSR outputs, which
+figures before 2026-12-21 left out (the ideal was too low by their time). A single run has one
 stage, all of its passes. ``over_ideal`` is the
 period over that bound. Every run happens in one process, one after another, on the same
 machine state.
@@ -36,9 +38,11 @@ import tempfile
 import time
 from pathlib import Path
 
+from bench.common import stage_split_ms
+
 WARMUP = 3
 MAIN_KEYS = ("gbuffer", "lighting", "pack", "compact", "merge", "download_to_shared", "upload_from_shared")
-SSR_KEYS = ("upload_to_ssr", "ssr", "download_from_ssr")
+SSR_KEYS = ("upload_to_ssr", "hiz", "mips", "ssr", "download_from_ssr")  # reported; stages: stage_split_ms
 OTHER_KEYS = ("readback", "frame_wall")
 OUTPUTS = {"none": (), "beauty": ("beauty",), "all": None}  # --aov groups of each mode
 SCHEDULES = {"single": ("single", 0), "lag0": ("hybrid", 0), "lag1": ("hybrid", 1)}
@@ -80,12 +84,11 @@ def run_schedule(scene, settings, roles, n, folder=None, writers=2, exr_threads=
         value = _median(frames, key)
         if value is not None:
             out[key] = value
-    if settings.mode == "single":  # every pass on main, one after another: no second stage
-        out["main_stage_ms"] = sum(out.get(k, 0.0) for k in (*MAIN_KEYS, *SSR_KEYS))
-        out["ssr_stage_ms"] = 0.0
-    else:
-        out["main_stage_ms"] = sum(out.get(k, 0.0) for k in MAIN_KEYS)
-        out["ssr_stage_ms"] = sum(out.get(k, 0.0) for k in SSR_KEYS)
+    # every pass on the device it ran on (the SSR device's pyramids too), medians of the frames'
+    # sums; single: all on main, one after another, no second stage
+    stages = [stage_split_ms(f.timings_ms, f.extra.get("placement", {})) for f in frames[WARMUP:] or frames]
+    out["main_stage_ms"] = statistics.median(s[0] for s in stages) if stages else 0.0
+    out["ssr_stage_ms"] = statistics.median(s[1] for s in stages) if stages else 0.0
     out["ideal_ms"] = max(out["main_stage_ms"], out["ssr_stage_ms"])
     out["over_ideal"] = out["period_ms"] / out["ideal_ms"] if out["ideal_ms"] else None
     out["readback_bytes"] = frames[-1].extra.get("readback_bytes", 0) if frames else 0

@@ -15,10 +15,12 @@ For every load, in the same process and interleaved (``--rounds`` times single t
 steady-state frame time = median of the wall time from one frame's arrival to the next
 (``frame_periods``; first 2 frames of each run left out), along the scene's camera path.
 
-Ideal pipelined bound, from the hybrid run's own stage times (medians of the profiling
-events): ``max(main stage, second stage)`` with main stage = gbuffer + lighting + pack + merge +
-its copies (main -> shared, shared -> main, output read-back) and second stage = shared -> SSR +
-ssr + SSR -> shared. Ideal speed-up = single / ideal; measured speed-up = single / hybrid;
+Ideal pipelined bound, from the hybrid run's own stage times (the medians of the frames' sums
+of profiling times, ``bench.common.stage_split_ms``): ``max(main stage, second stage)`` with main
+stage = every pass on main (gbuffer, lighting, compact, merge) + its copies (main -> shared,
+shared -> main) + the output read-back, and second stage = shared -> SSR + the SSR device's
+pyramids (hiz, mips) + ssr + SSR -> shared. Figures before 2026-12-21 left compact, hiz and mips
+out of the stages (their ideal was too low by that much). Ideal speed-up = single / ideal; measured speed-up = single / hybrid;
 ``efficiency`` = measured / ideal (the issue's target: >= 0.85 on the split CPU).
 The crossover load: the K where the measured speed-up crosses 1 (log-interpolated), or a
 statement that it lies outside the loads measured.
@@ -43,6 +45,8 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+
+from bench.common import stage_split_ms
 
 ROOT = Path(__file__).resolve().parent.parent
 DEFAULT_SCENE = ROOT / "scenes" / "mirror_floor.toml"
@@ -151,9 +155,11 @@ def loaded_scene(scene, k: int):
     return dataclasses.replace(scene, lights=tuple(lights))
 
 
-MAIN_KEYS = ("gbuffer", "lighting", "pack", "merge", "download_to_shared", "upload_from_shared", "readback")
-SECOND_KEYS = ("upload_to_ssr", "ssr", "download_from_ssr")
-SINGLE_PASS_KEYS = ("gbuffer", "lighting", "pack", "ssr", "merge", "readback")
+# reported stage by stage; the stages themselves are bench.common.stage_split_ms (every pass)
+MAIN_KEYS = ("gbuffer", "lighting", "pack", "compact", "merge", "download_to_shared", "upload_from_shared",
+             "readback")
+SECOND_KEYS = ("upload_to_ssr", "hiz", "mips", "ssr", "download_from_ssr")
+SINGLE_PASS_KEYS = ("gbuffer", "lighting", "pack", "compact", "hiz", "mips", "ssr", "merge", "readback")
 
 
 def _med(frames, key):
@@ -161,7 +167,8 @@ def _med(frames, key):
     return statistics.median(vals) if vals else 0.0
 
 
-def frame_periods(frames, timings: list | None = None, walls: list | None = None) -> list[float]:
+def frame_periods(frames, timings: list | None = None, walls: list | None = None,
+                  stages: list | None = None) -> list[float]:
     """Steady-state frame times of a run: the wall time from one frame's arrival to the next
     (ms), from frame ``WARMUP_FRAMES`` on. A schedule's own ``frame_wall`` leaves out the host
     work after the frame's last read (copying its images out, the trace), during which a
@@ -176,6 +183,8 @@ def frame_periods(frames, timings: list | None = None, walls: list | None = None
                 timings.append(f.timings_ms)
             if walls is not None:
                 walls.append(f.timings_ms["frame_wall"])
+            if stages is not None:  # (main stage, second stage), the read-back on main
+                stages.append(stage_split_ms(f.timings_ms, f.extra.get("placement", {}), readback=True))
         last = now
     return periods
 
@@ -190,15 +199,15 @@ def measure_load(scene, settings, roles, k: int, frames: int, rounds: int, bvh=N
     hybrid = HybridSchedule(sc, dataclasses.replace(settings, mode="hybrid", lag=1), roles, bvh,
                             warn=lambda m: print(f"hybrid_load: {m}", file=sys.stderr))
     setup_s = time.perf_counter() - t0
-    s_ms, h_ms, s_t, h_t, s_wall, h_wall = [], [], [], [], [], []
+    s_ms, h_ms, s_t, h_t, s_wall, h_wall, h_stages = [], [], [], [], [], [], []
     for _ in range(rounds):
         s_ms += frame_periods(single.frames(frames), s_t, s_wall)
-        h_ms += frame_periods(hybrid.frames(frames, lag=1), h_t, h_wall)
+        h_ms += frame_periods(hybrid.frames(frames, lag=1), h_t, h_wall, h_stages)
     fell_back = hybrid.ssr_stage is None
     single_ms = statistics.median(s_ms)
     hybrid_ms = statistics.median(h_ms)
-    main_stage = sum(_med(h_t, key) for key in MAIN_KEYS)
-    second_stage = sum(_med(h_t, key) for key in SECOND_KEYS)
+    main_stage = statistics.median(m for m, _ in h_stages)
+    second_stage = statistics.median(s for _, s in h_stages)
     ideal = max(main_stage, second_stage)
     return {
         "load": k,
