@@ -172,10 +172,10 @@ __kernel void hiz_spans8(__constant const Camera *cam, const int width, const in
         hiz_spans8_block(cam, width, height, x0, y0, width - x0, ssr_depth, ssr_normal, ssr_hiz);
 }
 
-__kernel void hiz_reduce(const int src_w, const int src_h, const int src_off, const int dst_w,
-                         const int dst_h, const int dst_off, __global float *ssr_hiz) {
-    const int x = get_global_id(0), y = get_global_id(1);
-    if (x >= dst_w || y >= dst_h) return;
+/* Cell (x, y) of a level from the (up to) 2x2 cells below it, src_w x src_h cells at src_off:
+ * (lowest, highest); a missing child repeats the one beside or above it. */
+inline void hiz_reduce_cell(int src_w, int src_h, int src_off, int dst_w, int dst_off, int x, int y,
+                            __global float *ssr_hiz) {
     const int x0 = 2 * x, y0 = 2 * y;
     const int x1 = x0 + 1 < src_w ? x0 + 1 : x0, y1 = y0 + 1 < src_h ? y0 + 1 : y0;
     __global const float *s = ssr_hiz + 2 * src_off;
@@ -185,6 +185,34 @@ __kernel void hiz_reduce(const int src_w, const int src_h, const int src_off, co
     float hi = fmax(fmax(a.y, b.y), fmax(c.y, d.y));
     vstore2((float2)(lo, hi), y * dst_w + x, ssr_hiz + 2 * dst_off);
 }
+
+__kernel void hiz_reduce(const int src_w, const int src_h, const int src_off, const int dst_w,
+                         const int dst_h, const int dst_off, __global float *ssr_hiz) {
+    const int x = get_global_id(0), y = get_global_id(1);
+    if (x >= dst_w || y >= dst_h) return;
+    hiz_reduce_cell(src_w, src_h, src_off, dst_w, dst_off, x, y, ssr_hiz);
+}
+
+/* The top levels of a pyramid in one launch of one work-group: n levels, each from the one
+ * below (src_w x src_h cells at src_off, the next right after it: hiz_levels), the group's
+ * work-items striding over a level's cells, a barrier between levels. A launch a level costs
+ * more host and driver time than these small levels' work (PoCL: ~30 us a command). */
+#define HIZ_TOP_MAX_LEVELS 16
+#define HIZ_REDUCE_TOP(NAME, CELL)                                                             \
+    __kernel void NAME(int src_w, int src_h, int src_off, const int n, __global float *pyramid) { \
+        const int levels = n < HIZ_TOP_MAX_LEVELS ? n : HIZ_TOP_MAX_LEVELS;                   \
+        for (int l = 0; l < levels; ++l) {                                                    \
+            const int dst_w = (src_w + 1) / 2, dst_h = (src_h + 1) / 2;                       \
+            const int dst_off = src_off + src_w * src_h;                                      \
+            for (int c = get_local_id(0); c < dst_w * dst_h; c += get_local_size(0))          \
+                CELL(src_w, src_h, src_off, dst_w, dst_off, c % dst_w, c / dst_w, pyramid);   \
+            barrier(CLK_GLOBAL_MEM_FENCE);                                                    \
+            src_w = dst_w;                                                                    \
+            src_h = dst_h;                                                                    \
+            src_off = dst_off;                                                                \
+        }                                                                                     \
+    }
+HIZ_REDUCE_TOP(hiz_reduce_top, hiz_reduce_cell)
 
 /* The colour pyramid of cone-traced glossy reflections (SSR_CONE in ssr.cl), laid out as the
  * depth pyramid (hiz_levels) with 3 floats a cell but from level 1 on (pyramid_levels(W, H, 1):
@@ -260,10 +288,9 @@ __kernel void mips_level1_8(const int width, const int height, const int dst_w, 
         mips_level1_8_block(width, height, dst_w, x0, y0, width - x0, ssr_color, ssr_color_mips);
 }
 
-__kernel void mips_reduce(const int src_w, const int src_h, const int src_off, const int dst_w,
-                          const int dst_h, const int dst_off, __global float *ssr_color_mips) {
-    const int x = get_global_id(0), y = get_global_id(1);
-    if (x >= dst_w || y >= dst_h) return;
+/* Cell (x, y) of a colour level: the mean of the (up to) 2x2 cells below it. */
+inline void mips_reduce_cell(int src_w, int src_h, int src_off, int dst_w, int dst_off, int x, int y,
+                             __global float *ssr_color_mips) {
     const int x0 = 2 * x, y0 = 2 * y;
     const int x1 = x0 + 1 < src_w ? x0 + 1 : x0, y1 = y0 + 1 < src_h ? y0 + 1 : y0;
     __global const float *s = ssr_color_mips + 3 * src_off;
@@ -271,3 +298,12 @@ __kernel void mips_reduce(const int src_w, const int src_h, const int src_off, c
                vload3(y1 * src_w + x0, s) + vload3(y1 * src_w + x1, s);
     vstore3(0.25f * c, y * dst_w + x, ssr_color_mips + 3 * dst_off);
 }
+
+__kernel void mips_reduce(const int src_w, const int src_h, const int src_off, const int dst_w,
+                          const int dst_h, const int dst_off, __global float *ssr_color_mips) {
+    const int x = get_global_id(0), y = get_global_id(1);
+    if (x >= dst_w || y >= dst_h) return;
+    mips_reduce_cell(src_w, src_h, src_off, dst_w, dst_off, x, y, ssr_color_mips);
+}
+
+HIZ_REDUCE_TOP(mips_reduce_top, mips_reduce_cell)

@@ -13,7 +13,7 @@ import pytest
 
 from ssr_cl.graph.images import IMAGES, hiz_levels, pyramid_levels
 from ssr_cl.passes.base import PassContext, allocate
-from ssr_cl.passes.hiz import MipsPass, color_mips_reference
+from ssr_cl.passes.hiz import TOP_CELLS, MipsPass, color_mips_reference
 from ssr_cl.renderer import SingleDeviceRenderer
 from ssr_cl.scene import scene_from_dict
 from ssr_cl.settings import RenderSettings
@@ -85,18 +85,21 @@ def test_reference_spp_is_validated():
             RenderSettings(reference=True, reference_spp=bad)
 
 
+@pytest.mark.parametrize("top_cells", [0, TOP_CELLS], ids=["a-launch-a-level", "top-levels-at-once"])
 @pytest.mark.parametrize("lanes", [1, 8], ids=["mips_level1", "mips_level1_8"])
-@pytest.mark.parametrize("size", [(17, 5), (32, 24), (3, 1), (1, 3), (1, 1)])
-def test_color_pyramid_matches_numpy(cl_env, size, lanes):
+@pytest.mark.parametrize("size", [(17, 5), (32, 24), (3, 1), (1, 3), (1, 1), (300, 130)])
+def test_color_pyramid_matches_numpy(cl_env, size, lanes, top_cells):
     """Every stored level (1 and up: level 0 is ssr_color itself), odd sizes, single rows and
-    columns and a 1 x 1 image (nothing stored) included, with Inf and NaN texels."""
+    columns and a 1 x 1 image (nothing stored) included, with Inf and NaN texels; the levels a
+    launch each and the top ones in one launch (300 x 130: level 2 of 75 x 33 cells in a launch
+    of its own, the rest at once)."""
     w, h = size
     rng = np.random.default_rng(3)
     col = rng.normal(0.5, 0.4, (3, h, w)).astype(np.float16)
     col.reshape(3, -1)[0, 0] = np.inf
     col.reshape(3, -1)[1, -1] = np.nan
     col.reshape(3, -1)[2, (w * h) // 2] = -np.inf
-    flat = _color_pyramid(cl_env, col, lanes)
+    flat = _color_pyramid(cl_env, col, lanes, top_cells)
     stored = pyramid_levels(w, h, 1)
     got = [np.moveaxis(flat.reshape(-1, 3)[o:o + a * b].reshape(b, a, 3), -1, 0) for a, b, o in stored]
     ref = color_mips_reference(col)
@@ -107,14 +110,15 @@ def test_color_pyramid_matches_numpy(cl_env, size, lanes):
         assert flat.size == 3  # the port's one placeholder cell
     else:  # both level-1 kernels and the reductions after them agree bit for bit, also on
         # magnitudes over 29 octaves (where a float32 sum of four depends on its order)
-        np.testing.assert_array_equal(flat, _color_pyramid(cl_env, col, 9 - lanes))
+        np.testing.assert_array_equal(flat, _color_pyramid(cl_env, col, 9 - lanes, TOP_CELLS - top_cells))
         wide = (rng.choice([-1.0, 1.0], col.shape) * 2.0 ** rng.uniform(-14, 15, col.shape)).astype(np.float16)
-        np.testing.assert_array_equal(_color_pyramid(cl_env, wide, lanes), _color_pyramid(cl_env, wide, 9 - lanes))
+        np.testing.assert_array_equal(_color_pyramid(cl_env, wide, lanes, top_cells),
+                                      _color_pyramid(cl_env, wide, 9 - lanes, TOP_CELLS - top_cells))
 
 
-def _color_pyramid(env, col, lanes):
+def _color_pyramid(env, col, lanes, top_cells=TOP_CELLS):
     h, w = col.shape[1:]
-    p = MipsPass(lanes)
+    p = MipsPass(lanes, top_cells)
     ctx = PassContext(env.queue, env.programs, w, h, None)
     images = allocate(env.context, p.inputs + p.outputs, w, h)
     cl.enqueue_copy(env.queue, images["ssr_color"], col)

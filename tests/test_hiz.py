@@ -20,16 +20,16 @@ from ssr_cl.graph import compile_graph
 from ssr_cl.graph.images import HIZ_MAX_LEVELS, IMAGES, hiz_levels
 from ssr_cl.graph.placement import policy_placement
 from ssr_cl.passes.base import PassContext, allocate
-from ssr_cl.passes.hiz import SLOPE_MAX, HizPass, pixel_spans, pyramid_reference, unpack_pyramid
+from ssr_cl.passes.hiz import SLOPE_MAX, TOP_CELLS, HizPass, pixel_spans, pyramid_reference, unpack_pyramid
 from ssr_cl.passes.pack import pack_reference
 from ssr_cl.passes.ssr import STATUS_HIT, SsrParams
 
 MF = cl.mem_flags
 
 
-def build_pyramid(env, cam, packed, lanes=None):
+def build_pyramid(env, cam, packed, lanes=None, top_cells=TOP_CELLS):
     W, H = cam.width, cam.height
-    p = HizPass(lanes)
+    p = HizPass(lanes, top_cells)
     cbuf = cl.Buffer(env.context, MF.READ_ONLY | MF.COPY_HOST_PTR, hostbuf=cam.pack())
     ctx = PassContext(env.queue, env.programs, W, H, cbuf)
     images = allocate(env.context, p.inputs + p.outputs, W, H)
@@ -50,12 +50,15 @@ def test_levels_and_size():
     assert IMAGES["ssr_hiz"].nbytes(w, h) == cells * 8 and cells < 1.34 * w * h
 
 
+@pytest.mark.parametrize("top_cells", [0, TOP_CELLS], ids=["a-launch-a-level", "top-levels-at-once"])
 @pytest.mark.parametrize("lanes", [1, 8], ids=["hiz_spans", "hiz_spans8"])
-@pytest.mark.parametrize("size", [(32, 24), (17, 5), (3, 1), (1, 1)])
-def test_pyramid_matches_numpy(cl_env, size, lanes):
+@pytest.mark.parametrize("size", [(32, 24), (17, 5), (3, 1), (1, 1), (300, 130)])
+def test_pyramid_matches_numpy(cl_env, size, lanes, top_cells):
     """Every level, odd sizes included (the last cell of a row has one child column; 17 and 3
     leave hiz_spans8 a partial group of lanes), on the analytic room and on garbage bits (NaN,
-    Inf, negative depths: background, never a span), by both level-0 kernels."""
+    Inf, negative depths: background, never a span), by both level-0 kernels; the levels a
+    launch each and the top ones in one launch (300 x 130: the levels of more than 4096 cells a
+    launch each, the rest at once)."""
     W, H = size
     cam = make_camera(width=W, height=H)
     _, _, packed = scene("room") if size == (32, 24) else (None, None, None)
@@ -67,7 +70,7 @@ def test_pyramid_matches_numpy(cl_env, size, lanes):
     garbage = dict(packed, ssr_depth=rng.integers(0, 2**32, (H, W), dtype=np.uint32).view(np.float32),
                    ssr_normal=rng.integers(0, 2**16, (2, H, W), dtype=np.uint16).view(np.float16))
     for inputs in (packed, garbage):
-        got = build_pyramid(cl_env, cam, inputs, lanes)
+        got = build_pyramid(cl_env, cam, inputs, lanes, top_cells)
         ref = pyramid_reference(cam, inputs["ssr_depth"], inputs["ssr_normal"])
         assert len(got) == len(ref) == len(hiz_levels(W, H))
         for (glo, ghi), (rlo, rhi) in zip(got, ref):

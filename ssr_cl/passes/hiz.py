@@ -39,26 +39,50 @@ def _lanes(ctx: PassContext, lanes) -> int:
     return lanes or (8 if ctx.queue.device.type & cl.device_type.CPU else 1)
 
 
+#: levels of at most this many cells are reduced together, in one launch of one work-group
+#: (``*_reduce_top``); 0: a launch a level
+TOP_CELLS = 4096
+TOP_GROUP = 64  # work-items of that one group
+
+
 @functools.lru_cache(maxsize=64)
-def _reduce_launches(width: int, height: int, first: int, built: int, local: tuple[int, int]) -> tuple:
-    """The launches of ``reduce_levels``: (scalar arguments, global size) a level, made once a
-    size (the frame asks every time: ~20 us a level of host time otherwise)."""
+def _reduce_launches(width: int, height: int, first: int, built: int, local: tuple[int, int],
+                     top_cells: int = TOP_CELLS) -> tuple[tuple, tuple | None]:
+    """The launches of ``reduce_levels``, made once a size (the frame asks every time: ~20 us a
+    level of host time otherwise): (scalar arguments, global size) of each level with more than
+    ``top_cells`` cells, and the scalar arguments of the one launch for the levels above them
+    (None when there are none)."""
     levels = pyramid_levels(width, height, first)[built - first:]
-    return tuple((tuple(np.int32(v) for v in (sw, sh, so, dw, dh, do)), global_size(dw, dh, local))
-                 for (sw, sh, so), (dw, dh, do) in zip(levels, levels[1:]))
+    pairs = list(zip(levels, levels[1:]))
+    split = next((i for i, (_, (dw, dh, _)) in enumerate(pairs) if dw * dh <= top_cells), len(pairs))
+    each = tuple((tuple(np.int32(v) for v in (sw, sh, so, dw, dh, do)), global_size(dw, dh, local))
+                 for (sw, sh, so), (dw, dh, do) in pairs[:split])
+    top = None
+    if split < len(pairs):
+        sw, sh, so = pairs[split][0]
+        top = tuple(np.int32(v) for v in (sw, sh, so, len(pairs) - split))
+    return each, top
 
 
-def reduce_levels(ctx: PassContext, kernel: cl.Kernel, pyramid: cl.Buffer, event: cl.Event, first: int = 0,
-                  built: int | None = None) -> list:
+def reduce_levels(ctx: PassContext, kernels: tuple[cl.Kernel, cl.Kernel], pyramid: cl.Buffer, event: cl.Event,
+                  first: int = 0, built: int | None = None, top_cells: int = TOP_CELLS) -> list:
     """Level after level of a pyramid stored from level ``first`` (``pyramid_levels``), each
-    from the one below by ``kernel`` (``hiz_reduce`` or ``mips_reduce``: source and destination
-    sizes and offsets, the buffer), in order after ``event``, which wrote the levels up to
-    ``built`` (default ``first``); ``event`` and every level's event, in order."""
+    from the one below, in order after ``event``, which wrote the levels up to ``built``
+    (default ``first``). ``kernels``: (``hiz_reduce`` or ``mips_reduce``, a level a launch:
+    source and destination sizes and offsets, the buffer; its ``*_reduce_top``, the levels of at
+    most ``top_cells`` cells in one launch). Returns ``event`` and every launch's event, in order."""
+    each_kernel, top_kernel = kernels
     events = [event]
     local = tuple(ctx.local)
-    for scalars, gsize in _reduce_launches(ctx.width, ctx.height, first, first if built is None else built, local):
-        kernel.set_args(*scalars, pyramid)
-        events.append(cl.enqueue_nd_range_kernel(ctx.queue, kernel, gsize, local, wait_for=[events[-1]]))
+    each, top = _reduce_launches(ctx.width, ctx.height, first, first if built is None else built, local,
+                                 top_cells)
+    for scalars, gsize in each:
+        each_kernel.set_args(*scalars, pyramid)
+        events.append(cl.enqueue_nd_range_kernel(ctx.queue, each_kernel, gsize, local, wait_for=[events[-1]]))
+    if top is not None:
+        top_kernel.set_args(*top, pyramid)
+        events.append(cl.enqueue_nd_range_kernel(ctx.queue, top_kernel, (TOP_GROUP,), (TOP_GROUP,),
+                                                 wait_for=[events[-1]]))
     return events
 
 
@@ -68,12 +92,14 @@ class HizPass:
     inputs = ports("ssr_depth", "ssr_normal")
     outputs = ports("ssr_hiz")
 
-    def __init__(self, lanes: int | None = None):
+    def __init__(self, lanes: int | None = None, top_cells: int = TOP_CELLS):
         """``lanes``: pixels a work-item of the level-0 kernel, 1 (``hiz_spans``) or 8
         (``hiz_spans8``: 8 x 2 pixels, and the 4 cells of level 1 above them); None: 8 on CPU
-        devices, 1 on others."""
+        devices, 1 on others. ``top_cells``: levels of at most this many cells are reduced in one
+        launch (``TOP_CELLS``; 0: a launch a level)."""
         self.lanes = _check_lanes(lanes)
-        self.chain = EventChain()  # the spans kernel and a reduction a level: all of them are timed
+        self.top_cells = top_cells
+        self.chain = EventChain()  # the spans kernel and the reductions: all of them are timed
 
     def defines(self, features, device=None) -> dict:
         return {}
@@ -91,8 +117,9 @@ class HizPass:
             event = cl.enqueue_nd_range_kernel(ctx.queue, kernel, size, ctx.local,
                                                wait_for=list(wait_for) if wait_for else None)
             built = min(1, len(hiz_levels(ctx.width, ctx.height)) - 1)
-        return self.chain.record(reduce_levels(ctx, ctx.programs.kernel(self.kernel_file, "hiz_reduce"),
-                                               pyr, event, built=built))
+        return self.chain.record(reduce_levels(ctx, (ctx.programs.kernel(self.kernel_file, "hiz_reduce"),
+                                                     ctx.programs.kernel(self.kernel_file, "hiz_reduce_top")),
+                                               pyr, event, built=built, top_cells=self.top_cells))
 
 
 class MipsPass:
@@ -107,10 +134,12 @@ class MipsPass:
     outputs = ports("ssr_color_mips")
     FIRST = outputs[0].pyramid_from  # the first level stored (1: level 0 is ssr_color)
 
-    def __init__(self, lanes: int | None = None):
+    def __init__(self, lanes: int | None = None, top_cells: int = TOP_CELLS):
         """``lanes``: 1 (``mips_level1``, a cell a work-item) or 8 (``mips_level1_8``, the 4
-        cells over 8 x 2 pixels); None: 8 on CPU devices, 1 on others."""
+        cells over 8 x 2 pixels); None: 8 on CPU devices, 1 on others. ``top_cells``: as
+        ``HizPass``'s."""
         self.lanes = _check_lanes(lanes)
+        self.top_cells = top_cells
         self.chain = EventChain()
 
     def defines(self, features, device=None) -> dict:
@@ -130,8 +159,9 @@ class MipsPass:
         size = (w1, h1) if lanes == 1 else (-(-ctx.width // 8), h1)
         event = cl.enqueue_nd_range_kernel(ctx.queue, kernel, global_size(*size, ctx.local), ctx.local,
                                            wait_for=list(wait_for) if wait_for else None)
-        return self.chain.record(reduce_levels(ctx, ctx.programs.kernel(self.kernel_file, "mips_reduce"),
-                                               mips, event, self.FIRST))
+        return self.chain.record(reduce_levels(ctx, (ctx.programs.kernel(self.kernel_file, "mips_reduce"),
+                                                     ctx.programs.kernel(self.kernel_file, "mips_reduce_top")),
+                                               mips, event, self.FIRST, top_cells=self.top_cells))
 
 
 def color_mips_reference(ssr_color) -> list[np.ndarray]:
