@@ -19,6 +19,25 @@ def _in_root(monkeypatch):
     monkeypatch.chdir(ROOT)
 
 
+def test_stage_split_puts_every_pass_and_copy_half_on_its_device():
+    """The pipelined ideal's two stages: a pass by its placement (the SSR device's pyramids
+    too), a copy's halves by the device they run on, the read-back on home only when asked, the
+    frame's wall time nowhere."""
+    from bench.common import stage_split_ms
+
+    timings = {"gbuffer": 1.0, "lighting": 2.0, "compact": 0.5, "hiz": 4.0, "mips": 8.0, "ssr": 16.0,
+               "merge": 0.25, "download_to_shared": 32.0, "upload_to_ssr": 64.0, "download_from_ssr": 128.0,
+               "upload_from_shared": 256.0, "readback": 512.0, "frame_wall": 1024.0}
+    hybrid = {"gbuffer": "main", "lighting": "main", "compact": "main", "hiz": "ssr", "mips": "ssr",
+              "ssr": "ssr", "merge": "main"}
+    assert stage_split_ms(timings, hybrid) == (1.0 + 2.0 + 0.5 + 0.25 + 32.0 + 256.0, 4.0 + 8.0 + 16.0 + 64.0 + 128.0)
+    assert stage_split_ms(timings, hybrid, readback=True)[0] == 291.75 + 512.0
+    single = {"gbuffer": "main", "ssr": "main"}  # a pass not listed ran on home
+    assert stage_split_ms({k: timings[k] for k in ("gbuffer", "hiz", "ssr", "frame_wall")}, single) == (21.0, 0.0)
+    placed = dict(hybrid, hiz="main")  # --place hiz=main: its time moves with it
+    assert stage_split_ms(timings, placed) == (291.75 + 4.0, 216.0)
+
+
 def test_frames_output_modes(tmp_path):
     from bench import frames
 
