@@ -26,6 +26,8 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Iterable, Sequence
 
+ROOT = Path(__file__).resolve().parent.parent
+
 __all__ = [
     "Timing",
     "profile_events",
@@ -93,6 +95,56 @@ def stage_split_ms(timings, placement, home: str = "main", readback: bool = Fals
         else:
             second += ms
     return first, second
+
+
+def without_editable_finders() -> None:
+    """Drop setuptools' editable-install finders from the import machinery: they map
+    ``ssr_cl.kernels`` to the installed checkout's ``kernels/``, which a revision older than the
+    fix in ``ssr_cl.programs`` (sources beside the package first) would otherwise build, running
+    its own Python against this checkout's kernels."""
+    sys.meta_path[:] = [f for f in sys.meta_path if "Editable" not in getattr(f, "__name__", type(f).__name__)]
+    sys.path_hooks[:] = [h for h in sys.path_hooks if "Editable" not in getattr(h, "__name__", repr(h))]
+    sys.path_importer_cache.clear()
+
+
+def archive_revision(rev: str, into: Path) -> Path:
+    """``ssr_cl`` and ``kernels`` of git revision ``rev`` under ``into`` (a ``--before`` side)."""
+    import io
+    import subprocess
+    import tarfile
+
+    try:
+        data = subprocess.run(["git", "archive", "--format=tar", rev, "ssr_cl", "kernels"], cwd=ROOT,
+                              check=True, capture_output=True).stdout
+    except (OSError, subprocess.CalledProcessError) as e:
+        raise SystemExit(f"bench: cannot archive revision {rev!r}: {e}") from None
+    with tarfile.open(fileobj=io.BytesIO(data)) as tar:
+        tar.extractall(into, filter="data")
+    return into
+
+
+def run_in_tree(script: Path, tree: Path, args: list[str], timeout: float) -> dict:
+    """``script --worker OUT ARGS`` in a subprocess whose ``ssr_cl`` and ``kernels`` are those
+    under ``tree`` (first on ``PYTHONPATH``; the script drops the editable finders); its JSON,
+    checked to name the tree's ``ssr_cl`` and ``kernels`` (keys of the same names)."""
+    import subprocess
+
+    env = dict(os.environ)
+    env["PYTHONPATH"] = os.pathsep.join([str(tree), str(ROOT)])
+    with tempfile.NamedTemporaryFile(suffix=".json", delete=False) as tmp:
+        out = Path(tmp.name)
+    try:
+        proc = subprocess.run([sys.executable, str(Path(script).resolve()), "--worker", str(out), *args],
+                              cwd=tree, env=env, capture_output=True, text=True, timeout=timeout)
+        if proc.returncode != 0:
+            raise SystemExit(f"bench: a run of {Path(script).stem} failed:\n{proc.stderr[-2000:]}")
+        res = json.loads(out.read_text(encoding="utf-8"))
+        for what in ("ssr_cl", "kernels"):  # both sides of a comparison run their own tree
+            if not Path(res[what]).is_relative_to(Path(tree).resolve()):
+                raise SystemExit(f"bench: the run of {tree} used {what} from {res[what]}")
+        return res
+    finally:
+        out.unlink(missing_ok=True)
 
 
 def event_ms(event) -> float:

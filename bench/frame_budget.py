@@ -27,15 +27,13 @@ output images is reported beside them, not in the budget. ``--quick`` is for CI:
 from __future__ import annotations
 
 import argparse
-import io
 import json
-import os
 import statistics
-import subprocess
 import sys
-import tarfile
 import tempfile
 from pathlib import Path
+
+from bench.common import archive_revision, run_in_tree, without_editable_finders
 
 ROOT = Path(__file__).resolve().parent.parent
 DEFAULT_SCENE = ROOT / "scenes" / "mirror_floor.toml"
@@ -51,16 +49,6 @@ BUDGET = (
 )
 FRAME_BUDGET_MS = 66.0
 NOT_PASSES = ("readback", "frame_wall", "total")
-
-
-def _without_editable_finders() -> None:
-    """Drop setuptools' editable-install finders from the import machinery: they map
-    ``ssr_cl.kernels`` to the installed checkout's ``kernels/``, which a revision older than the
-    fix in ``ssr_cl.programs`` (sources beside the package first) would otherwise build, running
-    its own Python against this checkout's kernels."""
-    sys.meta_path[:] = [f for f in sys.meta_path if "Editable" not in getattr(f, "__name__", type(f).__name__)]
-    sys.path_hooks[:] = [h for h in sys.path_hooks if "Editable" not in getattr(h, "__name__", repr(h))]
-    sys.path_importer_cache.clear()
 
 
 def measure(scene_path: str, width: int, height: int, spec: str | None, frames: int) -> dict:
@@ -101,36 +89,9 @@ def summarise(run: dict) -> dict:
     return out
 
 
-def _archive(rev: str, into: Path) -> Path:
-    """``ssr_cl`` and ``kernels`` of revision ``rev`` under ``into``."""
-    try:
-        data = subprocess.run(["git", "archive", "--format=tar", rev, "ssr_cl", "kernels"], cwd=ROOT,
-                              check=True, capture_output=True).stdout
-    except (OSError, subprocess.CalledProcessError) as e:
-        raise SystemExit(f"bench.frame_budget: cannot archive revision {rev!r}: {e}") from None
-    with tarfile.open(fileobj=io.BytesIO(data)) as tar:
-        tar.extractall(into, filter="data")
-    return into
-
-
 def _run_worker(path: Path, args: list[str], timeout: float) -> dict:
-    """One run in a subprocess whose ``ssr_cl`` is the one under ``path``."""
-    env = dict(os.environ)
-    env["PYTHONPATH"] = os.pathsep.join([str(path), str(ROOT)])
-    with tempfile.NamedTemporaryFile(suffix=".json", delete=False) as tmp:
-        out = Path(tmp.name)
-    try:
-        proc = subprocess.run([sys.executable, str(Path(__file__).resolve()), "--worker", str(out), *args],
-                              cwd=path, env=env, capture_output=True, text=True, timeout=timeout)
-        if proc.returncode != 0:
-            raise SystemExit(f"bench.frame_budget: a run failed:\n{proc.stderr[-2000:]}")
-        res = json.loads(out.read_text(encoding="utf-8"))
-        for what in ("ssr_cl", "kernels"):  # both sides of a comparison run their own tree
-            if not Path(res[what]).is_relative_to(path.resolve()):
-                raise SystemExit(f"bench.frame_budget: the run of {path} used {what} from {res[what]}")
-        return res
-    finally:
-        out.unlink(missing_ok=True)
+    """One run in a subprocess whose ``ssr_cl`` and ``kernels`` are the ones under ``path``."""
+    return run_in_tree(Path(__file__), path, args, timeout)
 
 
 def run(scene: str, width: int, height: int, specs: list[str], frames: int, rounds: int,
@@ -139,7 +100,7 @@ def run(scene: str, width: int, height: int, specs: list[str], frames: int, roun
     tmp = None
     if before:
         tmp = tempfile.TemporaryDirectory(prefix="frame_budget_")
-        sides["before"] = _archive(before, Path(tmp.name))
+        sides["before"] = archive_revision(before, Path(tmp.name))
     try:
         devices = []
         for spec in specs:
@@ -278,7 +239,7 @@ def main(argv=None) -> int:
     w, h = a.width or (160 if a.quick else 1280), a.height or (90 if a.quick else 720)
     frames = a.frames or (2 if a.quick else 10)
     if a.worker:
-        _without_editable_finders()
+        without_editable_finders()
         spec = a.device[0] if a.device else None
         Path(a.worker).write_text(json.dumps(measure(a.scene, w, h, spec, frames)), encoding="utf-8")
         return 0

@@ -38,6 +38,46 @@ def test_stage_split_puts_every_pass_and_copy_half_on_its_device():
     assert stage_split_ms(timings, placed) == (291.75 + 4.0, 216.0)
 
 
+def test_gaps_busy_and_idle_of_each_device():
+    """bench.gaps on a made-up trace: commands on two device clocks, overlapping ones merged,
+    the idle stretch before each command summed a frame, frames outside the window left out."""
+    from types import SimpleNamespace
+
+    from bench.gaps import device_gaps
+
+    ms = 1_000_000  # ns
+    events = []
+    for f in range(4):  # main: a 2 ms and an overlapping 1 ms command, then 3 ms idle; ssr offset 5 ms
+        t = 10 * f * ms
+        events += [(1, "a", t, t + 2 * ms, 0, {"frame": f}), (1, "b", t + 1 * ms, t + 3 * ms, 0, {"frame": f}),
+                   (2, "c", t, t + 4 * ms, 5 * ms, {"frame": f})]
+    trace = SimpleNamespace(offsets={"main device": 0, "ssr device": 5 * ms}, events=events)
+    g = device_gaps(trace, 1, 3)  # frames 1 and 2
+    main, ssr = g["main device"], g["ssr device"]
+    assert main["commands_per_frame"] == 2 and main["busy_ms_per_frame"] == 3.0
+    assert main["window_ms_per_frame"] == (23 - 10) / 2
+    assert main["idle_before"] == [{"command": "a", "ms_per_frame": 3.5, "median_ms": 7.0, "per_frame": 0.5}]
+    assert ssr["busy_ms_per_frame"] == 4.0 and ssr["idle_before"][0]["median_ms"] == 6.0
+
+
+def test_gaps_runs(tmp_path):
+    from bench import gaps
+    from ssr_cl.devices import list_devices
+
+    pocl = [d.index for d in list_devices() if d.is_pocl]
+    if not pocl:
+        pytest.skip("no PoCL device")
+    out = tmp_path / "gaps.json"  # both roles on one device, two contexts: works with any one device
+    assert gaps.main(["--width", "48", "--height", "27", "--frames", "6", "--device", pocl[0], "--json", str(out)]) == 0
+    data = json.loads(out.read_text())
+    now = data["summary"]["now"]
+    assert now["period_ms"] > 0 and now["ideal_ms"] == max(now["main_stage_ms"], now["ssr_stage_ms"]) > 0
+    run = data["runs"]["now"][0]
+    assert set(run["devices"]) == {"main device", "ssr device"}
+    for d in run["devices"].values():
+        assert 0 < d["busy_ms_per_frame"] <= d["window_ms_per_frame"] + 1e-6
+
+
 def test_frames_output_modes(tmp_path):
     from bench import frames
 
