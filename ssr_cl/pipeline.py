@@ -85,6 +85,9 @@ class Schedule:
         self.trace = self.executor.trace
         self.frame_ms: list[float] = []
         self.lag = 0
+        # plan id -> its features and build options for the frames' headers: made once (the
+        # passes' defines change only with set_lights), not every frame (~80 us of host time)
+        self._descriptions: dict[int, dict] = {}
 
     # ------------------------------------------------------------------ plans
 
@@ -107,7 +110,10 @@ class Schedule:
             frame = self.executor.render(k, camera, self.plan("single", 0))
         if self.executor.failed:
             frame.extra["fallback"] = "single"
-        frame.extra.update(self.executor.describe(plan))
+        description = self._descriptions.get(id(plan))
+        if description is None:
+            description = self._descriptions[id(plan)] = self.executor.describe(plan)
+        frame.extra.update({key: dict(value) for key, value in description.items()})  # a frame's own
         return frame
 
     # ------------------------------------------------------------------ public
@@ -132,6 +138,7 @@ class Schedule:
         self.passes["lighting"].set_lights(lights)
         if getattr(self.passes.get("ssr"), "reshade", False):
             self.passes["ssr"].set_lights(lights)
+        self._descriptions.clear()  # the light table is a define of both programs
 
     def write_trace(self, path) -> None:
         self.trace.write(path)

@@ -285,3 +285,22 @@ def test_two_writers_write_every_frame_once_on_tracks_of_their_own(tmp_path):
     for i in range(4):
         channels, _ = read_exr(tmp_path / f"s.000{i}.exr")
         assert list(channels) == ["R", "G", "B", "A"]
+
+
+def test_frame_headers_follow_set_lights(scene, roles):
+    """The features and build options a frame carries (its EXR header) are made once a plan,
+    and made again when the lights change: the light count is a define of the lighting program."""
+    import dataclasses
+
+    from ssr_cl.pipeline import SingleSchedule
+
+    schedule = SingleSchedule(scene, RenderSettings(aov=("beauty",)), roles)
+    frames = [f for _, f in schedule.frames(2)]
+    options = [f.extra["build_options"]["lighting"] for f in frames]
+    assert options[0] == options[1] and f"N_LIGHTS={len(scene.lights)}" in options[0]
+    frames[0].extra["build_options"]["lighting"] = "changed by a reader"  # each frame holds its own
+    assert frames[1].extra["build_options"]["lighting"] == options[1]
+    more = [*scene.lights, dataclasses.replace(scene.lights[0], intensity=0.5)]
+    schedule.set_lights(more)
+    after = [f for _, f in schedule.frames(2)][1]  # the same plan as before (lag 1)
+    assert f"N_LIGHTS={len(more)}" in after.extra["build_options"]["lighting"]
