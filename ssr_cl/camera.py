@@ -19,6 +19,7 @@ file's row-vector layout.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -53,18 +54,40 @@ _CLIP_TO_EXR_NDC = np.array([
 ])
 
 
+# 3-vectors as tuples of floats: a moving camera builds its matrices every frame, and numpy's
+# call overhead on 3 elements (cross, norm, matmul) was ~0.13 ms of host time a frame
+def vec3(v) -> tuple[float, float, float]:
+    return float(v[0]), float(v[1]), float(v[2])
+
+
+def dot3(a, b) -> float:
+    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+
+
+def cross3(a, b) -> tuple[float, float, float]:
+    return a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]
+
+
+def norm3(a) -> float:
+    return math.sqrt(dot3(a, a))
+
+
+def unit3(a) -> tuple[float, float, float]:
+    n = norm3(a)
+    if not n > 0.0:  # zero or NaN: no direction (a camera's checks come first; this is the guard)
+        raise ValueError(f"the vector {tuple(a)} has no direction")
+    return a[0] / n, a[1] / n, a[2] / n
+
+
 def look_at(position, target, up) -> np.ndarray:
     """World-to-view matrix of a camera at ``position`` looking at ``target``."""
-    eye = np.asarray(position, dtype=np.float64)
-    forward = np.asarray(target, dtype=np.float64) - eye
-    forward /= np.linalg.norm(forward)
-    right = np.cross(forward, np.asarray(up, dtype=np.float64))
-    right /= np.linalg.norm(right)
-    true_up = np.cross(right, forward)
-    m = np.eye(4)
-    m[0, :3], m[1, :3], m[2, :3] = right, true_up, -forward
-    m[:3, 3] = -m[:3, :3] @ eye
-    return m
+    eye = vec3(position)
+    forward = unit3(tuple(t - e for t, e in zip(vec3(target), eye)))
+    right = unit3(cross3(forward, vec3(up)))
+    true_up = cross3(right, forward)
+    back = (-forward[0], -forward[1], -forward[2])
+    return np.array([[*right, -dot3(right, eye)], [*true_up, -dot3(true_up, eye)], [*back, -dot3(back, eye)],
+                     [0.0, 0.0, 0.0, 1.0]])
 
 
 def perspective(fov_y_degrees: float, aspect: float, near: float, far: float) -> np.ndarray:

@@ -48,7 +48,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from ssr_cl.camera import CameraMatrices
+from ssr_cl.camera import CameraMatrices, cross3, norm3, unit3, vec3
 from ssr_cl.errors import SceneError
 from ssr_cl.gltf import material_extras
 from ssr_cl.surface import MaterialMaps, TextureCache, file_maps, mesh_uvs, scene_textures
@@ -240,10 +240,10 @@ class Scene:
             return tuple(float(x + (y - x) * t) for x, y in zip(a, b))
 
         position, look_at = lerp(k0.position, k1.position), lerp(k0.look_at, k1.look_at)
-        up = np.asarray(lerp(k0.up, k1.up))
-        if np.linalg.norm(up) < 1e-9:
-            up = np.asarray(k0.up)
-        up = tuple(float(x) for x in up / np.linalg.norm(up))
+        up = lerp(k0.up, k1.up)
+        if norm3(up) < 1e-9:
+            up = vec3(k0.up)
+        up = unit3(up)
         _check_view(position, look_at, up, self._path_where(frame, n_frames))
         return dataclasses.replace(
             self.camera,
@@ -407,15 +407,14 @@ def _array_of_tables(v: Any, where: str) -> list:
 
 
 def _check_view(position, look_at, up, where: str) -> None:
-    view = np.subtract(look_at, position)
-    distance = float(np.linalg.norm(view))
+    view = tuple(a - b for a, b in zip(vec3(look_at), vec3(position)))  # tuples: run every frame of a path
+    distance = norm3(view)
     if distance == 0.0:
         raise _fail(where, "position and look_at coincide")
     if distance < MIN_VIEW_DISTANCE:
         raise _fail(where, f"position and look_at are {distance:.3g} m apart: too close "
                     f"(at least {MIN_VIEW_DISTANCE:g} m)")
-    cross = np.cross(view / np.linalg.norm(view), np.asarray(up) / np.linalg.norm(up))
-    if np.linalg.norm(cross) < 1e-6:
+    if norm3(cross3(unit3(view), unit3(vec3(up)))) < 1e-6:
         raise _fail(where, "up is parallel to the view direction")
 
 
