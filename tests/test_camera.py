@@ -26,6 +26,24 @@ def test_look_at_down_minus_z_is_a_translation():
     np.testing.assert_allclose(m @ [1, 2, 0, 1], [0, 0, -3, 1], atol=1e-12)
 
 
+def test_look_at_is_a_rigid_view_of_random_cameras():
+    """Random cameras: the rotation is orthonormal with det 1, the eye maps to the origin, the
+    target onto -z at its distance, and up stays in the y-z half-plane of the view (y >= 0)."""
+    rng = np.random.default_rng(5)
+    for _ in range(200):
+        eye, target, up = rng.normal(0, 20, 3), rng.normal(0, 20, 3), rng.normal(0, 1, 3)
+        m = look_at(tuple(eye), tuple(target), tuple(up))
+        r = m[:3, :3]
+        np.testing.assert_allclose(r @ r.T, np.eye(3), atol=1e-12)
+        assert np.linalg.det(r) == pytest.approx(1.0, abs=1e-12)
+        np.testing.assert_allclose(m @ [*eye, 1], [0, 0, 0, 1], atol=1e-9)
+        np.testing.assert_allclose(m @ [*target, 1], [0, 0, -np.linalg.norm(target - eye), 1], atol=1e-9)
+        v = r @ (up / np.linalg.norm(up))
+        assert abs(v[0]) < 1e-12 and v[1] >= 0
+    with pytest.raises(ValueError, match="no direction"):
+        look_at((0, 0, 0), (0, 0, 0), (0, 1, 0))
+
+
 def test_projection_maps_near_far_to_ndc_minus_one_one():
     p = perspective(60.0, 2.0, 0.5, 20.0)
     for z, ndc in ((-0.5, -1.0), (-20.0, 1.0)):
