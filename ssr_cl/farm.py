@@ -55,6 +55,7 @@ CONNECT_TIMEOUT_S = 30.0
 NO_WORKER_TIMEOUT_S = 120.0
 #: How often the client looks at the cluster while it waits for tasks.
 WAIT_POLL_S = 5.0
+RESUBMITS = 4  # chunks the scheduler cancelled (lost input), submitted again at most this often in all
 #: Frames a task when neither --chunk nor anything else says: at most this many.
 MAX_CHUNK = 16
 
@@ -207,9 +208,14 @@ def _workers(client) -> int:
     return max(1, len(client.scheduler_info().get("workers", {})))
 
 
-def _wait_all(client, futures, on_done, label: str) -> None:
+def _wait_all(client, futures, on_done, label: str, resubmit=None, retries: int = RESUBMITS) -> None:
     """Wait for every future, calling ``on_done(future)`` as each finishes (its error is
-    raised here); fails when the cluster has had no worker for ``NO_WORKER_TIMEOUT_S``."""
+    raised here); fails when the cluster has had no worker for ``NO_WORKER_TIMEOUT_S``. A
+    future the scheduler cancelled (a worker killed while it held the task's only copy of its
+    input: "already forgotten") is replaced by ``resubmit(future)``, at most ``retries`` times
+    in all; without ``resubmit`` the cancellation is raised."""
+    from concurrent.futures import CancelledError
+
     from distributed import wait
 
     pending = set(futures)
@@ -219,6 +225,13 @@ def _wait_all(client, futures, on_done, label: str) -> None:
             done, pending = wait(pending, timeout=WAIT_POLL_S, return_when="FIRST_COMPLETED")
         except TimeoutError:
             done = set()
+        except CancelledError:
+            cancelled = {f for f in pending if f.cancelled()}
+            if resubmit is None or not cancelled or retries < len(cancelled):
+                raise
+            retries -= len(cancelled)
+            pending = (pending - cancelled) | {resubmit(f) for f in cancelled}
+            continue
         for future in done:
             on_done(future)
         if done:
@@ -332,9 +345,21 @@ def render_sequence(scene, settings, flags: DeviceFlags, output, frames: int, op
         shipped = client.scatter((scene, bvh), broadcast=True, hash=False)
         size = options.chunk or default_chunk(len(missing), _workers(client))
         ranges = chunk_ranges(missing, size)
-        futures = [client.submit(render_chunk, token, job, shipped, a, b,
-                                 {i: before[i] for i in range(a, b) if i in before}, pure=False,
-                                 key=f"ssr-cl-frames-{a}-{b}-{token}") for a, b in ranges]
+        spans = {}
+
+        def submit(a, b, data, attempt=0):
+            key = f"ssr-cl-frames-{a}-{b}-{token}" + (f"-again{attempt}" if attempt else "")
+            spans[key] = (a, b, attempt)
+            return client.submit(render_chunk, token, job, data, a, b,
+                                 {i: before[i] for i in range(a, b) if i in before}, pure=False, key=key)
+
+        def resubmit(future):  # the chunk skips what its lost run wrote (render_chunk)
+            a, b, attempt = spans[future.key]
+            again = submit(a, b, client.scatter((scene, bvh), broadcast=True, hash=False), attempt + 1)
+            futures.append(again)  # cancelled with the rest on a failure
+            return again
+
+        futures = [submit(a, b, shipped) for a, b in ranges]
         progress = tqdm(total=len(missing), desc="frames", unit="frame", file=sys.stderr)
         results = []
 
@@ -344,7 +369,7 @@ def render_sequence(scene, settings, flags: DeviceFlags, output, frames: int, op
             progress.update(result["stop"] - result["start"])
 
         try:
-            _wait_all(client, futures, done, "render")
+            _wait_all(client, futures, done, "render", resubmit)
         except BaseException:
             client.cancel(futures)
             raise

@@ -237,6 +237,38 @@ def test_waiting_is_bounded_when_the_cluster_has_no_worker(cluster, monkeypatch)
         client.cancel([never])
 
 
+def test_a_cancelled_task_is_submitted_again_a_bounded_number_of_times(cluster, monkeypatch):
+    """A future the scheduler cancels (as when a killed worker held its only input: "already
+    forgotten") is replaced by the resubmit callback's, and the wait goes on; past the bound,
+    or without a callback, the cancellation is raised."""
+    from concurrent.futures import CancelledError
+
+    monkeypatch.setattr(farm, "WAIT_POLL_S", 0.1)
+    with distributed.Client(cluster) as client:
+        gate = distributed.Event("farm-test-gate", client=client)
+
+        def blocked():
+            return client.submit(lambda: gate.wait(30) and 1, pure=False)
+
+        done, again = [], []
+
+        def resubmit(future):
+            again.append(future.key)
+            return client.submit(lambda: 2, pure=False)
+
+        first = blocked()
+        killer = threading.Timer(0.3, lambda: client.cancel([first]))
+        killer.start()
+        farm._wait_all(client, [first], done.append, "render", resubmit)
+        assert again == [first.key] and [f.result() for f in done] == [2]
+        for hook, retries in ((None, 4), (resubmit, 0)):
+            doomed = blocked()
+            threading.Timer(0.3, lambda d=doomed: client.cancel([d])).start()
+            with pytest.raises(CancelledError):
+                farm._wait_all(client, [doomed], done.append, "render", hook, retries)
+        gate.set()
+
+
 def test_a_bad_device_flag_fails_on_the_worker_as_one_error(cluster, tmp_path):
     from ssr_cl.errors import SsrError
     from ssr_cl.settings import RenderSettings
