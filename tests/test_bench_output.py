@@ -78,6 +78,29 @@ def test_gaps_runs(tmp_path):
         assert 0 < d["busy_ms_per_frame"] <= d["window_ms_per_frame"] + 1e-6
 
 
+def test_kernel_ab_times_a_variant_and_refuses_one_that_changes_the_image(tmp_path):
+    from bench.kernel_ab import compare
+    from ssr_cl.devices import list_devices
+
+    pocl = [d.index for d in list_devices() if d.is_pocl]
+    if not pocl:
+        pytest.skip("no PoCL device")
+    source = (ROOT / "kernels" / "merge.cl").read_text()
+    same = tmp_path / "merge_same.cl"
+    same.write_text(source + "\n/* a variant that changes nothing */\n")
+    r = compare(ROOT / "scenes" / "mirror_floor.toml", 64, 36, pocl[0], "merge", same, 2)
+    assert r["outputs_identical"] == {"beauty": True} and r["kernel_file"] == "merge"
+    assert len(r["samples_ms"]["checkout"]) == len(r["samples_ms"]["variant"]) == 2
+    assert r["checkout_ms"] > 0 and r["variant_ms"] > 0 and r["ratio_median"] > 0
+    other = tmp_path / "merge_other.cl"
+    other.write_text(source.replace("v3s(0.04f), v3_scale(v3_sub(base, v3s(0.04f))",
+                                    "v3s(0.5f), v3_scale(v3_sub(base, v3s(0.5f))"))
+    with pytest.raises(SystemExit, match="outputs differ"):
+        compare(ROOT / "scenes" / "mirror_floor.toml", 64, 36, pocl[0], "merge", other, 2)
+    assert compare(ROOT / "scenes" / "mirror_floor.toml", 64, 36, pocl[0], "merge", other, 2,
+                   allow_different=True)["outputs_identical"] == {"beauty": False}
+
+
 def test_frames_output_modes(tmp_path):
     from bench import frames
 
