@@ -69,7 +69,10 @@ DEFAULT_MODEL = "ssr_cost_model.json"  # in the package ssr_cl.data
 ROW_FIELDS = ("method", "step_length", "max_distance", "max_steps", "ssr_ms", "rmse_vs_converged", "pixels")
 
 # Frame.timings_ms keys of main-device work that is neither the SSR pass nor a crossing.
-MAIN_PASS_KEYS = ("gbuffer", "lighting", "pack", "merge", "reference", "readback")
+MAIN_PASS_KEYS = ("gbuffer", "lighting", "pack", "compact", "merge", "reference", "readback")
+# The SSR pass's pyramids: they run where it runs unless ``--place`` says otherwise, and their
+# time depends on the image, not on the SSR settings (the ladder's rungs).
+PYRAMID_KEYS = ("hiz", "mips")
 
 
 def effective_steps(params: SsrParams, method: str = "linear") -> float:
@@ -436,9 +439,12 @@ def build_ladder(model: CostModel, method: str = "linear", base: SsrParams | Non
 class StageTimes:
     """One frame's measured times (ms), from ``Frame.timings_ms``; ``None``: not measured.
 
-    main_ms       main-device passes other than SSR: gbuffer, lighting, pack, merge, reference,
-                  readback (:data:`MAIN_PASS_KEYS`)
+    main_ms       main-device passes other than SSR: gbuffer, lighting, pack, compact, merge,
+                  reference, readback (:data:`MAIN_PASS_KEYS`), and the pyramids where a
+                  placement puts them on another device than the SSR pass
     ssr_ms        the SSR pass, on whichever device ran it (in hybrid lag 1, of frame N-1)
+    pyramid_ms    the SSR pass's pyramids on its device, ``hiz`` + ``mips`` (:data:`PYRAMID_KEYS`;
+                  None: the frame has none)
     download_ms   main -> shared (packed inputs)           ``download_to_shared``
     upload_ms     shared -> SSR device                     ``upload_to_ssr``
     download2_ms  SSR device -> shared (the reflection)    ``download_from_ssr``
@@ -450,6 +456,7 @@ class StageTimes:
     mode: str
     main_ms: float
     ssr_ms: float | None = None
+    pyramid_ms: float | None = None
     download_ms: float | None = None
     upload_ms: float | None = None
     download2_ms: float | None = None
@@ -459,12 +466,26 @@ class StageTimes:
     pixels: float | None = None
 
     @classmethod
-    def from_timings(cls, timings: Mapping[str, float], mode: str, pixels: float | None = None) -> "StageTimes":
+    def from_timings(cls, timings: Mapping[str, float], mode: str, pixels: float | None = None,
+                     placement: Mapping[str, str] | None = None) -> "StageTimes":
+        """``placement``: pass -> device key (``Frame.extra["placement"]``); a pyramid placed on
+        another device than the SSR pass counts with the main passes. Without it the pyramids
+        are the SSR pass's."""
         if mode not in ("single", "hybrid"):
             raise UsageError(f"stage times are of mode single or hybrid, got {mode!r}")
         get = timings.get
-        return cls(mode=mode, main_ms=sum(float(timings[k]) for k in MAIN_PASS_KEYS if k in timings),
-                   ssr_ms=get("ssr"), download_ms=get("download_to_shared"), upload_ms=get("upload_to_ssr"),
+        main = sum(float(timings[k]) for k in MAIN_PASS_KEYS if k in timings)
+        pyramid = None
+        for key in PYRAMID_KEYS:
+            if key not in timings:
+                continue
+            beside_ssr = placement is None or placement.get(key, placement.get("ssr")) == placement.get("ssr")
+            if beside_ssr:
+                pyramid = (pyramid or 0.0) + float(timings[key])
+            else:
+                main += float(timings[key])
+        return cls(mode=mode, main_ms=main, ssr_ms=get("ssr"), pyramid_ms=pyramid,
+                   download_ms=get("download_to_shared"), upload_ms=get("upload_to_ssr"),
                    download2_ms=get("download_from_ssr"), upload2_ms=get("upload_from_shared"),
                    bridge_ms=get("bridge"), frame_ms=get("frame_wall"), pixels=pixels)
 
@@ -475,11 +496,20 @@ class StageTimes:
 
     @property
     def ssr_copy_ms(self) -> float | None:
-        """The second device's copies (and the bridge): the SSR stage less the pass."""
+        """The second device's copies (and the bridge): the SSR stage less its passes."""
         parts = (self.upload_ms, self.download2_ms)
         if all(p is None for p in parts):
             return None
         return sum(p or 0.0 for p in parts) + (self.bridge_ms or 0.0)
+
+    @property
+    def ssr_fixed_ms(self) -> float | None:
+        """The part of the SSR stage that the SSR settings do not change: its copies, the
+        bridge and the pyramids (the stage is ``ssr_ms + ssr_fixed_ms``); None: none of them."""
+        copies, pyramid = self.ssr_copy_ms, self.pyramid_ms
+        if copies is None and pyramid is None:
+            return None
+        return (copies or 0.0) + (pyramid or 0.0)
 
 
 # ---------------------------------------------------------------------------------- controller
@@ -569,7 +599,8 @@ class SsrController:
         return self.ladder[self.index]
 
     def predicted_stage_ms(self, index: int, pixels: float | None = None) -> float:
-        """Predicted SSR stage (pass + copies) of a rung at the averaged pixel count."""
+        """Predicted SSR stage of a rung at the averaged pixel count: its march (the model) and
+        the part no rung changes (copies, bridge, pyramids: ``copy_ms`` of :meth:`observe`)."""
         pixels = self.pixels.mean if pixels is None else pixels
         pixels = 0.0 if pixels is None else pixels
         p = self.ladder[index]
@@ -578,7 +609,7 @@ class SsrController:
 
     def observe_times(self, times: StageTimes, params: SsrParams | None = None) -> Decision:
         """:meth:`observe` from a :class:`StageTimes` of a hybrid frame."""
-        return self.observe(times.main_stage_ms, times.ssr_ms, copy_ms=times.ssr_copy_ms or 0.0,
+        return self.observe(times.main_stage_ms, times.ssr_ms, copy_ms=times.ssr_fixed_ms or 0.0,
                             pixels=times.pixels, params=params)
 
     def observe(self, main_ms: float, ssr_ms: float | None, *, copy_ms: float = 0.0,
@@ -588,8 +619,9 @@ class SsrController:
         main_ms  the main-device stage (``StageTimes.main_stage_ms``: passes and its copies)
         ssr_ms   the SSR pass on the second device (None when this frame has none, e.g. the
                  first frame of a lag-1 run)
-        copy_ms  the second device's copies and bridge (``StageTimes.ssr_copy_ms``): the
-                 SSR stage is ``ssr_ms + copy_ms``
+        copy_ms  what the settings do not change in the SSR stage: the second device's
+                 copies, bridge and pyramids (``StageTimes.ssr_fixed_ms``); the SSR stage is
+                 ``ssr_ms + copy_ms``
         pixels   reflective pixels of the frame the SSR ran on (:func:`reflective_pixels`)
         params   the settings that SSR actually ran with (in lag 1, those chosen a frame
                  earlier); default: the current rung

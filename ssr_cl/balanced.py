@@ -83,7 +83,8 @@ class BalancedSchedule:
                 self.frame_ms.append(frame.timings_ms["frame_wall"])
                 pixels_of[k] = self._march_pixels(frame)
                 pixels = pixels_of.get(k - lag, pixels_of[k])  # of the frame whose SSR was timed
-                times = StageTimes.from_timings(frame.timings_ms, mode, pixels=pixels)
+                times = StageTimes.from_timings(frame.timings_ms, mode, pixels=pixels,
+                                                placement=frame.extra.get("placement"))
                 record = {"mode": mode, "lag": lag, **{f"ssr_{k_}": getattr(self.params, k_) for k_ in
                                                        ("step_length", "max_distance", "max_steps")}}
                 if self.controller is not None and mode == "hybrid" and "ssr" in frame.timings_ms:

@@ -4,18 +4,22 @@ Pure logic on numbers, like :mod:`ssr_cl.adapt` (whose cost model, averages and 
 uses): the pipeline measures, :class:`ModeChooser` decides. Both modes are estimated from
 averaged stage and copy times::
 
-    single = M_single + S_main
-    hybrid = max(M_hybrid + dl + ul_back, ul + S_second + dl_back) + bridge    (lag 1)
-    hybrid = M_hybrid + dl + bridge + ul + S_second + dl_back + ul_back       (lag 0)
+    single = M_single + S_main + P_main
+    hybrid = max(M_hybrid + dl + ul_back, ul + S_second + P_second + dl_back) + bridge    (lag 1)
+    hybrid = M_hybrid + dl + bridge + ul + S_second + P_second + dl_back + ul_back       (lag 0)
     M_hybrid = rho * M_single
 
 ``M`` is the main device's passes (``StageTimes.main_ms``), ``S`` the SSR pass on either
-device. Only the running mode is measured, so what the other one would take comes from:
+device, ``P`` its pyramids there (``StageTimes.pyramid_ms``: ``hiz`` and ``mips``, which follow
+the SSR pass). Only the running mode is measured, so what the other one would take comes from:
 
 * **speed rates**: SSR time on each device in ms per unit of modelled work
   (``CostModel.base_ms``, which normalises away the SSR parameters and the pixel count), learnt
   whenever SSR runs on that device;
 * **copy times**, learnt whenever hybrid runs (they scale with bytes, fixed for a resolution);
+* **pyramid times**, learnt on each device as SSR runs there; a device not measured yet is
+  estimated from the other's, scaled by the two devices' SSR rates (the pyramids' time does
+  not depend on the SSR settings, so they are not work units of the cost model);
 * **interference** ``rho``: how much slower the main passes run while the second device works
   beside them. On a GPU beside a CPU it should be ~1; on the split CPU with other tenants on
   the same two cores the first ramp run measured the lighting pass at 37-43 ms in hybrid
@@ -132,6 +136,7 @@ class ModeChooser:
         self.copies = {k: MovingAverage(window) for k in ("download", "upload", "download2", "upload2", "bridge")}
         self.pixels = MovingAverage(window)
         self.rate = {"single": _Rate(), "hybrid": _Rate()}  # SSR on the main / on the second device
+        self.pyramid = {"single": MovingAverage(window), "hybrid": MovingAverage(window)}  # its pyramids, ms
         self.overhead = {"single": MovingAverage(window), "hybrid": MovingAverage(window)}
         self.rho_samples: deque[float] = deque(maxlen=5)  # main in hybrid / main in single
         self.copies_frame: int | None = None
@@ -291,10 +296,10 @@ class ModeChooser:
         work = self.model.base_ms(params, self.pixels.mean or 0.0, self.method)
         single = hybrid = None
         if self.rate["single"].value is not None:
-            single = main_single + self.rate["single"].value * work + self._overhead("single")
+            single = main_single + self.rate["single"].value * work + self._pyramid("single") + self._overhead("single")
         c = {k: (v.mean or 0.0) for k, v in self.copies.items()}
         if self.rate["hybrid"].value is not None and self.copies_frame is not None:
-            second = c["upload"] + self.rate["hybrid"].value * work + c["download2"]
+            second = c["upload"] + self.rate["hybrid"].value * work + self._pyramid("hybrid") + c["download2"]
             main_side = main_hybrid + c["download"] + c["upload2"]
             hybrid = self._hybrid_formula(main_side, second, c["bridge"]) + self._overhead("hybrid")
         return single, hybrid
@@ -314,6 +319,19 @@ class ModeChooser:
         self.switched_at = self.frame
         self.streak = 0
         self.switches += 1
+
+    def _pyramid(self, mode: str) -> float:
+        """The SSR pass's pyramids on the device ``mode`` runs it on: measured there, or the
+        other device's scaled by the two SSR rates (the same speed ratio), or 0 (none yet)."""
+        own = self.pyramid[mode].mean
+        if own is not None:
+            return own
+        other = "hybrid" if mode == "single" else "single"
+        seen = self.pyramid[other].mean
+        if seen is None:
+            return 0.0
+        here, there = self.rate[mode].value, self.rate[other].value
+        return seen * here / there if here is not None and there else seen
 
     def _overhead(self, mode: str) -> float:
         """Host overhead learnt while ``mode`` ran; the other mode's until it has run."""
@@ -355,12 +373,13 @@ class ModeChooser:
         then cannot leak into the overhead)."""
         if t.ssr_ms is None or not math.isfinite(t.ssr_ms):
             return None
+        pyramid = t.pyramid_ms or 0.0
         if t.mode == "single":
-            return t.main_ms + t.ssr_ms
+            return t.main_ms + t.ssr_ms + pyramid
         if t.ssr_copy_ms is None:
             return None
         main_side = t.main_stage_ms
-        second = (t.upload_ms or 0.0) + t.ssr_ms + (t.download2_ms or 0.0)
+        second = (t.upload_ms or 0.0) + t.ssr_ms + pyramid + (t.download2_ms or 0.0)
         return self._hybrid_formula(main_side, second, t.bridge_ms or 0.0)
 
     def _hybrid_formula(self, main_side: float, second: float, bridge: float) -> float:
@@ -374,6 +393,8 @@ class ModeChooser:
                                       self.method)
             if work > 0:
                 self.rate[t.mode].add(t.ssr_ms / work, self.frame, self.alpha)
+            if t.pyramid_ms is not None and math.isfinite(t.pyramid_ms):
+                self.pyramid[t.mode].add(t.pyramid_ms)
         if t.mode == "hybrid" and (t.upload_ms is not None or t.download_ms is not None):
             for key, v in (("download", t.download_ms), ("upload", t.upload_ms), ("download2", t.download2_ms),
                            ("upload2", t.upload2_ms), ("bridge", t.bridge_ms or 0.0)):

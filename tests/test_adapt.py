@@ -367,8 +367,31 @@ def test_controller_observe_times_from_hybrid_timings(model):
     assert ctrl.main.mean == 40.5 and ctrl.current.mean == 34.0
     single = StageTimes.from_timings({"gbuffer": 1.0, "ssr": 2.0}, "single")
     assert single.ssr_copy_ms is None and single.main_stage_ms == 1.0
+    assert single.pyramid_ms is None and single.ssr_fixed_ms is None
     with pytest.raises(UsageError):
         StageTimes.from_timings({}, "auto")
+
+
+def test_stage_times_count_compaction_and_the_pyramids(model):
+    """compact is main's; hiz and mips are the SSR pass's unless placed elsewhere, and they are
+    the part of the SSR stage that no rung changes (the controller predicts the march only)."""
+    timings = {"gbuffer": 20.0, "lighting": 10.0, "compact": 1.0, "merge": 3.0, "hiz": 2.5, "mips": 1.5,
+               "ssr": 30.0, "upload_to_ssr": 3.0, "download_from_ssr": 1.0, "download_to_shared": 4.0}
+    t = StageTimes.from_timings(timings, "hybrid", pixels=PIXELS)
+    assert t.main_ms == 34.0 and t.pyramid_ms == 4.0
+    assert t.ssr_copy_ms == 4.0 and t.ssr_fixed_ms == 8.0
+    ctrl = _ladder_controller(model)
+    ctrl.observe_times(t)
+    assert ctrl.current.mean == 38.0  # the measured SSR stage: march, pyramids and copies
+    assert ctrl.predicted_stage_ms(ctrl.index) == pytest.approx(
+        8.0 + model.base_ms(ctrl.params, PIXELS) * ctrl.rung_ratio[ctrl.index])
+    # --place hiz=main: that pyramid is main's work
+    placed = StageTimes.from_timings(timings, "hybrid", placement={"ssr": "ssr", "hiz": "main", "mips": "ssr"})
+    assert placed.main_ms == 36.5 and placed.pyramid_ms == 1.5
+    # single mode: everything on main, the pyramids still beside the SSR pass
+    single = StageTimes.from_timings({"gbuffer": 1.0, "hiz": 0.5, "ssr": 2.0}, "single",
+                                     placement={"gbuffer": "main", "hiz": "main", "ssr": "main"})
+    assert single.main_ms == 1.0 and single.pyramid_ms == 0.5 and single.ssr_fixed_ms == 0.5
 
 
 def test_controller_does_not_trade_error_for_nothing(model):

@@ -27,8 +27,10 @@ class SimModes:
     """Main device: ``load`` ms of passes (x ``rho`` while SSR runs beside it in lag 1) + SSR in
     single; second device: SSR ``slow`` x slower; fixed copies; ``noise`` relative per frame."""
 
-    def __init__(self, model, slow=1.2, noise=0.05, seed=2, reflects=True, host_ms=2.0, rho=1.0, ssr_ms=60.0):
+    def __init__(self, model, slow=1.2, noise=0.05, seed=2, reflects=True, host_ms=2.0, rho=1.0, ssr_ms=60.0,
+                 pyramid_ms=None):
         self.model, self.slow, self.noise, self.reflects, self.host_ms = model, slow, noise, reflects, host_ms
+        self.pyramid_ms = pyramid_ms  # the SSR pass's pyramids on the main device (x slow on the second)
         self.rho = rho
         self.rng = np.random.default_rng(seed)
         self.params = SsrParams(step_length=0.05, max_distance=5.0, max_steps=64)
@@ -46,7 +48,7 @@ class SimModes:
 
     def true_ms(self, mode, load, lag=1):
         """Frame time without noise and host overhead."""
-        ssr = self.ssr_main if self.reflects else 0.0
+        ssr = self.ssr_main + (self.pyramid_ms or 0.0) if self.reflects else 0.0
         c = self.copies
         if mode == "single":
             return load + ssr
@@ -62,13 +64,16 @@ class SimModes:
         true_main = self.main_ms(mode, load, lag, overlap)
         main = self.j(true_main)
         wall = self.true_ms(mode, load, lag) - true_main + main + self.host_ms
+        pyramid = self.pyramid_ms if self.reflects else None
         if mode == "single":
             ssr = self.j(self.ssr_main) if self.reflects else None
-            return StageTimes("single", main, ssr, frame_ms=wall, pixels=PIXELS if self.reflects else 0)
+            return StageTimes("single", main, ssr, frame_ms=wall, pixels=PIXELS if self.reflects else 0,
+                              pyramid_ms=None if pyramid is None else self.j(pyramid))
         if not self.reflects:
             return StageTimes("hybrid", main, None, frame_ms=wall, pixels=0)
         c = {k: self.j(v) for k, v in self.copies.items()}
-        return StageTimes("hybrid", main, self.j(self.ssr_main * self.slow), frame_ms=wall, pixels=PIXELS, **c)
+        return StageTimes("hybrid", main, self.j(self.ssr_main * self.slow), frame_ms=wall, pixels=PIXELS,
+                          pyramid_ms=None if pyramid is None else self.j(pyramid * self.slow), **c)
 
     def even_load(self):
         """The load where both modes cost the same (lag 1)."""
@@ -107,6 +112,31 @@ def test_mode_chooser_picks_single_at_light_load(model):
     single, hybrid = chooser.estimates()
     assert single == pytest.approx(sim.true_ms("single", 10.0) + sim.host_ms, rel=0.1)
     assert hybrid == pytest.approx(sim.true_ms("hybrid", 10.0) + sim.host_ms, rel=0.1)
+
+
+def test_estimates_count_the_ssr_pyramids_on_each_device(model):
+    """The pyramids (hiz, mips) follow the SSR pass: in single they add to the frame, in hybrid
+    to the second stage, where at this load they decide the lag-1 frame (the second stage is
+    the longer)."""
+    sim = SimModes(model, pyramid_ms=20.0, slow=1.5)
+    load = 60.0
+    assert sim.copies["upload_ms"] + (sim.ssr_main + 20.0) * 1.5 > load + sim.copies["download_ms"] + 1.0
+    chooser = ModeChooser(model, start="single")
+    run_modes(chooser, sim, lambda k: load, 200)
+    single, hybrid = chooser.estimates()
+    assert single == pytest.approx(sim.true_ms("single", load) + sim.host_ms, rel=0.1)
+    assert hybrid == pytest.approx(sim.true_ms("hybrid", load) + sim.host_ms, rel=0.1)
+
+
+def test_an_unmeasured_device_s_pyramids_scale_with_the_ssr_rates(model):
+    chooser = ModeChooser(model, start="single")
+    chooser.pyramid["single"].add(4.0)
+    chooser.rate["single"].add(2.0, 1, 1.0)
+    chooser.rate["hybrid"].add(3.0, 1, 1.0)
+    assert chooser._pyramid("single") == 4.0
+    assert chooser._pyramid("hybrid") == pytest.approx(6.0)  # 1.5x slower SSR there
+    chooser.pyramid["hybrid"].add(5.0)
+    assert chooser._pyramid("hybrid") == 5.0  # measured wins
 
 
 def test_mode_chooser_picks_hybrid_at_heavy_load_within_a_few_frames(model):
