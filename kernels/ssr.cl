@@ -1436,12 +1436,17 @@ SSR_INLINE int hiz8_step(Hiz8Bundle *b, int s, __constant const Camera *cam, int
     const float8 ub = ssr_min(ue, (float8)(1.0f));
     const float8 za = 1.0f / (k0 + dk * u), zb = 1.0f / (k0 + dk * ub);
     const float8 zlo = ssr_min(za, zb), zhi = ssr_max(za, zb);
-    /* the cell's (lowest, highest): two gathers (lanes that do not run read cell 0) */
-    const int8 j = run ? 2 * (base + cy * cw + cx) : (int8)(0), j1 = j + 1;
-    float8 clo = (float8)(ssr_hiz[j.s0], ssr_hiz[j.s1], ssr_hiz[j.s2], ssr_hiz[j.s3], ssr_hiz[j.s4],
-                          ssr_hiz[j.s5], ssr_hiz[j.s6], ssr_hiz[j.s7]);
-    float8 chi = (float8)(ssr_hiz[j1.s0], ssr_hiz[j1.s1], ssr_hiz[j1.s2], ssr_hiz[j1.s3],
-                          ssr_hiz[j1.s4], ssr_hiz[j1.s5], ssr_hiz[j1.s6], ssr_hiz[j1.s7]);
+    /* the cell's (lowest, highest): two gathers (lanes that do not run read cell 0) through
+     * one address a lane, unsigned: on AVX2, which has no fast gather, LLVM loads each lane on
+     * its own, and the highest is then 4 bytes past the lowest instead of a second index to
+     * sign-extend and move out of the vector (bench.kernel_ab on a Zen 3 EPYC, Debian PoCL:
+     * 0.94x mirror_floor, 0.96x glossy_corridor and heavy; the same outputs bit for bit) */
+    const uint8 j = as_uint8(run ? 2 * (base + cy * cw + cx) : (int8)(0));
+    const __global float *c0 = ssr_hiz + j.s0, *c1 = ssr_hiz + j.s1, *c2 = ssr_hiz + j.s2,
+                         *c3 = ssr_hiz + j.s3, *c4 = ssr_hiz + j.s4, *c5 = ssr_hiz + j.s5,
+                         *c6 = ssr_hiz + j.s6, *c7 = ssr_hiz + j.s7;
+    float8 clo = (float8)(c0[0], c1[0], c2[0], c3[0], c4[0], c5[0], c6[0], c7[0]);
+    float8 chi = (float8)(c0[1], c1[1], c2[1], c3[1], c4[1], c5[1], c6[1], c7[1]);
     clo = run ? clo : (float8)(INFINITY);
     chi = run ? chi : (float8)(-INFINITY);
     const int8 own = (level == 0) & (ix == (int8)(b->x0) + lane) & (iy == (int8)(b->y));
