@@ -67,23 +67,43 @@ def kernel_files() -> list[str]:
 
 def quick_scalar_args(kernel: cl.Kernel) -> cl.Kernel:
     """``kernel`` whose ``set_args`` hands numpy scalars (``np.int32(n)``...) straight to
-    ``clSetKernelArg`` as their bytes: pyopencl's generic ``set_arg`` first tries each one as a
-    memory object, SVM pointer, local memory and sampler and only then takes its buffer, the
-    same bytes, at about 8 us a scalar (pyopencl 2026.1; 0.1 us this way): 50 us a pyramid
-    level's launch, a millisecond a frame. Every other argument goes through ``set_arg`` as
-    before. Kept as it is where pyopencl has no ``_set_arg_buf``."""
+    ``clSetKernelArg`` as their bytes, and sets only the arguments that changed since its last
+    call. pyopencl's generic ``set_arg`` first tries each one as a memory object, SVM pointer,
+    local memory and sampler and only then takes its buffer, the same bytes, at about 8 us a
+    scalar (pyopencl 2026.1; 0.1 us this way): 50 us a pyramid level's launch, a millisecond a
+    frame. An OpenCL kernel keeps its arguments from one launch to the next (a launch takes
+    them as they are when it is enqueued), and a frame sets the same buffers again and again: a
+    hybrid frame made 131 ``clSetKernelArg`` calls, 1 of which changed a value (mirror_floor
+    320x180, lag 1, both roles on one device). An argument is
+    the same when it is the same object (buffers, local memory), or a numpy scalar of the same
+    type and bytes. ``kernel.set_arg`` forgets the argument it sets, so that a later
+    ``set_args`` sets it again. Kept as it is where pyopencl has no ``_set_arg_buf``."""
     set_buf = getattr(kernel, "_set_arg_buf", None)
     if set_buf is None:
         return kernel
     set_arg, count, generic = kernel.set_arg, kernel.num_args, np.generic
+    unset = object()
+    last: list = [unset] * count  # what each argument was last set to: an object, or (type, bytes)
 
     def set_args(*args):
         if len(args) != count:
             raise TypeError(f"{kernel.function_name}: {len(args)} arguments given, the kernel takes {count}")
         for index, arg in enumerate(args):
-            (set_buf if isinstance(arg, generic) else set_arg)(index, arg)
+            if isinstance(arg, generic):
+                value = (type(arg), arg.tobytes())
+                if last[index] != value:
+                    set_buf(index, arg)
+                    last[index] = value
+            elif arg is not last[index]:
+                set_arg(index, arg)
+                last[index] = arg
+
+    def set_one(index, arg):
+        last[index] = unset
+        set_arg(index, arg)
 
     kernel.set_args = set_args
+    kernel.set_arg = set_one
     return kernel
 
 

@@ -48,3 +48,61 @@ def test_program_cache_kernels_take_the_quick_path(device):
 
     kernel = ProgramCache(device.context).kernel("merge")
     assert "set_args" in vars(kernel)
+
+
+class _CountingKernel:
+    """A stand-in with pyopencl's kernel interface that records every argument it is set."""
+
+    function_name, num_args = "counting", 3
+
+    def __init__(self):
+        self.calls = []
+
+    def set_arg(self, index, arg):
+        self.calls.append(("set_arg", index))
+
+    def _set_arg_buf(self, index, arg):
+        self.calls.append(("buf", index, arg.tobytes()))
+
+
+def test_set_args_sets_only_what_changed():
+    kernel = quick_scalar_args(_CountingKernel())
+    a, b = object(), object()
+    kernel.set_args(a, np.int32(1), np.float32(2.0))
+    assert len(kernel.calls) == 3
+    kernel.calls.clear()
+    kernel.set_args(a, np.int32(1), np.float32(2.0))  # the same object, equal scalars: nothing
+    assert kernel.calls == []
+    kernel.set_args(b, np.int32(1), np.float32(2.5))
+    assert kernel.calls == [("set_arg", 0), ("buf", 2, np.float32(2.5).tobytes())]
+    kernel.calls.clear()
+    kernel.set_args(b, np.uint32(1), np.float32(2.5))  # the same bytes as another type: set
+    assert kernel.calls == [("buf", 1, np.uint32(1).tobytes())]
+    kernel.calls.clear()
+    kernel.set_arg(0, a)  # set directly: forgotten, so the next set_args sets it again
+    kernel.set_args(b, np.uint32(1), np.float32(2.5))
+    assert kernel.calls == [("set_arg", 0), ("set_arg", 0)]
+
+
+def test_a_changed_argument_reaches_the_next_launch(device):
+    """Arguments left as they were are the kernel's own between launches; a changed buffer or
+    scalar is what the next launch uses."""
+    program = cl.Program(device.context, "__kernel void put(__global int *out, int v) { out[0] = v; }").build()
+    kernel = quick_scalar_args(cl.Kernel(program, "put"))
+    bufs = [cl.Buffer(device.context, cl.mem_flags.READ_WRITE, 4) for _ in range(2)]
+
+    def launch(buf, v):
+        kernel.set_args(buf, np.int32(v))
+        cl.enqueue_nd_range_kernel(device.queue, kernel, (1,), (1,))
+
+    def read(buf):
+        host = np.zeros(1, np.int32)
+        cl.enqueue_copy(device.queue, host, buf)
+        return int(host[0])
+
+    launch(bufs[0], 5)
+    launch(bufs[1], 5)
+    launch(bufs[1], 6)
+    launch(bufs[0], 6)
+    launch(bufs[0], 7)
+    assert (read(bufs[0]), read(bufs[1])) == (7, 6)
