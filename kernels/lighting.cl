@@ -9,6 +9,9 @@
  *         images depth (1), normal (3), position (3), albedo (3), orm (3).
  * Writes: direct (3 planes, float32): outgoing radiance towards the camera; finite, >= 0;
  *         with -DHAS_EMISSION=1 it adds the G-buffer's emission image (emissive surfaces).
+ *         reflect_weight (4 planes, half): what the merge multiplies the reflection by, and
+ *         the roughness it compares with its cut-off (kernels/merge.cl), so that the merge
+ *         reads 8 bytes a pixel of it instead of 40 of the G-buffer.
  *         With -DSHADE_SPLIT=1 (SSR re-shades its hits, kernels/ssr.cl SSR_RESHADE) also
  *         diffuse (3 planes, float32): direct without the lights' specular reflection, the
  *         part of it that does not depend on the view (environment on the background); and
@@ -35,10 +38,8 @@
 #ifndef LIGHT_PACK
 #define LIGHT_PACK 0
 #endif
-#if LIGHT_PACK
 #define LANES_WIDTH SHADE_LANES
-#include "pack.h"
-#endif
+#include "pack.h" /* half conversions for reflect_weight; with LIGHT_PACK, the pack's maths */
 
 #ifndef HAS_EMISSION
 #define HAS_EMISSION 0
@@ -54,13 +55,25 @@
 /* the diffuse planes are written for the separate pack pass only */
 #define SHADE_DIFFUSE_OUT (SHADE_SPLIT && !LIGHT_PACK)
 
-#if LIGHT_PACK
 /* a half plane's value of this block of pixels */
 #if SHADE_LANES == 1
 #define STORE_HALF(buf, c, v) ((buf)[(c) * npix + i0] = (ushort)(v))
 #else
 #define STORE_HALF(buf, c, v) LANES_STORE(ushort, (buf) + (c) * npix + i0, (v), n)
 #endif
+/* The merge's reflection weight of this block (merge.cl): LightParts.reflect on geometry, 0
+ * on the background, and the roughness (pack_roughness: [0, 1], NaN -> 1), -1 on the
+ * background; weights are in [0, 1], so the half conversion needs no clamp. */
+#define LIGHT_REFLECT_WEIGHT(geometry, w, roughness)                                         \
+    do {                                                                                     \
+        Vec3 w_ = v3_select(geometry, (w), v3s(0.0f));                                       \
+        STORE_HALF(reflect_weight, 0, lanes_float_to_half(w_.x));                            \
+        STORE_HALF(reflect_weight, 1, lanes_float_to_half(w_.y));                            \
+        STORE_HALF(reflect_weight, 2, lanes_float_to_half(w_.z));                            \
+        lanef r_ = pack_roughness(roughness);                                                \
+        STORE_HALF(reflect_weight, 3, lanes_float_to_half(sh_sel(geometry, r_, (sfloat)(-1.0f)))); \
+    } while (0)
+#if LIGHT_PACK
 /* The pack of this block (the SSR inputs), from the G-buffer values as read and the colour
  * that the pack would read (direct, or diffuse when SSR re-shades). */
 #if SHADE_SPLIT
@@ -111,7 +124,7 @@ __kernel void lighting(__constant const Camera *cam,
 #if HAS_EMISSION
                        __global const float *emission,
 #endif
-                       __global float *direct
+                       __global float *direct, __global ushort *reflect_weight
 #if SHADE_DIFFUSE_OUT
                        , __global float *diffuse
 #endif
@@ -143,6 +156,7 @@ __kernel void lighting(__constant const Camera *cam,
         STORE(direct, 0, env.x);
         STORE(direct, 1, env.y);
         STORE(direct, 2, env.z);
+        LIGHT_REFLECT_WEIGHT(geometry, v3s(0.0f), roughness);
 #if SHADE_DIFFUSE_OUT
         STORE(diffuse, 0, env.x);
         STORE(diffuse, 1, env.y);
@@ -177,6 +191,7 @@ __kernel void lighting(__constant const Camera *cam,
     STORE(direct, 0, c.x);
     STORE(direct, 1, c.y);
     STORE(direct, 2, c.z);
+    LIGHT_REFLECT_WEIGHT(geometry, parts.reflect, roughness);
 #if SHADE_SPLIT
     dif = v3_select(geometry, dif, env);
 #endif

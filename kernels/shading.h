@@ -393,11 +393,13 @@ SH_INLINE sint shadow_blocked(__global const BvhNode *nodes, __global const floa
 typedef struct {
     Vec3 total, diffuse;
     sint mask;
+    Vec3 reflect; /* F_schlick(f0, n.v) x occlusion: what the merge weights a reflection by */
 } LightParts;
 
 /* Outgoing radiance towards the viewer of a surface point lit by `n_lights` packed lights
  * (see the header; -DN_LIGHTS fixes the count at build time and n_lights is then ignored)
- * and the ambient environment, with its parts (LightParts). view_dir points from the surface
+ * and the ambient environment, with its parts (LightParts) and the weight of the point's
+ * specular reflection of its surroundings (LightParts.reflect, the merge's). view_dir points from the surface
  * towards the viewer; only `active` points (pixels that see geometry) cast shadow rays. */
 SH_INLINE LightParts shade_point_parts_v3(Vec3 position, Vec3 normal, Vec3 view_dir, Vec3 base_color,
                                           sfloat roughness, sfloat metalness, sfloat occlusion,
@@ -444,8 +446,11 @@ SH_INLINE LightParts shade_point_parts_v3(Vec3 position, Vec3 normal, Vec3 view_
         lo = v3_add(lo, contrib);
         dif = v3_add(dif, lambert);
     }
+    /* n is two-sided towards v: n.v >= 0; f0, occlusion and the result are in [0, 1] */
+    Vec3 reflect = v3_scale(v3_fresnel(f0, v3_dot(n, v)), sh_sat(occlusion));
     LightParts parts = {v3(sh_finite_pos(lo.x), sh_finite_pos(lo.y), sh_finite_pos(lo.z)),
-                        v3(sh_finite_pos(dif.x), sh_finite_pos(dif.y), sh_finite_pos(dif.z)), mask};
+                        v3(sh_finite_pos(dif.x), sh_finite_pos(dif.y), sh_finite_pos(dif.z)), mask,
+                        reflect};
     return parts;
 }
 

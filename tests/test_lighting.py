@@ -432,7 +432,7 @@ def test_split_lighting_diffuse_is_direct_without_the_specular(cl_env):
     g, bg = synthetic_gbuffer(rng, m.width, m.height, m)
     whole = run_lighting(cl_env, LightingPass(LIGHTS, ENV), g, cam)
     p = LightingPass(LIGHTS, ENV, split=True)
-    assert [q.name for q in p.outputs] == ["direct", "diffuse"]  # no light casts shadows: no mask
+    assert [q.name for q in p.outputs] == ["direct", "reflect_weight", "diffuse"]  # no light casts shadows: no mask
     out = run_split(cl_env, p, g, cam)
     np.testing.assert_array_equal(out["direct"], whole)
     fg = ~bg
@@ -461,7 +461,7 @@ def test_split_lighting_shadow_mask(cl_env):
          light("point", position=(0.0, -3.0, 0.0), intensity=5.0, shadows=False))  # below: n.l < 0
     env = SimpleNamespace(color=(0.1, 0.1, 0.1))
     p = LightingPass(L, env, split=True)
-    assert [q.name for q in p.outputs] == ["direct", "diffuse", "light_mask"]
+    assert [q.name for q in p.outputs] == ["direct", "reflect_weight", "diffuse", "light_mask"]
     out = run_split(cl_env, p, g, cam, sb)
     mask = out["light_mask"].ravel()
     idx = np.arange(m.width * m.height) % 3

@@ -81,9 +81,9 @@ def test_reshade_matches_the_reference_where_the_camera_colour_does_not(device):
     # the ports: the lighting pass splits and packs (its diffuse part goes into ssr_color, not
     # an image of its own), f0 is shipped, no mask without shadows
     assert [p.name for p in r.passes["lighting"].outputs] == [
-        "direct", "ssr_depth", "ssr_normal", "ssr_material", "ssr_color", "ssr_f0"]
+        "direct", "reflect_weight", "ssr_depth", "ssr_normal", "ssr_material", "ssr_color", "ssr_f0"]
     r_separate, _ = render(device, wall_scene(16, 8), True, fuse_pack=False)
-    assert [p.name for p in r_separate.passes["lighting"].outputs] == ["direct", "diffuse"]
+    assert [p.name for p in r_separate.passes["lighting"].outputs] == ["direct", "reflect_weight", "diffuse"]
     assert "ssr_f0" in [p.name for p in r.passes["ssr"].inputs]
     assert "light_mask" not in [p.name for p in r.passes["ssr"].inputs]
 

@@ -121,6 +121,8 @@ IMAGES: dict[str, Port] = _table(
          "emissive materials only", producer="gbuffer"),
     # lighting
     Port("direct", 3, f32, "direct + ambient radiance; environment on the background", producer="lighting"),
+    Port("reflect_weight", 4, f16, "what the merge multiplies the reflection by: F_schlick(f0, |n.v|) x "
+         "occlusion (rgb), and the roughness clamped to [0, 1] (a), -1 on the background", producer="lighting"),
     Port("diffuse", 3, f32, "direct without the lights' specular reflection: the view-independent part "
          "(SSR re-shading)", producer="lighting"),
     Port("light_mask", 1, u32, "bit k set when light k < 32 is not shadowed (SSR re-shading, scenes "

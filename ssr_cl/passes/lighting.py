@@ -185,7 +185,7 @@ class LightingPass:
     name = "lighting"
     kernel_file = "lighting"
     inputs = ports("depth", "normal", "position", "albedo", "orm")
-    outputs = ports("direct")
+    outputs = ports("direct", "reflect_weight")
     needs_geometry = True  # shadow rays (when a light casts them)
 
     def __init__(self, lights=(), environment=None, with_emission: bool = False, split: bool = False,
@@ -252,7 +252,7 @@ class LightingPass:
             *alpha_args(ctx, defines.get("BVH_ALPHA", False), dummy, tri_material=True),
             np.int32(ctx.width), np.int32(ctx.height),
             *(images[p.name] for p in self.inputs),
-            images["direct"],
+            images["direct"], images["reflect_weight"],
         ]
         masked = self.masked
         if self.split and not self.pack:

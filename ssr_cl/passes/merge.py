@@ -1,8 +1,10 @@
 """Merge pass: lit image + Fresnel-weighted reflection (SSR or environment) -> ``beauty``
 (kernels/merge.cl, whose header states the formula).
 
-Inputs ``direct, normal, depth, albedo, orm`` and, unless ``with_ssr=False``, ``ssr`` (4 planes
-of float16: reflected radiance rgb + confidence, written by the SSR pass). Output ``beauty``
+Inputs ``direct`` and ``reflect_weight`` (the Fresnel weight and roughness of each pixel, 4 planes
+of float16 that the lighting pass writes from the G-buffer: 8 bytes a pixel where normal, depth,
+albedo and orm are 40) and, unless ``with_ssr=False``, ``ssr`` (4 planes of float16: reflected
+radiance rgb + confidence, written by the SSR pass). Output ``beauty``
 (4 planes float32: RGB, A = 1 on geometry and 0 on the background).
 
 ``MergePass(environment, with_ssr=False)`` builds with ``-DHAS_SSR=0``: reflection = environment
@@ -40,7 +42,7 @@ class MergePass:
         self.env = environment_color(environment)
         self.with_ssr = bool(with_ssr)
         self.cutoff = roughness_cutoff
-        base = ports("direct", "normal", "depth", "albedo", "orm")
+        base = ports("direct", "reflect_weight")
         self.inputs = base + ((self.SSR_PORT,) if self.with_ssr else ())
         self.outputs = ports("beauty")
 
@@ -51,7 +53,7 @@ class MergePass:
         defines = self.defines(ctx.features, ctx.queue.device)
         kernel = ctx.programs.kernel(self.kernel_file, defines=defines)
         args = [
-            ctx.camera, *(np.float32(c) for c in self.env),
+            *(np.float32(c) for c in self.env),
             np.float32(roughness_cutoff(self.cutoff, ctx)),
             np.int32(ctx.width), np.int32(ctx.height),
             *(images[p.name] for p in self.inputs),
