@@ -93,8 +93,9 @@ def test_kernel_ab_times_a_variant_and_refuses_one_that_changes_the_image(tmp_pa
     assert len(r["samples_ms"]["checkout"]) == len(r["samples_ms"]["variant"]) == 2
     assert r["checkout_ms"] > 0 and r["variant_ms"] > 0 and r["ratio_median"] > 0
     other = tmp_path / "merge_other.cl"
-    other.write_text(source.replace("v3s(0.04f), v3_scale(v3_sub(base, v3s(0.04f))",
-                                    "v3s(0.5f), v3_scale(v3_sub(base, v3s(0.5f))"))
+    changed = source.replace("v3_mul(weight, reflection)", "v3_scale(v3_mul(weight, reflection), 0.5f)")
+    assert changed != source
+    other.write_text(changed)
     with pytest.raises(SystemExit, match="outputs differ"):
         compare(ROOT / "scenes" / "mirror_floor.toml", 64, 36, pocl[0], "merge", other, 2)
     assert compare(ROOT / "scenes" / "mirror_floor.toml", 64, 36, pocl[0], "merge", other, 2,
