@@ -60,6 +60,7 @@ def run_schedule(scene, settings, roles, n, folder=None, writers=2, exr_threads=
     from ssr_cl.schedules import make_renderer
 
     schedule = make_renderer(scene, settings, roles)
+    schedule.trace.record = False  # as ssr-cl render without --trace
     writer = None
     if settings.output_groups:
         depth = 1

@@ -363,6 +363,7 @@ def render_to_files(scene, settings, roles, output: Path, frames: int = 1, previ
 def _render_frames(scene, settings, roles, frames, path_of, complete, last, preview, trace, verbose,
                    make_renderer, writers: int, depth: int) -> list:
     renderer = make_renderer(scene, settings, roles)
+    renderer.trace.record = trace is not None  # a long sequence keeps no trace it will not write
     if settings.spp <= 1:  # antialiased frames are sums of sample frames: read the usual way
         renderer.read_into_ring(min(frames, ring_slots(writers, depth)), half_images(settings))  # a still: 1
     writer = FrameWriter(settings, roles, renderer.trace, depth=depth, writers=writers)

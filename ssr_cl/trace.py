@@ -34,8 +34,11 @@ class Trace:
 
     Device commands are kept raw, (tid, name, start, end, clock offset, args), and made into
     slice dictionaries only when the trace is read (``slices``, ``to_json``): a frame adds
-    tens of them, and most runs never write a trace."""
+    tens of them, and most runs never write a trace. ``record = False`` keeps nothing (a
+    sequence rendered without ``--trace``: the trace would grow by ~30 slices a frame, ~10 kB,
+    for as long as the sequence runs); the tracks and clock offsets are still kept."""
 
+    record: bool = True
     tracks: dict[str, int] = field(default_factory=dict)  # track name -> tid
     offsets: dict[str, int] = field(default_factory=dict)  # device track -> clock offset
     spans: list[dict] = field(default_factory=list)  # host spans, as slices
@@ -54,11 +57,15 @@ class Trace:
     def add_command(self, track: str, name: str, start_ns: int, end_ns: int, clock: str | None = None,
                     **args) -> None:
         """A finished command from its profiling counters (device nanoseconds of ``clock``)."""
+        if not self.record:
+            return
         tid = self.tracks.get(track) or self.tracks.setdefault(track, len(self.tracks) + 1)
         self.events.append((tid, name, start_ns, end_ns, self.offsets[clock or track], args))
 
     def add_span(self, track: str, name: str, start_ns: int, end_ns: int, **args) -> None:
         """A host-measured span (``time.perf_counter_ns``) as a slice on ``track``."""
+        if not self.record:
+            return
         tid = self.tracks.setdefault(track, len(self.tracks) + 1)
         self.spans.append({"name": name, "ph": "X", "pid": 1, "tid": tid, "ts": start_ns / 1e3,
                            "dur": max((end_ns - start_ns) / 1e3, 0.001), "args": args})

@@ -304,3 +304,22 @@ def test_frame_headers_follow_set_lights(scene, roles):
     schedule.set_lights(more)
     after = [f for _, f in schedule.frames(2)][1]  # the same plan as before (lag 1)
     assert f"N_LIGHTS={len(more)}" in after.extra["build_options"]["lighting"]
+
+
+def test_a_sequence_keeps_a_trace_only_when_it_writes_one(tmp_path, scene, roles, monkeypatch):
+    """Without --trace the executor records no slices: a long sequence would otherwise grow
+    by tens of them a frame. With it, the device commands and the writes are there."""
+    from ssr_cl import schedules
+    from ssr_cl.frames import render_to_files
+
+    made = []
+    real = schedules.make_renderer
+    monkeypatch.setattr(schedules, "make_renderer", lambda *a, **k: made.append(real(*a, **k)) or made[-1])
+    settings = RenderSettings(aov=("beauty",))
+    render_to_files(scene, settings, roles, tmp_path / "a.exr", frames=3)
+    assert made[0].trace.events == [] and made[0].trace.spans == []
+    assert made[0].trace.tracks  # the tracks are still named
+    trace = tmp_path / "t.json"
+    render_to_files(scene, settings, roles, tmp_path / "b.exr", frames=3, trace=trace)
+    assert len(made[1].trace.events) >= 3 * 3  # gbuffer, lighting, merge a frame at least
+    assert any(s["name"].startswith("write ") for s in made[1].trace.spans) and trace.is_file()
