@@ -641,3 +641,25 @@ def test_lighting_packs_in_its_tail_as_the_pack_pass_does(cl_env, lanes, split, 
         np.testing.assert_array_equal(fused[name].view(np.uint16) if expect.dtype == np.float16 else fused[name],
                                       expect.view(np.uint16) if expect.dtype == np.float16 else expect,
                                       err_msg=name)
+
+
+def test_set_lights_rebuilds_with_the_new_table_on_the_same_context(cl_env):
+    """The pass remembers its defines and kernel per context (``defined_kernel``); new lights
+    are new defines (the count and the baked table), so the next run on the same context
+    shades with them, as a pass made with them does."""
+    rng = np.random.default_rng(5)
+    cam = camera(width=19, height=7)
+    ctx, m = pass_context(cl_env, cam)
+    g, _ = synthetic_gbuffer(rng, m.width, m.height, m)
+    p = LightingPass(LIGHTS, ENV)
+    images = upload_images(cl_env, (*p.inputs, *p.outputs), g, m.width, m.height)
+
+    def shade(pass_obj):
+        pass_obj.run(ctx, images).wait()
+        return read(cl_env, images, pass_obj.outputs[0], m.width, m.height)
+
+    first = shade(p)
+    others = (light("point", (0.5, 3.0, 1.0), color=(1.0, 0.2, 0.1), intensity=4.0),)
+    p.set_lights(others)
+    np.testing.assert_array_equal(shade(p), shade(LightingPass(others, ENV)))
+    assert not np.allclose(shade(p), first)

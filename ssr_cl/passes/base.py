@@ -34,6 +34,29 @@ def local_size(device: cl.Device | None) -> tuple[int, int]:
     return CPU_LOCAL_SIZE if device is not None and device.type & cl.device_type.CPU else LOCAL_SIZE
 
 
+def defined_kernel(obj, ctx: "PassContext", file: str, name: str | None = None):
+    """``(defines, kernel)``: ``obj.defines(ctx.features, device)`` and the kernel ``name`` of
+    ``file`` built with them from ``ctx.programs``, remembered on the pass for this program
+    cache (one a context) and features. A frame then makes no defines (the lighting pass's
+    hold its light table as a literal) and no option strings again. A pass whose defines
+    change (``set_lights``) calls :func:`forget_defined_kernels`. The defines are shared: read
+    them, do not change them."""
+    memo = obj.__dict__.setdefault("_defined_kernels", {})
+    key = (id(ctx.programs), id(ctx.features), file, name)
+    hit = memo.get(key)
+    if hit is not None and hit[0] is ctx.programs and hit[1] is ctx.features:
+        return hit[2], hit[3]
+    defines = obj.defines(ctx.features, ctx.queue.device)
+    kernel = ctx.programs.kernel(file, name, defines=defines)
+    memo[key] = (ctx.programs, ctx.features, defines, kernel)
+    return defines, kernel
+
+
+def forget_defined_kernels(obj) -> None:
+    """Drop what :func:`defined_kernel` remembered for ``obj`` (its defines changed)."""
+    obj.__dict__.pop("_defined_kernels", None)
+
+
 class EventChain:
     """The commands of a pass that launches several kernels in order (a pyramid: a base and a
     kernel a level). ``run`` returns the last one, which is what later commands wait for;

@@ -16,7 +16,7 @@ import pyopencl as cl
 
 from ssr_cl.graph.images import ports
 from ssr_cl.graph.region import INT_MAX, REGION_RESET, Region  # noqa: F401 - re-exported
-from ssr_cl.passes.base import PassContext, global_size
+from ssr_cl.passes.base import PassContext, defined_kernel, global_size
 from ssr_cl.ssr_methods import march_reach  # noqa: F401 - re-exported (tests, bench)
 
 
@@ -49,8 +49,7 @@ class CompactPass:
         params = getattr(ctx.settings, "ssr", None) or self.params
         reset = cl.enqueue_copy(ctx.queue, images["ssr_region"], REGION_RESET, is_blocking=False,
                                 wait_for=list(wait_for) if wait_for else None)
-        kernel = ctx.programs.kernel(self.kernel_file, "ssr_compact",
-                                     defines=self.defines(ctx.features, ctx.queue.device))
+        _, kernel = defined_kernel(self, ctx, self.kernel_file, "ssr_compact")
         kernel.set_args(ctx.camera, np.int32(ctx.width), np.int32(ctx.height),
                         np.float32(params.roughness_cutoff), np.float32(self.reach(ctx)),
                         *(images[p.name] for p in self.inputs), images["ssr_segments"], images["ssr_region"])

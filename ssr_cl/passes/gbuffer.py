@@ -14,7 +14,7 @@ import numpy as np
 import pyopencl as cl
 
 from ssr_cl.graph.images import ports
-from ssr_cl.passes.base import LOCAL_SIZE, PassContext, Port, global_size
+from ssr_cl.passes.base import LOCAL_SIZE, PassContext, Port, defined_kernel, global_size
 
 #: Pixels (x, y) one work-item traces, by GBUFFER_LANES.
 TILES = {1: (1, 1), 8: (4, 2)}
@@ -60,7 +60,7 @@ class GBufferPass:
 
     def run(self, ctx: PassContext, images, wait_for=None):
         lanes = self.lanes(ctx.features, ctx.queue.device)
-        kernel = ctx.programs.kernel("gbuffer", defines=self.defines(ctx.features, ctx.queue.device))
+        _, kernel = defined_kernel(self, ctx, "gbuffer")
         s = ctx.scene
         kernel.set_args(
             ctx.camera, s.nodes, s.tris, s.tri_normals, s.tri_material, s.tri_prim, s.materials,

@@ -41,7 +41,7 @@ import numpy as np
 import pyopencl as cl
 
 from ssr_cl.graph.images import ports
-from ssr_cl.passes.base import PassContext, Port, launch
+from ssr_cl.passes.base import PassContext, Port, defined_kernel, forget_defined_kernels, launch
 from ssr_cl.passes.pack import packed_ports
 
 LIGHT_FLOATS = 16
@@ -224,6 +224,7 @@ class LightingPass:
         self.lights = tuple(lights)
         self.table = pack_lights(self.lights)
         self._buffers = LightBuffers(self.table)
+        forget_defined_kernels(self)
 
     def defines(self, features, device: cl.Device | None = None) -> dict:
         d = shadow_defines(self.table, features)
@@ -242,8 +243,7 @@ class LightingPass:
         return any(p.name == "light_mask" for p in self.outputs)
 
     def run(self, ctx: PassContext, images, wait_for=None) -> cl.Event:
-        defines = self.defines(ctx.features, ctx.queue.device)
-        kernel = ctx.programs.kernel(self.kernel_file, defines=defines)
+        defines, kernel = defined_kernel(self, ctx, self.kernel_file)
         lights, dummy = self._buffers.get(ctx.context)
         args = [
             ctx.camera, lights, np.int32(len(self.table)),

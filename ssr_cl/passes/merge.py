@@ -20,7 +20,7 @@ import numpy as np
 import pyopencl as cl
 
 from ssr_cl.graph.images import IMAGES, ports
-from ssr_cl.passes.base import PassContext, launch
+from ssr_cl.passes.base import PassContext, defined_kernel, launch
 from ssr_cl.passes.lighting import choose_lanes, environment_color, lane_grid
 
 DEFAULT_ROUGHNESS_CUTOFF = 0.5
@@ -50,8 +50,7 @@ class MergePass:
         return {"HAS_SSR": int(self.with_ssr), "SHADE_LANES": choose_lanes(features, device)}
 
     def run(self, ctx: PassContext, images, wait_for=None) -> cl.Event:
-        defines = self.defines(ctx.features, ctx.queue.device)
-        kernel = ctx.programs.kernel(self.kernel_file, defines=defines)
+        defines, kernel = defined_kernel(self, ctx, self.kernel_file)
         args = [
             *(np.float32(c) for c in self.env),
             np.float32(roughness_cutoff(self.cutoff, ctx)),

@@ -46,7 +46,7 @@ import pyopencl as cl
 from ssr_cl.errors import UsageError
 from ssr_cl.fill import fill
 from ssr_cl.graph.images import ports
-from ssr_cl.passes.base import EventChain, PassContext, global_size, launch
+from ssr_cl.passes.base import EventChain, PassContext, defined_kernel, forget_defined_kernels, global_size, launch
 from ssr_cl.ssr_methods import METHODS, method as ssr_method
 from ssr_cl.ssr_params import (  # noqa: F401 - the SSR records, re-exported for the pass's users
     MAX_REFINE_STEPS, MAX_STEPS_LIMIT, STATUS_BACKFACE, STATUS_HIT, STATUS_MAX_DISTANCE, STATUS_NAMES,
@@ -121,6 +121,7 @@ class SsrPass:
 
         table = lights if isinstance(lights, np.ndarray) else pack_lights(tuple(lights))
         self._lights = LightBuffers(np.asarray(table, np.float32))
+        forget_defined_kernels(self)  # the light table is a define
 
     def variant(self, method: str, params: SsrParams | None = None, debug: bool = False,
                 cone: bool | None = None) -> "SsrPass":
@@ -167,8 +168,7 @@ class SsrPass:
         many as its region record (``ctx.records["ssr_region"]``) counts (outputs elsewhere are
         filled with ``FILL``)."""
         lanes = self.lanes_for(ctx.queue.device)
-        kernel = ctx.programs.kernel("ssr", self.kernel_name_for(ctx.queue.device),
-                                     defines=self.defines(ctx.features, ctx.queue.device))
+        _, kernel = defined_kernel(self, ctx, "ssr", self.kernel_name_for(ctx.queue.device))
         waits = list(wait_for) if wait_for else None
         n_segments = ctx.records["ssr_region"].segments if self.compact else 0
         args = [
