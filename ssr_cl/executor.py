@@ -296,8 +296,9 @@ class FrameExecutor:
         reads: list[cl.Event] = []
         slot = None
         waited_slots: set[tuple[str, str]] = set()
+        batch = _CopyBatch()  # this frame's downloads an edge, enqueued together, and their one gate
         source = k
-        for step in plan.steps:
+        for index, step in enumerate(plan.steps):
             if isinstance(step, RunPass):
                 stage = self.stages[step.device]
                 obj = self.passes[step.pass_name]
@@ -330,7 +331,11 @@ class FrameExecutor:
                 if self.fault and self.fault.kind == "copy" and self.fault.frame == k:
                     raise DeviceFailure(step.src if step.src != plan.home else step.dst,
                                         f"injected copy failure at frame {k}")
-                came = self._copy(step, k, plan, ready, state, timed, lagged_devices, waited_slots, extra)
+                if step.lag == 0 and (step.src, step.dst) not in batch.downloads:
+                    for later in _same_edge_copies(plan.steps, index):
+                        self._download(later, k, plan, ready, state, timed, lagged_devices, waited_slots)
+                        batch.add(later, self._downloads[(later.image, later.src, later.dst)][k][0])
+                came = self._copy(step, k, plan, ready, state, timed, lagged_devices, waited_slots, extra, batch)
                 if step.lag:
                     source = came
             elif isinstance(step, ReadBack):
@@ -396,9 +401,9 @@ class FrameExecutor:
                 raise
             raise DeviceFailure(device, str(error)) from None
 
-    def _copy(self, step: Copy, k: int, plan: Plan, ready, state: _FrameState, timed, lagged_devices,
-              waited_slots, extra) -> int:
-        """Enqueue one copy of frame ``k``; returns the frame whose image the destination got."""
+    def _download(self, step: Copy, k: int, plan: Plan, ready, state: _FrameState, timed, lagged_devices,
+                  waited_slots) -> None:
+        """Enqueue the download of frame ``k``'s image of ``step`` into its staging slot."""
         edge = self.staging[(step.src, step.dst)]
         port = plan.ports[step.image]
         region = self.records.get("ssr_region") if step.region else None
@@ -406,7 +411,6 @@ class FrameExecutor:
         if (step.src, step.dst) not in waited_slots:
             edge.slot(k).wait_readers()  # frame k-2's readers of this slot are done with it
             waited_slots.add((step.src, step.dst))
-        # download this frame's image into its slot
         downloads = self._guard(step.src, lambda: edge.download(step.image, k,
                                                                 ready.get((step.image, step.src)), span))
         nbytes = span_bytes(port, self.width, self.height, span)
@@ -419,6 +423,15 @@ class FrameExecutor:
         if step.src != plan.home:
             state.keep.extend(downloads)
         (state.late if step.src in lagged_devices and step.src != plan.home else timed).append(down)
+
+    def _copy(self, step: Copy, k: int, plan: Plan, ready, state: _FrameState, timed, lagged_devices,
+              waited_slots, extra, batch: "_CopyBatch") -> int:
+        """Enqueue one copy of frame ``k`` (its download, unless the batch of its edge made it
+        already); returns the frame whose image the destination got."""
+        edge = self.staging[(step.src, step.dst)]
+        port = plan.ports[step.image]
+        if not batch.has(step):
+            self._download(step, k, plan, ready, state, timed, lagged_devices, waited_slots)
         # upload the image of frame k (lag 0) or k - 1 (lag 1) to the destination
         source = k - step.lag
         got = self._downloads[(step.image, step.src, step.dst)].get(source) if source >= 0 else None
@@ -431,7 +444,8 @@ class FrameExecutor:
             ready[(step.image, step.dst)] = fills
             return -1
         events, got_span = got
-        gate = self._gate(step, plan, events)
+        gate = batch.gate(step, lambda downloads: self._gate(step, plan, downloads)) if batch.has(step) and \
+            source == k else self._gate(step, plan, events)
         uploads = self._guard(step.dst, lambda: edge.upload(step.image, source, [*fills, *gate], got_span))
         self.ledger.count(source, "upload", step.dst, span_bytes(port, self.width, self.height, got_span))
         ready[(step.image, step.dst)] = [*fills, *uploads] if uploads else fills
@@ -539,6 +553,47 @@ class FrameExecutor:
                                          features, stage.queue.device))
         return {"features": dict(features),
                 "build_options": {k: " ".join(v) or "(none)" for k, v in options.items()}}
+
+
+class _CopyBatch:
+    """The lag-0 copies of one frame along each edge (source -> destination device): their
+    downloads are enqueued together, at the edge's first copy, and every upload waits on one
+    gate over all of them (one bridge, or one host wait), not one a copy. A bridge completes
+    through a callback of the OpenCL runtime's thread, which needs the GIL: on an H100 host
+    NVIDIA's driver ran it ~0.5 ms after the event it waits on, and ~5.7 ms later while the
+    main thread ran Python (``docs/gpu.md``); a hybrid frame made 5 of them."""
+
+    def __init__(self):
+        self.downloads: dict[tuple[str, str], list] = {}  # edge -> this frame's downloads, in order
+        self._members: set[tuple[str, str, str]] = set()
+        self._gates: dict[tuple[str, str], list] = {}
+
+    def add(self, step: Copy, downloads) -> None:
+        self.downloads.setdefault((step.src, step.dst), []).extend(downloads)
+        self._members.add((step.image, step.src, step.dst))
+
+    def has(self, step: Copy) -> bool:
+        return (step.image, step.src, step.dst) in self._members
+
+    def gate(self, step: Copy, make) -> list:
+        """The edge's gate, made once by ``make(all of the edge's downloads)``."""
+        edge = (step.src, step.dst)
+        if edge not in self._gates:
+            self._gates[edge] = make(self.downloads[edge])
+        return self._gates[edge]
+
+
+def _same_edge_copies(steps, index: int) -> list:
+    """The lag-0 copies along the edge of ``steps[index]`` (a copy) from there on whose source
+    image is final by then: up to the next pass the source device runs (which could write one)."""
+    first = steps[index]
+    out = []
+    for step in steps[index:]:
+        if isinstance(step, RunPass) and step.device == first.src:
+            break
+        if isinstance(step, Copy) and step.lag == 0 and (step.src, step.dst) == (first.src, first.dst):
+            out.append(step)
+    return out
 
 
 def _copy_key(device: str, home: str, direction: str) -> str:

@@ -267,3 +267,31 @@ def test_basic_device_as_the_ssr_device_does_not_hang(tmp_path):
     assert "single mode" not in run.stderr
     channels, header = read_exr(tmp_path / "h.0002.exr")
     assert "basic" in header["devices"]["ssr"] and channels["ssr.A"].max() > 0.5
+
+
+@pytest.mark.parametrize("lag", [0, 1])
+def test_one_gate_an_edge_a_frame_and_the_same_images(device, lag, monkeypatch):
+    """The copies of a frame along an edge are downloaded together and their uploads wait on
+    one gate (a bridge costs a runtime callback that needs the GIL): 1 gate a frame from main
+    to the SSR device for its 7 images, where there was one a copy, and the frames are those
+    of one gate a copy, bit for bit."""
+    from ssr_cl import executor
+
+    scene = load_scene(SCENES / "mirror_floor.toml").with_size(64, 40)
+    settings = RenderSettings(mode="hybrid", lag=lag)
+    gates = []
+    real = executor.FrameExecutor._gate
+    monkeypatch.setattr(executor.FrameExecutor, "_gate",
+                        lambda self, step, plan, d: gates.append((step.src, step.dst)) or real(self, step, plan, d))
+    batched = _frames(HybridSchedule(scene, settings, _roles(device)), 4)
+    copies = [c for c in batched[-1].extra["copies"] if c["src"] == "main"]
+    assert len(copies) >= 6  # the packed inputs, the segments (and f0, mask with re-shading)
+    assert gates.count(("main", "ssr")) == 4  # one a frame
+    # one gate a copy, as before: the batch off
+    monkeypatch.setattr(executor, "_same_edge_copies", lambda steps, index: [])
+    gates.clear()
+    each = _frames(HybridSchedule(scene, settings, _roles(device)), 4)
+    assert gates.count(("main", "ssr")) == 4 * len(copies)
+    for a, b in zip(batched, each):
+        for key in a.images:
+            np.testing.assert_array_equal(a.images[key], b.images[key], err_msg=key)
