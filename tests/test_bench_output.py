@@ -135,3 +135,22 @@ def test_exr_anchor(tmp_path):
             assert writes[f"{groups} zip {fmt}"]["bytes"] < writes[f"{groups} none {fmt}"]["bytes"]
         assert writes[f"{groups} none half"]["bytes"] < writes[f"{groups} none float"]["bytes"]
     assert all(v["frames_per_s"] > 0 for v in data["anchor"].values())
+
+
+def test_host_costs_lists_every_call_with_a_positive_time(tmp_path):
+    from bench import host_costs
+    from ssr_cl.devices import list_devices
+
+    pocl = [d.index for d in list_devices() if d.is_pocl]
+    if not pocl:
+        pytest.skip("no PoCL device")
+    out = tmp_path / "costs.json"
+    assert host_costs.main(["--device", pocl[0], "--quick", "--json", str(out)]) == 0
+    data = json.loads(out.read_text())
+    costs = data["costs_us"]
+    assert set(costs) == {"kernel_enqueue", "set_args_and_enqueue", "read_1mb", "write_1mb", "read_4kb",
+                          "read_4kb_blocking", "wait_finished", "status", "profiling_pair", "user_event",
+                          "callback_after_wait", "callback_after_wait_p90", "callback_while_busy"}
+    assert all(v > 0 for v in costs.values())
+    assert costs["callback_after_wait_p90"] >= costs["callback_after_wait"]
+    assert data["switch_interval_s"] > 0
