@@ -333,8 +333,8 @@ class FrameExecutor:
                                         f"injected copy failure at frame {k}")
                 if step.lag == 0 and (step.src, step.dst) not in batch.downloads:
                     for later in _same_edge_copies(plan.steps, index):
-                        self._download(later, k, plan, ready, state, timed, lagged_devices, waited_slots)
-                        batch.add(later, self._downloads[(later.image, later.src, later.dst)][k][0])
+                        batch.add(later, self._download(later, k, plan, ready, state, timed, lagged_devices,
+                                                        waited_slots))
                 came = self._copy(step, k, plan, ready, state, timed, lagged_devices, waited_slots, extra, batch)
                 if step.lag:
                     source = came
@@ -402,8 +402,8 @@ class FrameExecutor:
             raise DeviceFailure(device, str(error)) from None
 
     def _download(self, step: Copy, k: int, plan: Plan, ready, state: _FrameState, timed, lagged_devices,
-                  waited_slots) -> None:
-        """Enqueue the download of frame ``k``'s image of ``step`` into its staging slot."""
+                  waited_slots) -> list:
+        """Enqueue the download of frame ``k``'s image of ``step`` into its staging slot; its events."""
         edge = self.staging[(step.src, step.dst)]
         port = plan.ports[step.image]
         region = self.records.get("ssr_region") if step.region else None
@@ -423,6 +423,7 @@ class FrameExecutor:
         if step.src != plan.home:
             state.keep.extend(downloads)
         (state.late if step.src in lagged_devices and step.src != plan.home else timed).append(down)
+        return downloads
 
     def _copy(self, step: Copy, k: int, plan: Plan, ready, state: _FrameState, timed, lagged_devices,
               waited_slots, extra, batch: "_CopyBatch") -> int:

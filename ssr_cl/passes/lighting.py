@@ -41,7 +41,7 @@ import numpy as np
 import pyopencl as cl
 
 from ssr_cl.graph.images import ports
-from ssr_cl.passes.base import PassContext, Port, defined_kernel, forget_defined_kernels, launch
+from ssr_cl.passes.base import PassContext, defined_kernel, forget_defined_kernels, launch
 from ssr_cl.passes.pack import packed_ports
 
 LIGHT_FLOATS = 16

@@ -46,8 +46,9 @@ import pyopencl as cl
 from ssr_cl.errors import UsageError
 from ssr_cl.fill import fill
 from ssr_cl.graph.images import ports
-from ssr_cl.passes.base import EventChain, PassContext, defined_kernel, forget_defined_kernels, global_size, launch
-from ssr_cl.ssr_methods import METHODS, method as ssr_method
+from ssr_cl.passes.base import (EventChain, PassContext, defined_kernel, forget_defined_kernels, global_size,
+                                launch)
+from ssr_cl.ssr_methods import method as ssr_method
 from ssr_cl.ssr_params import (  # noqa: F401 - the SSR records, re-exported for the pass's users
     MAX_REFINE_STEPS, MAX_STEPS_LIMIT, STATUS_BACKFACE, STATUS_HIT, STATUS_MAX_DISTANCE, STATUS_NAMES,
     STATUS_OFFSCREEN, STATUS_REJECTED, STATUS_SKIPPED, STATUS_STEP_CAP, SsrParams,
