@@ -41,22 +41,23 @@ def format_plan(plan: Plan, width: int, height: int, devices: Mapping[str, str] 
     lines.append("devices: " + ", ".join(f"{k} = {devices.get(k, k)}" for k in plan.device_keys))
     reads = []
     n = 0
+    col = max([12, *(len(getattr(step, "pass_name", None) or getattr(step, "image", "")) for step in plan.steps)])
     for step in plan.steps:
         if isinstance(step, ReadBack):
             reads.append(step.image)
             continue
         n += 1
         if isinstance(step, RunPass):
-            text = f"run  {step.pass_name:<12} on {step.device}"
+            text = f"run  {step.pass_name:<{col}} on {step.device}"
         elif isinstance(step, ReadRecord):
-            text = f"read {step.image:<12} on {step.device}: a record to the host (sizes the launches, bounds the copies)"
+            text = f"read {step.image:<{col}} on {step.device}: a record to the host (sizes the launches, bounds the copies)"
         else:
             assert isinstance(step, Copy)
             size = human_bytes(plan.ports[step.image].nbytes(width, height))
             bound = f", only {_REGION_WORDS.get(step.region, step.region)}" if step.region else ""
             fill = ", the rest filled" if step.fill is not None else ""
             lag = ", of the previous frame (lag 1)" if step.lag else ""
-            text = f"copy {step.image:<12} {step.src} -> {step.dst}: {size} a frame at most{bound}{fill}{lag}"
+            text = f"copy {step.image:<{col}} {step.src} -> {step.dst}: {size} a frame at most{bound}{fill}{lag}"
         lines.append(f"{n:3d}  {text}")
     if reads:
         total = sum(plan.ports[r].nbytes(width, height) for r in reads)
