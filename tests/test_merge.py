@@ -87,11 +87,11 @@ def random_inputs(rng, w, h):
     """The merge's inputs: a G-buffer's direct and ssr, and its reflect_weight in half as the
     lighting pass writes it (numpy's float16 rounds to nearest even, as the kernel does)."""
     a, bg = random_gbuffer(rng, w, h)
-    a["reflect_weight"] = numpy_reflect_weight(a, CameraMatrices.from_camera(CAM)).astype(np.float16)
+    a["reflect_weight"] = numpy_reflect_weight(a).astype(np.float16)
     return a, bg
 
 
-def numpy_reflect_weight(a, m: CameraMatrices):
+def numpy_reflect_weight(a):
     """rgb = F_schlick(mix(0.04, albedo, metalness), n.v) x occlusion on geometry, with v the
     unit direction from the surface point to the camera and n the unit normal turned towards
     it, 0 on the background; a = roughness clamped to [0, 1], -1 on the background
@@ -177,7 +177,7 @@ def test_lighting_writes_the_reflect_weight(cl_env, lanes):
     a, bg = random_gbuffer(rng, CAM.width, CAM.height)
     out, m = run_lighting_weight(cl_env, a, lanes)
     got = out["reflect_weight"].astype(np.float64)
-    want = numpy_reflect_weight(a, m)
+    want = numpy_reflect_weight(a)
     np.testing.assert_allclose(got, want, rtol=5e-4, atol=2e-6)
     np.testing.assert_array_equal(got[:, bg], np.broadcast_to([[0.0], [0.0], [0.0], [-1.0]], got[:, bg].shape))
 
