@@ -2,6 +2,8 @@
 
     python -m bench.kernel_ab --pass ssr --variant MY_SSR.cl [--scene scenes/mirror_floor.toml]
                               [--width 1280 --height 720] [--device SPEC] [--rounds 20] [--json OUT]
+    python -m bench.kernel_ab --pass ssr --bundles 1   # or 2: the checkout's ssr_hiz8 stepping
+                                                       # that many segments a work-item
 
 For trying a kernel change on a shared, noisy machine: a run of ``bench.frame_budget --before``
 compares processes seconds apart, and the host's speed moves by more than a 5 % change between
@@ -14,11 +16,15 @@ checkout. The variant's outputs are compared with the checkout's bit for bit fir
 should not change the image); ``--allow-different`` times it anyway. The pass must be one whose
 inputs it does not write (every pass but ``compact``, whose counters a second run would add to).
 The same source against itself gave 0.98 (quartiles 0.96-1.03) over 12 pairs here.
+``--bundles N`` (the ssr pass of the hiz method) makes the variant the checkout's own source with
+``SsrPass(bundles=N)``: N 8-pixel segments a work-item of ``ssr_hiz8``, where the checkout side
+has what ``SsrPass.segments_for`` picks for the device.
 """
 
 from __future__ import annotations
 
 import argparse
+import copy
 import dataclasses
 import statistics
 import sys
@@ -54,8 +60,8 @@ class VariantPrograms:
         return self.real.program(name, defines)
 
 
-def compare(scene_path, width: int, height: int, spec: str | None, pass_name: str, variant: Path, rounds: int,
-            allow_different: bool = False) -> dict:
+def compare(scene_path, width: int, height: int, spec: str | None, pass_name: str, variant: Path | None,
+            rounds: int, allow_different: bool = False, bundles: int | None = None) -> dict:
     import numpy as np
     import pyopencl as cl
 
@@ -75,16 +81,29 @@ def compare(scene_path, width: int, height: int, spec: str | None, pass_name: st
     renderer.render()
     stage, obj = renderer.stage, renderer.passes[pass_name]
     stem = getattr(obj, "kernel_file", pass_name)
-    sides = {"checkout": stage.ctx, "variant": dataclasses.replace(
-        stage.ctx, programs=VariantPrograms(stage.ctx.programs, stem, Path(variant).read_text(encoding="utf-8")))}
+    passes = {"checkout": obj, "variant": obj}
+    if bundles is not None:  # the same source, another count of segments a work-item
+        if pass_name != "ssr" or getattr(obj, "method", None) != "hiz":
+            raise SystemExit("bench.kernel_ab: --bundles is for --pass ssr of the hiz method")
+        passes["variant"] = variant_obj = copy.copy(obj)
+        variant_obj.__dict__.pop("_defined_kernels", None)  # its own program (other defines)
+        variant_obj.bundles = bundles
+        if hasattr(obj, "chain"):
+            variant_obj.chain = type(obj.chain)()  # its own record of the commands it ran
+        sides = {"checkout": stage.ctx, "variant": stage.ctx}
+        variant = f"--bundles {bundles} (checkout: {obj.segments_for(stage.queue.device)})"
+    else:
+        sides = {"checkout": stage.ctx, "variant": dataclasses.replace(
+            stage.ctx, programs=VariantPrograms(stage.ctx.programs, stem, Path(variant).read_text(encoding="utf-8")))}
 
-    def run(ctx) -> float:
-        event = obj.run(ctx, stage.images, None)
+    def run(side) -> float:
+        pas = passes[side]
+        event = pas.run(sides[side], stage.images, None)
         event.wait()
-        return sum((e.profile.end - e.profile.start) * 1e-6 for e in timed_events(obj, event))
+        return sum((e.profile.end - e.profile.start) * 1e-6 for e in timed_events(pas, event))
 
-    def outputs(ctx) -> dict:
-        run(ctx)
+    def outputs(side) -> dict:
+        run(side)
         got = {}
         for port in obj.outputs:
             buf = stage.images[port.name]
@@ -92,14 +111,14 @@ def compare(scene_path, width: int, height: int, spec: str | None, pass_name: st
             cl.enqueue_copy(stage.queue, got[port.name], buf)
         return got
 
-    a, b = outputs(sides["checkout"]), outputs(sides["variant"])
+    a, b = outputs("checkout"), outputs("variant")
     same = {name: bool(np.array_equal(a[name], b[name])) for name in a}
     if not all(same.values()) and not allow_different:
         raise SystemExit(f"bench.kernel_ab: the variant's outputs differ ({same}); --allow-different times it anyway")
     times: dict[str, list[float]] = {"checkout": [], "variant": []}
     for k in range(rounds):
         for side in (("checkout", "variant") if k % 2 == 0 else ("variant", "checkout")):
-            times[side].append(run(sides[side]))
+            times[side].append(run(side))
     ratios = sorted(v / c for c, v in zip(times["checkout"], times["variant"]))
     q = statistics.quantiles(ratios, n=4) if len(ratios) > 1 else [ratios[0]] * 3
     return {"device": info.name, "pass": pass_name, "kernel_file": stem, "variant": str(variant),
@@ -111,7 +130,10 @@ def compare(scene_path, width: int, height: int, spec: str | None, pass_name: st
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m bench.kernel_ab", description=__doc__.splitlines()[0])
     ap.add_argument("--pass", dest="pass_name", default="ssr")
-    ap.add_argument("--variant", required=True, type=Path, help="the kernel file to try (for the pass's .cl)")
+    what = ap.add_mutually_exclusive_group(required=True)
+    what.add_argument("--variant", type=Path, help="the kernel file to try (for the pass's .cl)")
+    what.add_argument("--bundles", type=int, choices=(1, 2),
+                      help="the checkout's ssr_hiz8 with this many segments a work-item")
     ap.add_argument("--scene", default=str(DEFAULT_SCENE))
     ap.add_argument("--width", type=int, default=1280)
     ap.add_argument("--height", type=int, default=720)
@@ -122,9 +144,10 @@ def main(argv=None) -> int:
     a = ap.parse_args(argv)
     if a.rounds < 1:
         ap.error("--rounds >= 1")
-    if not a.variant.is_file():
+    if a.variant is not None and not a.variant.is_file():
         ap.error(f"--variant {a.variant}: no such file")
-    r = compare(a.scene, a.width, a.height, a.device, a.pass_name, a.variant, a.rounds, a.allow_different)
+    r = compare(a.scene, a.width, a.height, a.device, a.pass_name, a.variant, a.rounds, a.allow_different,
+                a.bundles)
     print(f"{r['pass']} on {r['device']}: checkout {r['checkout_ms']:.3f} ms, variant {r['variant_ms']:.3f} ms; "
           f"variant / checkout {r['ratio_median']:.3f} (quartiles {r['ratio_quartiles'][0]:.3f}-"
           f"{r['ratio_quartiles'][1]:.3f}) over {r['rounds']} pairs; outputs identical: {r['outputs_identical']}")

@@ -101,6 +101,21 @@ def test_kernel_ab_times_a_variant_and_refuses_one_that_changes_the_image(tmp_pa
                    allow_different=True)["outputs_identical"] == {"beauty": False}
 
 
+def test_kernel_ab_bundles_times_two_segments_a_work_item_against_one():
+    from bench.kernel_ab import compare
+    from ssr_cl.devices import list_devices
+
+    pocl = [d.index for d in list_devices() if d.is_pocl]
+    if not pocl:
+        pytest.skip("no PoCL device")
+    for bundles in (1, 2):  # the same image bit for bit, whichever the device's own choice is
+        r = compare(ROOT / "scenes" / "mirror_floor.toml", 72, 40, pocl[0], "ssr", None, 2, bundles=bundles)
+        assert all(r["outputs_identical"].values()) and r["variant"].startswith(f"--bundles {bundles}")
+        assert r["checkout_ms"] > 0 and r["variant_ms"] > 0
+    with pytest.raises(SystemExit, match="--bundles is for"):
+        compare(ROOT / "scenes" / "mirror_floor.toml", 72, 40, pocl[0], "merge", None, 2, bundles=1)
+
+
 def test_frames_output_modes(tmp_path):
     from bench import frames
 

@@ -11,7 +11,6 @@ Images are 32x24: one reference march is ~0.2 s of Python.
 
 from __future__ import annotations
 
-import dataclasses
 from dataclasses import dataclass
 from functools import lru_cache
 from types import SimpleNamespace
@@ -50,13 +49,11 @@ def make_camera(position=(0.0, 1.0, 3.0), look_at=(0.0, 0.6, 0.0), fov_y=50.0, w
 
 
 def run_ssr(env, cam: CameraMatrices, packed, method="linear", params=None, settings=None, lanes=8,
-            segments=None):
+            bundles=None):
     """Run SsrPass(debug=True) on numpy inputs (after the HizPass for a method that marches
-    through the depth pyramid); returns its outputs as numpy arrays. ``segments``: the 8-pixel
-    segments a work-item of the vector kernel, instead of the method's own."""
-    p = SsrPass(method, params, debug=True, lanes=lanes)
-    if segments is not None:
-        p.entry = dataclasses.replace(p.entry, vector_segments=segments)
+    through the depth pyramid); returns its outputs as numpy arrays. ``bundles``: the 8-pixel
+    segments a work-item of the vector kernel, instead of the device's choice."""
+    p = SsrPass(method, params, debug=True, lanes=lanes, bundles=bundles)
     W, H = cam.width, cam.height
     cbuf = cl.Buffer(env.context, MF.READ_ONLY | MF.COPY_HOST_PTR, hostbuf=cam.pack())
     ctx = PassContext(env.queue, env.programs, W, H, cbuf, None, settings)
@@ -255,11 +252,31 @@ def test_hiz8_two_segments_a_work_item_change_nothing(cl_env):
     packed = pack_reference(**trace_gbuffer(cam, mirror_room()))
     assert SsrPass("hiz").entry.vector_segments == 2
     assert SsrPass("hiz").defines(None)["HIZ_BUNDLES"] == 2  # the kernel's default is 1
-    two = run_ssr(cl_env, cam, packed, "hiz", PARAM_SETS[0], lanes=8)
-    one = run_ssr(cl_env, cam, packed, "hiz", PARAM_SETS[0], lanes=8, segments=1)
+    assert "HIZ_BUNDLES" not in SsrPass("hiz", bundles=1).defines(None)
+    two = run_ssr(cl_env, cam, packed, "hiz", PARAM_SETS[0], lanes=8, bundles=2)
+    one = run_ssr(cl_env, cam, packed, "hiz", PARAM_SETS[0], lanes=8, bundles=1)
     for name in two:
         assert np.array_equal(two[name].view(np.uint8), one[name].view(np.uint8)), name
     assert (two["ssr_status"] == STATUS_HIT).sum() > 100
+
+
+def test_hiz8_bundles_follow_the_width_of_the_devices_vectors():
+    """Two segments a work-item where PoCL reports 16 floats a native vector (AVX-512: 32
+    registers hold two bundles' state), one where it reports 8 (AVX2: 16 registers; two
+    spill, measured no faster); the scalar kernel and the linear method always one; an
+    explicit ``bundles`` wins."""
+    cpu = cl.device_type.CPU
+    wide, narrow = (SimpleNamespace(type=cpu, native_vector_width_float=n) for n in (16, 8))
+    gpu = SimpleNamespace(type=cl.device_type.GPU, native_vector_width_float=16)
+    hiz = SsrPass("hiz", lanes="auto")
+    assert (hiz.segments_for(wide), hiz.segments_for(narrow), hiz.segments_for(gpu)) == (2, 1, 1)
+    assert hiz.defines(None, wide)["HIZ_BUNDLES"] == 2 and "HIZ_BUNDLES" not in hiz.defines(None, narrow)
+    assert SsrPass("hiz", lanes="auto", bundles=2).segments_for(narrow) == 2
+    assert SsrPass("hiz", lanes="auto", bundles=1).segments_for(wide) == 1
+    assert SsrPass("linear", lanes="auto").segments_for(wide) == 1
+    assert SsrPass("hiz", bundles=2).variant("linear").bundles is None
+    with pytest.raises(UsageError):
+        SsrPass("linear", bundles=2)
 
 
 def test_vector_linear_matches_scalar_on_garbage(cl_env):

@@ -26,10 +26,12 @@ float8 over 8 pixels of a row per work-item (PoCL does not vectorise loops acros
 measured ~2.5-2.7x faster than ``ssr_linear`` on both PoCL builds, ``python -m bench.ssr``),
 1 the scalar ``ssr_linear``; both give the same results bit for bit (kernels/ssr.cl builds
 with FP_CONTRACT OFF for that: contraction differs between scalar and vector code). For hiz,
-8 runs ``ssr_hiz8`` (8 rays stepped together, each on its own pyramid level, and two such
-8-pixel segments a work-item, ``SsrMethod.vector_segments``; 1.5-1.7x faster than ``ssr_hiz``
-at 1280x720 with one segment, 0.8x that with two), bit for bit the scalar kernel's results too
-(both with contraction on).
+8 runs ``ssr_hiz8`` (8 rays stepped together, each on its own pyramid level; 1.5-1.7x faster
+than ``ssr_hiz`` at 1280x720), bit for bit the scalar kernel's results too (both with
+contraction on). On a CPU with 512-bit vectors (32 registers) a work-item steps two such 8-pixel
+segments together (``SsrMethod.vector_segments``: 0.8x the time of one on an AVX-512 Xeon); with
+256-bit vectors (16 registers) two bundles' state spills and one is as fast or faster (AVX2
+EPYC: 0.91-1.0x of two, ``python -m bench.hiz_bundles``), so it steps one (``bundles_for``).
 
 Parameters: an :class:`SsrParams`. ``run`` takes ``ctx.settings.ssr`` when the render settings
 carry one (an ``SsrParams``, or a mapping of its fields), else the ``params`` given to the
@@ -66,8 +68,11 @@ class SsrPass:
 
     def __init__(self, method: str = "linear", params: SsrParams | None = None, debug: bool = False,
                  lanes: int | str = 8, compact: bool = False, cone: bool = False,
-                 reshade_lights=None, light_mask: bool = False):
+                 reshade_lights=None, light_mask: bool = False, bundles: int | None = None):
         entry = ssr_method(method)
+        if bundles not in (None, 1, 2) or (bundles == 2 and entry.vector_segments < 2):
+            raise UsageError(f"SsrPass bundles must be None, 1 or (for hiz) 2, got {bundles!r}")
+        self.bundles = bundles  # segments a work-item of the vector kernel; None: by the device
         if lanes not in (1, 8, "auto"):
             raise UsageError(f"SsrPass lanes must be 1, 8 or 'auto', got {lanes!r}")
         self.auto_lanes = lanes == "auto"  # 8 on CPU devices, 1 on GPUs (measured: see lanes_for)
@@ -108,9 +113,17 @@ class SsrPass:
             return 1
         return self.lanes
 
-    def segments_for(self, lanes: int) -> int:
-        """8-pixel segments a work-item of the kernel for ``lanes`` marches."""
-        return self.entry.vector_segments if lanes == 8 else 1
+    def segments_for(self, device) -> int:
+        """8-pixel segments a work-item of the kernel for ``device`` marches together: 1 for the
+        scalar kernel; for the vector kernel ``bundles`` if given, else the method's
+        ``vector_segments`` where the device has 512-bit vectors (PoCL reports a native float
+        width of 16 with AVX-512; a device of None: no device to ask) and 1 where it has less."""
+        if self.lanes_for(device) != 8:
+            return 1
+        if self.bundles is not None:
+            return self.bundles
+        wide = device is None or getattr(device, "native_vector_width_float", 0) >= 16
+        return self.entry.vector_segments if wide else 1
 
     def kernel_name_for(self, device) -> str:
         return self.entry.vector_kernel if self.lanes_for(device) == 8 else self.entry.kernel
@@ -132,12 +145,14 @@ class SsrPass:
         return SsrPass(method, params, debug=debug, lanes="auto" if self.auto_lanes else self.lanes,
                        cone=self.cone if cone is None else bool(cone) and self.cone,
                        reshade_lights=self._lights.table if self.reshade else None,
-                       light_mask=self.light_mask)
+                       light_mask=self.light_mask,
+                       bundles=self.bundles if (self.bundles or 1) <= ssr_method(method).vector_segments
+                       else None)
 
     def defines(self, features, device=None) -> dict:
         d = {"SSR_WRITE_DEBUG": 1} if self.debug else {}
-        if self.entry.vector_segments > 1 and self.lanes_for(device) == 8:
-            d["HIZ_BUNDLES"] = self.entry.vector_segments
+        if self.segments_for(device) > 1:
+            d["HIZ_BUNDLES"] = self.segments_for(device)
         if self.compact:
             d["SSR_COMPACT"] = 1
         if self.cone:
@@ -168,7 +183,7 @@ class SsrPass:
         """March every pixel, or with ``compact`` the segments listed by the compact pass, as
         many as its region record (``ctx.records["ssr_region"]``) counts (outputs elsewhere are
         filled with ``FILL``)."""
-        lanes = self.lanes_for(ctx.queue.device)
+        lanes, segments = self.lanes_for(ctx.queue.device), self.segments_for(ctx.queue.device)
         _, kernel = defined_kernel(self, ctx, "ssr", self.kernel_name_for(ctx.queue.device))
         waits = list(wait_for) if wait_for else None
         n_segments = ctx.records["ssr_region"].segments if self.compact else 0
@@ -190,7 +205,7 @@ class SsrPass:
                                     p.nbytes(ctx.width, ctx.height), waits)]
             if n_segments == 0:  # nothing reflects in this frame: no march at all
                 return self.chain.record([*fills, cl.enqueue_marker(ctx.queue, wait_for=fills)])
-            items = n_segments * 8 if lanes == 1 else -(-n_segments // self.segments_for(lanes))
+            items = n_segments * 8 if lanes == 1 else -(-n_segments // segments)
             group = ctx.local[0] * ctx.local[1]
             kernel.set_args(*args)
             # the fills are the pass's work too: timed with the march (EventChain)
@@ -198,8 +213,8 @@ class SsrPass:
                 ctx.queue, kernel, (-(-items // group) * group, 1), (group, 1), wait_for=fills)])
         if lanes == 1:
             return launch(kernel, ctx, args, wait_for)
-        kernel.set_args(*args)  # one work-item per segments_for(8) 8-pixel segments of a row
-        across = -(-ctx.width // (lanes * self.segments_for(lanes)))
+        kernel.set_args(*args)  # one work-item per ``segments`` 8-pixel segments of a row
+        across = -(-ctx.width // (lanes * segments))
         return cl.enqueue_nd_range_kernel(
             ctx.queue, kernel, global_size(across, ctx.height, ctx.local), ctx.local, wait_for=waits)
 
