@@ -26,7 +26,11 @@ period over that bound. Every run happens in one process, one after another, on 
 machine state.
 
 ``--device SPEC`` puts both roles on one device (two contexts: the GPU alone); JSON keeps the
-devices (``bench.common.device_info``), the host and every figure.
+devices (``bench.common.device_info``), the host and every figure. The two stages then share
+one device's time, so a run also reports ``one_device_ms`` = main stage + SSR stage and the
+period over it (``over_one_device``): the bound where the device runs one context's commands at
+a time (NVIDIA time-slices contexts; a device each of whose kernels fills it can do no better
+either), which max() does not see.
 """
 
 from __future__ import annotations
@@ -92,6 +96,9 @@ def run_schedule(scene, settings, roles, n, folder=None, writers=2, exr_threads=
     out["ssr_stage_ms"] = statistics.median(s[1] for s in stages) if stages else 0.0
     out["ideal_ms"] = max(out["main_stage_ms"], out["ssr_stage_ms"])
     out["over_ideal"] = out["period_ms"] / out["ideal_ms"] if out["ideal_ms"] else None
+    if roles.main.index == roles.ssr.index and settings.mode == "hybrid":  # one device, two contexts
+        out["one_device_ms"] = out["main_stage_ms"] + out["ssr_stage_ms"]
+        out["over_one_device"] = out["period_ms"] / out["one_device_ms"] if out["one_device_ms"] else None
     out["readback_bytes"] = frames[-1].extra.get("readback_bytes", 0) if frames else 0
     return out
 
@@ -172,9 +179,12 @@ def main(argv=None) -> int:
                             run_schedule(scene, settings, roles, args.frames, folder, writers, args.exr_threads))
     for key, runs in rounds.items():  # medians across rounds; the ratio of the medians
         r = dict(runs[0])
-        for field in [f for f, v in runs[0].items() if isinstance(v, (int, float)) and f != "over_ideal"]:
+        for field in [f for f, v in runs[0].items() if isinstance(v, (int, float))
+                      and f not in ("over_ideal", "over_one_device")]:
             r[field] = statistics.median(run[field] for run in runs)
         r["over_ideal"] = r["period_ms"] / r["ideal_ms"] if r["ideal_ms"] else None
+        if "one_device_ms" in r:
+            r["over_one_device"] = r["period_ms"] / r["one_device_ms"] if r["one_device_ms"] else None
         r["rounds_over_ideal"] = [run["over_ideal"] for run in runs]
         results[key] = r
     info = {}
@@ -191,11 +201,14 @@ def main(argv=None) -> int:
         "results": results,
         "seconds": time.perf_counter() - start, "host": host_info(),
     }
-    print(f"{'run':<22} {'period':>8} {'total':>8} {'main':>8} {'ssr':>8} {'readback':>9} {'ideal':>8} {'/ideal':>7}")
+    one = any("one_device_ms" in r for r in results.values())
+    print(f"{'run':<22} {'period':>8} {'total':>8} {'main':>8} {'ssr':>8} {'readback':>9} {'ideal':>8} {'/ideal':>7}"
+          + (f" {'/sum':>7}" if one else ""))
     for name, r in results.items():
         print(f"{name:<22} {r['period_ms']:8.2f} {r['total_ms']:8.2f} {r['main_stage_ms']:8.2f} "
               f"{r['ssr_stage_ms']:8.2f} {r.get('readback', 0.0):9.2f} {r['ideal_ms']:8.2f} "
-              f"{(r['over_ideal'] or float('nan')):7.3f}")
+              f"{(r['over_ideal'] or float('nan')):7.3f}"
+              + (f" {(r.get('over_one_device') or float('nan')):7.3f}" if one else ""))
     if args.json:
         write_json(args.json, summary)
     return 0

@@ -135,6 +135,28 @@ def test_frames_output_modes(tmp_path):
     assert results["all lag1"]["readback_bytes"] > results["beauty lag1"]["readback_bytes"]
     assert results["beauty lag1"]["ssr_stage_ms"] > 0 and results["beauty single"]["ssr_stage_ms"] == 0
     assert data["device_info"]["main"]["name"] and data["host"]["cpu_count"] >= 1
+    if data["devices"]["main"] != data["devices"]["ssr"]:
+        assert not any("one_device_ms" in r for r in results.values())
+
+
+def test_frames_on_one_device_reports_the_sum_of_its_stages(tmp_path):
+    """Both roles on one device: the two stages share its time, so the run also holds the
+    period against main + SSR stage; a single run has no second stage to add."""
+    from bench import frames
+    from ssr_cl.devices import list_devices
+
+    pocl = [d.index for d in list_devices() if d.is_pocl]
+    if not pocl:
+        pytest.skip("no PoCL device")
+    out = tmp_path / "frames.json"
+    assert frames.main(["--quick", "--outputs", "none", "--schedules", "single,lag1", "--device", pocl[0],
+                        "--json", str(out)]) == 0
+    results = json.loads(out.read_text())["results"]
+    hybrid, single = results["none lag1"], results["none single"]
+    assert math.isclose(hybrid["one_device_ms"], hybrid["main_stage_ms"] + hybrid["ssr_stage_ms"])
+    assert hybrid["ssr_stage_ms"] > 0 and hybrid["one_device_ms"] > hybrid["ideal_ms"]
+    assert math.isclose(hybrid["over_one_device"], hybrid["period_ms"] / hybrid["one_device_ms"])
+    assert "one_device_ms" not in single
 
 
 def test_exr_anchor(tmp_path):
