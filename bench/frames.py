@@ -25,6 +25,9 @@ stage, all of its passes. ``over_ideal`` is the
 period over that bound. Every run happens in one process, one after another, on the same
 machine state.
 
+``host_wait_ms``: the medians of the frames' blocked host time by kind (``executor.HostWaits``:
+the record read, copy gates, staging slots, read-back, the report's wait).
+
 ``--device SPEC`` puts both roles on one device (two contexts: the GPU alone); JSON keeps the
 devices (``bench.common.device_info``), the host and every figure. The two stages then share
 one device's time, so a run also reports ``one_device_ms`` = main stage + SSR stage and the
@@ -100,6 +103,10 @@ def run_schedule(scene, settings, roles, n, folder=None, writers=2, exr_threads=
         out["one_device_ms"] = out["main_stage_ms"] + out["ssr_stage_ms"]
         out["over_one_device"] = out["period_ms"] / out["one_device_ms"] if out["one_device_ms"] else None
     out["readback_bytes"] = frames[-1].extra.get("readback_bytes", 0) if frames else 0
+    # where the host thread was blocked, medians of the frames (executor.HostWaits)
+    body_frames = frames[WARMUP:] or frames
+    kinds = body_frames[0].extra.get("host_wait_ms", {}) if body_frames else {}
+    out["host_wait_ms"] = {k: statistics.median(f.extra["host_wait_ms"][k] for f in body_frames) for k in kinds}
     return out
 
 
@@ -186,6 +193,8 @@ def main(argv=None) -> int:
         if "one_device_ms" in r:
             r["over_one_device"] = r["period_ms"] / r["one_device_ms"] if r["one_device_ms"] else None
         r["rounds_over_ideal"] = [run["over_ideal"] for run in runs]
+        r["host_wait_ms"] = {k: statistics.median(run["host_wait_ms"][k] for run in runs)
+                             for k in runs[0]["host_wait_ms"]}
         results[key] = r
     info = {}
     for role, dev in (("main", roles.main), ("ssr", roles.ssr)):

@@ -33,6 +33,7 @@ from that frame on; every frame is still produced.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import time
 from dataclasses import dataclass, field
@@ -178,6 +179,7 @@ class FrameExecutor:
         self.ring = None  # a ReadbackRing once ``read_into_ring`` is called (sequences)
         self._half: dict[str, cl.Buffer] = {}  # image -> its device half buffer (--half read-back)
         self._reading: dict[str, list] = {}  # read-back image -> its last read's events (ring)
+        self._waited = HostWaits()  # the frame being rendered's blocked host time
 
     def read_into_ring(self, n_slots: int, half: Sequence[str] = ()) -> None:
         """Read the outputs of every frame from now on into a ring of ``n_slots`` pinned host
@@ -282,6 +284,7 @@ class FrameExecutor:
 
     def _render(self, k: int, camera, plan: Plan, held: list) -> Frame:
         start = time.perf_counter()
+        self._waited = waited = HostWaits()
         cam, packed = self._matrices(camera)
         home = self.stages[plan.home]
         state = self._frames.setdefault(k, _FrameState())
@@ -319,8 +322,9 @@ class FrameExecutor:
             elif isinstance(step, ReadRecord):
                 stage = self.stages[step.device]
                 host = stage.host[step.image]
-                cl.enqueue_copy(stage.queue, host, stage.images[step.image],
-                                wait_for=ready.get((step.image, step.device)) or None)
+                with waited.on("record"):  # a blocking read: the device's work up to it first
+                    cl.enqueue_copy(stage.queue, host, stage.images[step.image],
+                                    wait_for=ready.get((step.image, step.device)) or None)
                 value = RECORDS.get(step.image, lambda a: a.copy())(host)
                 self.records[step.image] = value
                 for s in self.stages.values():
@@ -352,11 +356,13 @@ class FrameExecutor:
                 nbytes = (slot.arrays if slot is not None else home.host)[step.image].nbytes
                 self.ledger.count(k, "readback", plan.home, nbytes)
         if self.ring is None:
-            _wait(reads)
+            with waited.on("readback"):
+                _wait(reads)
         wall = (time.perf_counter() - start) * 1e3
 
         timings: dict[str, float] = {}
-        self._report(timed, k, timings)
+        with waited.on("report"):  # its own commands finish (their counters are read)
+            self._report(timed, k, timings)
         if plan.lagged_passes and 0 <= source != k:
             previous = self._frames.get(source)
             if previous is not None and previous.late:
@@ -387,6 +393,7 @@ class FrameExecutor:
         else:
             del extra["copies"]
         extra["placement"] = dict(plan.devices)
+        extra["host_wait_ms"] = waited.as_dict()
         extra["readback_bytes"] = self.ledger.bytes_moved(k, "readback", plan.home)
         return Frame(images, timings, plan.passes, cam, extra,
                      pending=reads if self.ring is not None else [], slot=slot)
@@ -409,7 +416,8 @@ class FrameExecutor:
         region = self.records.get("ssr_region") if step.region else None
         span = region.span(step.region) if isinstance(region, Region) else None
         if (step.src, step.dst) not in waited_slots:
-            edge.slot(k).wait_readers()  # frame k-2's readers of this slot are done with it
+            with self._waited.on("slot"):
+                edge.slot(k).wait_readers()  # frame k-2's readers of this slot are done with it
             waited_slots.add((step.src, step.dst))
         downloads = self._guard(step.src, lambda: edge.download(step.image, k,
                                                                 ready.get((step.image, step.src)), span))
@@ -471,7 +479,8 @@ class FrameExecutor:
         dst_info = self.stages[step.dst].device.info
         if step.dst == plan.home or getattr(dst_info, "pocl_driver", "") == "basic":
             try:
-                _wait(downloads)
+                with self._waited.on("gate"):
+                    _wait(downloads)
             except cl.Error as error:
                 raise DeviceFailure(step.src, f"a copy from device {step.src} failed ({error})") from None
             if _failed(downloads):
@@ -554,6 +563,32 @@ class FrameExecutor:
                                          features, stage.queue.device))
         return {"features": dict(features),
                 "build_options": {k: " ".join(v) or "(none)" for k, v in options.items()}}
+
+
+class HostWaits:
+    """The host's blocked time in one frame, by what it waited for (``Frame.extra
+    ["host_wait_ms"]``): ``record`` the blocking read of a record (the main device's work up to
+    the compaction), ``gate`` host waits ordering a copy into home or a PoCL ``basic`` device,
+    ``slot`` a staging slot's readers of two frames back, ``readback`` a frame's read-back
+    (without the ring), ``report`` the frame's own commands finishing before their counters
+    are read. While the host waits it enqueues nothing: where a device then runs dry, the period
+    grows by the wait (docs/gpu.md)."""
+
+    KINDS = ("record", "gate", "slot", "readback", "report")
+
+    def __init__(self):
+        self.ms = dict.fromkeys(self.KINDS, 0.0)
+
+    @contextlib.contextmanager
+    def on(self, kind: str):
+        start = time.perf_counter()
+        try:
+            yield
+        finally:
+            self.ms[kind] += (time.perf_counter() - start) * 1e3
+
+    def as_dict(self) -> dict[str, float]:
+        return dict(self.ms)
 
 
 class _CopyBatch:

@@ -157,6 +157,10 @@ def test_frames_on_one_device_reports_the_sum_of_its_stages(tmp_path):
     assert hybrid["ssr_stage_ms"] > 0 and hybrid["one_device_ms"] > hybrid["ideal_ms"]
     assert math.isclose(hybrid["over_one_device"], hybrid["period_ms"] / hybrid["one_device_ms"])
     assert "one_device_ms" not in single
+    from ssr_cl.executor import HostWaits
+
+    for r in (hybrid, single):  # medians of the frames' blocked host time, by kind
+        assert set(r["host_wait_ms"]) == set(HostWaits.KINDS) and min(r["host_wait_ms"].values()) >= 0
 
 
 def test_exr_anchor(tmp_path):

@@ -295,3 +295,35 @@ def test_one_gate_an_edge_a_frame_and_the_same_images(device, lag, monkeypatch):
     for a, b in zip(batched, each):
         for key in a.images:
             np.testing.assert_array_equal(a.images[key], b.images[key], err_msg=key)
+
+
+def test_host_waits_count_the_time_the_host_is_blocked():
+    import time
+
+    from ssr_cl.executor import HostWaits
+
+    waits = HostWaits()
+    with waits.on("gate"):
+        time.sleep(0.02)
+    with pytest.raises(RuntimeError):  # a wait that fails still counts
+        with waits.on("report"):
+            time.sleep(0.01)
+            raise RuntimeError("a failed command")
+    assert waits.ms["gate"] >= 19.0 and waits.ms["report"] >= 9.0
+    assert waits.as_dict() == waits.ms and set(waits.ms) == set(HostWaits.KINDS)
+    assert waits.ms["record"] == waits.ms["slot"] == waits.ms["readback"] == 0.0
+
+
+def test_every_frame_says_where_its_host_waited(device):
+    """``Frame.extra["host_wait_ms"]``: each kind of blocking wait, the ones inside the frame's
+    enqueueing within its wall time (the report's wait comes after it)."""
+    from ssr_cl.executor import HostWaits
+
+    scene = load_scene(SCENES / "mirror_floor.toml").with_size(48, 27)
+    for schedule in (SingleSchedule(scene, RenderSettings(), _roles(device)),
+                     HybridSchedule(scene, RenderSettings(mode="hybrid", lag=1), _roles(device))):
+        for frame in _frames(schedule, 3):
+            waited = frame.extra["host_wait_ms"]
+            assert set(waited) == set(HostWaits.KINDS) and min(waited.values()) >= 0.0
+            inside = sum(v for k, v in waited.items() if k != "report")
+            assert inside <= frame.timings_ms["frame_wall"] + 1e-3
