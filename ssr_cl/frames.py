@@ -102,6 +102,10 @@ def _placement_header(frame, roles) -> dict:
 def frame_header(frame, settings, roles) -> dict:
     cam = frame.camera
     placed, extra = _placement_header(frame, roles)
+    times = {k: float(v) for k, v in frame.timings_ms.items()}
+    waited = extra.pop("host_wait_ms", None)  # measured as the times are: beside them
+    if waited:
+        times["host_wait"] = {k: float(v) for k, v in waited.items()}
     return _without_none({
         "worldToCamera": cam.exr_world_to_camera,  # OpenEXR's conventions (docs/channels.md)
         "worldToNDC": cam.exr_world_to_ndc,
@@ -112,7 +116,7 @@ def frame_header(frame, settings, roles) -> dict:
         **placed,
         "passes": ",".join(frame.passes),
         "aov": ",".join(settings.output_groups),
-        "time_ms": {k: float(v) for k, v in frame.timings_ms.items()},
+        "time_ms": times,
         **extra,
     })
 

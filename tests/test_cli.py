@@ -38,6 +38,9 @@ def test_render_writes_every_contract_channel_and_the_header(tmp_path):
     assert np.isposinf(channels["Z"][channels["id"] < 0]).all()
     assert header["worldToCamera"].shape == (4, 4) and header["ssr_method"] == "hiz"
     assert "gbuffer" in header["time_ms"] and header["devices"]["main"]
+    from ssr_cl.executor import HostWaits  # where the host was blocked, beside the times
+
+    assert set(header["time_ms"]["host_wait"]) == set(HostWaits.KINDS)
     assert png.stat().st_size > 0
 
 
