@@ -117,11 +117,6 @@ SSR_INLINE int ssr_on_screen(float2 px, int width, int height) {
     return px.x >= 0.0f && px.x < (float)width && px.y >= 0.0f && px.y < (float)height;
 }
 
-SSR_INLINE float ssr_smoothstep01(float v) {
-    v = v > 0.0f ? (v < 1.0f ? v : 1.0f) : 0.0f; /* NaN -> 0 */
-    return v * v * (3.0f - 2.0f * v);
-}
-
 /* Projection constants: pixel x = qx / depth * SSR_SX + SSR_CX, y = SSR_CY - qy / depth *
  * SSR_SY (view_to_pixel of common.h with its three divisions folded into constants). Every
  * projection in this file uses them, evaluated by the same expressions, so that the march,
@@ -155,6 +150,10 @@ SSR_INLINE float2 ssr_project(__constant const Camera *cam, float3 q) {
         return y;                                                                              \
     }                                                                                          \
     SSR_GENERIC F ssr_abs(F x) { return AS_F(AS_U(x) & 0x7fffffffu); }                         \
+    SSR_GENERIC F ssr_smoothstep01(F v) {                                                      \
+        v = v > 0.0f ? (v < 1.0f ? v : 1.0f) : 0.0f; /* NaN -> 0 */                            \
+        return v * v * (3.0f - 2.0f * v);                                                      \
+    }                                                                                          \
     /* min / max as selects (fmin / fmax are calls on PyPI's PoCL); NaN in b gives b */         \
     SSR_GENERIC F ssr_min(F a, F b) { return a < b ? a : b; }                                  \
     SSR_GENERIC F ssr_max(F a, F b) { return a > b ? a : b; }                                  \
@@ -272,42 +271,61 @@ SSR_INLINE int ssr_self_hit(__constant const Camera *cam, float4 plane, int ix, 
     return !(h > (self_hit + SSR_PLANE_EPS) * db);
 }
 
-/* The verdict on a candidate hit at continuous pixel hp (on screen). The normal at the hit
- * is not normalised: only the sign of dot(N_hit, R) is used. */
+/* The verdict on a candidate hit and its confidence, written once for a lane and for 8 (as
+ * SSR_DEFINE_GENERIC; ssr_hiz8 finishes its hits in lanes).
+ * ssr_accept_lanes: from the buffer's depth dh and octahedral normal (ex, ey) at the hit pixel
+ * and the ray's direction r: background or no valid normal -> rejected, a back face (the
+ * hit's normal along r; it is not normalised, only the sign of dot(N_hit, R) is used) ->
+ * backface, else a hit.
+ * ssr_confidence_lanes: the fade towards the screen edges (over edge_fade of the width or
+ * height) times the fade over the last distance_fade of max_distance, in [0, 1] (NaN -> 0). */
+#define SSR_DEFINE_VERDICT(F, I)                                                               \
+    SSR_GENERIC I ssr_accept_lanes(__constant const Camera *cam, F dh, F ex, F ey, F rx, F ry,  \
+                                   F rz) {                                                     \
+        F ax = ssr_abs(ex), ay = ssr_abs(ey);                                                  \
+        I ok = (dh > 0.0f) & (dh < INFINITY) & (ax <= 1.0f) & (ay <= 1.0f);                    \
+        F nz = 1.0f - ax - ay;                                                                 \
+        F ft = nz < 0.0f ? -nz : 0.0f;                                                         \
+        F nx = ex >= 0.0f ? ex - ft : ex + ft;                                                 \
+        F ny = ey >= 0.0f ? ey - ft : ey + ft;                                                 \
+        __constant const float *m = cam->world_to_view;                                        \
+        F vnx = m[0] * nx + m[1] * ny + m[2] * nz;                                             \
+        F vny = m[4] * nx + m[5] * ny + m[6] * nz;                                             \
+        F vnz = m[8] * nx + m[9] * ny + m[10] * nz;                                            \
+        I back = vnx * rx + vny * ry + vnz * rz > 0.0f;                                        \
+        return ok ? (back ? (I)(SSR_BACKFACE) : (I)(SSR_HIT)) : (I)(SSR_REJECTED);             \
+    }                                                                                          \
+    SSR_GENERIC F ssr_confidence_lanes(F hx, F hy, int width, int height, F t,                 \
+                                       float max_distance, float edge_fade,                    \
+                                       float distance_fade) {                                  \
+        F edge = 1.0f;                                                                         \
+        if (edge_fade > 0.0f) {                                                                \
+            F u = hx / (float)width, v = hy / (float)height;                                   \
+            F mu = u < 1.0f - u ? u : 1.0f - u, mv = v < 1.0f - v ? v : 1.0f - v;              \
+            edge = ssr_smoothstep01((mu < mv ? mu : mv) / edge_fade);                          \
+        }                                                                                      \
+        F dist;                                                                                \
+        F rel = 1.0f - t / max_distance; /* max_distance may be +inf: rel = 1 */               \
+        if (distance_fade > 0.0f) dist = ssr_smoothstep01(rel / distance_fade);                \
+        else dist = rel >= 0.0f ? (F)(1.0f) : (F)(0.0f);                                       \
+        F c = edge * dist;                                                                     \
+        return c >= 0.0f ? (c < 1.0f ? c : 1.0f) : 0.0f; /* NaN -> 0 */                        \
+    }
+
+SSR_DEFINE_VERDICT(float, int)
+SSR_DEFINE_VERDICT(float8, int8)
+
+/* The verdict on a candidate hit at continuous pixel hp (on screen), for the scalar kernels. */
 SSR_INLINE int ssr_accept(__constant const Camera *cam, int width, int npix, float2 hp,
                           __global const float *depth, __global const ushort *nrm, float3 r) {
     int j = (int)hp.y * width + (int)hp.x;
-    float dh = depth[j];
-    if (!(dh > 0.0f && dh < INFINITY)) return SSR_REJECTED; /* background */
-    float ex = ssr_half_to_float((uint)nrm[j]), ey = ssr_half_to_float((uint)nrm[npix + j]);
-    float ax = ssr_abs(ex), ay = ssr_abs(ey);
-    if (!(ax <= 1.0f && ay <= 1.0f)) return SSR_REJECTED;
-    float nz = 1.0f - ax - ay;
-    float ft = nz < 0.0f ? -nz : 0.0f;
-    float nx = ex >= 0.0f ? ex - ft : ex + ft;
-    float ny = ey >= 0.0f ? ey - ft : ey + ft;
-    __constant const float *m = cam->world_to_view;
-    float vnx = m[0] * nx + m[1] * ny + m[2] * nz;
-    float vny = m[4] * nx + m[5] * ny + m[6] * nz;
-    float vnz = m[8] * nx + m[9] * ny + m[10] * nz;
-    if (vnx * r.x + vny * r.y + vnz * r.z > 0.0f) return SSR_BACKFACE;
-    return SSR_HIT;
+    return ssr_accept_lanes(cam, depth[j], ssr_half_to_float((uint)nrm[j]),
+                            ssr_half_to_float((uint)nrm[npix + j]), r.x, r.y, r.z);
 }
 
 SSR_INLINE float ssr_confidence(float2 hp, int width, int height, float t, float max_distance,
                                 float edge_fade, float distance_fade) {
-    float edge = 1.0f;
-    if (edge_fade > 0.0f) {
-        float u = hp.x / (float)width, v = hp.y / (float)height;
-        float mu = u < 1.0f - u ? u : 1.0f - u, mv = v < 1.0f - v ? v : 1.0f - v;
-        edge = ssr_smoothstep01((mu < mv ? mu : mv) / edge_fade);
-    }
-    float dist = 1.0f;
-    float rel = 1.0f - t / max_distance; /* max_distance may be +inf: rel = 1 */
-    if (distance_fade > 0.0f) dist = ssr_smoothstep01(rel / distance_fade);
-    else dist = rel >= 0.0f ? 1.0f : 0.0f;
-    float c = edge * dist;
-    return c >= 0.0f ? (c < 1.0f ? c : 1.0f) : 0.0f; /* NaN -> 0 */
+    return ssr_confidence_lanes(hp.x, hp.y, width, height, t, max_distance, edge_fade, distance_fade);
 }
 
 /* 1 when the point at view-space q (in the frustum) lies behind the buffer at its pixel,
@@ -1056,24 +1074,47 @@ SSR_INLINE int hiz_level0(__constant const Camera *cam, const HizRay *ray, int i
     return 1;
 }
 
-/* The end of a hiz march that hit at u_hit: the hit's distance along the ray (*t_hit), the
- * verdict on it (ssr_accept) and its confidence. A ray that passes behind a surface (rather
- * than through its depth span) is a guess that fades out over the thickness, so that the edge
- * of what rays behind an object "hit" is a ramp, not a ragged line of pixels. */
+/* The end of a hiz march that hit at u_hit, written once for a lane and for 8 (ssr_hiz8
+ * finishes its hits in lanes): the hit's distance along the ray (*t_hit), the verdict on it
+ * (ssr_accept_lanes, from the buffer's depth dh and normal (ex, ey) at the hit pixel) and its
+ * confidence (*conf, 0 unless a hit). A ray that passes behind a surface (rather than through
+ * its depth span) is a guess that fades out over the thickness, so that the edge of what rays
+ * behind an object "hit" is a ramp, not a ragged line of pixels. The ray: 1/w = k0 + dk u,
+ * q = q0 + dq u (q = p / w), origin o, direction r. */
+#define HIZ_DEFINE_FINISH(F, I)                                                                \
+    SSR_GENERIC I hiz_finish_lanes(__constant const Camera *cam, int width, int height, F k0,  \
+                                   F dk, F q0x, F q0y, F q0z, F dqx, F dqy, F dqz, F ox, F oy,  \
+                                   F oz, F rx, F ry, F rz, F u_hit, F hx, F hy, F behind,       \
+                                   F facing, F dh, F ex, F ey, float max_distance,              \
+                                   float edge_fade, float distance_fade, F *t_hit, F *conf) {   \
+        F kh = k0 + dk * u_hit;                                                                \
+        /* the perspective-correct view-space hit point, less the origin */                    \
+        F dx = (q0x + dqx * u_hit) / kh - ox, dy = (q0y + dqy * u_hit) / kh - oy;              \
+        F dz = (q0z + dqz * u_hit) / kh - oz;                                                  \
+        *t_hit = sqrt(dx * dx + dy * dy + dz * dz);                                            \
+        I status = ssr_accept_lanes(cam, dh, ex, ey, rx, ry, rz);                              \
+        F c = ssr_confidence_lanes(hx, hy, width, height, *t_hit, max_distance, edge_fade,     \
+                                   distance_fade) * (1.0f - ssr_smoothstep01(behind)) * facing; \
+        *conf = status == SSR_HIT ? c : 0.0f;                                                  \
+        return status;                                                                         \
+    }
+
+HIZ_DEFINE_FINISH(float, int)
+HIZ_DEFINE_FINISH(float8, int8)
+
+/* hiz_finish_lanes for one ray of the scalar kernel, hit at hp. */
 SSR_INLINE int hiz_finish(__constant const Camera *cam, const HizRay *ray, int width, int height,
                           int npix, float2 hp, float u_hit, float behind, float facing,
                           float max_distance, float edge_fade, float distance_fade,
                           __global const float *ssr_depth, __global const ushort *ssr_normal,
                           float *t_hit, float *conf) {
-    float kh = ray->k0 + ray->dk * u_hit;
-    float3 ph = (ray->q0 + ray->dq * u_hit) / kh; /* perspective-correct view-space hit point */
-    *t_hit = length(ph - ray->o);
-    int status = ssr_accept(cam, width, npix, hp, ssr_depth, ssr_normal, ray->r);
-    *conf = status == SSR_HIT
-                ? ssr_confidence(hp, width, height, *t_hit, max_distance, edge_fade, distance_fade) *
-                      (1.0f - ssr_smoothstep01(behind)) * facing
-                : 0.0f;
-    return status;
+    const int j = (int)hp.y * width + (int)hp.x;
+    return hiz_finish_lanes(cam, width, height, ray->k0, ray->dk, ray->q0.x, ray->q0.y, ray->q0.z,
+                            ray->dq.x, ray->dq.y, ray->dq.z, ray->o.x, ray->o.y, ray->o.z, ray->r.x,
+                            ray->r.y, ray->r.z, u_hit, hp.x, hp.y, behind, facing, ssr_depth[j],
+                            ssr_half_to_float((uint)ssr_normal[j]),
+                            ssr_half_to_float((uint)ssr_normal[npix + j]), max_distance, edge_fade,
+                            distance_fade, t_hit, conf);
 }
 
 __kernel void ssr_hiz(SSR_KERNEL_ARGS, __global const float *ssr_hiz SSR_RESHADE_ARGS) {
@@ -1241,6 +1282,16 @@ typedef union {
         }                                                                                     \
     } while (0)
 
+/* Lanes j of a half plane, as floats; of a float plane. */
+SSR_INLINE float8 ssr_gather_half8(__global const ushort *p, int8 j) {
+    return ssr_half_to_float(convert_uint8((ushort8)(p[j.s0], p[j.s1], p[j.s2], p[j.s3], p[j.s4], p[j.s5],
+                                                     p[j.s6], p[j.s7])));
+}
+
+SSR_INLINE float8 ssr_gather8(__global const float *p, int8 j) {
+    return (float8)(p[j.s0], p[j.s1], p[j.s2], p[j.s3], p[j.s4], p[j.s5], p[j.s6], p[j.s7]);
+}
+
 /* Re-shading of a vector kernel's hits in lanes (-DSHADE_LANES=8 with SSR_RESHADE: the build
  * SsrPass makes for CPU devices): the hit lanes' base colours (ssr_hit_base), pixels and
  * distances are collected lane by lane, then all 8 get the lights' highlights at once
@@ -1251,11 +1302,6 @@ typedef struct {
     SsrInt8 hit, j;
     SsrFloat8 t, br, bg, bb;
 } SsrReshade8;
-
-SSR_INLINE float8 ssr_gather_half8(__global const ushort *p, int8 j) {
-    return ssr_half_to_float(convert_uint8((ushort8)(p[j.s0], p[j.s1], p[j.s2], p[j.s3], p[j.s4], p[j.s5],
-                                                     p[j.s6], p[j.s7])));
-}
 
 SSR_INLINE void ssr_reshade8(__constant const Camera *cam, int npix, const SsrReshade8 *rh, float8 ox,
                              float8 oy, float8 oz, float8 rx, float8 ry, float8 rz,
@@ -1517,17 +1563,29 @@ SSR_INLINE void hiz8_finish(const Hiz8Bundle *b, __constant const Camera *cam, i
         rh.hit.v = rh.j.v = (int8)(0);
         rh.t.v = rh.br.v = rh.bg.v = rh.bb.v = (float8)(0.0f);
 #endif
+        /* the verdicts and confidences of the 8 lanes at once (lanes without a hit read pixel
+         * 0 and keep their status), then each hit's colour */
+        const int8 hit0 = fs.v == (int8)(SSR_HIT);
+        SsrFloat8 hx, hy, uh, bh, fc, tl, cl;
+        for (int k = 0; k < 8; ++k) {
+            hx.a[k] = b->hps[k].x;
+            hy.a[k] = b->hps[k].y;
+            uh.a[k] = b->u_hit[k];
+            bh.a[k] = b->behind[k];
+            fc.a[k] = b->facing[k];
+        }
+        const int8 jh = hit0 ? SSR_TO_INT8(hy.v) * width + SSR_TO_INT8(hx.v) : (int8)(0);
+        const int8 verdict = hiz_finish_lanes(
+            cam, width, height, b->rk0.v, b->rdk.v, b->q0x.v, b->q0y.v, b->q0z.v, b->dqx.v, b->dqy.v,
+            b->dqz.v, b->o_x.v, b->o_y.v, b->o_z.v, b->r_x.v, b->r_y.v, b->r_z.v, uh.v, hx.v, hy.v,
+            bh.v, fc.v, ssr_gather8(ssr_depth, jh), ssr_gather_half8(ssr_normal, jh),
+            ssr_gather_half8(ssr_normal + npix, jh), max_distance, edge_fade, distance_fade, &tl.v,
+            &cl.v);
+        fs.v = hit0 ? verdict : fs.v;
         for (int k = 0; k < 8; ++k) {
             if (fs.a[k] != SSR_HIT) continue;
             const int i = i0 + k;
-            HizRay ray;
-            HIZ_LANE_RAY(ray, b, k);
-            float t_hit, conf;
-            const int stat = hiz_finish(cam, &ray, width, height, npix, b->hps[k], b->u_hit[k],
-                                        b->behind[k], b->facing[k], max_distance, edge_fade,
-                                        distance_fade, ssr_depth, ssr_normal, &t_hit, &conf);
-            fs.a[k] = stat;
-            if (stat != SSR_HIT) continue;
+            const float t_hit = tl.a[k], conf = cl.a[k];
 #if SSR_RESHADE_LANES
             const float3 c = ssr_hit_base(cam, width, height, npix, b->hps[k],
                                           ssr_half_to_float((uint)ssr_material[i]), t_hit, ssr_depth,
@@ -1539,7 +1597,8 @@ SSR_INLINE void hiz8_finish(const Hiz8Bundle *b, __constant const Camera *cam, i
             rh.bg.a[k] = c.y;
             rh.bb.a[k] = c.z;
 #else
-            const float3 o = ray.o, r = ray.r;
+            const float3 o = (float3)(b->o_x.a[k], b->o_y.a[k], b->o_z.a[k]);
+            const float3 r = (float3)(b->r_x.a[k], b->r_y.a[k], b->r_z.a[k]);
             const ushort3 c = ssr_hit_color(cam, width, height, npix, b->hps[k],
                                             ssr_half_to_float((uint)ssr_material[i]), t_hit, ssr_depth,
                                             ssr_color SSR_MIPS_ARG SSR_RESHADE_ARG(o, r));
