@@ -53,7 +53,7 @@ from ssr_cl.scene import Camera as SceneCamera
 from ssr_cl.passes.base import timed_events
 from ssr_cl.stage import DeviceStage, Frame, event_ms, event_span_ns
 from ssr_cl.trace import Trace
-from ssr_cl.transfer import CopyLedger, Staging, bridge, span_bytes
+from ssr_cl.transfer import CopyLedger, Staging, bridge, orders_on_host, span_bytes
 
 _STATUS = cl.event_info.COMMAND_EXECUTION_STATUS
 
@@ -468,16 +468,17 @@ class FrameExecutor:
         return source
 
     def _gate(self, step: Copy, plan: Plan, downloads) -> list:
-        """What the destination's upload waits on: nothing after a host wait (home, or a PoCL
-        ``basic`` device), else a user event of its context completed by the downloads."""
+        """What the destination's upload waits on: nothing after a host wait (into home or a
+        PoCL ``basic`` device, or out of a GPU: ``transfer.orders_on_host``), else a user event
+        of its context completed by the downloads."""
         if not downloads:
             return []
         if all(ev.get_info(_STATUS) == cl.command_execution_status.COMPLETE for ev in downloads):
             # finished already (PoCL's basic device runs a copy inside its enqueue): there is
             # nothing to order, and a bridge (a user event and a callback an event) costs more
             return []
-        dst_info = self.stages[step.dst].device.info
-        if step.dst == plan.home or getattr(dst_info, "pocl_driver", "") == "basic":
+        if orders_on_host(self.stages[step.src].device.info, self.stages[step.dst].device.info,
+                          step.dst == plan.home):
             try:
                 with self._waited.on("gate"):
                     _wait(downloads)

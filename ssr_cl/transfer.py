@@ -170,6 +170,22 @@ def _pieces(host: np.ndarray, span: tuple[int, int] | None, offset_key: str):
                     "buffer_pitches": pitches, "host_pitches": pitches})]
 
 
+def orders_on_host(src_info, dst_info, into_home: bool) -> bool:
+    """Whether a copy from device ``src_info`` to ``dst_info`` (``devices.DeviceInfo``) is
+    ordered by the host waiting for the downloads, rather than by a ``bridge``:
+    - into the home (main) device: its work is ordered on the host (``Slot.wait_readers``);
+    - into a PoCL ``basic`` device, which must never wait on a user event (PoCL issue 1177);
+    - out of a GPU: its downloads end soon after its kernels, and a bridge completes through a
+      runtime callback that needs the GIL. On an NVIDIA H200 and its 16-core host (1280x720,
+      lag 1, no output, alternated in one process, docs/gpu.md 2026-12-23): both roles on the
+      GPU 2.84 ms a frame with a host wait against 3.39 with a bridge; GPU main and PoCL SSR
+      17.54 against 18.14. Out of a CPU device a bridge stays: the host would wait out the
+      main stage itself (PoCL main and GPU SSR: 14.89 ms with a host wait, 12.67 with a
+      bridge)."""
+    return (into_home or getattr(dst_info, "pocl_driver", "") == "basic"
+            or getattr(src_info, "type", "") == "gpu")
+
+
 def bridge(events: Sequence[cl.Event], context: cl.Context) -> cl.UserEvent:
     """A ``UserEvent`` of ``context`` that completes when every event of ``events`` (of
     another context) has completed, or fails (negative status) if one of them fails."""

@@ -75,3 +75,23 @@ def test_trace_keeps_commands_raw_and_writes_them_as_slices():
     assert got == [("gbuffer", names["gpu device"], 3.0, 2.5, {"frame": 3}),
                    ("a copy", names["copies"], 6.0, 0.001, {"frame": 3}),
                    ("write f.exr", names["host"], 10.0, 2.0, {"frame": 3})]
+
+
+def test_copies_out_of_a_gpu_or_into_home_or_basic_are_ordered_on_the_host():
+    """A bridge (a user event completed by a runtime callback, which needs the GIL) only
+    where the host would otherwise wait out a CPU device's work: out of a CPU device into a
+    second device that may wait on user events."""
+    from ssr_cl.devices import DeviceInfo
+    from ssr_cl.transfer import orders_on_host
+
+    def info(name, kind, platform="Portable Computing Language"):
+        return DeviceInfo("0:0", 0, platform, name, kind)
+
+    gpu = info("NVIDIA H200", "gpu", "NVIDIA CUDA")
+    pthread, basic = info("pthread-haswell-EPYC", "cpu"), info("basic-haswell-EPYC", "cpu")
+    assert orders_on_host(gpu, pthread, into_home=False)  # out of a GPU
+    assert orders_on_host(gpu, gpu, into_home=False)
+    assert not orders_on_host(pthread, gpu, into_home=False)  # out of a CPU: a bridge
+    assert not orders_on_host(pthread, pthread, into_home=False)
+    assert orders_on_host(pthread, basic, into_home=False)  # PoCL issue 1177
+    assert orders_on_host(pthread, gpu, into_home=True)
