@@ -33,7 +33,6 @@ from that frame on; every frame is still produced.
 
 from __future__ import annotations
 
-import contextlib
 import os
 import time
 from dataclasses import dataclass, field
@@ -579,14 +578,20 @@ class HostWaits:
 
     def __init__(self):
         self.ms = dict.fromkeys(self.KINDS, 0.0)
+        self._kind, self._start = "", 0.0
 
-    @contextlib.contextmanager
-    def on(self, kind: str):
-        start = time.perf_counter()
-        try:
-            yield
-        finally:
-            self.ms[kind] += (time.perf_counter() - start) * 1e3
+    def on(self, kind: str) -> "HostWaits":
+        """``with waits.on(kind):`` around one blocking call (not nested: one at a time). Itself,
+        not a generator context manager: those cost the frame tens of microseconds each."""
+        self._kind = kind
+        return self
+
+    def __enter__(self) -> None:
+        self._start = time.perf_counter()
+
+    def __exit__(self, *exc) -> bool:
+        self.ms[self._kind] += (time.perf_counter() - self._start) * 1e3
+        return False
 
     def as_dict(self) -> dict[str, float]:
         return dict(self.ms)
