@@ -568,11 +568,11 @@ class FrameExecutor:
 class HostWaits:
     """The host's blocked time in one frame, by what it waited for (``Frame.extra
     ["host_wait_ms"]``): ``record`` the blocking read of a record (the main device's work up to
-    the compaction), ``gate`` host waits ordering a copy into home or a PoCL ``basic`` device,
-    ``slot`` a staging slot's readers of two frames back, ``readback`` a frame's read-back
-    (without the ring), ``report`` the frame's own commands finishing before their counters
-    are read. While the host waits it enqueues nothing: where a device then runs dry, the period
-    grows by the wait (docs/gpu.md)."""
+    the compaction), ``gate`` host waits ordering a copy (``transfer.orders_on_host``: into
+    home or a PoCL ``basic`` device, out of a GPU), ``slot`` a staging slot's readers of two
+    frames back, ``readback`` a frame's read-back (without the ring), ``report`` the frame's own
+    commands finishing before their counters are read. While the host waits it enqueues
+    nothing: where a device then runs dry, the period grows by the wait (docs/gpu.md)."""
 
     KINDS = ("record", "gate", "slot", "readback", "report")
 

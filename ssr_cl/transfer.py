@@ -183,7 +183,7 @@ def orders_on_host(src_info, dst_info, into_home: bool) -> bool:
       main stage itself (PoCL main and GPU SSR: 14.89 ms with a host wait, 12.67 with a
       bridge)."""
     return (into_home or getattr(dst_info, "pocl_driver", "") == "basic"
-            or getattr(src_info, "type", "") == "gpu")
+            or bool(getattr(src_info, "is_gpu", False)))
 
 
 def bridge(events: Sequence[cl.Event], context: cl.Context) -> cl.UserEvent:

@@ -31,7 +31,8 @@ than ``ssr_hiz`` at 1280x720), bit for bit the scalar kernel's results too (both
 contraction on). On a CPU with 512-bit vectors (32 registers) a work-item steps two such 8-pixel
 segments together (``SsrMethod.vector_segments``: 0.8x the time of one on an AVX-512 Xeon); with
 256-bit vectors (16 registers) two bundles' state spills and one is as fast or faster (AVX2
-EPYC: 0.91-1.0x of two, ``python -m bench.hiz_bundles``), so it steps one (``bundles_for``).
+EPYC: one takes 0.94-0.99x the time of two, ``python -m bench.kernel_ab --pass ssr --bundles 2``),
+so it steps one (``segments_for``).
 
 Parameters: an :class:`SsrParams`. ``run`` takes ``ctx.settings.ssr`` when the render settings
 carry one (an ``SsrParams``, or a mapping of its fields), else the ``params`` given to the
