@@ -327,3 +327,54 @@ def test_every_frame_says_where_its_host_waited(device):
             assert set(waited) == set(HostWaits.KINDS) and min(waited.values()) >= 0.0
             inside = sum(v for k, v in waited.items() if k != "report")
             assert inside <= frame.timings_ms["frame_wall"] + 1e-3
+
+
+def test_copies_out_of_a_gpu_wait_on_the_host_with_the_same_images(device, monkeypatch):
+    """``transfer.orders_on_host``: out of a GPU the executor orders a copy by a host wait, not
+    a bridge. The main device is made to say it is a GPU, and its downloads are held back
+    200 ms (a user event a timer completes) so that they are still running at the gate: no
+    bridge is made from main then (one a frame otherwise), the host's gate wait shows the hold,
+    and the frames are those of the bridged run, bit for bit."""
+    import dataclasses
+    import threading
+
+    import pyopencl as cl
+
+    from ssr_cl import executor, transfer
+
+    if device.info.pocl_driver == "basic":
+        pytest.skip("PoCL's basic device must not wait on a user event")
+    scene = load_scene(SCENES / "mirror_floor.toml").with_size(64, 40)
+    settings = RenderSettings(mode="hybrid", lag=1)
+    real_download = transfer.Staging.download
+    timers = []
+
+    def held_download(self, name, frame, wait_for=None, span=None):
+        hold = cl.UserEvent(self.src.device.context)
+        timer = threading.Timer(0.2, hold.set_status, (cl.command_execution_status.COMPLETE,))
+        timers.append(timer)
+        timer.start()
+        return real_download(self, name, frame, [*(wait_for or []), hold], span)
+
+    monkeypatch.setattr(transfer.Staging, "download", held_download)
+    bridges = []
+    real_bridge = executor.bridge
+    monkeypatch.setattr(executor, "bridge", lambda events, ctx: bridges.append(ctx) or real_bridge(events, ctx))
+    try:
+        bridged = _frames(HybridSchedule(scene, settings, _roles(device)), 3)
+        made = len(bridges)
+        real_rule = executor.orders_on_host
+        monkeypatch.setattr(executor, "orders_on_host",
+                            lambda src, dst, into_home: real_rule(dataclasses.replace(src, type="gpu"), dst,
+                                                                  into_home))
+        bridges.clear()
+        waited = _frames(HybridSchedule(scene, settings, _roles(device)), 3)
+    finally:
+        for timer in timers:
+            timer.join()
+    assert made >= 3 and bridges == []  # a bridge a frame from main, then none
+    assert all(f.extra["host_wait_ms"]["gate"] > 150 for f in waited)  # the hold, less the enqueueing
+    assert all(f.extra["host_wait_ms"]["gate"] < 150 for f in bridged)  # the report took the hold
+    for a, b in zip(bridged, waited):
+        for key in a.images:
+            np.testing.assert_array_equal(a.images[key], b.images[key], err_msg=key)
