@@ -332,7 +332,7 @@ def test_every_frame_says_where_its_host_waited(device):
 def test_copies_out_of_a_gpu_wait_on_the_host_with_the_same_images(device, monkeypatch):
     """``transfer.orders_on_host``: out of a GPU the executor orders a copy by a host wait, not
     a bridge. The main device is made to say it is a GPU, and its downloads are held back
-    200 ms (a user event a timer completes) so that they are still running at the gate: no
+    300 ms (a user event a timer completes) so that they are still running at the gate: no
     bridge is made from main then (one a frame otherwise), the host's gate wait shows the hold,
     and the frames are those of the bridged run, bit for bit."""
     import dataclasses
@@ -351,7 +351,7 @@ def test_copies_out_of_a_gpu_wait_on_the_host_with_the_same_images(device, monke
 
     def held_download(self, name, frame, wait_for=None, span=None):
         hold = cl.UserEvent(self.src.device.context)
-        timer = threading.Timer(0.2, hold.set_status, (cl.command_execution_status.COMPLETE,))
+        timer = threading.Timer(0.3, hold.set_status, (cl.command_execution_status.COMPLETE,))
         timers.append(timer)
         timer.start()
         return real_download(self, name, frame, [*(wait_for or []), hold], span)
