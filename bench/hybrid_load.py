@@ -29,7 +29,9 @@ Setups, each in its own subprocess (PoCL reads its environment once, when it loa
 - ``split``: ``ssr_cl.devices.configure_cpu_split()`` (PoCL ``basic`` + ``pthread`` with one
   worker thread: the two devices run side by side on the two cores), roles by ``choose_roles``;
 - ``pthread2``: ``POCL_DEVICES="pthread pthread"``: two devices that share one worker pool (no
-  real overlap: the negative control).
+  real overlap: the negative control). Its stages run on the same cores, so max() is not a
+  bound it can reach: each point also gives ``serial_ms`` = main stage + second stage and
+  ``over_serial`` = hybrid / that.
 """
 
 from __future__ import annotations
@@ -226,6 +228,10 @@ def measure_load(scene, settings, roles, k: int, frames: int, rounds: int, bvh=N
         "main_stage_ms": main_stage,
         "second_stage_ms": second_stage,
         "ideal_ms": ideal,
+        # both stages one after the other: the bound where the two devices share their cores
+        # (pthread2: one worker pool), as two contexts share one GPU (bench.frames one_device_ms)
+        "serial_ms": main_stage + second_stage,
+        "over_serial": hybrid_ms / (main_stage + second_stage),
         "bottleneck": "main" if main_stage >= second_stage else "second",
         "speedup": single_ms / hybrid_ms,
         "ideal_speedup": single_ms / ideal,

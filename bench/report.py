@@ -279,6 +279,11 @@ def write_report(data: dict, out_dir, json_path=None) -> Path:
             md += [f"Efficiency over the loads: {min(eff):.2f} .. {max(eff):.2f}"
                    + (" (within 15% of ideal at every load)" if min(eff) >= 0.85 else
                       " (below 0.85 at some load)"), ""]
+            serial = [p["over_serial"] for p in r["points"] if "over_serial" in p]
+            if setup == "pthread2" and serial:  # one worker pool: the stages share the cores
+                md += [f"Both of {setup}'s devices run on one worker pool, so its stages share the cores "
+                       "and max() is not a bound it can reach; held against main stage + second stage "
+                       f"instead, hybrid is {min(serial):.2f} .. {max(serial):.2f} of it.", ""]
     if "sweep" in s:
         md += ["## SSR error against run time", "",
                "For each grid point only the SSR pass runs, on one rendered frame (G-buffer, lighting and pack "

@@ -90,6 +90,8 @@ def test_hybrid_and_lag(suite):
         for p in r["points"]:
             assert p["ideal_ms"] == pytest.approx(max(p["main_stage_ms"], p["second_stage_ms"]))
             assert p["speedup"] == pytest.approx(p["single_ms"] / p["hybrid_ms"])
+            assert p["serial_ms"] == pytest.approx(p["main_stage_ms"] + p["second_stage_ms"])
+            assert p["over_serial"] == pytest.approx(p["hybrid_ms"] / p["serial_ms"])
             assert not p["fell_back"]
         assert "text" in r["crossover"]
     assert "basic" in hyb["split"]["roles"]["main"]
@@ -109,6 +111,7 @@ def test_report_and_compare(suite, tmp_path):
                     "## The price of the lag", "## Every kernel and every copy", "## Limits", "## Peers"):
         assert heading in md
     assert "python -m bench.run --quick" in md
+    assert "held against main stage + second stage" in md  # pthread2's bound, one worker pool
     try:
         import matplotlib  # noqa: F401
     except ImportError:
