@@ -1760,13 +1760,9 @@ __kernel void ssr_linear8(SSR_KERNEL_ARGS SSR_RESHADE_ARGS) {
         /* the depth under each lane (lanes that are done read pixel 0). Measured: clamping the
          * pixel instead, so that the load need not wait for the inside test, was slower */
         float8 gx = active ? px : 0.0f, gy = active ? py : 0.0f;
-        int8 ix = (int8)((int)gx.s0, (int)gx.s1, (int)gx.s2, (int)gx.s3, (int)gx.s4, (int)gx.s5,
-                         (int)gx.s6, (int)gx.s7);
-        int8 iy = (int8)((int)gy.s0, (int)gy.s1, (int)gy.s2, (int)gy.s3, (int)gy.s4, (int)gy.s5,
-                         (int)gy.s6, (int)gy.s7);
+        const int8 ix = SSR_TO_INT8(gx), iy = SSR_TO_INT8(gy);
         int8 j = iy * width + ix;
-        float8 db = (float8)(ssr_depth[j.s0], ssr_depth[j.s1], ssr_depth[j.s2], ssr_depth[j.s3],
-                             ssr_depth[j.s4], ssr_depth[j.s5], ssr_depth[j.s6], ssr_depth[j.s7]);
+        float8 db = ssr_gather8(ssr_depth, j);
         float8 zmax = d_prev > dq ? d_prev : dq, zmin = d_prev > dq ? dq : d_prev;
         int8 hit = active & (j != own) /* not the starting pixel */ & (zmax >= db) &
                    (zmin <= db + (thickness + thickness_depth * db));
