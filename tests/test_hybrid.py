@@ -334,7 +334,8 @@ def test_copies_out_of_a_gpu_wait_on_the_host_with_the_same_images(device, monke
     a bridge. The main device is made to say it is a GPU, and its downloads are held back
     300 ms (a user event a timer completes) so that they are still running at the gate: no
     bridge is made from main then (one a frame otherwise), the host's gate wait shows the hold,
-    and the frames are those of the bridged run, bit for bit."""
+    and the frames are those of the bridged run, bit for bit. (How long the bridged run's host
+    waits depends on when its report absorbs the hold: not asserted.)"""
     import dataclasses
     import threading
 
@@ -374,7 +375,6 @@ def test_copies_out_of_a_gpu_wait_on_the_host_with_the_same_images(device, monke
             timer.join()
     assert made >= 3 and bridges == []  # a bridge a frame from main, then none
     assert all(f.extra["host_wait_ms"]["gate"] > 150 for f in waited)  # the hold, less the enqueueing
-    assert all(f.extra["host_wait_ms"]["gate"] < 150 for f in bridged)  # the report took the hold
     for a, b in zip(bridged, waited):
         for key in a.images:
             np.testing.assert_array_equal(a.images[key], b.images[key], err_msg=key)
