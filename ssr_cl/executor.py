@@ -45,6 +45,8 @@ from ssr_cl.camera import CameraMatrices
 from ssr_cl.errors import SsrError, UsageError
 from ssr_cl.features import build_options
 from ssr_cl.fill import fill
+from ssr_cl.graph.packing import Pack, common_groups, layout
+from ssr_cl.graph.packing import same_edge_copies as _same_edge_copies
 from ssr_cl.graph.plan import Copy, Plan, ReadBack, ReadRecord, RunPass
 from ssr_cl.graph.region import Region
 from ssr_cl.programs import ProgramCache
@@ -147,10 +149,11 @@ class FrameExecutor:
         self.records: dict[str, object] = {}
         self._frames: dict[int, _FrameState] = {}
         self._camera_memo: tuple | None = None  # (scene.Camera, its matrices, packed): see _matrices
-        self._downloads: dict[tuple, dict[int, tuple]] = {}  # (image, src, dst) -> frame -> (events, span)
+        self._downloads: dict[tuple, dict[int, tuple]] = {}  # (image, src, dst) -> frame -> (events, span, packed)
         self._remote: dict[int, dict[str, dict[str, float]]] = {}  # frame -> device -> times reported
         plans = list(plans)
         keys = list(dict.fromkeys([home, *(k for p in plans for k in p.device_keys)]))
+        self.packs: dict[tuple[str, str], Pack] = self._packs(plans, devices)
         self.stages: dict[str, DeviceStage] = {}
         self.staging: dict[tuple[str, str], Staging] = {}
         for key in keys:
@@ -172,7 +175,8 @@ class FrameExecutor:
                 if edge not in self.staging:
                     self.staging[edge] = Staging(self.stages[c.src], self.stages[c.dst],
                                                  [plan.ports[i.image] for i in plan.transfers
-                                                  if (i.src, i.dst) == edge], self.width, self.height)
+                                                  if (i.src, i.dst) == edge], self.width, self.height,
+                                                 pack=self.packs.get(edge))
         for key, stage in self.stages.items():
             self.trace.add_device(f"{key} device", stage.queue)
         self.ring = None  # a ReadbackRing once ``read_into_ring`` is called (sequences)
@@ -224,6 +228,18 @@ class FrameExecutor:
         names = sorted({p for plan in plans for p in plan.passes_on(key)})
         return f"{'/'.join(names) or 'second'} device {key}"
 
+    def _packs(self, plans, devices) -> dict[tuple[str, str], Pack]:
+        """The pack of each edge whose images every plan copies together
+        (``graph.packing``), laid out for both of its devices' sub-buffer alignment."""
+        out = {}
+        for edge, names in common_groups(plans).items():
+            if not all(key in devices for key in edge):
+                continue
+            align = max([256, *(devices[key].queue.device.mem_base_addr_align // 8 for key in edge)])
+            ports = next(p.ports for p in plans if names[0] in p.ports)
+            out[edge] = layout(edge, names, ports, self.width, self.height, align)
+        return out
+
     def _make_stage(self, key, device, plans, bvh, programs=None) -> DeviceStage:
         names = list(dict.fromkeys(p for plan in plans for p in plan.passes_on(key)))
         receives = {c.image for plan in plans for c in plan.transfers if c.dst == key}
@@ -232,7 +248,8 @@ class FrameExecutor:
         geometry = any(getattr(self.passes[n], "needs_geometry", False) for n in names)
         stage = DeviceStage(device, self.scene, bvh, self.passes, names, self.width, self.height,
                             self.settings, with_geometry=geometry, programs=programs,
-                            features=self.features.as_dict(), receives=sorted(receives))
+                            features=self.features.as_dict(), receives=sorted(receives),
+                            packs=[p for p in self.packs.values() if key in p.edge])
         stage.build_all()
         return stage
 
@@ -337,7 +354,7 @@ class FrameExecutor:
                 if step.lag == 0 and (step.src, step.dst) not in batch.downloads:
                     for later in _same_edge_copies(plan.steps, index):
                         batch.add(later, self._download(later, k, plan, ready, state, timed, lagged_devices,
-                                                        waited_slots))
+                                                        waited_slots, batch))
                 came = self._copy(step, k, plan, ready, state, timed, lagged_devices, waited_slots, extra, batch)
                 if step.lag:
                     source = came
@@ -408,8 +425,9 @@ class FrameExecutor:
             raise DeviceFailure(device, str(error)) from None
 
     def _download(self, step: Copy, k: int, plan: Plan, ready, state: _FrameState, timed, lagged_devices,
-                  waited_slots) -> list:
-        """Enqueue the download of frame ``k``'s image of ``step`` into its staging slot; its events."""
+                  waited_slots, batch: "_CopyBatch") -> list:
+        """Enqueue the download of frame ``k``'s image of ``step`` into its staging slot; its new
+        events (none for a packed image whose pack this frame's batch downloaded already)."""
         edge = self.staging[(step.src, step.dst)]
         port = plan.ports[step.image]
         region = self.records.get("ssr_region") if step.region else None
@@ -418,14 +436,27 @@ class FrameExecutor:
             with self._waited.on("slot"):
                 edge.slot(k).wait_readers()  # frame k-2's readers of this slot are done with it
             waited_slots.add((step.src, step.dst))
-        downloads = self._guard(step.src, lambda: edge.download(step.image, k,
-                                                                ready.get((step.image, step.src)), span))
+        packed = _packed(edge.pack, step, port, span, self.height)
+        fresh = True
+        if packed:  # the whole pack in one command, at its first image this frame
+            fresh = (step.src, step.dst) not in batch.pack_downloads
+            if fresh:
+                waits = list(dict.fromkeys(ev for n in edge.pack.names for ev in ready.get((n, step.src), [])))
+                batch.pack_downloads[(step.src, step.dst)] = self._guard(
+                    step.src, lambda: edge.download_pack(k, waits))
+            downloads = batch.pack_downloads[(step.src, step.dst)]
+        else:
+            downloads = self._guard(step.src, lambda: edge.download(step.image, k,
+                                                                    ready.get((step.image, step.src)), span))
         nbytes = span_bytes(port, self.width, self.height, span)
         self.ledger.count(k, "download", step.src, nbytes)
-        self._downloads.setdefault((step.image, step.src, step.dst), {})[k] = (downloads, span)
+        self._downloads.setdefault((step.image, step.src, step.dst), {})[k] = (downloads, span, packed)
         for old in [f for f in self._downloads[(step.image, step.src, step.dst)] if f < k - 1]:
             del self._downloads[(step.image, step.src, step.dst)][old]
-        down = _Timed(step.src, f"{step.image} {step.src}->shared", _copy_key(step.src, plan.home, "download"),
+        if packed and not fresh:
+            return []  # its pack's download is enqueued, timed and kept already
+        name = edge.pack.label if packed else step.image
+        down = _Timed(step.src, f"{name} {step.src}->shared", _copy_key(step.src, plan.home, "download"),
                       downloads, "copies")
         if step.src != plan.home:
             state.keep.extend(downloads)
@@ -439,7 +470,7 @@ class FrameExecutor:
         edge = self.staging[(step.src, step.dst)]
         port = plan.ports[step.image]
         if not batch.has(step):
-            self._download(step, k, plan, ready, state, timed, lagged_devices, waited_slots)
+            self._download(step, k, plan, ready, state, timed, lagged_devices, waited_slots, batch)
         # upload the image of frame k (lag 0) or k - 1 (lag 1) to the destination
         source = k - step.lag
         got = self._downloads[(step.image, step.src, step.dst)].get(source) if source >= 0 else None
@@ -451,17 +482,27 @@ class FrameExecutor:
         if got is None:  # nothing of that frame (the first frame of a pipelined run): the fill only
             ready[(step.image, step.dst)] = fills
             return -1
-        events, got_span = got
-        gate = batch.gate(step, lambda downloads: self._gate(step, plan, downloads)) if batch.has(step) and \
-            source == k else self._gate(step, plan, events)
-        uploads = self._guard(step.dst, lambda: edge.upload(step.image, source, [*fills, *gate], got_span))
+        events, got_span, packed = got
+        uploaded = batch.pack_uploads.get((step.src, step.dst)) if packed else None
+        if uploaded is None:
+            gate = batch.gate(step, lambda downloads: self._gate(step, plan, downloads)) if batch.has(step) \
+                and source == k else self._gate(step, plan, events)
+            if packed:  # the whole pack in one command, at its first image this frame
+                uploads = self._guard(step.dst, lambda: edge.upload_pack(source, gate))
+                batch.pack_uploads[(step.src, step.dst)] = uploads
+            else:
+                uploads = self._guard(step.dst, lambda: edge.upload(step.image, source, [*fills, *gate],
+                                                                    got_span))
+            name = edge.pack.label if packed else step.image
+            up = _Timed(step.dst, f"shared->{name} {step.dst}", _copy_key(step.dst, plan.home, "upload"),
+                        [*fills, *uploads], "copies")  # the fill of the rows not carried is the copy's work
+            if step.dst != plan.home:
+                state.keep.extend([*gate, *uploads, *fills])
+            (state.late if step.dst in lagged_devices and step.dst != plan.home else timed).append(up)
+        else:
+            uploads = uploaded  # its pack came with an earlier image of the frame
         self.ledger.count(source, "upload", step.dst, span_bytes(port, self.width, self.height, got_span))
         ready[(step.image, step.dst)] = [*fills, *uploads] if uploads else fills
-        up = _Timed(step.dst, f"shared->{step.image} {step.dst}", _copy_key(step.dst, plan.home, "upload"),
-                    [*fills, *uploads], "copies")  # the fill of the rows not carried is the copy's work
-        if step.dst != plan.home:
-            state.keep.extend([*gate, *uploads, *fills])
-        (state.late if step.dst in lagged_devices and step.dst != plan.home else timed).append(up)
         extra["copies"].append({"image": step.image, "src": step.src, "dst": step.dst, "frame": source,
                                 "lag": step.lag, "bytes": span_bytes(port, self.width, self.height, got_span)})
         return source
@@ -609,6 +650,8 @@ class _CopyBatch:
         self.downloads: dict[tuple[str, str], list] = {}  # edge -> this frame's downloads, in order
         self._members: set[tuple[str, str, str]] = set()
         self._gates: dict[tuple[str, str], list] = {}
+        self.pack_downloads: dict[tuple[str, str], list] = {}  # edge -> this frame's download of its pack
+        self.pack_uploads: dict[tuple[str, str], list] = {}  # edge -> this frame's upload of its pack
 
     def add(self, step: Copy, downloads) -> None:
         self.downloads.setdefault((step.src, step.dst), []).extend(downloads)
@@ -625,17 +668,12 @@ class _CopyBatch:
         return self._gates[edge]
 
 
-def _same_edge_copies(steps, index: int) -> list:
-    """The lag-0 copies along the edge of ``steps[index]`` (a copy) from there on whose source
-    image is final by then: up to the next pass the source device runs (which could write one)."""
-    first = steps[index]
-    out = []
-    for step in steps[index:]:
-        if isinstance(step, RunPass) and step.device == first.src:
-            break
-        if isinstance(step, Copy) and step.lag == 0 and (step.src, step.dst) == (first.src, first.dst):
-            out.append(step)
-    return out
+def _packed(pack: Pack | None, step: Copy, port, span, height: int) -> bool:
+    """Whether this copy goes as part of its edge's pack: a lag-0 copy of one of its images
+    that carries the whole image (a part goes on its own, so that no frame moves more bytes)."""
+    if pack is None or step.lag or step.image not in pack.names:
+        return False
+    return span is None or (span[0] <= 0 and span[1] >= height)
 
 
 def _copy_key(device: str, home: str, direction: str) -> str:

@@ -15,6 +15,7 @@ import pyopencl as cl
 
 from ssr_cl.camera import CAMERA_DTYPE, CameraMatrices
 from ssr_cl.geometry import upload_scene
+from ssr_cl.graph.packing import Pack
 from ssr_cl.passes.base import PassContext, Port, allocate
 from ssr_cl.programs import ProgramCache
 from ssr_cl.settings import RenderSettings
@@ -75,9 +76,11 @@ class DeviceStage:
     def __init__(self, device, scene, bvh, passes: Mapping[str, object], names: Sequence[str],
                  width: int, height: int, settings: RenderSettings, with_geometry: bool = True,
                  programs: ProgramCache | None = None, features: Mapping[str, object] | None = None,
-                 receives: Sequence[str] = ()):
+                 receives: Sequence[str] = (), packs: Sequence[Pack] = ()):
         """``names``: the passes placed on this device; ``receives``: images that no pass here
-        uses but that are copied here from the other device (results read back)."""
+        uses but that are copied here from the other device (results read back); ``packs``: the
+        ``graph.packing.Pack`` of each edge this device sends or receives packed: its images
+        are sub-buffers of one buffer (``pack_buffers[edge]``)."""
         self.device = device
         self.passes = {n: passes[n] for n in names}
         self.programs = programs or ProgramCache(device.context)
@@ -87,7 +90,17 @@ class DeviceStage:
                 ports.setdefault(p.name, p)
         used = {p.name for n in names for p in (*passes[n].inputs, *passes[n].outputs)} | set(receives)
         self.ports = {k: v for k, v in ports.items() if k in used}
-        self.images = allocate(device.context, list(self.ports.values()), width, height)
+        self.pack_buffers: dict[tuple[str, str], cl.Buffer] = {}
+        packed: dict[str, cl.Buffer] = {}
+        for pack in packs:
+            if not all(n in self.ports for n in pack.names):
+                raise ValueError(f"pack {pack.label} of {pack.edge}: not every image is on this device")
+            parent = cl.Buffer(device.context, cl.mem_flags.READ_WRITE, size=pack.nbytes)
+            self.pack_buffers[pack.edge] = parent
+            for name, offset, size in pack.places():
+                packed[name] = parent.get_sub_region(offset, size)
+        self.images = {**allocate(device.context, [p for n, p in self.ports.items() if n not in packed],
+                                  width, height), **packed}
         self.geometry = upload_scene(device.context, scene, bvh) if with_geometry else None
         self.camera = cl.Buffer(device.context, cl.mem_flags.READ_ONLY, CAMERA_DTYPE.itemsize)
         self.ctx = PassContext(device.queue, self.programs, width, height, self.camera,

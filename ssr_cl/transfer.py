@@ -45,13 +45,20 @@ def pinned_array(context: cl.Context, queue: cl.CommandQueue, port: Port, width:
         return np.zeros(shape, dtype=port.dtype), None
 
 
+def pinned_bytes(context: cl.Context, queue: cl.CommandQueue, nbytes: int):
+    """``pinned_array`` of ``nbytes`` bytes (uint8): a pack's host staging."""
+    return pinned_array(context, queue, Port("pack", 1, np.uint8, elements=max(nbytes, 4)), 0, 0)
+
+
 @dataclass
 class Slot:
-    """One staging slot: a host array per crossing image, and the events still reading it."""
+    """One staging slot: a host array per crossing image, and the events still reading it.
+    A packed edge's images are views of one host array (``pack``), at the pack's offsets."""
 
     index: int
     arrays: dict[str, np.ndarray]
     readers: list[cl.Event] = field(default_factory=list)
+    pack: np.ndarray | None = None
 
     def wait_readers(self) -> None:
         """Block until nothing still reads this slot (before it is overwritten). The readers
@@ -66,18 +73,29 @@ class Staging:
     on ``dst_stage``. The host arrays are pinned memory of the producing context."""
 
     def __init__(self, src_stage, dst_stage, ports: Sequence[Port], width: int, height: int,
-                 n_slots: int = 2):
+                 n_slots: int = 2, pack=None):
+        """``pack``: the edge's ``graph.packing.Pack`` (both stages hold its images as
+        sub-buffers of ``pack_buffers[edge]``), or None."""
         self.src, self.dst = src_stage, dst_stage
         self.ports = {p.name: p for p in ports}
+        self.pack = pack
         self._keep_alive = []
         self.slots = []
+        context, queue = src_stage.device.context, src_stage.queue
         for index in range(n_slots):
-            arrays = {}
-            for port in self.ports.values():
-                arrays[port.name], buf = pinned_array(src_stage.device.context, src_stage.queue, port,
-                                                      width, height)
+            arrays, whole = {}, None
+            if pack is not None:
+                whole, buf = pinned_bytes(context, queue, pack.nbytes)
                 self._keep_alive.append(buf)
-            self.slots.append(Slot(index, arrays))
+                for name, offset, _ in pack.places():
+                    port = self.ports[name]
+                    view = whole[offset:offset + port.nbytes(width, height)]
+                    arrays[name] = view.view(port.dtype).reshape(port.shape(width, height))
+            for port in self.ports.values():
+                if port.name not in arrays:
+                    arrays[port.name], buf = pinned_array(context, queue, port, width, height)
+                    self._keep_alive.append(buf)
+            self.slots.append(Slot(index, arrays, pack=whole))
 
     @property
     def bytes_per_frame(self) -> int:
@@ -104,6 +122,22 @@ class Staging:
         events = [cl.enqueue_copy(stage.queue, stage.images[name], view, is_blocking=False,
                                   wait_for=wait_for or None, **where)
                   for view, where in _pieces(slot.arrays[name], span, "dst_offset")]
+        slot.readers.extend(events)
+        return events
+
+
+    def download_pack(self, frame: int, wait_for=None) -> list[cl.Event]:
+        """Every image of the edge's pack -> the frame's slot, one command, non-blocking."""
+        stage = self.src
+        return [cl.enqueue_copy(stage.queue, self.slot(frame).pack, stage.pack_buffers[self.pack.edge],
+                                is_blocking=False, wait_for=wait_for or None)]
+
+    def upload_pack(self, frame: int, wait_for=None) -> list[cl.Event]:
+        """The frame's slot -> every image of the destination's pack, one command; the event
+        becomes the slot's reader."""
+        stage, slot = self.dst, self.slot(frame)
+        events = [cl.enqueue_copy(stage.queue, stage.pack_buffers[self.pack.edge], slot.pack,
+                                  is_blocking=False, wait_for=wait_for or None)]
         slot.readers.extend(events)
         return events
 

@@ -287,8 +287,10 @@ def test_one_gate_an_edge_a_frame_and_the_same_images(device, lag, monkeypatch):
     copies = [c for c in batched[-1].extra["copies"] if c["src"] == "main"]
     assert len(copies) >= 6  # the packed inputs, the segments (and f0, mask with re-shading)
     assert gates.count(("main", "ssr")) == 4  # one a frame
-    # one gate a copy, as before: the batch off
+    # one gate a copy, as before: the batch off (and the packs, which copy several images
+    # with one command and so gate them once)
     monkeypatch.setattr(executor, "_same_edge_copies", lambda steps, index: [])
+    monkeypatch.setattr(executor, "common_groups", lambda plans: {})
     gates.clear()
     each = _frames(HybridSchedule(scene, settings, _roles(device)), 4)
     assert gates.count(("main", "ssr")) == 4 * len(copies)
@@ -378,3 +380,66 @@ def test_copies_out_of_a_gpu_wait_on_the_host_with_the_same_images(device, monke
     for a, b in zip(bridged, waited):
         for key in a.images:
             np.testing.assert_array_equal(a.images[key], b.images[key], err_msg=key)
+
+
+@pytest.mark.parametrize("lag", [0, 1])
+def test_the_ssr_inputs_cross_as_one_pack_with_the_same_images(device, lag, monkeypatch):
+    """The SSR inputs are sub-buffers of one buffer on both devices and cross with one download
+    and one upload a frame (a command costs the host tens of microseconds); the frames are
+    those of one copy an image, bit for bit, and the bytes counted are the same."""
+    from ssr_cl import executor, transfer
+
+    scene = load_scene(SCENES / "mirror_floor.toml").with_size(64, 40)
+    settings = RenderSettings(mode="hybrid", lag=lag)
+    calls = []
+    for name in ("download", "upload", "download_pack", "upload_pack"):
+        real = getattr(transfer.Staging, name)
+        monkeypatch.setattr(transfer.Staging, name,
+                            lambda self, *a, _n=name, _r=real, **kw: calls.append((_n, self.src is self.dst)) or
+                            _r(self, *a, **kw))
+    schedule = HybridSchedule(scene, settings, _roles(device))
+    pack = schedule.executor.packs[("main", "ssr")]
+    assert {"ssr_depth", "ssr_normal", "ssr_color", "ssr_material", "ssr_f0", "light_mask"} == set(pack.names)
+    packed = _frames(schedule, 4)
+    per_frame = {n: calls.count((n, False)) / 4 for n in ("download", "upload", "download_pack", "upload_pack")}
+    # main -> ssr: the pack and the segment list; ssr -> main: the reflection (lag 1: the
+    # first frame uploads no reflection, there is none yet)
+    assert per_frame["download_pack"] == 1 and per_frame["download"] == 2
+    assert per_frame["upload_pack"] == 1 and per_frame["upload"] == (2 if lag == 0 else 1.75)
+    monkeypatch.setattr(executor, "common_groups", lambda plans: {})
+    calls.clear()
+    each = _frames(HybridSchedule(scene, settings, _roles(device)), 4)
+    assert calls.count(("download_pack", False)) == 0 and calls.count(("download", False)) == 4 * (len(pack.names) + 2)
+    for a, b in zip(packed, each):
+        assert a.extra["bytes_to_ssr"] == b.extra["bytes_to_ssr"] > 0
+        for key in a.images:
+            np.testing.assert_array_equal(a.images[key], b.images[key], err_msg=key)
+
+
+def test_a_frame_that_carries_part_of_the_rows_copies_each_image(device, monkeypatch):
+    """Where the rays reach only some rows, each SSR input carries those rows on its own (a pack
+    goes whole): no frame moves more bytes for the pack, and the images are the same."""
+    from ssr_cl import executor, transfer
+    from ssr_cl.graph.region import Region
+
+    scene = load_scene(SCENES / "mirror_floor.toml").with_size(64, 40)
+    real_from = Region.from_array
+    monkeypatch.setattr(executor, "RECORDS", {"ssr_region": lambda a: _cut_reach(real_from(a))})
+    packs = []
+    real = transfer.Staging.download_pack
+    monkeypatch.setattr(transfer.Staging, "download_pack", lambda self, *a: packs.append(1) or real(self, *a))
+    part = _frames(HybridSchedule(scene, RenderSettings(mode="hybrid"), _roles(device)), 2)
+    assert not packs and part[1].extra["ssr_region"]["reach_rows"] == [10, 40]
+    monkeypatch.setattr(executor, "common_groups", lambda plans: {})
+    each = _frames(HybridSchedule(scene, RenderSettings(mode="hybrid"), _roles(device)), 2)
+    for a, b in zip(part, each):
+        assert a.extra["bytes_to_ssr"] == b.extra["bytes_to_ssr"]
+        for key in a.images:
+            np.testing.assert_array_equal(a.images[key], b.images[key], err_msg=key)
+
+
+def _cut_reach(region):
+    """``region`` with its reachable rows cut to [10, end): a frame whose copies carry part."""
+    import dataclasses
+
+    return dataclasses.replace(region, reach_rows=(10, region.reach_rows[1]))
