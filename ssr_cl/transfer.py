@@ -5,7 +5,10 @@ a cross-adapter heap. A ``Staging`` of each crossing edge (source device -> dest
 owns ``n_slots`` staging slots (double buffering: frame N+1's download never waits for frame N's
 upload), each holding one host array per image that crosses that edge. Arrays are allocated once, from pinned (``ALLOC_HOST_PTR``) memory of the producing
 context where the platform gives it, and touched once: a fresh array per frame made a 15 MB
-download 7-15x slower here (page faults).
+download 7-15x slower here (page faults). A packed edge (``graph.packing.Pack``: images that
+cross together, sub-buffers of one buffer on both devices) has one host array a slot, its images
+views of it, and crosses whole with one download and one upload (``download_pack``,
+``upload_pack``).
 
 Ordering across contexts: an event of one context cannot be waited on in another
 (``INVALID_CONTEXT``). ``bridge`` makes a ``UserEvent`` in the consumer's context and completes

@@ -13,7 +13,7 @@ import pytest
 PACKAGE = Path(__file__).resolve().parent.parent / "ssr_cl"
 
 # modules that must import (and work) on a machine without pyopencl
-PURE = ("ssr_cl.graph", "ssr_cl.graph.describe", "ssr_cl.graph.placement", "ssr_cl.adapt",
+PURE = ("ssr_cl.graph", "ssr_cl.graph.describe", "ssr_cl.graph.placement", "ssr_cl.graph.packing", "ssr_cl.adapt",
         "ssr_cl.mode_choice", "ssr_cl.settings", "ssr_cl.aov", "ssr_cl.ssr_params", "ssr_cl.ssr_methods",
         "ssr_cl.overrides", "ssr_cl.bvh", "ssr_cl.bvh_build")
 

@@ -72,3 +72,14 @@ def test_an_image_is_in_one_pack_a_device():
                                    for s in a.steps))
     groups = common_groups([a, other])
     assert len(groups) == 1  # main's images can be sub-buffers of one buffer only
+
+
+def test_the_plan_printout_says_which_copies_go_as_one():
+    from ssr_cl.graph.describe import format_plan
+
+    text = format_plan(_plan(), 64, 40)
+    packed = [line for line in text.splitlines() if "in a pack of 4" in line]
+    assert [line.split()[2] for line in packed] == list(INPUTS)
+    assert "in a pack" not in next(line for line in text.splitlines() if "ssr_segments" in line)
+    # the pack, the segment list; the reflection back
+    assert text.splitlines()[-1].endswith("main -> igpu 2, igpu -> main 1")

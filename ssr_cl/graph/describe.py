@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from typing import Mapping
 
+from ssr_cl.graph.packing import edge_groups
 from ssr_cl.graph.plan import Copy, Plan, ReadBack, ReadRecord, RunPass
 
 _REGION_WORDS = {
@@ -41,6 +42,7 @@ def format_plan(plan: Plan, width: int, height: int, devices: Mapping[str, str] 
     lines.append("devices: " + ", ".join(f"{k} = {devices.get(k, k)}" for k in plan.device_keys))
     reads = []
     n = 0
+    groups = edge_groups(plan)
     col = max([12, *(len(getattr(step, "pass_name", None) or getattr(step, "image", "")) for step in plan.steps)])
     for step in plan.steps:
         if isinstance(step, ReadBack):
@@ -57,7 +59,10 @@ def format_plan(plan: Plan, width: int, height: int, devices: Mapping[str, str] 
             bound = f", only {_REGION_WORDS.get(step.region, step.region)}" if step.region else ""
             fill = ", the rest filled" if step.fill is not None else ""
             lag = ", of the previous frame (lag 1)" if step.lag else ""
-            text = f"copy {step.image:<{col}} {step.src} -> {step.dst}: {size} a frame at most{bound}{fill}{lag}"
+            group = groups.get((step.src, step.dst), ())
+            packed = f", in a pack of {len(group)}" if step.image in group and step.lag == 0 else ""
+            text = (f"copy {step.image:<{col}} {step.src} -> {step.dst}: {size} a frame at most{bound}{fill}{lag}"
+                    f"{packed}")
         lines.append(f"{n:3d}  {text}")
     if reads:
         total = sum(plan.ports[r].nbytes(width, height) for r in reads)
@@ -69,6 +74,14 @@ def format_plan(plan: Plan, width: int, height: int, devices: Mapping[str, str] 
     if edges:
         lines.append("copies a frame at most: " + ", ".join(
             f"{s} -> {d} {human_bytes(b)}" for (s, d), b in edges.items()))
+        commands = {}
+        for c in plan.transfers:
+            edge = (c.src, c.dst)
+            if not (c.lag == 0 and c.image in groups.get(edge, ()) and c.image != groups[edge][0]):
+                commands[edge] = commands.get(edge, 0) + 1
+        lines.append("copy commands a frame (a download and an upload each; a pack is one where the "
+                     "frame carries it whole): " + ", ".join(
+            f"{s} -> {d} {k}" for (s, d), k in commands.items()))
     else:
         lines.append("copies: none (every pass on one device)")
     return "\n".join(lines)
