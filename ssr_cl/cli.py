@@ -225,7 +225,7 @@ def _ssr_params(args):
     return SsrParams(**{k: v for k, v in overrides.items() if v is not None})
 
 
-def _open_roles(args):
+def _list_devices(args):
     from ssr_cl import devices
 
     with warnings.catch_warnings(record=True) as caught:
@@ -236,16 +236,28 @@ def _open_roles(args):
     for w in caught:
         if issubclass(w.category, UserWarning):
             print(f"{PROG}: warning: {w.message}", file=sys.stderr)
+    return devices, found
+
+
+def _open_roles(args):
+    devices, found = _list_devices(args)
     roles = devices.choose_roles(found, args.main_device, args.ssr_device)
     return devices, found, roles
 
 
 def cmd_devices(args) -> int:
-    devices, found, roles = _open_roles(args)
+    devices, found = _list_devices(args)
+    _, problems = devices.buildable(found)
+    try:
+        roles = devices.choose_roles(found, args.main_device, args.ssr_device)
+    except devices.DeviceError:  # the table first, then why no roles
+        if not args.json:
+            print(devices.describe_devices(found, None, problems))
+        raise
     if args.json:
-        print(json.dumps(devices.devices_as_json(found, roles), indent=2))
+        print(json.dumps(devices.devices_as_json(found, roles, problems), indent=2))
     else:
-        print(devices.describe_devices(found, roles))
+        print(devices.describe_devices(found, roles, problems))
     return 0
 
 

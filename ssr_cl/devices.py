@@ -250,6 +250,48 @@ _KIND_WORDS = {
 }
 
 
+def build_problem(info: DeviceInfo) -> str | None:
+    """Why ``info``'s OpenCL compiler cannot build a kernel here, in one line; None where it can
+    (or where ``info`` is a test's stand-in with no device).
+
+    Builds ``kernels/build_probe.cl`` (one line) in a context of its own. A driver can list a
+    device whose compiler fails on every program: PyPI's PoCL 3.0-rc2 (LLVM 14) on a CPU its
+    LLVM does not know (AMD Zen 5: "unknown target CPU 'generic'"). Such a device gets no role
+    by auto choice, and naming it is a clear error (:func:`choose_roles`)."""
+    if info.cl_device is None:
+        return None
+    cl = _import_cl()
+    from ssr_cl.programs import kernel_source  # pyopencl only once a device is probed
+
+    try:
+        context = cl.Context([info.cl_device])
+        cl.Program(context, kernel_source("build_probe")).build()
+    except cl.Error as error:
+        text = str(error)
+        said = [ln.strip()[len("error:"):].strip() for ln in text.splitlines()
+                if ln.strip().startswith("error:")]
+        return said[0] if said else (text.strip().splitlines() or ["the build failed"])[0]
+    return None
+
+
+def buildable(devices: Sequence[DeviceInfo]) -> tuple[list[DeviceInfo], dict[str, str]]:
+    """The devices whose compiler builds a kernel, and the others' problems by index."""
+    problems = {d.index: why for d in devices if (why := build_problem(d)) is not None}
+    return [d for d in devices if d.index not in problems], problems
+
+
+def _build_hint(problems: Mapping[str, str], devices: Sequence[DeviceInfo]) -> str:
+    """``problems`` as one sentence, with the way out for a PoCL too old for this CPU."""
+    names = {d.index: d for d in devices}
+    parts = [f"{k} {names[k].name} ({short_platform_version(names[k].platform_version) or names[k].platform_name}): {why}"
+             for k, why in problems.items()]
+    hint = "; ".join(parts)
+    if any("unknown target CPU" in why for why in problems.values()):
+        hint += (" (this PoCL's LLVM does not know this CPU: install a PoCL built on a newer "
+                 "LLVM, such as Debian's or Ubuntu's `apt-get install pocl-opencl-icd`)")
+    return hint
+
+
 def _matches_kind(info: DeviceInfo, kind: str) -> bool:
     if kind in ("igpu", "dgpu"):
         return info.kind == kind
@@ -358,6 +400,8 @@ def resolve_placement(place: Mapping[str, str], devices: Sequence[DeviceInfo], r
     keys, placed = [], {}
     for name, spec in place.items():
         info = resolve_spec(spec, devices, f"--place {name}")
+        if (why := build_problem(info)) is not None:
+            raise DeviceError(f"--place {name}={spec}: {_build_hint({info.index: why}, devices)}")
         if info.index == roles.main.index:
             key = "main"
         elif hybrid and info.index == roles.ssr.index:
@@ -416,6 +460,14 @@ def choose_roles(
         raise DeviceError(f"no OpenCL device found; {_PIP_HINT}")
     main = resolve_spec(main_spec, devices, "--main-device") if main_spec is not None else None
     ssr = resolve_spec(ssr_spec, devices, "--ssr-device") if ssr_spec is not None else None
+    for flag, given in (("--main-device", main), ("--ssr-device", ssr)):
+        if given is not None and (why := build_problem(given)) is not None:
+            raise DeviceError(f"{flag} {given.index}: {_build_hint({given.index: why}, devices)}")
+    if main is None or ssr is None:  # an auto choice: only among devices that build kernels
+        listed = devices
+        devices, problems = buildable(devices)
+        if not devices:
+            raise DeviceError(f"no OpenCL device here can build kernels: {_build_hint(problems, listed)}")
 
     if main is not None and ssr is not None:
         reason = f"main {_describe(main)} and ssr {_describe(ssr)} as given on the command line"
@@ -581,8 +633,11 @@ def _platform_label(d: DeviceInfo) -> str:
     return f"{d.platform_name} ({short})" if short else d.platform_name
 
 
-def describe_devices(devices: Sequence[DeviceInfo], roles: Roles | None) -> str:
-    """The text of ``ssr-cl devices``: a table, then the auto roles and why."""
+def describe_devices(devices: Sequence[DeviceInfo], roles: Roles | None,
+                     problems: Mapping[str, str] | None = None) -> str:
+    """The text of ``ssr-cl devices``: a table, then the auto roles and why; ``problems``
+    (:func:`buildable`): the devices that cannot build kernels, and why."""
+    problems = problems or {}
     header = ("index", "type", "CUs", "mem GiB", "unified", "platform", "name", "role")
     rows = [
         (
@@ -593,7 +648,7 @@ def describe_devices(devices: Sequence[DeviceInfo], roles: Roles | None) -> str:
             "yes" if d.host_unified_memory else "no",
             _platform_label(d),
             d.name,
-            roles.role_of(d) if roles else "-",
+            "cannot build kernels" if d.index in problems else roles.role_of(d) if roles else "-",
         )
         for d in devices
     ]
@@ -607,14 +662,19 @@ def describe_devices(devices: Sequence[DeviceInfo], roles: Roles | None) -> str:
         return "  ".join(cells).rstrip()
 
     lines = [fmt(header), *(fmt(r) for r in rows)]
+    if problems:
+        lines.append("")
+        lines.append(f"cannot build kernels: {_build_hint(problems, devices)}")
     if roles is not None:
         lines.append("")
         lines.append(f"auto roles: main {roles.main.index}, ssr {roles.ssr.index}: {roles.reason}")
     return "\n".join(lines)
 
 
-def devices_as_json(devices: Sequence[DeviceInfo], roles: Roles | None) -> dict:
+def devices_as_json(devices: Sequence[DeviceInfo], roles: Roles | None,
+                    problems: Mapping[str, str] | None = None) -> dict:
     """``ssr-cl devices --json``: the same facts as :func:`describe_devices`, JSON-ready."""
+    problems = problems or {}
     return {
         "devices": [
             {
@@ -635,6 +695,7 @@ def devices_as_json(devices: Sequence[DeviceInfo], roles: Roles | None) -> dict:
                 "opencl_version": d.opencl_version,
                 "driver_version": d.driver_version,
                 "role": roles.role_of(d) if roles else "-",
+                "build_problem": problems.get(d.index),
             }
             for d in devices
         ],

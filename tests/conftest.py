@@ -24,10 +24,19 @@ def _device_infos():
     specs = os.environ.get("SSR_CL_TEST_DEVICES", "").strip()
     if specs:
         return [devmod.resolve_spec(s.strip(), found, "SSR_CL_TEST_DEVICES") for s in specs.split(",")]
-    return [d for d in found if d.is_pocl]
+    usable, problems = devmod.buildable([d for d in found if d.is_pocl])
+    _UNBUILDABLE.update(problems)  # said in the report's header
+    return usable
 
 
+_UNBUILDABLE: dict[str, str] = {}  # PoCL devices left out: their compiler builds nothing here
 _INFOS = _device_infos() if os.environ.get("SSR_CL_TEST_NO_DEVICES") != "1" else []
+
+
+def pytest_report_header(config):
+    if _UNBUILDABLE:
+        return [f"left out (cannot build kernels): {k}: {why}" for k, why in _UNBUILDABLE.items()]
+    return None
 
 
 @pytest.fixture(params=_INFOS or [None], ids=[i.label for i in _INFOS] or ["no-device"])

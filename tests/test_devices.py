@@ -358,3 +358,83 @@ def test_platform_version_is_shown_short_in_the_table():
     lines = describe_devices([a, b], None).splitlines()
     assert "(PoCL 3.0-rc2)" in lines[1] and "(PoCL 3.1+debian)" in lines[2]
     assert devices_as_json([a], None)["devices"][0]["platform_version"].startswith("OpenCL 3.0 PoCL 3.0-rc2")
+
+
+# ------------------------------------------------------------------ a device whose compiler builds nothing
+
+
+def _failing(monkeypatch, *indices, why="unknown target CPU 'generic'"):
+    """Make ``build_problem`` report ``why`` for the fakes of ``indices`` (as PyPI's PoCL 3.0-rc2
+    does on a CPU its LLVM 14 does not know, such as an AMD Zen 5)."""
+    from ssr_cl import devices as devmod
+
+    monkeypatch.setattr(devmod, "build_problem", lambda d: why if d.index in indices else None)
+
+
+def test_a_stand_in_device_has_no_build_problem():
+    from ssr_cl.devices import build_problem
+
+    assert build_problem(CPU) is None  # cl_device=None: nothing to probe
+
+
+def test_auto_roles_pass_over_a_device_that_cannot_build(monkeypatch):
+    _failing(monkeypatch, "0:0")
+    r = choose_roles(LAPTOP)
+    assert (r.main.index, r.ssr.index) == ("1:0", "2:0")  # the dGPU would be main
+    _failing(monkeypatch, "1:0")
+    assert choose_roles(LAPTOP).ssr.index == "2:0"  # the iGPU would be ssr
+    _failing(monkeypatch, "0:1")
+    r = choose_roles(TWIN)
+    assert r.main.index == r.ssr.index == "0:0"  # two contexts on the one that builds
+
+
+def test_naming_a_device_that_cannot_build_is_a_clear_error(monkeypatch):
+    _failing(monkeypatch, "2:0")
+    with pytest.raises(DeviceError, match=r"^--ssr-device 2:0: .*unknown target CPU 'generic'.*pocl-opencl-icd"):
+        choose_roles(LAPTOP, ssr_spec="2:0")
+    with pytest.raises(DeviceError, match=r"^--main-device 2:0: "):
+        choose_roles(LAPTOP, main_spec="cpu")
+    assert choose_roles(LAPTOP, main_spec="0:0").ssr.index == "1:0"  # the others as before
+
+
+def test_no_device_that_builds_says_why_for_each(monkeypatch):
+    _failing(monkeypatch, "0:0", "0:1")
+    with pytest.raises(DeviceError, match=r"^no OpenCL device here can build kernels: 0:0 .*; 0:1 .*newer LLVM") as e:
+        choose_roles(TWIN)
+    assert "\n" not in str(e.value)
+
+
+def test_the_table_marks_a_device_that_cannot_build(monkeypatch):
+    from ssr_cl import devices as devmod
+
+    _failing(monkeypatch, "0:1")
+    usable, problems = devmod.buildable(TWIN)
+    assert [d.index for d in usable] == ["0:0"] and problems == {"0:1": "unknown target CPU 'generic'"}
+    lines = describe_devices(TWIN, choose_roles(TWIN), problems).splitlines()
+    assert lines[1].rstrip().endswith("main+ssr") and lines[2].rstrip().endswith("cannot build kernels")
+    assert any(l.startswith("cannot build kernels: 0:1 pthread-AMD EPYC") for l in lines)
+    j = devices_as_json(TWIN, choose_roles(TWIN), problems)
+    assert [d["build_problem"] for d in j["devices"]] == [None, "unknown target CPU 'generic'"]
+
+
+def test_real_devices_are_probed_in_one_line():
+    """Every device listed here: its probe says None or one line (never raises)."""
+    from ssr_cl import devices as devmod
+
+    try:
+        found = devmod.list_devices()
+    except DeviceError:
+        pytest.skip("no OpenCL here")
+    for d in found:
+        why = devmod.build_problem(d)
+        assert why is None or (isinstance(why, str) and why and "\n" not in why), (d.index, why)
+
+
+def test_placing_a_pass_on_a_device_that_cannot_build_is_a_clear_error(monkeypatch):
+    from ssr_cl.devices import resolve_placement
+
+    _failing(monkeypatch, "2:0")
+    roles = choose_roles(LAPTOP)
+    with pytest.raises(DeviceError, match=r"^--place reference=2:0: 2:0 .*unknown target CPU"):
+        resolve_placement({"reference": "2:0"}, LAPTOP, roles)
+    assert resolve_placement({"reference": "1:0"}, LAPTOP, roles, hybrid=True)[0] == (("reference", "ssr"),)
