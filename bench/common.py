@@ -39,6 +39,7 @@ __all__ = [
     "print_table",
     "write_json",
     "open_device",
+    "pick_device",
 ]
 
 
@@ -287,21 +288,34 @@ def host_info() -> dict:
     }
 
 
-def open_device(spec: str | None):
-    """An opened ``ssr_cl.devices.Device`` for a ``--device`` SPEC (``P:D``, a name substring,
-    ``cpu``...), or the first device listed when ``spec`` is None."""
-    from ssr_cl.devices import Device, list_devices, resolve_spec
+def pick_device(spec: str | None, infos=None):
+    """The ``DeviceInfo`` of a ``--device`` SPEC (``P:D``, a name substring, ``cpu``...), or the
+    first device listed that can build kernels (``ssr_cl.devices.build_problem``) when ``spec``
+    is None."""
+    from ssr_cl.devices import buildable, list_devices, resolve_spec
+    from ssr_cl.errors import DeviceError
 
-    infos = list_devices()
-    info = infos[0] if spec is None else resolve_spec(spec, infos, "--device")
-    return Device.open(info)
+    infos = list_devices() if infos is None else infos
+    if spec is not None:
+        return resolve_spec(spec, infos, "--device")
+    usable, problems = buildable(infos)
+    if not usable:
+        raise DeviceError(f"no OpenCL device here can build kernels: {problems}")
+    return usable[0]
+
+
+def open_device(spec: str | None):
+    """An opened ``ssr_cl.devices.Device`` for :func:`pick_device`'s choice."""
+    from ssr_cl.devices import Device
+
+    return Device.open(pick_device(spec))
 
 
 def all_device_specs() -> list[str]:
-    """``P:D`` of every device listed (``--device all``)."""
-    from ssr_cl.devices import list_devices
+    """``P:D`` of every device listed that can build kernels (``--device all``)."""
+    from ssr_cl.devices import buildable, list_devices
 
-    return [d.index for d in list_devices()]
+    return [d.index for d in buildable(list_devices())[0]]
 
 
 def _fmt(v) -> str:

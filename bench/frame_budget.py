@@ -55,13 +55,14 @@ def measure(scene_path: str, width: int, height: int, spec: str | None, frames: 
     """One run in this process: the frames' pass times (ms) on device ``spec``."""
     import ssr_cl
     import ssr_cl.programs
-    from ssr_cl.devices import Device, list_devices, resolve_spec
+    from ssr_cl.devices import Device
     from ssr_cl.renderer import SingleDeviceRenderer
     from ssr_cl.scene import load_scene
     from ssr_cl.settings import RenderSettings
 
-    infos = list_devices()
-    info = infos[0] if spec is None else resolve_spec(spec, infos, "--device")
+    from bench.common import pick_device
+
+    info = pick_device(spec)
     scene = load_scene(scene_path).with_size(width, height)
     renderer = SingleDeviceRenderer(Device.open(info), scene, RenderSettings())
     rows = []

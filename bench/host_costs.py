@@ -132,12 +132,14 @@ def main(argv=None) -> int:
     a = ap.parse_args(argv)
     if a.reps < 1:
         ap.error("--reps >= 1")
-    from ssr_cl.devices import list_devices, resolve_spec
+    from ssr_cl.devices import list_devices
 
     infos = list_devices()
     if not infos:
         raise SystemExit("bench.host_costs: no OpenCL device")
-    info = infos[0] if a.device is None else resolve_spec(a.device, infos, "--device")
+    from bench.common import pick_device
+
+    info = pick_device(a.device, infos)
     costs = measure(info, 20 if a.quick else a.reps)
     print(f"host cost a call on {info.label} ({info.cl_device.platform.version.strip()}), us:")
     for name, us in costs.items():

@@ -4,6 +4,7 @@
                               [--width 1280 --height 720] [--device SPEC] [--rounds 20] [--json OUT]
     python -m bench.kernel_ab --pass ssr --bundles 1   # or 2: the checkout's ssr_hiz8 stepping
                                                        # that many segments a work-item
+    python -m bench.kernel_ab --pass ssr --variant OLD_SSR.cl --bundles 1   # both sides with 1
 
 For trying a kernel change on a shared, noisy machine: a run of ``bench.frame_budget --before``
 compares processes seconds apart, and the host's speed moves by more than a 5 % change between
@@ -18,7 +19,8 @@ inputs it does not write (every pass but ``compact``, whose counters a second ru
 The same source against itself gave 0.98 (quartiles 0.96-1.03) over 12 pairs here.
 ``--bundles N`` (the ssr pass of the hiz method) makes the variant the checkout's own source with
 ``SsrPass(bundles=N)``: N 8-pixel segments a work-item of ``ssr_hiz8``, where the checkout side
-has what ``SsrPass.segments_for`` picks for the device.
+has what ``SsrPass.segments_for`` picks for the device; with ``--variant``, both sides step N
+(a change to one form of the march timed where the device would pick the other).
 """
 
 from __future__ import annotations
@@ -65,14 +67,15 @@ def compare(scene_path, width: int, height: int, spec: str | None, pass_name: st
     import numpy as np
     import pyopencl as cl
 
-    from ssr_cl.devices import Device, list_devices, resolve_spec
+    from ssr_cl.devices import Device
     from ssr_cl.passes.base import timed_events
     from ssr_cl.renderer import SingleDeviceRenderer
     from ssr_cl.scene import load_scene
     from ssr_cl.settings import RenderSettings
 
-    infos = list_devices()
-    info = infos[0] if spec is None else resolve_spec(spec, infos, "--device")
+    from bench.common import pick_device
+
+    info = pick_device(spec)
     renderer = SingleDeviceRenderer(Device.open(info), load_scene(scene_path).with_size(width, height),
                                     RenderSettings())
     if pass_name not in renderer.passes or pass_name == "compact":
@@ -82,19 +85,28 @@ def compare(scene_path, width: int, height: int, spec: str | None, pass_name: st
     stage, obj = renderer.stage, renderer.passes[pass_name]
     stem = getattr(obj, "kernel_file", pass_name)
     passes = {"checkout": obj, "variant": obj}
-    if bundles is not None:  # the same source, another count of segments a work-item
+    sides = {"checkout": stage.ctx, "variant": stage.ctx}
+    if variant is not None:
+        sides["variant"] = dataclasses.replace(
+            stage.ctx, programs=VariantPrograms(stage.ctx.programs, stem, Path(variant).read_text(encoding="utf-8")))
+    if bundles is not None:  # another count of segments a work-item: the variant's, or both sides'
         if pass_name != "ssr" or getattr(obj, "method", None) != "hiz":
             raise SystemExit("bench.kernel_ab: --bundles is for --pass ssr of the hiz method")
-        passes["variant"] = variant_obj = copy.copy(obj)
-        variant_obj.__dict__.pop("_defined_kernels", None)  # its own program (other defines)
-        variant_obj.bundles = bundles
-        if hasattr(obj, "chain"):
-            variant_obj.chain = type(obj.chain)()  # its own record of the commands it ran
-        sides = {"checkout": stage.ctx, "variant": stage.ctx}
-        variant = f"--bundles {bundles} (checkout: {obj.segments_for(stage.queue.device)})"
-    else:
-        sides = {"checkout": stage.ctx, "variant": dataclasses.replace(
-            stage.ctx, programs=VariantPrograms(stage.ctx.programs, stem, Path(variant).read_text(encoding="utf-8")))}
+
+        def with_bundles():
+            other = copy.copy(obj)
+            other.__dict__.pop("_defined_kernels", None)  # its own program (other defines)
+            other.bundles = bundles
+            if hasattr(obj, "chain"):
+                other.chain = type(obj.chain)()  # its own record of the commands it ran
+            return other
+
+        passes["variant"] = with_bundles()
+        if variant is None:
+            variant = f"--bundles {bundles} (checkout: {obj.segments_for(stage.queue.device)})"
+        else:  # the variant source against the checkout's, both with that many
+            passes["checkout"] = with_bundles()
+            variant = f"{variant}, both with --bundles {bundles}"
 
     def run(side) -> float:
         pas = passes[side]
@@ -130,10 +142,10 @@ def compare(scene_path, width: int, height: int, spec: str | None, pass_name: st
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m bench.kernel_ab", description=__doc__.splitlines()[0])
     ap.add_argument("--pass", dest="pass_name", default="ssr")
-    what = ap.add_mutually_exclusive_group(required=True)
-    what.add_argument("--variant", type=Path, help="the kernel file to try (for the pass's .cl)")
-    what.add_argument("--bundles", type=int, choices=(1, 2),
-                      help="the checkout's ssr_hiz8 with this many segments a work-item")
+    ap.add_argument("--variant", type=Path, help="the kernel file to try (for the pass's .cl)")
+    ap.add_argument("--bundles", type=int, choices=(1, 2),
+                    help="the checkout's ssr_hiz8 with this many segments a work-item (with --variant: "
+                         "both sides)")
     ap.add_argument("--scene", default=str(DEFAULT_SCENE))
     ap.add_argument("--width", type=int, default=1280)
     ap.add_argument("--height", type=int, default=720)
@@ -144,6 +156,8 @@ def main(argv=None) -> int:
     a = ap.parse_args(argv)
     if a.rounds < 1:
         ap.error("--rounds >= 1")
+    if a.variant is None and a.bundles is None:
+        ap.error("one of --variant and --bundles is required")
     if a.variant is not None and not a.variant.is_file():
         ap.error(f"--variant {a.variant}: no such file")
     r = compare(a.scene, a.width, a.height, a.device, a.pass_name, a.variant, a.rounds, a.allow_different,

@@ -77,9 +77,11 @@ def _say(msg: str) -> None:
 def _devices(spec: str | None):
     from ssr_cl.devices import choose_roles, list_devices, resolve_spec
 
+    from ssr_cl.devices import buildable
+
     found = list_devices()
     if spec == "all":
-        return found
+        return buildable(found)[0]
     if spec:
         return [resolve_spec(spec, found, "--device")]
     return [choose_roles(found).main]

@@ -1339,7 +1339,8 @@ SSR_INLINE void ssr_reshade8(__constant const Camera *cam, int npix, const SsrRe
 /* ssr_hiz over the 8 pixels of a row segment a work-item, for CPU devices (PoCL runs one
  * pixel's march per work-item scalar). Set-up, level-0 tests and finishes are the scalar
  * kernel's functions, a lane at a time; the march's steps are float8 expressions over the 8
- * rays, each lane on its own level and cell, and the pyramid reads are 8 gathers. A step
+ * rays (float16 over two bundles' 16: HIZ_BUNDLES), each lane on its own level and cell, and
+ * the pyramid reads are gathers. A step
  * costs the packet as much as its slowest lane, so the loop runs while any lane marches.
  * The arithmetic is the scalar kernel's, operation for operation, so that both find the same
  * hits; fmin / fmax / division are the same builtins in float8, and it is built with
@@ -1439,99 +1440,113 @@ SSR_INLINE int hiz8_setup(Hiz8Bundle *b, int x0, int y, int valid, __constant co
     return 1;
 }
 
-/* Step s of a bundle's march: every running lane tests its cell, then goes down a level, moves
- * on to the next cell (and up a level at its parent's boundary), or stops. 0 when no lane was
- * running (nothing done). */
-SSR_INLINE int hiz8_step(Hiz8Bundle *b, int s, __constant const Camera *cam, int width, int height,
-                         int nlev, float th0, float thickness_depth, float self_hit,
-                         __global const float *ssr_hiz, __global const float *ssr_depth,
-                         __global const ushort *ssr_normal) {
-    int8 run = b->status == (int8)(HIZ_RUNNING);
-    if (!ssr_any8(run)) return 0;
-    const int npix = width * height;
-    const int8 lane = (int8)(0, 1, 2, 3, 4, 5, 6, 7);
-    const float8 p0x = b->p0x, p0y = b->p0y, dx = b->dx, dy = b->dy, k0 = b->k0, dk = b->dk;
-    const float8 idx = b->idx, idy = b->idy, eps = b->eps;
-    int8 status = b->status, steps = b->steps, level = b->level, base = b->base;
-    float8 u = b->u;
-    /* past the end of the ray */
-    const int8 over = run & (u > 1.0f);
-    status = over ? (b->clip.v ? (int8)(SSR_OFFSCREEN) : (int8)(SSR_MAX_DISTANCE)) : status;
-    steps = over ? (int8)(s - 1) : steps;
-    run &= ~over;
-    const float8 px = p0x + dx * u, py = p0y + dy * u;
-    const int8 on = (px >= 0.0f) & (px < (float)width) & (py >= 0.0f) & (py < (float)height);
-    const int8 left = run & ~on;
-    status = left ? (int8)(SSR_OFFSCREEN) : status;
-    steps = left ? (int8)(s) : steps;
-    run &= on;
-    b->status = status;
-    b->steps = steps;
-    if (!ssr_any8(run)) return 1;
-    const int8 ix = run ? SSR_TO_INT8(px) : (int8)(0), iy = run ? SSR_TO_INT8(py) : (int8)(0);
-    const int8 cx = ix >> level, cy = iy >> level;
-    const int8 isz = (int8)(1) << level;
-    const int8 cw = ((int8)(width) + isz - 1) >> level, ch = ((int8)(height) + isz - 1) >> level;
-    const float8 size = SSR_TO_FLOAT8(isz);
-    const int8 bx = dx > 0.0f ? cx + 1 : cx, by = dy > 0.0f ? cy + 1 : cy; /* exits */
-    float8 ux = (SSR_TO_FLOAT8(bx) * size - p0x) * idx;
-    float8 uy = (SSR_TO_FLOAT8(by) * size - p0y) * idy;
-    ux = dx != 0.0f ? ux : (float8)(INFINITY);
-    uy = dy != 0.0f ? uy : (float8)(INFINITY);
-    const float8 ue = ssr_max(ssr_min(ux, uy), u); /* where the ray leaves the cell */
-    const float8 ub = ssr_min(ue, (float8)(1.0f));
-    const float8 za = 1.0f / (k0 + dk * u), zb = 1.0f / (k0 + dk * ub);
-    const float8 zlo = ssr_min(za, zb), zhi = ssr_max(za, zb);
-    /* the cell's (lowest, highest): two gathers (lanes that do not run read cell 0) through
-     * one address a lane, unsigned: on AVX2, which has no fast gather, LLVM loads each lane on
-     * its own, and the highest is then 4 bytes past the lowest instead of a second index to
-     * sign-extend and move out of the vector (bench.kernel_ab on a Zen 3 EPYC, Debian PoCL:
-     * 0.94x mirror_floor, 0.96x glossy_corridor and heavy; the same outputs bit for bit) */
-    const uint8 j = as_uint8(run ? 2 * (base + cy * cw + cx) : (int8)(0));
-    const __global float *c0 = ssr_hiz + j.s0, *c1 = ssr_hiz + j.s1, *c2 = ssr_hiz + j.s2,
-                         *c3 = ssr_hiz + j.s3, *c4 = ssr_hiz + j.s4, *c5 = ssr_hiz + j.s5,
-                         *c6 = ssr_hiz + j.s6, *c7 = ssr_hiz + j.s7;
-    float8 clo = (float8)(c0[0], c1[0], c2[0], c3[0], c4[0], c5[0], c6[0], c7[0]);
-    float8 chi = (float8)(c0[1], c1[1], c2[1], c3[1], c4[1], c5[1], c6[1], c7[1]);
-    clo = run ? clo : (float8)(INFINITY);
-    chi = run ? chi : (float8)(-INFINITY);
-    const int8 own = (level == 0) & (ix == (int8)(b->x0) + lane) & (iy == (int8)(b->y));
-    const int8 overlap = run & ~own & (zhi >= clo) & (zlo <= chi + (th0 + thickness_depth * chi));
-    const int8 down = overlap & (level > 0);
-    int8 hit = (int8)(0);
-    const int8 test0 = overlap & (level == 0);
-    if (ssr_any8(test0)) {
-        SsrInt8 t0, ixs, iys, h;
-        SsrFloat8 us, ubs, zas, zbs;
-        t0.v = test0; ixs.v = ix; iys.v = iy; us.v = u; ubs.v = ub; zas.v = za; zbs.v = zb;
-        for (int k = 0; k < 8; ++k) {
-            h.a[k] = 0;
-            if (!t0.a[k]) continue;
-            HizRay ray;
-            HIZ_LANE_RAY(ray, b, k);
-            if (hiz_level0(cam, &ray, ixs.a[k], iys.a[k], us.a[k], ubs.a[k], zas.a[k], zbs.a[k],
-                           width, npix, ssr_depth, ssr_normal, self_hit, th0, thickness_depth,
-                           &b->u_hit[k], &b->behind[k], &b->facing[k], &b->hps[k]))
-                h.a[k] = -1;
-        }
-        hit = h.v;
-    }
-    status = hit ? (int8)(SSR_HIT) : status;
-    steps = hit ? (int8)(s) : steps;
-    /* down a level: its cells are half the size; up: past this level's cells */
-    const int8 lm = down ? level - 1 : (int8)(0), hsz = isz >> 1;
-    base = down ? base - (((int8)(width) + hsz - 1) >> lm) * (((int8)(height) + hsz - 1) >> lm) : base;
-    level = down ? level - 1 : level;
-    const int8 on_ = run & ~down & ~hit; /* the lanes that move on to the next cell */
-    u = on_ ? ue + eps : u;
-    const int8 up = on_ & (level + 1 < nlev) & HIZ_PARENT_EDGE(ux <= uy ? bx : by);
-    b->base = up ? base + cw * ch : base;
-    b->level = up ? level + 1 : level;
-    b->u = u;
-    b->status = status;
-    b->steps = steps;
-    return 1;
+/* Step s of a march of W lanes (one bundle, or two bundles' lanes side by side in 16): every
+ * running lane tests its cell, then goes down a level, moves on to the next cell (and up a
+ * level at its parent's boundary), or stops. 0 when no lane was running (nothing done). M: the
+ * march's state (Hiz8Bundle itself, or Hiz16March); F / I: its float and int vectors, UF / UI
+ * their unions with lane arrays; ANY, TO_I, TO_F: a mask's any, the lane-wise casts; CELLS:
+ * the cell's (lowest, highest) gathers; OWN: the lanes whose level-0 cell is their own pixel.
+ * Lane k's ray and level-0 hit are lane k & 7 of bun[k >> 3]. */
+#define HIZ_DEFINE_STEP(W, M, F, I, UF, UI, ANY, TO_I, TO_F, CELLS, OWN)                          \
+SSR_INLINE int hiz_step##W(M *m, Hiz8Bundle *bun, int s, __constant const Camera *cam, int width,  \
+                           int height, int nlev, float th0, float thickness_depth, float self_hit, \
+                           __global const float *ssr_hiz, __global const float *ssr_depth,         \
+                           __global const ushort *ssr_normal) {                                    \
+    I run = m->status == (I)(HIZ_RUNNING);                                                         \
+    if (!ANY(run)) return 0;                                                                       \
+    const int npix = width * height;                                                               \
+    const F p0x = m->p0x, p0y = m->p0y, dx = m->dx, dy = m->dy, k0 = m->k0, dk = m->dk;            \
+    const F idx = m->idx, idy = m->idy, eps = m->eps;                                              \
+    I status = m->status, steps = m->steps, level = m->level, base = m->base;                      \
+    F u = m->u;                                                                                    \
+    /* past the end of the ray */                                                                  \
+    const I over = run & (u > 1.0f);                                                               \
+    status = over ? (m->clip.v ? (I)(SSR_OFFSCREEN) : (I)(SSR_MAX_DISTANCE)) : status;             \
+    steps = over ? (I)(s - 1) : steps;                                                             \
+    run &= ~over;                                                                                  \
+    const F px = p0x + dx * u, py = p0y + dy * u;                                                  \
+    const I on = (px >= 0.0f) & (px < (float)width) & (py >= 0.0f) & (py < (float)height);         \
+    const I left = run & ~on;                                                                      \
+    status = left ? (I)(SSR_OFFSCREEN) : status;                                                   \
+    steps = left ? (I)(s) : steps;                                                                 \
+    run &= on;                                                                                     \
+    m->status = status;                                                                            \
+    m->steps = steps;                                                                              \
+    if (!ANY(run)) return 1;                                                                       \
+    const I ix = run ? TO_I(px) : (I)(0), iy = run ? TO_I(py) : (I)(0);                            \
+    const I cx = ix >> level, cy = iy >> level;                                                    \
+    const I isz = (I)(1) << level;                                                                 \
+    const I cw = ((I)(width) + isz - 1) >> level, ch = ((I)(height) + isz - 1) >> level;           \
+    const F size = TO_F(isz);                                                                      \
+    const I bx = dx > 0.0f ? cx + 1 : cx, by = dy > 0.0f ? cy + 1 : cy; /* exits */                \
+    F ux = (TO_F(bx) * size - p0x) * idx;                                                          \
+    F uy = (TO_F(by) * size - p0y) * idy;                                                          \
+    ux = dx != 0.0f ? ux : (F)(INFINITY);                                                          \
+    uy = dy != 0.0f ? uy : (F)(INFINITY);                                                          \
+    const F ue = ssr_max(ssr_min(ux, uy), u); /* where the ray leaves the cell */                  \
+    const F ub = ssr_min(ue, (F)(1.0f));                                                           \
+    const F za = 1.0f / (k0 + dk * u), zb = 1.0f / (k0 + dk * ub);                                 \
+    const F zlo = ssr_min(za, zb), zhi = ssr_max(za, zb);                                          \
+    CELLS(run, base, cy, cw, cx, clo, chi);                                                        \
+    clo = run ? clo : (F)(INFINITY);                                                               \
+    chi = run ? chi : (F)(-INFINITY);                                                              \
+    const I own = (level == 0) & OWN(m, ix, iy);                                                   \
+    const I overlap = run & ~own & (zhi >= clo) & (zlo <= chi + (th0 + thickness_depth * chi));    \
+    const I down = overlap & (level > 0);                                                          \
+    I hit = (I)(0);                                                                                \
+    const I test0 = overlap & (level == 0);                                                        \
+    if (ANY(test0)) {                                                                              \
+        UI t0, ixs, iys, h;                                                                        \
+        UF us, ubs, zas, zbs;                                                                      \
+        t0.v = test0; ixs.v = ix; iys.v = iy; us.v = u; ubs.v = ub; zas.v = za; zbs.v = zb;        \
+        for (int k = 0; k < W; ++k) {                                                              \
+            h.a[k] = 0;                                                                            \
+            if (!t0.a[k]) continue;                                                                \
+            Hiz8Bundle *b = &bun[k >> 3]; /* lane k & 7 of bundle k >> 3 */                        \
+            const int kb = k & 7;                                                                  \
+            HizRay ray;                                                                            \
+            HIZ_LANE_RAY(ray, b, kb);                                                              \
+            if (hiz_level0(cam, &ray, ixs.a[k], iys.a[k], us.a[k], ubs.a[k], zas.a[k], zbs.a[k],   \
+                           width, npix, ssr_depth, ssr_normal, self_hit, th0, thickness_depth,     \
+                           &b->u_hit[kb], &b->behind[kb], &b->facing[kb], &b->hps[kb]))            \
+                h.a[k] = -1;                                                                       \
+        }                                                                                          \
+        hit = h.v;                                                                                 \
+    }                                                                                              \
+    status = hit ? (I)(SSR_HIT) : status;                                                          \
+    steps = hit ? (I)(s) : steps;                                                                  \
+    /* down a level: its cells are half the size; up: past this level's cells */                   \
+    const I lm = down ? level - 1 : (I)(0), hsz = isz >> 1;                                        \
+    base = down ? base - (((I)(width) + hsz - 1) >> lm) * (((I)(height) + hsz - 1) >> lm) : base;  \
+    level = down ? level - 1 : level;                                                              \
+    const I on_ = run & ~down & ~hit; /* the lanes that move on to the next cell */                \
+    u = on_ ? ue + eps : u;                                                                        \
+    const I up = on_ & (level + 1 < nlev) & HIZ_PARENT_EDGE(ux <= uy ? bx : by);                   \
+    m->base = up ? base + cw * ch : base;                                                          \
+    m->level = up ? level + 1 : level;                                                             \
+    m->u = u;                                                                                      \
+    m->status = status;                                                                            \
+    m->steps = steps;                                                                              \
+    return 1;                                                                                      \
 }
+
+/* The cell's (lowest, highest) of 8 lanes: two gathers (lanes that do not run read cell 0)
+ * through one address a lane, unsigned: on AVX2, which has no fast gather, LLVM loads each lane
+ * on its own, and the highest is then 4 bytes past the lowest instead of a second index to
+ * sign-extend and move out of the vector (bench.kernel_ab on a Zen 3 EPYC, Debian PoCL: 0.94x
+ * mirror_floor, 0.96x glossy_corridor and heavy; the same outputs bit for bit). */
+#define HIZ_CELLS8(run, base, cy, cw, cx, clo, chi)                                           \
+    const uint8 j = as_uint8(run ? 2 * (base + cy * cw + cx) : (int8)(0));                    \
+    const __global float *c0 = ssr_hiz + j.s0, *c1 = ssr_hiz + j.s1, *c2 = ssr_hiz + j.s2,    \
+                         *c3 = ssr_hiz + j.s3, *c4 = ssr_hiz + j.s4, *c5 = ssr_hiz + j.s5,    \
+                         *c6 = ssr_hiz + j.s6, *c7 = ssr_hiz + j.s7;                          \
+    float8 clo = (float8)(c0[0], c1[0], c2[0], c3[0], c4[0], c5[0], c6[0], c7[0]);            \
+    float8 chi = (float8)(c0[1], c1[1], c2[1], c3[1], c4[1], c5[1], c6[1], c7[1])
+#define HIZ_OWN8(m, ix, iy) \
+    ((ix == (int8)((m)->x0) + (int8)(0, 1, 2, 3, 4, 5, 6, 7)) & (iy == (int8)((m)->y)))
+
+HIZ_DEFINE_STEP(8, Hiz8Bundle, float8, int8, SsrFloat8, SsrInt8, ssr_any8, SSR_TO_INT8,
+                SSR_TO_FLOAT8, HIZ_CELLS8, HIZ_OWN8)
 
 /* The end of a bundle: the finish (verdict, confidence) and colour of its hits, lane by lane,
  * and its outputs, 8 pixels at a time. */
@@ -1622,7 +1637,7 @@ SSR_INLINE void hiz8_finish(const Hiz8Bundle *b, __constant const Camera *cam, i
 
 /* The segments of a work-item: HIZ_BUNDLES of them, stepped together so that one bundle's
  * arithmetic runs while the other waits on its gathers (a step is a chain of dependent
- * operations, a gather in its middle). Without compaction the 8 * HIZ_BUNDLES pixels from
+ * operations, a gather in its middle); two as one march of 16 lanes. Without compaction the 8 * HIZ_BUNDLES pixels from
  * x = 8 * HIZ_BUNDLES * id0 of row id1; with it, the listed segments HIZ_BUNDLES * id0 on. */
 #ifndef HIZ_BUNDLES /* SsrPass passes the hiz entry's vector_segments (2) */
 #define HIZ_BUNDLES 1
@@ -1630,6 +1645,118 @@ SSR_INLINE void hiz8_finish(const Hiz8Bundle *b, __constant const Camera *cam, i
 #if HIZ_BUNDLES != 1 && HIZ_BUNDLES != 2
 #error "HIZ_BUNDLES is 1 or 2 (three and four measured no faster than two: docs/architecture.md)"
 #endif
+#if HIZ_BUNDLES == 2
+/* Two bundles marched as one of 16 lanes: float16, one 512-bit register a value on the AVX-512
+ * CPUs that step two bundles, where two float8 steps took two 256-bit operations each; the
+ * cell's gathers through signed indices, which AVX-512 gathers 16 at a time (vgatherdps; the
+ * unsigned form of HIZ_CELLS8 takes two 64-bit-index gathers a vector). The same arithmetic,
+ * lane for lane, as two hiz_step8 (tests/test_ssr.py, bit for bit). On a Zen 5 EPYC, Debian
+ * PoCL (bench.kernel_ab, against two bundles of float8): 0.88x the pass on mirror_floor, 0.92x
+ * glossy_corridor, 0.94x heavy. */
+typedef union {
+    int16 v;
+    int a[16];
+} SsrInt16;
+typedef union {
+    float16 v;
+    float a[16];
+} SsrFloat16;
+/* Its halves by element, not .lo / .hi: Oclgrind's uninitialised-value plugin (21.10) reports
+ * the .hi half of an initialised 16-lane vector as uninitialised (LLVM makes one shuffle of
+ * either form). */
+SSR_INLINE int ssr_any16(int16 m) {
+    const int8 lo = (int8)(m.s0, m.s1, m.s2, m.s3, m.s4, m.s5, m.s6, m.s7);
+    const int8 hi = (int8)(m.s8, m.s9, m.sa, m.sb, m.sc, m.sd, m.se, m.sf);
+    return ssr_any8(lo | hi);
+}
+SSR_GENERIC float16 ssr_min(float16 a, float16 b) { return a < b ? a : b; }
+SSR_GENERIC float16 ssr_max(float16 a, float16 b) { return a > b ? a : b; }
+#define SSR_TO_INT16(v)                                                                       \
+    ((int16)((int)(v).s0, (int)(v).s1, (int)(v).s2, (int)(v).s3, (int)(v).s4, (int)(v).s5,    \
+             (int)(v).s6, (int)(v).s7, (int)(v).s8, (int)(v).s9, (int)(v).sa, (int)(v).sb,    \
+             (int)(v).sc, (int)(v).sd, (int)(v).se, (int)(v).sf))
+#define SSR_TO_FLOAT16(v)                                                                     \
+    ((float16)((float)(v).s0, (float)(v).s1, (float)(v).s2, (float)(v).s3, (float)(v).s4,    \
+               (float)(v).s5, (float)(v).s6, (float)(v).s7, (float)(v).s8, (float)(v).s9,    \
+               (float)(v).sa, (float)(v).sb, (float)(v).sc, (float)(v).sd, (float)(v).se,    \
+               (float)(v).sf))
+
+/* The march of bundles b[0] and b[1], lanes 0-7 and 8-15 (their constants, state and pixel). */
+typedef struct {
+    float16 p0x, p0y, dx, dy, k0, dk, idx, idy, eps, u;
+    int16 status, steps, level, base, ownx, owny;
+    SsrInt16 clip;
+} Hiz16March;
+
+#define HIZ_CELLS16(run, base, cy, cw, cx, clo, chi)                                          \
+    const int16 j = run ? 2 * (base + cy * cw + cx) : (int16)(0);                             \
+    float16 clo = (float16)(ssr_hiz[j.s0], ssr_hiz[j.s1], ssr_hiz[j.s2], ssr_hiz[j.s3],       \
+                            ssr_hiz[j.s4], ssr_hiz[j.s5], ssr_hiz[j.s6], ssr_hiz[j.s7],       \
+                            ssr_hiz[j.s8], ssr_hiz[j.s9], ssr_hiz[j.sa], ssr_hiz[j.sb],       \
+                            ssr_hiz[j.sc], ssr_hiz[j.sd], ssr_hiz[j.se], ssr_hiz[j.sf]);      \
+    const int16 j1 = j + 1;                                                                   \
+    float16 chi = (float16)(ssr_hiz[j1.s0], ssr_hiz[j1.s1], ssr_hiz[j1.s2], ssr_hiz[j1.s3],   \
+                            ssr_hiz[j1.s4], ssr_hiz[j1.s5], ssr_hiz[j1.s6], ssr_hiz[j1.s7],   \
+                            ssr_hiz[j1.s8], ssr_hiz[j1.s9], ssr_hiz[j1.sa], ssr_hiz[j1.sb],   \
+                            ssr_hiz[j1.sc], ssr_hiz[j1.sd], ssr_hiz[j1.se], ssr_hiz[j1.sf])
+#define HIZ_OWN16(m, ix, iy) ((ix == (m)->ownx) & (iy == (m)->owny))
+
+HIZ_DEFINE_STEP(16, Hiz16March, float16, int16, SsrFloat16, SsrInt16, ssr_any16, SSR_TO_INT16,
+                SSR_TO_FLOAT16, HIZ_CELLS16, HIZ_OWN16)
+
+/* b[0] and b[1] as one march; m0 / m1: that bundle's set-up found a marching lane (one that
+ * did not has only its status: its lanes take the constants of a lane that does not march).
+ * Halves go through the lane arrays (vstore8 / vload8), not as (float16)(lo, hi), on which
+ * Oclgrind's uninitialised-value plugin (21.10) crashes. */
+SSR_INLINE void hiz16_join(Hiz16March *m, const Hiz8Bundle *b, int m0, int m1) {
+    const int8 lane = (int8)(0, 1, 2, 3, 4, 5, 6, 7);
+    SsrFloat16 f;
+    SsrInt16 i;
+#define HIZ16_JOIN(f_, u, idle)                                                               \
+    do {                                                                                      \
+        vstore8(m0 ? b[0].f_ : (idle), 0, u.a);                                               \
+        vstore8(m1 ? b[1].f_ : (idle), 1, u.a);                                               \
+        m->f_ = u.v;                                                                          \
+    } while (0)
+    HIZ16_JOIN(p0x, f, (float8)(0.0f));
+    HIZ16_JOIN(p0y, f, (float8)(0.0f));
+    HIZ16_JOIN(dx, f, (float8)(1.0f));
+    HIZ16_JOIN(dy, f, (float8)(1.0f));
+    HIZ16_JOIN(k0, f, (float8)(1.0f));
+    HIZ16_JOIN(dk, f, (float8)(0.0f));
+    HIZ16_JOIN(idx, f, (float8)(1.0f));
+    HIZ16_JOIN(idy, f, (float8)(1.0f));
+    HIZ16_JOIN(eps, f, (float8)(1.0f));
+    HIZ16_JOIN(u, f, (float8)(0.0f));
+    HIZ16_JOIN(steps, i, (int8)(0));
+    HIZ16_JOIN(level, i, (int8)(0));
+    HIZ16_JOIN(base, i, (int8)(0));
+    HIZ16_JOIN(clip.v, i, (int8)(0));
+#undef HIZ16_JOIN
+#define HIZ16_BOTH(f_, v0, v1)                                                                \
+    do {                                                                                      \
+        vstore8(v0, 0, i.a);                                                                  \
+        vstore8(v1, 1, i.a);                                                                  \
+        m->f_ = i.v;                                                                          \
+    } while (0)
+    HIZ16_BOTH(status, b[0].status, b[1].status); /* set by every set-up */
+    HIZ16_BOTH(ownx, (int8)(b[0].x0) + lane, (int8)(b[1].x0) + lane);
+    HIZ16_BOTH(owny, (int8)(b[0].y), (int8)(b[1].y));
+#undef HIZ16_BOTH
+}
+
+/* The march's outcome (status, steps) back into the two bundles. */
+SSR_INLINE void hiz16_split(const Hiz16March *m, Hiz8Bundle *b) {
+    SsrInt16 i;
+    i.v = m->status;
+    b[0].status = vload8(0, i.a);
+    b[1].status = vload8(1, i.a);
+    i.v = m->steps;
+    b[0].steps = vload8(0, i.a);
+    b[1].steps = vload8(1, i.a);
+}
+#endif
+
 #if SSR_COMPACT
 #define HIZ_BUNDLE_ORIGIN(k, x0, y, valid)                                                    \
     const int item_##k = HIZ_BUNDLES * (int)get_global_id(0) + (k);                           \
@@ -1665,8 +1792,8 @@ __kernel void ssr_hiz8(SSR_KERNEL_ARGS, __global const float *ssr_hiz SSR_RESHAD
                                roughness_cutoff, start_offset, ssr_depth, ssr_normal,         \
                                ssr_material);                                                 \
     } while (0)
-#define HIZ_STEP(k)                                                                           \
-    hiz8_step(&bun[k], s, cam, width, height, nlev, thickness, thickness_depth, self_hit,     \
+#define HIZ_STEP(W, m)                                                                        \
+    hiz_step##W(m, bun, s, cam, width, height, nlev, thickness, thickness_depth, self_hit,    \
               ssr_hiz, ssr_depth, ssr_normal)
 #define HIZ_FINISH(k)                                                                         \
     hiz8_finish(&bun[k], cam, width, height, max_distance, edge_fade, distance_fade, ssr_depth, \
@@ -1674,18 +1801,22 @@ __kernel void ssr_hiz8(SSR_KERNEL_ARGS, __global const float *ssr_hiz SSR_RESHAD
                 SSR_RESHADE_NAMES)
     HIZ_SETUP(0);
 #if HIZ_BUNDLES == 2
+    const int marching0 = marching;
+    marching = 0;
     HIZ_SETUP(1);
-#endif
-    if (marching) {
-        for (int s = 1; s <= cap; ++s) {
-#if HIZ_BUNDLES == 2
-            const int m0 = HIZ_STEP(0), m1 = HIZ_STEP(1); /* both bundles' steps, then the test */
-            if (!(m0 | m1)) break;
-#else
-            if (!HIZ_STEP(0)) break;
-#endif
-        }
+    if (marching0 | marching) { /* both bundles' lanes, 16 at a time */
+        Hiz16March m;
+        hiz16_join(&m, bun, marching0, marching);
+        for (int s = 1; s <= cap; ++s)
+            if (!HIZ_STEP(16, &m)) break;
+        hiz16_split(&m, bun);
     }
+#else
+    if (marching) {
+        for (int s = 1; s <= cap; ++s)
+            if (!HIZ_STEP(8, &bun[0])) break;
+    }
+#endif
     HIZ_FINISH(0);
 #if HIZ_BUNDLES == 2
     HIZ_FINISH(1);

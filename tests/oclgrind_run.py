@@ -14,7 +14,8 @@ shadows and a directional light. Kernels run, by variant of the build options:
 - the pack in lighting's tail (LIGHT_PACK, every lighting variant) and as its own pass,
   compact (the reflective segments; SSR then marches only those), hiz (the depth pyramid
   of the default method), merge (SHADE_LANES 8 and 1), reference;
-- ssr: ssr_linear8, ssr_linear, ssr_dda and ssr_hiz (after its pyramid), each with and without
+- ssr: ssr_linear8, ssr_linear, ssr_dda, ssr_hiz and ssr_hiz8 with two bundles a work-item
+  (its 16-lane march; after their pyramid), each with and without
   SSR_WRITE_DEBUG, on the packed G-buffer of the frame and on one with NaN/Inf/garbage planted
   in it;
 - readback's to_half (the --half read-back) over a length that is not a multiple of its
@@ -89,10 +90,11 @@ SSR_PARAMS = (
               edge_fade=0.0, distance_fade=0.0),
     SsrParams(step_length=100.0, max_distance=0.01, stride=1024.0, start_offset=0.0),
 )
-SSR_KERNELS = (("linear", 8), ("linear", 1), ("dda", 1), ("hiz", 1))
+SSR_KERNELS = (("linear", 8, None), ("linear", 1, None), ("dda", 1, None), ("hiz", 1, None),
+               ("hiz", 8, 2))  # (method, lanes, bundles): ssr_hiz8 with two bundles as one 16-lane march
 PASSES = ("gbuffer", "lighting with the pack in its tail", "compact", "hiz", "ssr", "merge", "reference")  # a frame's, for the log
 UNINIT_TARGETS = ("gbuffer", "lighting", "pack", "compact", "hiz", "mips", "merge", "reference", "ssr_linear8",
-                  "ssr_hiz8", "ssr_linear", "ssr_dda", "ssr_hiz")
+                  "ssr_hiz8", "ssr_hiz8x2", "ssr_linear", "ssr_dda", "ssr_hiz")
 # The build of every kernel under the uninitialized-value plugin. -cl-opt-disable: an optimised
 # build folds an uninitialised read into a constant and the plugin reports nothing (the
 # injected kernel, tests/oclgrind_inject.cl, gives 0 reports without it). -DSH_INLINE=inline:
@@ -197,8 +199,8 @@ def planted(packed: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
 
 
 def run_ssr(device, cam: CameraMatrices, packed, method: str, lanes: int, debug: bool,
-            params: SsrParams, programs=None) -> None:
-    p = SsrPass(method, params, debug=debug, lanes=lanes)
+            params: SsrParams, programs=None, bundles=None) -> None:
+    p = SsrPass(method, params, debug=debug, lanes=lanes, bundles=bundles)
     w, h = cam.width, cam.height
     cbuf = cl.Buffer(device.context, cl.mem_flags.READ_ONLY | cl.mem_flags.COPY_HOST_PTR, hostbuf=cam.pack())
     ctx = PassContext(device.queue, programs or ProgramCache(device.context), w, h, cbuf, None, None)
@@ -314,10 +316,10 @@ def run_all(device) -> None:
         for name, data in (("frame", packed), ("planted NaN/Inf", planted(packed))):
             start = time.perf_counter()
             for params in SSR_PARAMS:
-                for method, lanes in SSR_KERNELS:
+                for method, lanes, bundles in SSR_KERNELS:
                     for debug in (False, True):
-                        run_ssr(device, cam, data, method, lanes, debug, params, programs)
-            log(f"{width}x{height} ssr linear8, linear, dda, hiz x {len(SSR_PARAMS)} parameter sets, "
+                        run_ssr(device, cam, data, method, lanes, debug, params, programs, bundles)
+            log(f"{width}x{height} ssr linear8, linear, dda, hiz, hiz8 (two bundles) x {len(SSR_PARAMS)} parameter sets, "
                 f"debug on and off, on the {name} G-buffer ({time.perf_counter() - start:.1f} s)")
 
 
@@ -337,11 +339,12 @@ def run_uninitialized(info, target: str, options: tuple[str, ...] = UNINIT_OPTIO
     programs = ProgramCache(device.context, extra_options=options)
     log(f"{target} with the uninitialized-value plugin on, built with {' '.join(options) or 'no extra options'}")
     if target.startswith("ssr_"):
-        method, lanes = {"ssr_linear8": ("linear", 8), "ssr_linear": ("linear", 1),
-                         "ssr_dda": ("dda", 1), "ssr_hiz": ("hiz", 1), "ssr_hiz8": ("hiz", 8)}[target]
+        method, lanes, bundles = {"ssr_linear8": ("linear", 8, None), "ssr_linear": ("linear", 1, None),
+                                  "ssr_dda": ("dda", 1, None), "ssr_hiz": ("hiz", 1, None),
+                                  "ssr_hiz8": ("hiz", 8, None), "ssr_hiz8x2": ("hiz", 8, 2)}[target]
         for params in SSR_PARAMS:
             for debug in (False, True):
-                run_ssr(device, cam, packed_of(host), method, lanes, debug, params, programs)
+                run_ssr(device, cam, packed_of(host), method, lanes, debug, params, programs, bundles)
         log(f"{target}: {len(SSR_PARAMS)} parameter sets, debug outputs on and off")
     else:
         stage = DeviceStage(device, scene, renderer.bvh, renderer.passes, [target], width, height,

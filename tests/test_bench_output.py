@@ -61,9 +61,9 @@ def test_gaps_busy_and_idle_of_each_device():
 
 def test_gaps_runs(tmp_path):
     from bench import gaps
-    from ssr_cl.devices import list_devices
+    from ssr_cl.devices import build_problem, list_devices
 
-    pocl = [d.index for d in list_devices() if d.is_pocl]
+    pocl = [d.index for d in list_devices() if d.is_pocl and build_problem(d) is None]
     if not pocl:
         pytest.skip("no PoCL device")
     out = tmp_path / "gaps.json"  # both roles on one device, two contexts: works with any one device
@@ -79,9 +79,9 @@ def test_gaps_runs(tmp_path):
 
 def test_kernel_ab_times_a_variant_and_refuses_one_that_changes_the_image(tmp_path):
     from bench.kernel_ab import compare
-    from ssr_cl.devices import list_devices
+    from ssr_cl.devices import build_problem, list_devices
 
-    pocl = [d.index for d in list_devices() if d.is_pocl]
+    pocl = [d.index for d in list_devices() if d.is_pocl and build_problem(d) is None]
     if not pocl:
         pytest.skip("no PoCL device")
     source = (ROOT / "kernels" / "merge.cl").read_text()
@@ -103,9 +103,9 @@ def test_kernel_ab_times_a_variant_and_refuses_one_that_changes_the_image(tmp_pa
 
 def test_kernel_ab_bundles_times_two_segments_a_work_item_against_one():
     from bench.kernel_ab import compare
-    from ssr_cl.devices import list_devices
+    from ssr_cl.devices import build_problem, list_devices
 
-    pocl = [d.index for d in list_devices() if d.is_pocl]
+    pocl = [d.index for d in list_devices() if d.is_pocl and build_problem(d) is None]
     if not pocl:
         pytest.skip("no PoCL device")
     for bundles in (1, 2):  # the same image bit for bit, whichever the device's own choice is
@@ -143,9 +143,9 @@ def test_frames_on_one_device_reports_the_sum_of_its_stages(tmp_path):
     """Both roles on one device: the two stages share its time, so the run also holds the
     period against main + SSR stage; a single run has no second stage to add."""
     from bench import frames
-    from ssr_cl.devices import list_devices
+    from ssr_cl.devices import build_problem, list_devices
 
-    pocl = [d.index for d in list_devices() if d.is_pocl]
+    pocl = [d.index for d in list_devices() if d.is_pocl and build_problem(d) is None]
     if not pocl:
         pytest.skip("no PoCL device")
     out = tmp_path / "frames.json"
@@ -179,9 +179,9 @@ def test_exr_anchor(tmp_path):
 
 def test_host_costs_lists_every_call_with_a_positive_time(tmp_path):
     from bench import host_costs
-    from ssr_cl.devices import list_devices
+    from ssr_cl.devices import build_problem, list_devices
 
-    pocl = [d.index for d in list_devices() if d.is_pocl]
+    pocl = [d.index for d in list_devices() if d.is_pocl and build_problem(d) is None]
     if not pocl:
         pytest.skip("no PoCL device")
     out = tmp_path / "costs.json"

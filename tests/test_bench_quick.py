@@ -133,9 +133,9 @@ def test_pack_compact_bench_runs_and_compares(tmp_path):
     if subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--verify", "-q", "7f1127c^{commit}"],
                       capture_output=True).returncode != 0:
         pytest.skip("not a git checkout with the revision the bench compares against")
-    from ssr_cl.devices import list_devices
+    from ssr_cl.devices import build_problem, list_devices
 
-    pocl = [d for d in list_devices() if d.is_pocl]
+    pocl = [d for d in list_devices() if d.is_pocl and build_problem(d) is None]
     if not pocl:
         pytest.skip("no PoCL device")
     from bench import pack_compact

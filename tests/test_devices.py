@@ -287,9 +287,9 @@ def test_real_two_pthread_devices():
     out = _run(
         """
         import json, os
-        from ssr_cl.devices import Device, list_devices, resolve_spec, choose_roles, configure_cpu_split, describe_devices
+        from ssr_cl.devices import Device, build_problem, list_devices, resolve_spec, choose_roles, configure_cpu_split, describe_devices
         from ssr_cl.errors import DeviceError
-        pocl = [d for d in list_devices() if d.is_pocl]
+        pocl = [d for d in list_devices() if d.is_pocl and build_problem(d) is None]
         devs = [d for d in pocl if d.platform_index == pocl[0].platform_index]
         res = {"names": [d.name for d in devs], "index": [d.index for d in devs]}
         try:
@@ -329,9 +329,9 @@ def test_real_cpu_split():
     out = _run(
         """
         import json, os
-        from ssr_cl.devices import configure_cpu_split, list_devices, choose_roles
+        from ssr_cl.devices import build_problem, configure_cpu_split, list_devices, choose_roles
         configure_cpu_split()
-        pocl = [d for d in list_devices() if d.is_pocl]
+        pocl = [d for d in list_devices() if d.is_pocl and build_problem(d) is None]
         devs = [d for d in pocl if d.platform_index == pocl[0].platform_index]
         r = choose_roles(list_devices())
         print(json.dumps({"drivers": sorted(d.pocl_driver for d in devs), "main": r.main.pocl_driver,

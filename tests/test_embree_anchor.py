@@ -88,9 +88,9 @@ def test_gbuffer_against_embree_rounds_and_section(driver, tmp_path):
     import json
     import statistics
 
-    from ssr_cl.devices import list_devices
+    from ssr_cl.devices import build_problem, list_devices
 
-    pocl = [d for d in list_devices() if d.is_pocl]
+    pocl = [d for d in list_devices() if d.is_pocl and build_problem(d) is None]
     if not pocl:
         pytest.skip("no PoCL device")
     from bench import gbuffer_embree as ge

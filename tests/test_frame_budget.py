@@ -41,9 +41,9 @@ def test_groups_sum_their_passes_and_the_budget_says_which_are_over():
 
 
 def test_quick_run_writes_its_json_and_a_results_section(tmp_path):
-    from ssr_cl.devices import list_devices
+    from ssr_cl.devices import build_problem, list_devices
 
-    pocl = [d.index for d in list_devices() if d.is_pocl]  # not a simulator (Oclgrind) CI may list
+    pocl = [d.index for d in list_devices() if d.is_pocl and build_problem(d) is None]  # not a simulator (Oclgrind) CI may list
     if not pocl:
         pytest.skip("no PoCL device")
     env = dict(os.environ, PYTHONPATH=os.pathsep.join(filter(None, [str(ROOT), os.environ.get("PYTHONPATH")])))
@@ -83,9 +83,9 @@ def test_a_before_run_builds_its_own_revisions_kernels(tmp_path):
     import re
     import shutil
 
-    from ssr_cl.devices import list_devices
+    from ssr_cl.devices import build_problem, list_devices
 
-    pocl = [d.index for d in list_devices() if d.is_pocl]
+    pocl = [d.index for d in list_devices() if d.is_pocl and build_problem(d) is None]
     if not pocl:
         pytest.skip("no PoCL device")
     tree = tmp_path / "rev"

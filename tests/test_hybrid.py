@@ -418,20 +418,34 @@ def test_the_ssr_inputs_cross_as_one_pack_with_the_same_images(device, lag, monk
 
 def test_a_frame_that_carries_part_of_the_rows_copies_each_image(device, monkeypatch):
     """Where the rays reach only some rows, each SSR input carries those rows on its own (a pack
-    goes whole): no frame moves more bytes for the pack, and the images are the same."""
+    goes whole): no frame moves more bytes for the pack, and the images are the same.
+
+    The cut to rows [10, end) is made up (rays of mirror_floor reach rows above 10), so the
+    rows it leaves out hold, on the SSR device, what frame 0 (not cut, its pack whole) put
+    there, in both runs alike: without that first frame they would be whatever the fresh
+    buffers held, which differs between a pack's sub-buffers and images of their own."""
     from ssr_cl import executor, transfer
     from ssr_cl.graph.region import Region
 
     scene = load_scene(SCENES / "mirror_floor.toml").with_size(64, 40)
     real_from = Region.from_array
-    monkeypatch.setattr(executor, "RECORDS", {"ssr_region": lambda a: _cut_reach(real_from(a))})
+    records = []
+
+    def region_of(a):  # frame 0's region as found, the later ones cut
+        records.append(1)
+        return real_from(a) if len(records) == 1 else _cut_reach(real_from(a))
+
+    monkeypatch.setattr(executor, "RECORDS", {"ssr_region": region_of})
     packs = []
     real = transfer.Staging.download_pack
     monkeypatch.setattr(transfer.Staging, "download_pack", lambda self, *a: packs.append(1) or real(self, *a))
-    part = _frames(HybridSchedule(scene, RenderSettings(mode="hybrid"), _roles(device)), 2)
-    assert not packs and part[1].extra["ssr_region"]["reach_rows"] == [10, 40]
+    part = _frames(HybridSchedule(scene, RenderSettings(mode="hybrid"), _roles(device)), 3)
+    assert len(packs) == 1  # frame 0's whole pack; frames 1 and 2 copy each image's rows
+    assert [f.extra["ssr_region"]["reach_rows"][0] for f in part] == [0, 10, 10]
+    records.clear()
     monkeypatch.setattr(executor, "common_groups", lambda plans: {})
-    each = _frames(HybridSchedule(scene, RenderSettings(mode="hybrid"), _roles(device)), 2)
+    each = _frames(HybridSchedule(scene, RenderSettings(mode="hybrid"), _roles(device)), 3)
+    assert len(packs) == 1
     for a, b in zip(part, each):
         assert a.extra["bytes_to_ssr"] == b.extra["bytes_to_ssr"]
         for key in a.images:

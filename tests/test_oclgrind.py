@@ -61,7 +61,7 @@ REPORT = re.compile(
 )
 
 UNINIT_TARGETS = ("gbuffer", "lighting", "pack", "compact", "hiz", "mips", "merge", "reference", "ssr_linear8",
-                  "ssr_linear", "ssr_dda", "ssr_hiz", "ssr_hiz8")
+                  "ssr_linear", "ssr_dda", "ssr_hiz", "ssr_hiz8", "ssr_hiz8x2")
 
 pytestmark = pytest.mark.skipif(
     OCLGRIND is None and os.environ.get("SSR_CL_REQUIRE_OCLGRIND") != "1",

@@ -246,18 +246,29 @@ def test_vector_hiz_matches_scalar(cl_env, params):
 
 def test_hiz8_two_segments_a_work_item_change_nothing(cl_env):
     """ssr_hiz8 steps two 8-pixel segments a work-item together (-DHIZ_BUNDLES=2, the hiz
-    entry's vector_segments); one a work-item gives the same bits. 37x23: 5 segments a row, so
-    the last work-item of each row has one segment in the image and one past it."""
+    entry's vector_segments), as one march of 16 lanes; one a work-item gives the same bits.
+    37x23: 5 segments a row, so the last work-item of each row has one segment in the image and
+    one past it; on the noisy G-buffer (NaN, Inf, garbage) many work-items have one segment that
+    marches and one that does not."""
     cam = make_camera(width=37, height=23)
     packed = pack_reference(**trace_gbuffer(cam, mirror_room()))
     assert SsrPass("hiz").entry.vector_segments == 2
     assert SsrPass("hiz").defines(None)["HIZ_BUNDLES"] == 2  # the kernel's default is 1
     assert "HIZ_BUNDLES" not in SsrPass("hiz", bundles=1).defines(None)
-    two = run_ssr(cl_env, cam, packed, "hiz", PARAM_SETS[0], lanes=8, bundles=2)
-    one = run_ssr(cl_env, cam, packed, "hiz", PARAM_SETS[0], lanes=8, bundles=1)
-    for name in two:
-        assert np.array_equal(two[name].view(np.uint8), one[name].view(np.uint8)), name
-    assert (two["ssr_status"] == STATUS_HIT).sum() > 100
+    rng = np.random.default_rng(11)
+    noisy = {k: v.copy() for k, v in packed.items()}
+    for name in ("ssr_normal", "ssr_material"):
+        mask = rng.random(noisy[name].shape) < 0.3
+        noisy[name][mask] = rng.integers(0, 2**16, noisy[name].shape, dtype=np.uint16).view(np.float16)[mask]
+    bad = rng.random(noisy["ssr_depth"].shape) < 0.1
+    noisy["ssr_depth"][bad] = rng.choice([np.nan, np.inf, -1.0, 0.0, 1e-40], bad.sum())
+    for inputs, hits in ((packed, 100), (noisy, 30)):
+        for params in (PARAM_SETS[0], PARAM_SETS[-1]):
+            two = run_ssr(cl_env, cam, inputs, "hiz", params, lanes=8, bundles=2)
+            one = run_ssr(cl_env, cam, inputs, "hiz", params, lanes=8, bundles=1)
+            for name in two:
+                assert np.array_equal(two[name].view(np.uint8), one[name].view(np.uint8)), name
+        assert (two["ssr_status"] == STATUS_HIT).sum() > (hits if params.max_steps > 3 else 0)
 
 
 def test_hiz8_bundles_follow_the_width_of_the_devices_vectors():

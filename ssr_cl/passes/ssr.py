@@ -29,10 +29,11 @@ with FP_CONTRACT OFF for that: contraction differs between scalar and vector cod
 8 runs ``ssr_hiz8`` (8 rays stepped together, each on its own pyramid level; 1.5-1.7x faster
 than ``ssr_hiz`` at 1280x720), bit for bit the scalar kernel's results too (both with
 contraction on). On a CPU with 512-bit vectors (32 registers) a work-item steps two such 8-pixel
-segments together (``SsrMethod.vector_segments``: 0.8x the time of one on an AVX-512 Xeon); with
-256-bit vectors (16 registers) two bundles' state spills and one is as fast or faster (AVX2
-EPYC: one takes 0.94-0.99x the time of two, ``python -m bench.kernel_ab --pass ssr --bundles 2``),
-so it steps one (``segments_for``).
+segments together (``SsrMethod.vector_segments``: 0.8x the time of one on an AVX-512 Xeon),
+their 16 lanes as one march in float16 (0.88-0.94x the time of two float8 marches on a Zen 5
+EPYC); with 256-bit vectors (16 registers) two bundles' state spills and one is as fast or
+faster (AVX2 EPYC: one takes 0.94-0.99x the time of two, ``python -m bench.kernel_ab --pass ssr
+--bundles 2``), so it steps one (``segments_for``).
 
 Parameters: an :class:`SsrParams`. ``run`` takes ``ctx.settings.ssr`` when the render settings
 carry one (an ``SsrParams``, or a mapping of its fields), else the ``params`` given to the
