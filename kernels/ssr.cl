@@ -1637,22 +1637,27 @@ SSR_INLINE void hiz8_finish(const Hiz8Bundle *b, __constant const Camera *cam, i
 
 /* The segments of a work-item: HIZ_BUNDLES of them, stepped together so that one bundle's
  * arithmetic runs while the other waits on its gathers (a step is a chain of dependent
- * operations, a gather in its middle); two as one march of 16 lanes. Without compaction the 8 * HIZ_BUNDLES pixels from
- * x = 8 * HIZ_BUNDLES * id0 of row id1; with it, the listed segments HIZ_BUNDLES * id0 on. */
+ * operations, a gather in its middle); on AMD CPUs two as one march of 16 lanes. Without
+ * compaction the 8 * HIZ_BUNDLES pixels from x = 8 * HIZ_BUNDLES * id0 of row id1; with it, the
+ * listed segments HIZ_BUNDLES * id0 on. */
 #ifndef HIZ_BUNDLES /* SsrPass passes the hiz entry's vector_segments (2) */
 #define HIZ_BUNDLES 1
 #endif
 #if HIZ_BUNDLES != 1 && HIZ_BUNDLES != 2
 #error "HIZ_BUNDLES is 1 or 2 (three and four measured no faster than two: docs/architecture.md)"
 #endif
-#if HIZ_BUNDLES == 2
-/* Two bundles marched as one of 16 lanes: float16, one 512-bit register a value on the AVX-512
- * CPUs that step two bundles, where two float8 steps took two 256-bit operations each; the
- * cell's gathers through signed indices, which AVX-512 gathers 16 at a time (vgatherdps; the
- * unsigned form of HIZ_CELLS8 takes two 64-bit-index gathers a vector). The same arithmetic,
- * lane for lane, as two hiz_step8 (tests/test_ssr.py, bit for bit). On a Zen 5 EPYC, Debian
- * PoCL (bench.kernel_ab, against two bundles of float8): 0.88x the pass on mirror_floor, 0.92x
- * glossy_corridor, 0.94x heavy. */
+#ifndef HIZ_WIDE_MARCH /* SsrPass.wide_march_for: 1 on AMD CPUs that step two bundles */
+#define HIZ_WIDE_MARCH 0
+#endif
+#if HIZ_BUNDLES == 2 && HIZ_WIDE_MARCH
+/* Two bundles marched as one of 16 lanes (-DHIZ_WIDE_MARCH=1): float16, one 512-bit register a
+ * value where two float8 steps take two 256-bit operations each; the cell's gathers through
+ * signed indices, which AVX-512 gathers 16 at a time (vgatherdps; the unsigned form of
+ * HIZ_CELLS8 takes two 64-bit-index gathers a vector). The same arithmetic, lane for lane, as
+ * two hiz_step8 (tests/test_ssr.py, bit for bit). bench.kernel_ab, against two float8 marches:
+ * 0.88x the pass on mirror_floor, 0.94x glossy_corridor, 0.89x heavy on a 2-core Zen 5 EPYC
+ * (Debian PoCL 3.1); 1.19-1.31x, 1.07x and 1.12x on a 16-core Intel Xeon (PoCL 5.0), so only
+ * AMD CPUs get it (docs/architecture.md). */
 typedef union {
     int16 v;
     int a[16];
@@ -1792,15 +1797,15 @@ __kernel void ssr_hiz8(SSR_KERNEL_ARGS, __global const float *ssr_hiz SSR_RESHAD
                                roughness_cutoff, start_offset, ssr_depth, ssr_normal,         \
                                ssr_material);                                                 \
     } while (0)
-#define HIZ_STEP(W, m)                                                                        \
-    hiz_step##W(m, bun, s, cam, width, height, nlev, thickness, thickness_depth, self_hit,    \
+#define HIZ_STEP(W, m, b)                                                                     \
+    hiz_step##W(m, b, s, cam, width, height, nlev, thickness, thickness_depth, self_hit,      \
               ssr_hiz, ssr_depth, ssr_normal)
 #define HIZ_FINISH(k)                                                                         \
     hiz8_finish(&bun[k], cam, width, height, max_distance, edge_fade, distance_fade, ssr_depth, \
                 ssr_normal, ssr_material, ssr_color, ssr SSR_DEBUG_NAMES SSR_MIPS_ARG         \
                 SSR_RESHADE_NAMES)
     HIZ_SETUP(0);
-#if HIZ_BUNDLES == 2
+#if HIZ_BUNDLES == 2 && HIZ_WIDE_MARCH
     const int marching0 = marching;
     marching = 0;
     HIZ_SETUP(1);
@@ -1808,13 +1813,21 @@ __kernel void ssr_hiz8(SSR_KERNEL_ARGS, __global const float *ssr_hiz SSR_RESHAD
         Hiz16March m;
         hiz16_join(&m, bun, marching0, marching);
         for (int s = 1; s <= cap; ++s)
-            if (!HIZ_STEP(16, &m)) break;
+            if (!HIZ_STEP(16, &m, bun)) break;
         hiz16_split(&m, bun);
+    }
+#elif HIZ_BUNDLES == 2
+    HIZ_SETUP(1);
+    if (marching) {
+        for (int s = 1; s <= cap; ++s) {
+            const int m0 = HIZ_STEP(8, &bun[0], &bun[0]), m1 = HIZ_STEP(8, &bun[1], &bun[1]);
+            if (!(m0 | m1)) break; /* both bundles' steps, then the test */
+        }
     }
 #else
     if (marching) {
         for (int s = 1; s <= cap; ++s)
-            if (!HIZ_STEP(8, &bun[0])) break;
+            if (!HIZ_STEP(8, &bun[0], &bun[0])) break;
     }
 #endif
     HIZ_FINISH(0);

@@ -15,7 +15,7 @@ shadows and a directional light. Kernels run, by variant of the build options:
   compact (the reflective segments; SSR then marches only those), hiz (the depth pyramid
   of the default method), merge (SHADE_LANES 8 and 1), reference;
 - ssr: ssr_linear8, ssr_linear, ssr_dda, ssr_hiz and ssr_hiz8 with two bundles a work-item
-  (its 16-lane march; after their pyramid), each with and without
+  (as two 8-lane marches and as one of 16; after their pyramid), each with and without
   SSR_WRITE_DEBUG, on the packed G-buffer of the frame and on one with NaN/Inf/garbage planted
   in it;
 - readback's to_half (the --half read-back) over a length that is not a multiple of its
@@ -90,8 +90,10 @@ SSR_PARAMS = (
               edge_fade=0.0, distance_fade=0.0),
     SsrParams(step_length=100.0, max_distance=0.01, stride=1024.0, start_offset=0.0),
 )
-SSR_KERNELS = (("linear", 8, None), ("linear", 1, None), ("dda", 1, None), ("hiz", 1, None),
-               ("hiz", 8, 2))  # (method, lanes, bundles): ssr_hiz8 with two bundles as one 16-lane march
+# (method, lanes, bundles, wide_march): ssr_hiz8 with two bundles, as two 8-lane marches and one
+# of 16 lanes
+SSR_KERNELS = (("linear", 8, None, None), ("linear", 1, None, None), ("dda", 1, None, None),
+               ("hiz", 1, None, None), ("hiz", 8, 2, False), ("hiz", 8, 2, True))
 PASSES = ("gbuffer", "lighting with the pack in its tail", "compact", "hiz", "ssr", "merge", "reference")  # a frame's, for the log
 UNINIT_TARGETS = ("gbuffer", "lighting", "pack", "compact", "hiz", "mips", "merge", "reference", "ssr_linear8",
                   "ssr_hiz8", "ssr_hiz8x2", "ssr_linear", "ssr_dda", "ssr_hiz")
@@ -199,8 +201,8 @@ def planted(packed: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
 
 
 def run_ssr(device, cam: CameraMatrices, packed, method: str, lanes: int, debug: bool,
-            params: SsrParams, programs=None, bundles=None) -> None:
-    p = SsrPass(method, params, debug=debug, lanes=lanes, bundles=bundles)
+            params: SsrParams, programs=None, bundles=None, wide_march=None) -> None:
+    p = SsrPass(method, params, debug=debug, lanes=lanes, bundles=bundles, wide_march=wide_march)
     w, h = cam.width, cam.height
     cbuf = cl.Buffer(device.context, cl.mem_flags.READ_ONLY | cl.mem_flags.COPY_HOST_PTR, hostbuf=cam.pack())
     ctx = PassContext(device.queue, programs or ProgramCache(device.context), w, h, cbuf, None, None)
@@ -316,10 +318,10 @@ def run_all(device) -> None:
         for name, data in (("frame", packed), ("planted NaN/Inf", planted(packed))):
             start = time.perf_counter()
             for params in SSR_PARAMS:
-                for method, lanes, bundles in SSR_KERNELS:
+                for method, lanes, bundles, wide in SSR_KERNELS:
                     for debug in (False, True):
-                        run_ssr(device, cam, data, method, lanes, debug, params, programs, bundles)
-            log(f"{width}x{height} ssr linear8, linear, dda, hiz, hiz8 (two bundles) x {len(SSR_PARAMS)} parameter sets, "
+                        run_ssr(device, cam, data, method, lanes, debug, params, programs, bundles, wide)
+            log(f"{width}x{height} ssr linear8, linear, dda, hiz, hiz8 (two bundles, 8 and 16 lanes) x {len(SSR_PARAMS)} parameter sets, "
                 f"debug on and off, on the {name} G-buffer ({time.perf_counter() - start:.1f} s)")
 
 
@@ -339,12 +341,13 @@ def run_uninitialized(info, target: str, options: tuple[str, ...] = UNINIT_OPTIO
     programs = ProgramCache(device.context, extra_options=options)
     log(f"{target} with the uninitialized-value plugin on, built with {' '.join(options) or 'no extra options'}")
     if target.startswith("ssr_"):
-        method, lanes, bundles = {"ssr_linear8": ("linear", 8, None), "ssr_linear": ("linear", 1, None),
-                                  "ssr_dda": ("dda", 1, None), "ssr_hiz": ("hiz", 1, None),
-                                  "ssr_hiz8": ("hiz", 8, None), "ssr_hiz8x2": ("hiz", 8, 2)}[target]
+        method, lanes, bundles, wide = {
+            "ssr_linear8": ("linear", 8, None, None), "ssr_linear": ("linear", 1, None, None),
+            "ssr_dda": ("dda", 1, None, None), "ssr_hiz": ("hiz", 1, None, None),
+            "ssr_hiz8": ("hiz", 8, None, None), "ssr_hiz8x2": ("hiz", 8, 2, True)}[target]
         for params in SSR_PARAMS:
             for debug in (False, True):
-                run_ssr(device, cam, packed_of(host), method, lanes, debug, params, programs, bundles)
+                run_ssr(device, cam, packed_of(host), method, lanes, debug, params, programs, bundles, wide)
         log(f"{target}: {len(SSR_PARAMS)} parameter sets, debug outputs on and off")
     else:
         stage = DeviceStage(device, scene, renderer.bvh, renderer.passes, [target], width, height,

@@ -49,11 +49,12 @@ def make_camera(position=(0.0, 1.0, 3.0), look_at=(0.0, 0.6, 0.0), fov_y=50.0, w
 
 
 def run_ssr(env, cam: CameraMatrices, packed, method="linear", params=None, settings=None, lanes=8,
-            bundles=None):
+            bundles=None, wide_march=None):
     """Run SsrPass(debug=True) on numpy inputs (after the HizPass for a method that marches
     through the depth pyramid); returns its outputs as numpy arrays. ``bundles``: the 8-pixel
-    segments a work-item of the vector kernel, instead of the device's choice."""
-    p = SsrPass(method, params, debug=True, lanes=lanes, bundles=bundles)
+    segments a work-item of the vector kernel, ``wide_march``: two of them as one 16-lane march,
+    instead of the device's choice."""
+    p = SsrPass(method, params, debug=True, lanes=lanes, bundles=bundles, wide_march=wide_march)
     W, H = cam.width, cam.height
     cbuf = cl.Buffer(env.context, MF.READ_ONLY | MF.COPY_HOST_PTR, hostbuf=cam.pack())
     ctx = PassContext(env.queue, env.programs, W, H, cbuf, None, settings)
@@ -246,7 +247,8 @@ def test_vector_hiz_matches_scalar(cl_env, params):
 
 def test_hiz8_two_segments_a_work_item_change_nothing(cl_env):
     """ssr_hiz8 steps two 8-pixel segments a work-item together (-DHIZ_BUNDLES=2, the hiz
-    entry's vector_segments), as one march of 16 lanes; one a work-item gives the same bits.
+    entry's vector_segments), as two marches of 8 lanes or one of 16 (-DHIZ_WIDE_MARCH); one a
+    work-item gives the same bits.
     37x23: 5 segments a row, so the last work-item of each row has one segment in the image and
     one past it; on the noisy G-buffer (NaN, Inf, garbage) many work-items have one segment that
     marches and one that does not."""
@@ -264,10 +266,11 @@ def test_hiz8_two_segments_a_work_item_change_nothing(cl_env):
     noisy["ssr_depth"][bad] = rng.choice([np.nan, np.inf, -1.0, 0.0, 1e-40], bad.sum())
     for inputs, hits in ((packed, 100), (noisy, 30)):
         for params in (PARAM_SETS[0], PARAM_SETS[-1]):
-            two = run_ssr(cl_env, cam, inputs, "hiz", params, lanes=8, bundles=2)
             one = run_ssr(cl_env, cam, inputs, "hiz", params, lanes=8, bundles=1)
-            for name in two:
-                assert np.array_equal(two[name].view(np.uint8), one[name].view(np.uint8)), name
+            for wide in (False, True):  # two marches of 8 lanes, one of 16
+                two = run_ssr(cl_env, cam, inputs, "hiz", params, lanes=8, bundles=2, wide_march=wide)
+                for name in two:
+                    assert np.array_equal(two[name].view(np.uint8), one[name].view(np.uint8)), (name, wide)
         assert (two["ssr_status"] == STATUS_HIT).sum() > (hits if params.max_steps > 3 else 0)
 
 
@@ -288,6 +291,27 @@ def test_hiz8_bundles_follow_the_width_of_the_devices_vectors():
     assert SsrPass("hiz", bundles=2).variant("linear").bundles is None
     with pytest.raises(UsageError):
         SsrPass("linear", bundles=2)
+
+
+def test_two_bundles_march_as_16_lanes_on_amd_cpus_only():
+    """-DHIZ_WIDE_MARCH (two bundles as one float16 march) where the device steps two bundles and
+    is an AMD CPU (measured faster on a Zen 5, slower on an Intel Xeon); never with one bundle;
+    an explicit ``wide_march`` wins, and a variant keeps it."""
+    cpu = cl.device_type.CPU
+
+    def stand_in(vendor, width=16):
+        return SimpleNamespace(type=cpu, native_vector_width_float=width, vendor=vendor)
+
+    amd, intel, amd_narrow = stand_in("AuthenticAMD"), stand_in("GenuineIntel"), stand_in("AuthenticAMD", 8)
+    hiz = SsrPass("hiz", lanes="auto")
+    assert [hiz.wide_march_for(d) for d in (amd, intel, amd_narrow, None)] == [True, False, False, False]
+    assert hiz.defines(None, amd)["HIZ_WIDE_MARCH"] == 1 and "HIZ_WIDE_MARCH" not in hiz.defines(None, intel)
+    assert SsrPass("hiz", lanes="auto", wide_march=True).wide_march_for(intel)
+    assert not SsrPass("hiz", lanes="auto", wide_march=False).wide_march_for(amd)
+    assert not SsrPass("hiz", lanes="auto", bundles=1, wide_march=True).wide_march_for(amd)
+    assert SsrPass("hiz", wide_march=False).variant("hiz").wide_march is False
+    with pytest.raises(UsageError):
+        SsrPass("hiz", wide_march="yes")
 
 
 def test_vector_linear_matches_scalar_on_garbage(cl_env):

@@ -30,8 +30,8 @@ with FP_CONTRACT OFF for that: contraction differs between scalar and vector cod
 than ``ssr_hiz`` at 1280x720), bit for bit the scalar kernel's results too (both with
 contraction on). On a CPU with 512-bit vectors (32 registers) a work-item steps two such 8-pixel
 segments together (``SsrMethod.vector_segments``: 0.8x the time of one on an AVX-512 Xeon),
-their 16 lanes as one march in float16 (0.88-0.94x the time of two float8 marches on a Zen 5
-EPYC); with 256-bit vectors (16 registers) two bundles' state spills and one is as fast or
+on AMD CPUs their 16 lanes as one march in float16 (``wide_march_for``: 0.88-0.94x the time of
+two float8 marches on a Zen 5 EPYC, 1.07-1.31x on an Intel Xeon); with 256-bit vectors (16 registers) two bundles' state spills and one is as fast or
 faster (AVX2 EPYC: one takes 0.94-0.99x the time of two, ``python -m bench.kernel_ab --pass ssr
 --bundles 2``), so it steps one (``segments_for``).
 
@@ -70,11 +70,15 @@ class SsrPass:
 
     def __init__(self, method: str = "linear", params: SsrParams | None = None, debug: bool = False,
                  lanes: int | str = 8, compact: bool = False, cone: bool = False,
-                 reshade_lights=None, light_mask: bool = False, bundles: int | None = None):
+                 reshade_lights=None, light_mask: bool = False, bundles: int | None = None,
+                 wide_march: bool | None = None):
         entry = ssr_method(method)
         if bundles not in (None, 1, 2) or (bundles == 2 and entry.vector_segments < 2):
             raise UsageError(f"SsrPass bundles must be None, 1 or (for hiz) 2, got {bundles!r}")
         self.bundles = bundles  # segments a work-item of the vector kernel; None: by the device
+        if wide_march not in (None, True, False):
+            raise UsageError(f"SsrPass wide_march must be None, True or False, got {wide_march!r}")
+        self.wide_march = wide_march  # two bundles as one 16-lane march; None: by the device
         if lanes not in (1, 8, "auto"):
             raise UsageError(f"SsrPass lanes must be 1, 8 or 'auto', got {lanes!r}")
         self.auto_lanes = lanes == "auto"  # 8 on CPU devices, 1 on GPUs (measured: see lanes_for)
@@ -127,6 +131,20 @@ class SsrPass:
         wide = device is None or getattr(device, "native_vector_width_float", 0) >= 16
         return self.entry.vector_segments if wide else 1
 
+    def wide_march_for(self, device) -> bool:
+        """Whether two bundles march as one of 16 lanes (float16, -DHIZ_WIDE_MARCH) on ``device``
+        rather than as two of 8: ``wide_march`` if given, else on AMD CPUs. Measured
+        (``bench.kernel_ab``, the pass, 16 lanes against 2 x 8): 0.88x mirror_floor, 0.94x
+        glossy_corridor, 0.89x heavy on a 2-core Zen 5 EPYC with PoCL 3.1; 1.19-1.31x
+        mirror_floor, 1.07x glossy_corridor, 1.12x heavy on a 16-core Intel Xeon with PoCL 5.0
+        (docs/architecture.md). The two differ in PoCL's version as well as in the CPU."""
+        if self.segments_for(device) != 2:
+            return False
+        if self.wide_march is not None:
+            return bool(self.wide_march)
+        vendor = str(getattr(device, "vendor", "") or "").lower()
+        return "amd" in vendor or "advanced micro devices" in vendor
+
     def kernel_name_for(self, device) -> str:
         return self.entry.vector_kernel if self.lanes_for(device) == 8 else self.entry.kernel
 
@@ -149,12 +167,14 @@ class SsrPass:
                        reshade_lights=self._lights.table if self.reshade else None,
                        light_mask=self.light_mask,
                        bundles=self.bundles if (self.bundles or 1) <= ssr_method(method).vector_segments
-                       else None)
+                       else None, wide_march=self.wide_march)
 
     def defines(self, features, device=None) -> dict:
         d = {"SSR_WRITE_DEBUG": 1} if self.debug else {}
         if self.segments_for(device) > 1:
             d["HIZ_BUNDLES"] = self.segments_for(device)
+        if self.wide_march_for(device):
+            d["HIZ_WIDE_MARCH"] = 1
         if self.compact:
             d["SSR_COMPACT"] = 1
         if self.cone:
