@@ -292,12 +292,16 @@ def pick_device(spec: str | None, infos=None):
     """The ``DeviceInfo`` of a ``--device`` SPEC (``P:D``, a name substring, ``cpu``...), or the
     first device listed that can build kernels (``ssr_cl.devices.build_problem``) when ``spec``
     is None."""
-    from ssr_cl.devices import buildable, list_devices, resolve_spec
+    from ssr_cl.devices import list_devices, resolve_spec
     from ssr_cl.errors import DeviceError
 
     infos = list_devices() if infos is None else infos
     if spec is not None:
         return resolve_spec(spec, infos, "--device")
+    try:
+        from ssr_cl.devices import buildable
+    except ImportError:  # an older revision's ssr_cl (bench.frame_budget --before): no probe
+        return infos[0]
     usable, problems = buildable(infos)
     if not usable:
         raise DeviceError(f"no OpenCL device here can build kernels: {problems}")
