@@ -283,8 +283,10 @@ def buildable(devices: Sequence[DeviceInfo]) -> tuple[list[DeviceInfo], dict[str
 def _build_hint(problems: Mapping[str, str], devices: Sequence[DeviceInfo]) -> str:
     """``problems`` as one sentence, with the way out for a PoCL too old for this CPU."""
     names = {d.index: d for d in devices}
-    parts = [f"{k} {names[k].name} ({short_platform_version(names[k].platform_version) or names[k].platform_name}): {why}"
-             for k, why in problems.items()]
+    parts = []
+    for k, why in problems.items():
+        d = names[k]
+        parts.append(f"{k} {d.name} ({short_platform_version(d.platform_version) or d.platform_name}): {why}")
     hint = "; ".join(parts)
     if any("unknown target CPU" in why for why in problems.values()):
         hint += (" (this PoCL's LLVM does not know this CPU: install a PoCL built on a newer "
