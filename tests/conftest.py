@@ -25,7 +25,7 @@ def _device_infos():
     if specs:
         return [devmod.resolve_spec(s.strip(), found, "SSR_CL_TEST_DEVICES") for s in specs.split(",")]
     usable, problems = devmod.buildable([d for d in found if d.is_pocl])
-    _UNBUILDABLE.update(problems)  # said in the report's header
+    _UNBUILDABLE.update(problems)  # said in the report's header and summary
     return usable
 
 
@@ -33,10 +33,17 @@ _UNBUILDABLE: dict[str, str] = {}  # PoCL devices left out: their compiler build
 _INFOS = _device_infos() if os.environ.get("SSR_CL_TEST_NO_DEVICES") != "1" else []
 
 
+def _left_out() -> list[str]:
+    return [f"left out (cannot build kernels): {k}: {why}" for k, why in _UNBUILDABLE.items()]
+
+
 def pytest_report_header(config):
-    if _UNBUILDABLE:
-        return [f"left out (cannot build kernels): {k}: {why}" for k, why in _UNBUILDABLE.items()]
-    return None
+    return _left_out() or None
+
+
+def pytest_terminal_summary(terminalreporter):
+    for line in _left_out():  # also under -q, which prints no header
+        terminalreporter.write_line(line)
 
 
 @pytest.fixture(params=_INFOS or [None], ids=[i.label for i in _INFOS] or ["no-device"])
