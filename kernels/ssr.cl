@@ -1717,11 +1717,11 @@ SSR_INLINE void hiz16_join(Hiz16March *m, const Hiz8Bundle *b, int m0, int m1) {
     const int8 lane = (int8)(0, 1, 2, 3, 4, 5, 6, 7);
     SsrFloat16 f;
     SsrInt16 i;
-#define HIZ16_JOIN(f_, u, idle)                                                               \
+#define HIZ16_JOIN(f_, arr, idle) /* field f_ through the union arr (f or i) */              \
     do {                                                                                      \
-        vstore8(m0 ? b[0].f_ : (idle), 0, u.a);                                               \
-        vstore8(m1 ? b[1].f_ : (idle), 1, u.a);                                               \
-        m->f_ = u.v;                                                                          \
+        vstore8(m0 ? b[0].f_ : (idle), 0, arr.a);                                             \
+        vstore8(m1 ? b[1].f_ : (idle), 1, arr.a);                                             \
+        m->f_ = arr.v;                                                                        \
     } while (0)
     HIZ16_JOIN(p0x, f, (float8)(0.0f));
     HIZ16_JOIN(p0y, f, (float8)(0.0f));
