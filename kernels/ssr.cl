@@ -1717,12 +1717,14 @@ SSR_INLINE void hiz16_join(Hiz16March *m, const Hiz8Bundle *b, int m0, int m1) {
     const int8 lane = (int8)(0, 1, 2, 3, 4, 5, 6, 7);
     SsrFloat16 f;
     SsrInt16 i;
-#define HIZ16_JOIN(f_, arr, idle) /* field f_ through the union arr (f or i) */              \
+/* field f_ of the march from two 8-lane values, through the lane array of union arr (f or i) */
+#define HIZ16_PUT(f_, arr, v0, v1)                                                            \
     do {                                                                                      \
-        vstore8(m0 ? b[0].f_ : (idle), 0, arr.a);                                             \
-        vstore8(m1 ? b[1].f_ : (idle), 1, arr.a);                                             \
+        vstore8(v0, 0, arr.a);                                                                \
+        vstore8(v1, 1, arr.a);                                                                \
         m->f_ = arr.v;                                                                        \
     } while (0)
+#define HIZ16_JOIN(f_, arr, idle) HIZ16_PUT(f_, arr, m0 ? b[0].f_ : (idle), m1 ? b[1].f_ : (idle))
     HIZ16_JOIN(p0x, f, (float8)(0.0f));
     HIZ16_JOIN(p0y, f, (float8)(0.0f));
     HIZ16_JOIN(dx, f, (float8)(1.0f));
@@ -1737,17 +1739,11 @@ SSR_INLINE void hiz16_join(Hiz16March *m, const Hiz8Bundle *b, int m0, int m1) {
     HIZ16_JOIN(level, i, (int8)(0));
     HIZ16_JOIN(base, i, (int8)(0));
     HIZ16_JOIN(clip.v, i, (int8)(0));
+    HIZ16_PUT(status, i, b[0].status, b[1].status); /* set by every set-up */
+    HIZ16_PUT(ownx, i, (int8)(b[0].x0) + lane, (int8)(b[1].x0) + lane);
+    HIZ16_PUT(owny, i, (int8)(b[0].y), (int8)(b[1].y));
 #undef HIZ16_JOIN
-#define HIZ16_BOTH(f_, v0, v1)                                                                \
-    do {                                                                                      \
-        vstore8(v0, 0, i.a);                                                                  \
-        vstore8(v1, 1, i.a);                                                                  \
-        m->f_ = i.v;                                                                          \
-    } while (0)
-    HIZ16_BOTH(status, b[0].status, b[1].status); /* set by every set-up */
-    HIZ16_BOTH(ownx, (int8)(b[0].x0) + lane, (int8)(b[1].x0) + lane);
-    HIZ16_BOTH(owny, (int8)(b[0].y), (int8)(b[1].y));
-#undef HIZ16_BOTH
+#undef HIZ16_PUT
 }
 
 /* The march's outcome (status, steps) back into the two bundles. */
