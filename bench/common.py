@@ -126,12 +126,14 @@ def archive_revision(rev: str, into: Path) -> Path:
 
 def run_in_tree(script: Path, tree: Path, args: list[str], timeout: float) -> dict:
     """``script --worker OUT ARGS`` in a subprocess whose ``ssr_cl`` and ``kernels`` are those
-    under ``tree`` (first on ``PYTHONPATH``; the script drops the editable finders); its JSON,
+    under ``tree`` (first on ``PYTHONPATH``, ahead of what the caller's ``PYTHONPATH`` holds,
+    such as a folder of wheels; the script drops the editable finders); its JSON,
     checked to name the tree's ``ssr_cl`` and ``kernels`` (keys of the same names)."""
     import subprocess
 
     env = dict(os.environ)
-    env["PYTHONPATH"] = os.pathsep.join([str(tree), str(ROOT)])
+    kept = [p for p in env.get("PYTHONPATH", "").split(os.pathsep) if p]  # where the deps may live
+    env["PYTHONPATH"] = os.pathsep.join([str(tree), str(ROOT), *kept])
     with tempfile.NamedTemporaryFile(suffix=".json", delete=False) as tmp:
         out = Path(tmp.name)
     try:

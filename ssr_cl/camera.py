@@ -167,10 +167,12 @@ class CameraMatrices:
     def pack(self) -> np.ndarray:
         """The ``struct Camera`` the kernels read, as a one-element CAMERA_DTYPE array."""
         c = np.zeros(1, dtype=CAMERA_DTYPE)
+        # both inverses in one call: numpy's per-call cost is most of a 4 x 4 inverse
+        view_to_world, clip_to_view = np.linalg.inv(np.stack([self.world_to_view, self.view_to_clip]))
         c["world_to_view"] = self.world_to_view.ravel()
-        c["view_to_world"] = np.linalg.inv(self.world_to_view).ravel()
+        c["view_to_world"] = view_to_world.ravel()
         c["view_to_clip"] = self.view_to_clip.ravel()
-        c["clip_to_view"] = np.linalg.inv(self.view_to_clip).ravel()
+        c["clip_to_view"] = clip_to_view.ravel()
         c["position"][0, :3] = self.position
         c["width"], c["height"] = self.width, self.height
         c["near_plane"], c["far_plane"] = self.near, self.far

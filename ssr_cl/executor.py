@@ -149,7 +149,7 @@ class FrameExecutor:
         self.records: dict[str, object] = {}
         self._frames: dict[int, _FrameState] = {}
         self._camera_memo: tuple | None = None  # (scene.Camera, its matrices, packed): see _matrices
-        self._downloads: dict[tuple, dict[int, tuple]] = {}  # (image, src, dst) -> frame -> (events, span, packed)
+        self._downloads: dict[tuple, dict[int, tuple]] = {}  # (image, src, dst) -> frame -> (events, span, packed, bytes)
         self._remote: dict[int, dict[str, dict[str, float]]] = {}  # frame -> device -> times reported
         plans = list(plans)
         keys = list(dict.fromkeys([home, *(k for p in plans for k in p.device_keys)]))
@@ -450,7 +450,7 @@ class FrameExecutor:
                                                                     ready.get((step.image, step.src)), span))
         nbytes = span_bytes(port, self.width, self.height, span)
         self.ledger.count(k, "download", step.src, nbytes)
-        self._downloads.setdefault((step.image, step.src, step.dst), {})[k] = (downloads, span, packed)
+        self._downloads.setdefault((step.image, step.src, step.dst), {})[k] = (downloads, span, packed, nbytes)
         for old in [f for f in self._downloads[(step.image, step.src, step.dst)] if f < k - 1]:
             del self._downloads[(step.image, step.src, step.dst)][old]
         if packed and not fresh:
@@ -482,7 +482,7 @@ class FrameExecutor:
         if got is None:  # nothing of that frame (the first frame of a pipelined run): the fill only
             ready[(step.image, step.dst)] = fills
             return -1
-        events, got_span, packed = got
+        events, got_span, packed, nbytes = got
         uploaded = batch.pack_uploads.get((step.src, step.dst)) if packed else None
         if uploaded is None:
             gate = batch.gate(step, lambda downloads: self._gate(step, plan, downloads)) if batch.has(step) \
@@ -501,10 +501,10 @@ class FrameExecutor:
             (state.late if step.dst in lagged_devices and step.dst != plan.home else timed).append(up)
         else:
             uploads = uploaded  # its pack came with an earlier image of the frame
-        self.ledger.count(source, "upload", step.dst, span_bytes(port, self.width, self.height, got_span))
+        self.ledger.count(source, "upload", step.dst, nbytes)
         ready[(step.image, step.dst)] = [*fills, *uploads] if uploads else fills
         extra["copies"].append({"image": step.image, "src": step.src, "dst": step.dst, "frame": source,
-                                "lag": step.lag, "bytes": span_bytes(port, self.width, self.height, got_span)})
+                                "lag": step.lag, "bytes": nbytes})
         return source
 
     def _gate(self, step: Copy, plan: Plan, downloads) -> list:
@@ -531,14 +531,21 @@ class FrameExecutor:
 
     def _report(self, items: Sequence[_Timed], frame: int, timings: dict) -> None:
         """Add finished commands to ``timings`` and the trace; a failed one is its device's.
-        Each event's profiling counters are read once, for both (a frame has tens of events)."""
+        Each event's profiling counters are read once, for both (a frame has tens of events);
+        the host waits once a device (one context), not once an item."""
+        by_device: dict[str, list] = {}
+        for item in items:
+            by_device.setdefault(item.device, []).extend(item.events)
+        for device, events in by_device.items():
+            if not events:
+                continue
+            try:
+                cl.wait_for_events(events)
+            except cl.Error as error:
+                raise DeviceFailure(device, f"a command of device {device} failed ({error})") from None
         for item in items:
             if not item.events:
                 continue
-            try:
-                cl.wait_for_events(item.events)  # one device's commands: one context
-            except cl.Error as error:
-                raise DeviceFailure(item.device, f"a command of device {item.device} failed ({error})") from None
             for ev in item.events:
                 status = ev.get_info(_STATUS)
                 if status < 0:
@@ -550,9 +557,10 @@ class FrameExecutor:
             if item.device != self.home:
                 remote = self._remote.setdefault(frame, {}).setdefault(item.device, {})
                 remote[item.key] = remote.get(item.key, 0.0) + ms
-            clock = f"{item.device} device"
-            for start, end in spans:
-                self.trace.add_command(item.track, item.name, start, end, clock=clock, frame=frame)
+            if self.trace.record:
+                clock = f"{item.device} device"
+                for start, end in spans:
+                    self.trace.add_command(item.track, item.name, start, end, clock=clock, frame=frame)
 
     def _retire(self, k: int) -> None:
         """Forget the frames whose events are all reported: those before k, and k itself when

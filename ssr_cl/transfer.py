@@ -167,12 +167,18 @@ class CopyLedger:
 
     def __init__(self):
         self.moved: dict[tuple[int, str, str], int] = {}
+        self._newest: int | None = None  # the newest frame counted
 
     def count(self, frame: int, direction: str, device: str, nbytes: int) -> None:
-        key = (frame, direction, device)
-        if key not in self.moved:  # a new key: the time to forget old frames (not every copy)
-            for old in [k for k in self.moved if k[0] < frame - self.KEEP_FRAMES]:
+        newest = self._newest
+        # once a frame, not a copy: forget the frames more than KEEP_FRAMES old, and, where the
+        # count goes back (a new sequence from frame 0), those after this one too. A lag-1
+        # frame counts its own downloads and the previous frame's uploads: no step back.
+        if newest is None or frame > newest or frame < newest - 1:
+            self._newest = frame
+            for old in [k for k in self.moved if not frame - self.KEEP_FRAMES <= k[0] <= frame]:
                 del self.moved[old]
+        key = (frame, direction, device)
         self.moved[key] = self.moved.get(key, 0) + nbytes
 
     def bytes_moved(self, frame: int, direction: str, device: str) -> int:

@@ -190,3 +190,36 @@ def test_the_pyramid_is_built_on_the_ssr_device():
         [(c.image, c.src, c.dst, c.lag) for c in dda.copies]
     order = hiz.passes
     assert order.index("hiz") < order.index("ssr")
+
+
+def test_bound_reductions_follow_the_buffer_and_the_size(cl_env):
+    """``reduce_levels`` sets each launch's arguments once, in a kernel object of its own kept by
+    pyramid buffer and size: one context building two pyramids in turn (two buffers, two sizes,
+    each twice) gets each one right every time."""
+    from test_ssr import mirror_room
+
+    p = HizPass(None, TOP_CELLS)
+    cases = []
+    for W, H in ((300, 130), (37, 21)):
+        cam = make_camera(width=W, height=H)
+        packed = pack_reference(**trace_gbuffer(cam, mirror_room()))
+        cbuf = cl.Buffer(cl_env.context, MF.READ_ONLY | MF.COPY_HOST_PTR, hostbuf=cam.pack())
+        ctx = PassContext(cl_env.queue, cl_env.programs, W, H, cbuf)
+        images = allocate(cl_env.context, p.inputs + p.outputs, W, H)
+        for port in p.inputs:
+            cl.enqueue_copy(cl_env.queue, images[port.name], np.ascontiguousarray(packed[port.name], port.dtype))
+        cases.append((ctx, images, build_pyramid(cl_env, cam, packed), W, H))  # a fresh context's
+    shared = {}  # one stage's memo for both
+    for _ in range(2):
+        for ctx, images, want, W, H in cases:
+            ctx.memo = shared
+            cl.enqueue_fill_buffer(cl_env.queue, images["ssr_hiz"], np.float32(np.nan), 0, images["ssr_hiz"].size)
+            p.run(ctx, images).wait()
+            flat = IMAGES["ssr_hiz"].empty(W, H)
+            cl.enqueue_copy(cl_env.queue, flat, images["ssr_hiz"])
+            got = unpack_pyramid(flat, W, H)
+            assert len(got) == len(want) == len(hiz_levels(W, H))
+            for level, (g, w) in enumerate(zip(got, want)):
+                np.testing.assert_array_equal(g[0], w[0], err_msg=f"{W}x{H} level {level}")
+                np.testing.assert_array_equal(g[1], w[1], err_msg=f"{W}x{H} level {level}")
+    assert len([k for k in shared if k[0] == "reduce_levels"]) == 2

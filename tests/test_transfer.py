@@ -11,7 +11,7 @@ import pytest
 
 from ssr_cl.graph.images import Port
 from ssr_cl.trace import Trace
-from ssr_cl.transfer import Staging, span_bytes
+from ssr_cl.transfer import CopyLedger, Staging, span_bytes
 
 W, H = 13, 11
 PORTS = [Port("planes", 3, np.float16), Port("plane", 1, np.float32), Port("pair", 2, np.uint32),
@@ -95,3 +95,25 @@ def test_copies_out_of_a_gpu_or_into_home_or_basic_are_ordered_on_the_host():
     assert not orders_on_host(pthread, pthread, into_home=False)
     assert orders_on_host(pthread, basic, into_home=False)  # PoCL issue 1177
     assert orders_on_host(pthread, gpu, into_home=True)
+
+
+def test_the_ledger_keeps_recent_frames_and_forgets_a_sequence_that_started_again():
+    """It forgets old frames once a frame, not once a copy; a lag-1 frame's count of the
+    previous frame's upload is kept; a second sequence from frame 0 starts from nothing
+    (before, a frame number seen in the first sequence added to that sequence's bytes)."""
+    ledger = CopyLedger()
+    for k in range(20):
+        ledger.count(k, "download", "main", 100)
+        if k:
+            ledger.count(k - 1, "upload", "ssr", 10)  # lag 1: the previous frame's upload
+    assert ledger.bytes_moved(19, "download", "main") == 100
+    assert ledger.bytes_moved(18, "upload", "ssr") == 10
+    assert ledger.bytes_moved(18, "download", "main") == 100  # counted before 19's: kept
+    assert ledger.bytes_moved(19 - CopyLedger.KEEP_FRAMES - 1, "download", "main") == 0  # forgotten
+    assert len(ledger.moved) <= 2 * (CopyLedger.KEEP_FRAMES + 1)
+    ledger.count(0, "download", "main", 7)  # a new sequence
+    ledger.count(1, "download", "main", 7)
+    ledger.count(0, "upload", "ssr", 3)
+    assert ledger.bytes_moved(1, "download", "main") == 7
+    assert ledger.bytes_moved(0, "upload", "ssr") == 3
+    assert ledger.bytes_moved(15, "download", "main") == 0

@@ -134,13 +134,13 @@ class Plan:
     def copies(self) -> tuple[Copy, ...]:
         return self.transfers
 
-    @property
+    @cached_property
     def device_keys(self) -> tuple[str, ...]:
         """The devices the plan runs on, home first."""
         keys = dict.fromkeys([self.home, *self.devices.values()])
         return tuple(keys)
 
-    @property
+    @cached_property
     def lagged_passes(self) -> frozenset[str]:
         """Passes whose results the home device takes from the previous frame."""
         return frozenset(self.producers[c.image] for c in self.transfers if c.lag)

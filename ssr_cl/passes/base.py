@@ -102,6 +102,7 @@ class PassContext:
     settings: Any = None  # RenderSettings
     features: Mapping[str, object] = field(default_factory=dict)
     records: dict = field(default_factory=dict)
+    memo: dict = field(default_factory=dict)  # what a pass makes once for this stage (bound kernels)
     local: tuple[int, int] | None = None  # the work-group shape; None: local_size(the queue's device)
 
     def __post_init__(self):

@@ -71,19 +71,39 @@ def reduce_levels(ctx: PassContext, kernels: tuple[cl.Kernel, cl.Kernel], pyrami
     (default ``first``). ``kernels``: (``hiz_reduce`` or ``mips_reduce``, a level a launch:
     source and destination sizes and offsets, the buffer; its ``*_reduce_top``, the levels of at
     most ``top_cells`` cells in one launch). Returns ``event`` and every launch's event, in order."""
-    each_kernel, top_kernel = kernels
     events = [event]
     local = tuple(ctx.local)
-    each, top = _reduce_launches(ctx.width, ctx.height, first, first if built is None else built, local,
-                                 top_cells)
-    for scalars, gsize in each:
-        each_kernel.set_args(*scalars, pyramid)
-        events.append(cl.enqueue_nd_range_kernel(ctx.queue, each_kernel, gsize, local, wait_for=[events[-1]]))
-    if top is not None:
-        top_kernel.set_args(*top, pyramid)
-        events.append(cl.enqueue_nd_range_kernel(ctx.queue, top_kernel, (TOP_GROUP,), (TOP_GROUP,),
-                                                 wait_for=[events[-1]]))
+    for kernel, gsize, lsize in _bound_levels(ctx, kernels, pyramid, first, built, top_cells, local):
+        events.append(cl.enqueue_nd_range_kernel(ctx.queue, kernel, gsize, lsize, wait_for=[events[-1]]))
     return events
+
+
+def _bound_levels(ctx: PassContext, kernels, pyramid: cl.Buffer, first: int, built: int | None, top_cells: int,
+                  local: tuple) -> list:
+    """(kernel, global size, local size) of each launch of ``reduce_levels``, every launch
+    with a kernel object of its own whose arguments were set once (kept in ``ctx.memo`` by
+    the pyramid buffer and the sizes): a frame then only enqueues them. Setting a level's
+    seven arguments every frame was ~0.1 ms of a GPU frame's host time (cProfile, H200 host)."""
+    each_kernel, top_kernel = kernels
+    key = ("reduce_levels", each_kernel.int_ptr, top_kernel.int_ptr, pyramid.int_ptr, ctx.width, ctx.height,
+           first, built, top_cells, local)
+    memo = ctx.memo.get(key)
+    if memo is None:
+        each, top = _reduce_launches(ctx.width, ctx.height, first, first if built is None else built, local,
+                                     top_cells)
+        bound = []
+        for scalars, gsize in each:
+            kernel = cl.Kernel(each_kernel.program, each_kernel.function_name)
+            kernel.set_args(*scalars, pyramid)
+            bound.append((kernel, gsize, local))
+        if top is not None:
+            kernel = cl.Kernel(top_kernel.program, top_kernel.function_name)
+            kernel.set_args(*top, pyramid)
+            bound.append((kernel, (TOP_GROUP,), (TOP_GROUP,)))
+        # the buffer and the source kernels are held with the launches, so that the addresses
+        # in the key name no other object while it is kept
+        memo = ctx.memo[key] = (bound, pyramid, kernels)
+    return memo[0]
 
 
 class HizPass:
