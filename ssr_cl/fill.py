@@ -5,6 +5,7 @@ every frame, and on a CPU device that fill cost more than some passes."""
 
 from __future__ import annotations
 
+import functools
 from typing import Sequence
 
 import numpy as np
@@ -15,7 +16,11 @@ GROUP = 64  # work-items a group; a work-item writes 4 words
 
 def fill_word(pattern) -> int:
     """The 32-bit word that ``pattern`` (a numpy scalar of 1, 2 or 4 bytes) repeats to."""
-    raw = np.asarray(pattern).tobytes()
+    return _word(np.asarray(pattern).tobytes())
+
+
+@functools.lru_cache(maxsize=64)
+def _word(raw: bytes) -> int:
     if len(raw) not in (1, 2, 4):
         raise ValueError(f"a fill pattern is 1, 2 or 4 bytes, not {len(raw)}")
     return int(np.frombuffer(raw * (4 // len(raw)), np.uint32)[0])
@@ -25,7 +30,7 @@ def fill(queue: cl.CommandQueue, programs, buffer: cl.Buffer, pattern, nbytes: i
          wait_for: Sequence[cl.Event] | None = None) -> list[cl.Event]:
     """Set the first ``nbytes`` of ``buffer`` to ``pattern`` repeated; returns the commands'
     events (one kernel, and a fill command for a tail of fewer than 4 bytes)."""
-    size = np.asarray(pattern).itemsize
+    size = pattern.itemsize if isinstance(pattern, np.generic) else np.asarray(pattern).itemsize
     if nbytes % size:
         raise ValueError(f"{nbytes} bytes are not a whole number of {size}-byte fill values")
     waits = list(wait_for) if wait_for else None
