@@ -344,7 +344,7 @@ def cmd_plan(args) -> int:
     settings = RenderSettings(mode=args.mode, ssr_method=args.ssr_method, reference=args.reference,
                               lag=args.lag, place=place, aov=args.aov)
     passes = build_passes(scene, settings)
-    plan = compile_for(passes, settings, policy_placement(hybrid, settings.placement), args.lag)
+    plan = compile_for(passes, settings, policy_placement(hybrid, settings.placement), args.lag, roles)
     labels = {key: roles.device_of(key).label for key in plan.device_keys}
     w, h = scene.camera.width, scene.camera.height
     title = f"plan of {Path(args.scene).name} at {w}x{h}, mode {args.mode}, lag {args.lag}"

@@ -11,7 +11,8 @@ one ``transfer.Staging`` a crossing edge, and runs any ``Plan`` whose devices it
   waits on the source's copy through a ``bridge`` user event, or, where it is the home device
   or a PoCL ``basic`` device (which must never wait on a user event, PoCL issue 1177), on the
   host. ``lag`` 1 (a history edge) uploads the previous frame's slot instead, so that the
-  source device works on frame N while the home device merges frame N-1's result;
+  source device works on frame N while the home device merges frame N-1's result; its
+  download, of this frame's image for the next frame, is the ``Stash`` after its producer;
 - ``ReadBack``: the images read back (the ``--aov`` groups) into the home stage's reused host
   arrays, then copied into the frame; or, after ``read_into_ring`` (sequences), non-blocking
   into a slot of pinned host images on a queue of their own, handed over without a copy. The
@@ -47,7 +48,7 @@ from ssr_cl.features import build_options
 from ssr_cl.fill import fill
 from ssr_cl.graph.packing import Pack, common_groups, layout
 from ssr_cl.graph.packing import same_edge_copies as _same_edge_copies
-from ssr_cl.graph.plan import Copy, Plan, ReadBack, ReadRecord, RunPass
+from ssr_cl.graph.plan import Copy, Plan, ReadBack, ReadRecord, RunPass, Stash
 from ssr_cl.graph.region import Region
 from ssr_cl.programs import ProgramCache
 from ssr_cl.scene import Camera as SceneCamera
@@ -358,6 +359,8 @@ class FrameExecutor:
                 came = self._copy(step, k, plan, ready, state, timed, lagged_devices, waited_slots, extra, batch)
                 if step.lag:
                     source = came
+            elif isinstance(step, Stash):  # this frame's image of a history edge, for the next frame
+                self._download(step.copy, k, plan, ready, state, timed, lagged_devices, waited_slots, batch)
             elif isinstance(step, ReadBack):
                 waits = ready.get((step.image, step.device))
                 if self.ring is None:
@@ -469,11 +472,11 @@ class FrameExecutor:
         already); returns the frame whose image the destination got."""
         edge = self.staging[(step.src, step.dst)]
         port = plan.ports[step.image]
-        if not batch.has(step):
+        if not step.lag and not batch.has(step):  # a lag-1 copy's download is its Stash
             self._download(step, k, plan, ready, state, timed, lagged_devices, waited_slots, batch)
         # upload the image of frame k (lag 0) or k - 1 (lag 1) to the destination
         source = k - step.lag
-        got = self._downloads[(step.image, step.src, step.dst)].get(source) if source >= 0 else None
+        got = self._downloads.get((step.image, step.src, step.dst), {}).get(source) if source >= 0 else None
         dst = self.stages[step.dst]
         fills = []
         if step.fill is not None:  # the rows the copy does not carry (kernels/fill.cl)

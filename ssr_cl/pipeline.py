@@ -67,7 +67,7 @@ class Schedule:
         self.placements = {"single": policy_placement(False, settings.placement)}
         if hybrid:
             self.placements["hybrid"] = policy_placement(True, settings.placement)
-        self._plans = {(name, lag): compile_for(self.passes, settings, placement, lag)
+        self._plans = {(name, lag): compile_for(self.passes, settings, placement, lag, roles)
                        for name, placement in self.placements.items() for lag in (0, 1)}
         keys = dict.fromkeys(k for plan in self._plans.values() for k in plan.device_keys)
         devices = {"main": Device.open(roles.main)}

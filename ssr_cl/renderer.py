@@ -102,10 +102,22 @@ def wanted_images(passes: Mapping[str, object], settings: RenderSettings) -> tup
 
 
 def compile_for(passes: Mapping[str, object], settings: RenderSettings,
-                placement: Mapping[str, str] | None = None, lag: int = 0) -> Plan:
-    """The plan of ``passes`` for the images ``settings`` reads back, placed and lagged."""
-    return compile_graph(port_table(passes), wanted_images(passes, settings), placement, lag=lag,
-                         read_back=read_back_images(passes, settings))
+                placement: Mapping[str, str] | None = None, lag: int = 0, roles=None) -> Plan:
+    """The plan of ``passes`` for the images ``settings`` reads back, placed and lagged.
+    ``roles`` (``devices.Roles``): where the plan's device keys are contexts of one physical
+    device (both roles on one GPU), each context's work of a frame is ordered together
+    (``compile_graph``'s ``group_by_device``)."""
+    args = (port_table(passes), wanted_images(passes, settings), placement)
+    kw = dict(lag=lag, read_back=read_back_images(passes, settings))
+    plan = compile_graph(*args, **kw)
+    if roles is not None and len(plan.device_keys) > 1 and one_physical_device(plan.device_keys, roles):
+        plan = compile_graph(*args, **kw, group_by_device=True)
+    return plan
+
+
+def one_physical_device(keys, roles) -> bool:
+    """Whether every device key of ``keys`` is the same OpenCL device (``P:D``) in ``roles``."""
+    return len({roles.device_of(key).index for key in keys}) == 1
 
 
 class SingleDeviceRenderer:

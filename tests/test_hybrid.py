@@ -457,3 +457,36 @@ def _cut_reach(region):
     import dataclasses
 
     return dataclasses.replace(region, reach_rows=(10, region.reach_rows[1]))
+
+
+def test_two_contexts_of_one_device_run_each_contexts_work_together(device, monkeypatch):
+    """Both roles on one device: its two contexts take turns, so the lag-1 plan orders the home
+    context's work of a frame together (the previous frame's reflection and the merge right
+    after the main passes, before the SSR device's), and each frame is bit for bit what the
+    plan in graph order makes; the SSR device's image of frame k is stashed right after its
+    pass and merged in frame k + 1 as before."""
+    import ssr_cl.renderer
+    from ssr_cl.graph.plan import Copy, RunPass, Stash
+
+    scene = load_scene(SCENES / "mirror_floor.toml").with_size(64, 40)
+    settings = RenderSettings(mode="hybrid", lag=1, aov=("beauty", "ssr", "direct"))
+    grouped = HybridSchedule(scene, settings, _roles(device))
+    plan = grouped.plan("hybrid", 1)
+    runs = [s.pass_name for s in plan.steps if isinstance(s, RunPass)]
+    assert runs.index("merge") < runs.index("hiz") < runs.index("ssr")
+    steps = list(plan.steps)
+    stash = next(i for i, s in enumerate(steps) if isinstance(s, Stash))
+    assert steps[stash - 1] == RunPass("ssr", "ssr") and steps[stash].copy.lag == 1
+    upload = next(i for i, s in enumerate(steps) if isinstance(s, Copy) and s.lag)
+    assert upload < steps.index(RunPass("merge", "main")) < stash
+    a = _frames(grouped, 5)
+    monkeypatch.setattr(ssr_cl.renderer, "one_physical_device", lambda keys, roles: False)
+    graph_order = HybridSchedule(scene, settings, _roles(device))
+    runs = [s.pass_name for s in graph_order.plan("hybrid", 1).steps if isinstance(s, RunPass)]
+    assert runs.index("ssr") < runs.index("merge")
+    b = _frames(graph_order, 5)
+    assert not a[0].images["ssr"].any() and a[3].images["ssr"].any()
+    for k, (fa, fb) in enumerate(zip(a, b)):
+        assert fa.extra["ssr_source_frame"] == fb.extra["ssr_source_frame"] == k - 1
+        for name in fb.images:
+            np.testing.assert_array_equal(fa.images[name], fb.images[name], err_msg=f"frame {k} {name}")

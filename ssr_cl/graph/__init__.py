@@ -12,12 +12,12 @@ None of these import pyopencl.
 
 from ssr_cl.graph.images import IMAGES, Port, ports
 from ssr_cl.graph.plan import (
-    DEFAULT_GRAPH, HOME, Copy, GraphError, Node, Plan, ReadBack, ReadRecord, RunPass, Transfer,
+    DEFAULT_GRAPH, HOME, Copy, GraphError, Node, Plan, ReadBack, ReadRecord, RunPass, Stash, Transfer,
     compile_graph,
 )
 from ssr_cl.graph.region import Region
 
 __all__ = [
     "IMAGES", "Port", "ports", "DEFAULT_GRAPH", "HOME", "Copy", "GraphError", "Node", "Plan",
-    "ReadBack", "ReadRecord", "RunPass", "Transfer", "compile_graph", "Region",
+    "ReadBack", "ReadRecord", "RunPass", "Stash", "Transfer", "compile_graph", "Region",
 ]

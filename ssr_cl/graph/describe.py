@@ -9,7 +9,7 @@ from __future__ import annotations
 from typing import Mapping
 
 from ssr_cl.graph.packing import edge_groups
-from ssr_cl.graph.plan import Copy, Plan, ReadBack, ReadRecord, RunPass
+from ssr_cl.graph.plan import Copy, Plan, ReadBack, ReadRecord, RunPass, Stash
 
 _REGION_WORDS = {
     "reach_rows": "the rows the reflected rays can reach",
@@ -51,6 +51,10 @@ def format_plan(plan: Plan, width: int, height: int, devices: Mapping[str, str] 
         n += 1
         if isinstance(step, RunPass):
             text = f"run  {step.pass_name:<{col}} on {step.device}"
+        elif isinstance(step, Stash):
+            c = step.copy
+            text = (f"keep {c.image:<{col}} on {c.src}: this frame's, to the host for the next frame's copy to "
+                    f"{c.dst} (lag 1)")
         elif isinstance(step, ReadRecord):
             text = f"read {step.image:<{col}} on {step.device}: a record to the host (sizes the launches, bounds the copies)"
         else:

@@ -12,13 +12,14 @@ reads back, a placement (pass or role -> device key) and the lag, it
 2. culls the passes whose outputs nobody needs (Filament's FrameGraph does the same) and says
    why;
 3. orders the rest topologically, keeping the order of ``DEFAULT_GRAPH`` among equals (a
-   history edge orders too: its copy takes this frame's image for the next frame, so it
-   follows the producer, which the consumer does not wait for);
+   history edge orders too, unless the devices are contexts of one device, whose work is
+   then grouped: ``group_by_device``);
 4. inserts the steps that move data: ``ReadRecord`` after the producer of a record (the
    compaction's region, read on the host), a ``Copy`` on every edge whose producer and
    consumer sit on different devices (the Shared Data crossing of the paper), with the part
-   of the image it carries, the destination's fill and its lag, and a ``ReadBack`` of every
-   wanted image on the home device.
+   of the image it carries, the destination's fill and its lag (a lag-1 copy uploads the
+   previous frame's image; the ``Stash`` after its producer downloads this frame's), and a
+   ``ReadBack`` of every wanted image on the home device.
 
 ``ssr_cl.executor.FrameExecutor`` runs the steps as they are; no pass is special to it.
 """
@@ -84,6 +85,19 @@ Transfer = Copy  # the name of earlier releases
 
 
 @dataclass(frozen=True)
+class Stash:
+    """Download this frame's image of a history edge (``copy``, lag 1) into its staging slot,
+    right after its producer: the next frame's ``copy`` uploads it. A lag-1 ``Copy`` only
+    uploads; its download is this step, so that the two may sit apart in the plan."""
+
+    copy: Copy
+
+    @property
+    def image(self) -> str:
+        return self.copy.image
+
+
+@dataclass(frozen=True)
 class ReadRecord:
     """Read a small record to the host right after its producer (a sync point on ``device``)."""
 
@@ -99,7 +113,7 @@ class ReadBack:
     device: str
 
 
-Step = RunPass | Copy | ReadRecord | ReadBack
+Step = RunPass | Copy | Stash | ReadRecord | ReadBack
 
 
 @dataclass(frozen=True)
@@ -173,6 +187,7 @@ def compile_graph(
     lag: int = 0,
     home: str | None = None,
     read_back: Sequence[str] | None = None,
+    group_by_device: bool = False,
 ) -> Plan:
     """Compile ``graph`` for one frame.
 
@@ -185,6 +200,13 @@ def compile_graph(
     inputs that cross devices into copies of the previous frame. ``read_back`` (default: all
     of ``wanted``) are the wanted images that get a ``ReadBack`` step; the others are still
     made (and copied home) but stay on the device (a benchmark's "no output" mode).
+
+    ``group_by_device``: order each device's work of a frame together where it can, for device
+    keys that are contexts of one physical device, which take turns on it (each switch idles
+    it: ~30-140 us on an H200, docs/gpu.md). A history edge then does not order its consumer
+    after its producer (the consumer uploads the previous frame's image), and among the passes
+    ready to run those on the device of the last one come first: at lag 1 the home device's
+    merge runs right after its lighting, before the SSR device's passes, not after them.
     """
     if lag not in (0, 1):
         raise GraphError(f"lag must be 0 or 1, got {lag!r}")
@@ -237,16 +259,19 @@ def compile_graph(
         return (lag == 1 and image in node_of[consumer].history
                 and device_of[producers[image]] != device_of[consumer])
 
-    # Topological order (Kahn), graph order among the ready passes.
+    # Topological order (Kahn), graph order among the ready passes (with group_by_device, the
+    # last pass's device first). A history edge orders too, unless grouping: its download (the
+    # Stash) follows the producer, and its copy then uploads the previous frame's image.
     rank = {n.pass_name: i for i, n in enumerate(nodes)}
-    deps = {p: {producers[i] for i in inputs[p]} for p in needed}  # a history edge too: its copy
-    # downloads this frame's image for the next one, after its producer ran
+    deps = {p: {producers[i] for i in inputs[p] if not (group_by_device and history_edge(p, i))}
+            for p in needed}
     order: list[str] = []
     while deps:
-        ready = sorted((p for p, d in deps.items() if not d), key=rank.__getitem__)
+        ready = [p for p, d in deps.items() if not d]
         if not ready:
             raise GraphError(f"cycle among passes {sorted(deps)}")
-        first = ready[0]
+        last = device_of[order[-1]] if order else home
+        first = min(ready, key=lambda p: (group_by_device and device_of[p] != last, rank[p]))
         order.append(first)
         del deps[first]
         for d in deps.values():
@@ -260,23 +285,49 @@ def compile_graph(
         region = port.crossing if has_region else None
         return Copy(image, src, dst, region, port.fill if region else None, 1 if late else 0)
 
+    # the history copies: of each consumer's history inputs, and the lagged passes' wanted
+    # images that come home (image -> the Copy); each is downloaded by a Stash after its producer
+    history: dict[tuple[str, str], Copy] = {}
+    for p in order:
+        for image in inputs[p]:
+            if history_edge(p, image):
+                history.setdefault((image, device_of[p]), copy(image, device_of[producers[image]], device_of[p],
+                                                               True))
+    for w in wanted:
+        read_at_home = any(device_of[p] == home and w in inputs[p] and not history_edge(p, w) for p in order)
+        if producers[w] in lagged and device_of[producers[w]] != home and not read_at_home:
+            history.setdefault((w, home), copy(w, device_of[producers[w]], home, True))
+
     steps: list[Step] = []
     resident: dict[str, set[str]] = {}  # image -> devices holding a valid copy
+    uploaded: set[tuple[str, str]] = set()  # the history copies placed
     for p in order:
         dst = device_of[p]
         for image in inputs[p]:
-            if table[image].record or dst in resident[image]:
+            if table[image].record:
                 continue  # records reach every device through the host
-            steps.append(copy(image, device_of[producers[image]], dst, history_edge(p, image)))
+            if (image, dst) in history:
+                if (image, dst) not in uploaded:
+                    steps.append(history[(image, dst)])
+                    uploaded.add((image, dst))
+                continue
+            if dst in resident[image]:
+                continue
+            steps.append(copy(image, device_of[producers[image]], dst, False))
             resident[image].add(dst)
         steps.append(RunPass(p, dst))
         for image in outputs[p]:
             resident[image] = {dst}
             if table[image].record:
                 steps.append(ReadRecord(image, dst))
+        steps.extend(Stash(c) for (image, _), c in history.items() if image in outputs[p])
     for w in wanted:  # what the caller reads back comes home; a lagged pass's of the last frame
-        if home not in resident[w]:
-            steps.append(copy(w, device_of[producers[w]], home, producers[w] in lagged))
+        if (w, home) in history:
+            if (w, home) not in uploaded:
+                steps.append(history[(w, home)])
+                uploaded.add((w, home))
+        elif home not in resident[w]:
+            steps.append(copy(w, device_of[producers[w]], home, False))
             resident[w].add(home)
     read_back = tuple(wanted) if read_back is None else tuple(read_back)
     stray = [r for r in read_back if r not in wanted]
