@@ -308,10 +308,8 @@ class FrameExecutor:
         lagged_devices = {plan.devices[p] for p in plan.lagged_passes}
         timed: list[_Timed] = []  # reported with this frame
         ready: dict[tuple[str, str], list] = {}  # (image, device) -> events that make it valid there
-        cameras = {}
-        for key in plan.device_keys:
-            cameras[key] = ev = self.stages[key].set_camera(cam, packed=packed)
-            state.keep.append(ev)
+        cameras = {}  # device key -> this frame's camera upload there, made before its first pass:
+        # on two contexts of one GPU, a context's commands between the other's make the GPU switch
         extra: dict = {"copies": []}
         reads: list[cl.Event] = []
         slot = None
@@ -322,6 +320,9 @@ class FrameExecutor:
             if isinstance(step, RunPass):
                 stage = self.stages[step.device]
                 obj = self.passes[step.pass_name]
+                if step.device not in cameras:
+                    cameras[step.device] = ev = stage.set_camera(cam, packed=packed)
+                    state.keep.append(ev)
                 waits = [cameras[step.device]]
                 for p in obj.inputs:
                     waits += ready.get((p.name, step.device), [])

@@ -490,3 +490,30 @@ def test_two_contexts_of_one_device_run_each_contexts_work_together(device, monk
         assert fa.extra["ssr_source_frame"] == fb.extra["ssr_source_frame"] == k - 1
         for name in fb.images:
             np.testing.assert_array_equal(fa.images[name], fb.images[name], err_msg=f"frame {k} {name}")
+
+
+def test_a_device_gets_the_camera_right_before_its_first_pass_of_the_frame(device):
+    """Each stage's camera upload of a frame is enqueued just before its first pass there, not
+    with the frame's start: on two contexts of one GPU, the SSR context's upload between the
+    main context's passes made the GPU switch contexts twice more a frame (docs/gpu.md)."""
+    scene = load_scene(SCENES / "mirror_floor.toml").with_size(64, 40)
+    schedule = HybridSchedule(scene, RenderSettings(mode="hybrid", lag=1), _roles(device))
+    log = []
+    for key, stage in schedule.executor.stages.items():
+        def wrap(fn, what, key=key):
+            def inner(*args, **kw):
+                log.append((what, key, args[0] if what == "run" else ""))
+                return fn(*args, **kw)
+            return inner
+        stage.set_camera = wrap(stage.set_camera, "camera")
+        stage.run = wrap(stage.run, "run")
+    _frames(schedule, 3)
+    frames = [i for i, e in enumerate(log) if e == ("camera", "main", "")]
+    assert len(frames) == 3
+    for start, end in zip(frames, frames[1:] + [len(log)]):
+        one = log[start:end]
+        for key in ("main", "ssr"):
+            at = one.index(("camera", key, ""))
+            assert one[at + 1][:2] == ("run", key), one  # right before that device's first pass
+            assert not any(e[:2] == ("run", key) for e in one[:at])
+        assert one.index(("run", "main", "merge")) < one.index(("camera", "ssr", ""))
