@@ -14,6 +14,9 @@ busy (the union of its commands) within its window, and the idle stretches befor
 command, summed a frame, longest first. An idle stretch is time the device had nothing timed
 to run: host time between frames, an untimed command, or a wait on the other device. ``--load
 K``: every light K times at intensity / K, shadows on (``bench.hybrid_load.loaded_scene``).
+With both roles on one device (``--device``: two contexts, which take turns on it) it also
+reports the device as a whole: its busy time a frame, the switches between the contexts a
+frame and the idle time at them (``one_device_gaps``; docs/gpu.md, 2026-12-25).
 
 ``--before REV`` runs the same measurement with the ``ssr_cl`` and ``kernels`` of git revision
 REV as well, ``--rounds`` times each, alternated (ABBA), each in a process of its own.
@@ -77,6 +80,49 @@ def device_gaps(trace, first: int, last: int) -> dict:
     return out
 
 
+def one_device_gaps(trace, first: int, last: int) -> dict:
+    """Where the device keys of ``trace`` are contexts of one device (both roles on one GPU),
+    which take turns on it: every command of frames ``first`` .. ``last - 1`` on one clock (the
+    host's), merged; the device's busy and idle time a frame, the switches from one context's
+    command to the other's a frame and the idle time at them, the idle time between two
+    commands of one context, and the idle stretches before each command as in ``device_gaps``."""
+    clock_of = {offset: name for name, offset in trace.offsets.items()}
+    ev = sorted(((start + offset) / 1e6, (end + offset) / 1e6, name, clock_of.get(offset, "?"))
+                for _, name, start, end, offset, args in trace.events
+                if args.get("frame") is not None and first <= args["frame"] < last)
+    frames = max(last - first, 1)
+    if not ev:
+        return {}
+    busy, switches, at_switch, within = 0.0, 0, 0.0, 0.0
+    idle = collections.defaultdict(list)
+    cur_start, cur_end, cur_device = ev[0][0], ev[0][1], ev[0][3]
+    for a, b, name, device in ev[1:]:
+        if a <= cur_end:  # overlaps the merged span: its device is the later command's
+            cur_end, cur_device = max(cur_end, b), device
+            continue
+        busy += cur_end - cur_start
+        gap = a - cur_end
+        idle[name].append(gap)
+        if device != cur_device:
+            switches += 1
+            at_switch += gap
+        else:
+            within += gap
+        cur_start, cur_end, cur_device = a, b, device
+    busy += cur_end - cur_start
+    window = ev[-1][1] - ev[0][0]
+    return {
+        "busy_ms_per_frame": busy / frames,
+        "window_ms_per_frame": window / frames,
+        "switches_per_frame": switches / frames,
+        "idle_at_switches_ms_per_frame": at_switch / frames,
+        "idle_within_a_context_ms_per_frame": within / frames,
+        "idle_before": sorted(({"command": name, "ms_per_frame": sum(g) / frames, "median_ms": statistics.median(g),
+                                "per_frame": len(g) / frames} for name, g in idle.items()),
+                              key=lambda r: -r["ms_per_frame"]),
+    }
+
+
 def measure(scene_path: str, width: int, height: int, mode: str, lag: int, frames: int, load: int,
             main: str | None, ssr: str | None, trace_path: str | None = None) -> dict:
     """One run in this process."""
@@ -110,7 +156,8 @@ def measure(scene_path: str, width: int, height: int, mode: str, lag: int, frame
             "period_ms": statistics.median(periods), "main_stage_ms": first_stage, "ssr_stage_ms": second_stage,
             "ideal_ms": max(first_stage, second_stage),
             "over_ideal": statistics.median(periods) / max(first_stage, second_stage, 1e-9),
-            "devices": device_gaps(renderer.trace, body.start, body.stop)}
+            "devices": device_gaps(renderer.trace, body.start, body.stop),
+            "one_device": (one_device_gaps(renderer.trace, body.start, body.stop) if roles.same_device else None)}
 
 
 def print_run(label: str, r: dict, top: int = 5, file=None) -> None:
@@ -121,6 +168,15 @@ def print_run(label: str, r: dict, top: int = 5, file=None) -> None:
         print(f"  {device}: {d['commands_per_frame']:.1f} commands a frame, busy {d['busy_ms_per_frame']:.3f} ms "
               f"of {d['window_ms_per_frame']:.3f} ms a frame", file=file)
         for g in d["idle_before"][:top]:
+            print(f"    idle before {g['command']}: {g['ms_per_frame']:.3f} ms a frame "
+                  f"({g['per_frame']:.1f} a frame, median {g['median_ms']:.3f} ms)", file=file)
+    one = r.get("one_device")
+    if one:
+        print(f"  the one device (both contexts): busy {one['busy_ms_per_frame']:.3f} ms of "
+              f"{one['window_ms_per_frame']:.3f} ms a frame; {one['switches_per_frame']:.1f} switches between "
+              f"the contexts a frame, idle {one['idle_at_switches_ms_per_frame']:.3f} ms at them and "
+              f"{one['idle_within_a_context_ms_per_frame']:.3f} ms within a context", file=file)
+        for g in one["idle_before"][:top]:
             print(f"    idle before {g['command']}: {g['ms_per_frame']:.3f} ms a frame "
                   f"({g['per_frame']:.1f} a frame, median {g['median_ms']:.3f} ms)", file=file)
 

@@ -59,6 +59,30 @@ def test_gaps_busy_and_idle_of_each_device():
     assert ssr["busy_ms_per_frame"] == 4.0 and ssr["idle_before"][0]["median_ms"] == 6.0
 
 
+def test_gaps_of_one_device_count_the_switches_between_its_contexts():
+    """bench.gaps' view of two contexts on one device: every command on the host's clock,
+    merged; an idle stretch between two contexts' commands is a switch, between one context's
+    own two commands it is not."""
+    from types import SimpleNamespace
+
+    from bench.gaps import one_device_gaps
+
+    ms = 1_000_000  # ns
+    events = []
+    for f in range(4):  # main a 0-2, ssr b 3-4 (its clock 5 ms behind), main c 4.5-5, main d 5.5-6
+        t = 10 * f * ms
+        events += [(1, "a", t, t + 2 * ms, 0, {"frame": f}), (2, "b", t - 2 * ms, t - 1 * ms, 5 * ms, {"frame": f}),
+                   (1, "c", t + 4.5 * ms, t + 5 * ms, 0, {"frame": f}), (1, "d", t + 5.5 * ms, t + 6 * ms, 0, {"frame": f})]
+    trace = SimpleNamespace(offsets={"main device": 0, "ssr device": 5 * ms}, events=events)
+    g = one_device_gaps(trace, 1, 3)  # frames 1 and 2: a b c d a b c d
+    assert g["busy_ms_per_frame"] == 2 + 1 + 0.5 + 0.5
+    assert g["window_ms_per_frame"] == (26 - 10) / 2
+    assert g["switches_per_frame"] == 4 / 2  # a->b and b->c twice; c->d and d->a are main's own
+    assert g["idle_at_switches_ms_per_frame"] == (1 + 0.5 + 1 + 0.5) / 2
+    assert g["idle_within_a_context_ms_per_frame"] == (0.5 + 4 + 0.5) / 2
+    assert g["idle_before"][0] == {"command": "a", "ms_per_frame": 2.0, "median_ms": 4.0, "per_frame": 0.5}
+
+
 def test_gaps_runs(tmp_path):
     from bench import gaps
     from ssr_cl.devices import build_problem, list_devices
@@ -75,6 +99,9 @@ def test_gaps_runs(tmp_path):
     assert set(run["devices"]) == {"main device", "ssr device"}
     for d in run["devices"].values():
         assert 0 < d["busy_ms_per_frame"] <= d["window_ms_per_frame"] + 1e-6
+    one = run["one_device"]  # both roles on one device: the device as a whole too
+    assert max(d["busy_ms_per_frame"] for d in run["devices"].values()) <= one["busy_ms_per_frame"] + 1e-6
+    assert one["busy_ms_per_frame"] <= one["window_ms_per_frame"] + 1e-6 and one["switches_per_frame"] >= 1
 
 
 def test_kernel_ab_times_a_variant_and_refuses_one_that_changes_the_image(tmp_path):
