@@ -225,3 +225,37 @@ def test_description_and_dot_name_every_step():
     dot = plan_dot(plan, 64, 40)
     assert dot.startswith("digraph") and dot.count("subgraph cluster_") == 3
     assert '"pack" -> "ssr"' in dot and "style=dashed" in dot
+
+
+@pytest.mark.parametrize("wanted", [("beauty",), ("beauty", "ssr", "ssr_status")], ids=["beauty", "with-ssr-aovs"])
+def test_grouping_by_device_moves_the_steps_but_copies_the_same(wanted):
+    """``group_by_device`` (contexts of one device): the home device's merge comes right after
+    its own passes, the lagged reflection's upload before it and its Stash (this frame's
+    download) right after the SSR pass; the same copies as in graph order, each once, and a
+    lagged wanted image comes home once (a history copy is not made twice)."""
+    from ssr_cl.graph import Stash
+
+    table = dict(TABLE, ssr=(TABLE["ssr"][0], ports("ssr", "ssr_status")))
+    placement = {"ssr": "igpu"}
+    plain = compile_graph(table, wanted, placement, lag=1)
+    grouped = compile_graph(table, wanted, placement, lag=1, group_by_device=True)
+    assert grouped.grouped and not plain.grouped
+    for plan in (plain, grouped):
+        copies = [(c.image, c.src, c.dst, c.lag) for c in plan.transfers]
+        assert len(copies) == len(set(copies))
+        stashes = [s.copy for s in plan.steps if isinstance(s, Stash)]
+        assert sorted(stashes, key=str) == sorted([c for c in plan.transfers if c.lag], key=str)
+        steps = list(plan.steps)
+        for s in plan.steps:
+            if isinstance(s, Stash):  # right after its producer, before the copy that uploads it
+                producer = RunPass(plan.producers[s.image], s.copy.src)
+                assert steps.index(producer) < steps.index(s)
+    assert sorted(plain.transfers, key=str) == sorted(grouped.transfers, key=str)
+    runs = [s.pass_name for s in grouped.steps if isinstance(s, RunPass)]
+    assert runs.index("merge") < runs.index("ssr")
+    assert [s.pass_name for s in plain.steps if isinstance(s, RunPass)].index("ssr") < \
+        [s.pass_name for s in plain.steps if isinstance(s, RunPass)].index("merge")
+    up = next(c for c in grouped.transfers if c.image == "ssr" and c.lag)
+    assert list(grouped.steps).index(up) < list(grouped.steps).index(RunPass("merge", "main"))
+    # on one device key there is nothing to group: the plan is the graph order's
+    assert compile_graph(table, wanted, lag=1, group_by_device=True).steps == compile_graph(table, wanted, lag=1).steps

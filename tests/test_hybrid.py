@@ -466,12 +466,14 @@ def test_two_contexts_of_one_device_run_each_contexts_work_together(device, monk
     plan in graph order makes; the SSR device's image of frame k is stashed right after its
     pass and merged in frame k + 1 as before."""
     import ssr_cl.renderer
+    from ssr_cl.graph.describe import format_plan
     from ssr_cl.graph.plan import Copy, RunPass, Stash
 
     scene = load_scene(SCENES / "mirror_floor.toml").with_size(64, 40)
     settings = RenderSettings(mode="hybrid", lag=1, aov=("beauty", "ssr", "direct"))
     grouped = HybridSchedule(scene, settings, _roles(device))
     plan = grouped.plan("hybrid", 1)
+    assert plan.grouped and "each device's work of a frame together" in format_plan(plan, 64, 40)
     runs = [s.pass_name for s in plan.steps if isinstance(s, RunPass)]
     assert runs.index("merge") < runs.index("hiz") < runs.index("ssr")
     steps = list(plan.steps)
@@ -482,6 +484,7 @@ def test_two_contexts_of_one_device_run_each_contexts_work_together(device, monk
     a = _frames(grouped, 5)
     monkeypatch.setattr(ssr_cl.renderer, "one_physical_device", lambda keys, roles: False)
     graph_order = HybridSchedule(scene, settings, _roles(device))
+    assert not graph_order.plan("hybrid", 1).grouped
     runs = [s.pass_name for s in graph_order.plan("hybrid", 1).steps if isinstance(s, RunPass)]
     assert runs.index("ssr") < runs.index("merge")
     b = _frames(graph_order, 5)

@@ -40,6 +40,9 @@ def format_plan(plan: Plan, width: int, height: int, devices: Mapping[str, str] 
     devices = dict(devices or {})
     lines = [title] if title else []
     lines.append("devices: " + ", ".join(f"{k} = {devices.get(k, k)}" for k in plan.device_keys))
+    if plan.grouped:
+        lines.append("order: each device's work of a frame together (its keys are contexts of one device; "
+                     "on a GPU they take turns)")
     reads = []
     n = 0
     groups = edge_groups(plan)

@@ -128,6 +128,7 @@ class Plan:
     lag: int = 0
     wanted: tuple[str, ...] = ()
     inputs: Mapping[str, tuple[str, ...]] = field(default_factory=dict)  # pass -> images it reads
+    grouped: bool = False  # compiled with group_by_device: each device's work of a frame together
 
     # Derived once (the plan is frozen): the executor asks for these every frame, and walking
     # the steps each time cost ~0.1 ms a frame of host time (cProfile on an H100 host).
@@ -343,4 +344,4 @@ def compile_graph(
                          else "it writes nothing")
     return Plan(tuple(steps), producers, {p: device_of[p] for p in order}, culled, reasons,
                 {i: table[i] for i in producers}, home, lag, tuple(wanted),
-                {p: inputs[p] for p in order})
+                {p: inputs[p] for p in order}, group_by_device)
