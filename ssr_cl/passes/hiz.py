@@ -82,8 +82,9 @@ def _bound_levels(ctx: PassContext, kernels, pyramid: cl.Buffer, first: int, bui
                   local: tuple) -> list:
     """(kernel, global size, local size) of each launch of ``reduce_levels``, every launch
     with a kernel object of its own whose arguments were set once (kept in ``ctx.memo`` by
-    the pyramid buffer and the sizes): a frame then only enqueues them. Setting a level's
-    seven arguments every frame was ~0.1 ms of a GPU frame's host time (cProfile, H200 host)."""
+    the pyramid buffer and the sizes): a frame then only enqueues them. Setting each level's
+    seven arguments every frame made ``reduce_levels`` 0.35 ms a frame (both pyramids) under
+    cProfile on the H200 host (docs/gpu/prof_one_h200_1225b.txt)."""
     each_kernel, top_kernel = kernels
     key = ("reduce_levels", each_kernel.int_ptr, top_kernel.int_ptr, pyramid.int_ptr, ctx.width, ctx.height,
            first, built, top_cells, local)
