@@ -128,7 +128,9 @@ class DeviceStage:
                                 wait_for=wait_for) for n in names]
 
     def build_all(self) -> None:
-        """Build every program up front, so that build time never counts as frame time."""
+        """Build every program up front, so that build time never counts as frame time: the
+        passes' and ``kernels/fill.cl`` (the SSR outputs' fill, a copy's rows not carried)."""
         for obj in self.passes.values():
             defines = obj.defines(self.ctx.features, self.queue.device)
             self.programs.program(getattr(obj, "kernel_file", obj.name), defines)
+        self.programs.program("fill")

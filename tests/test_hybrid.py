@@ -520,3 +520,14 @@ def test_a_device_gets_the_camera_right_before_its_first_pass_of_the_frame(devic
             assert one[at + 1][:2] == ("run", key), one  # right before that device's first pass
             assert not any(e[:2] == ("run", key) for e in one[:at])
         assert one.index(("run", "main", "merge")) < one.index(("camera", "ssr", ""))
+
+
+def test_no_program_is_built_in_frame_time(device):
+    """Every program a frame uses is built when the schedule is made (``DeviceStage.build_all``):
+    the fill kernel of the SSR outputs and of a copy's rows not carried was built at the first
+    frame's first fill, inside that frame's time."""
+    scene = load_scene(SCENES / "mirror_floor.toml").with_size(64, 40)
+    schedule = HybridSchedule(scene, RenderSettings(mode="hybrid", lag=1), _roles(device))
+    built = {key: set(stage.programs.build_seconds) for key, stage in schedule.executor.stages.items()}
+    _frames(schedule, 3)
+    assert {key: set(stage.programs.build_seconds) for key, stage in schedule.executor.stages.items()} == built
