@@ -250,7 +250,9 @@ class FrameExecutor:
         stage = DeviceStage(device, self.scene, bvh, self.passes, names, self.width, self.height,
                             self.settings, with_geometry=geometry, programs=programs,
                             features=self.features.as_dict(), receives=sorted(receives),
-                            packs=[p for p in self.packs.values() if key in p.edge])
+                            packs=[p for p in self.packs.values() if key in p.edge],
+                            records=sorted({s.image for plan in plans for s in plan.steps
+                                            if isinstance(s, ReadRecord) and s.device == key}))
         stage.build_all()
         return stage
 

@@ -19,9 +19,14 @@ from ssr_cl.graph.packing import Pack
 from ssr_cl.passes.base import PassContext, Port, allocate
 from ssr_cl.programs import ProgramCache
 from ssr_cl.settings import RenderSettings
+from ssr_cl.transfer import pinned_array, pinned_bytes
 
 
 _START, _END = cl.profiling_info.START, cl.profiling_info.END
+# A stage's camera uploads go from pinned host slots taken in turn; a slot is written again
+# only once its last upload has finished (set_camera). Three: a lag-1 frame has two frames' work
+# on a queue at most.
+CAMERA_SLOTS = 3
 
 
 def event_span_ns(event: cl.Event) -> tuple[int, int]:
@@ -76,11 +81,13 @@ class DeviceStage:
     def __init__(self, device, scene, bvh, passes: Mapping[str, object], names: Sequence[str],
                  width: int, height: int, settings: RenderSettings, with_geometry: bool = True,
                  programs: ProgramCache | None = None, features: Mapping[str, object] | None = None,
-                 receives: Sequence[str] = (), packs: Sequence[Pack] = ()):
+                 receives: Sequence[str] = (), packs: Sequence[Pack] = (), records: Sequence[str] = ()):
         """``names``: the passes placed on this device; ``receives``: images that no pass here
         uses but that are copied here from the other device (results read back); ``packs``: the
         ``graph.packing.Pack`` of each edge this device sends or receives packed: its images
-        are sub-buffers of one buffer (``pack_buffers[edge]``)."""
+        are sub-buffers of one buffer (``pack_buffers[edge]``); ``records``: images the host
+        reads every frame with a blocking read (``graph.plan.ReadRecord``), whose host arrays are
+        pinned, as the camera's slots are."""
         self.device = device
         self.passes = {n: passes[n] for n in names}
         self.programs = programs or ProgramCache(device.context)
@@ -103,9 +110,17 @@ class DeviceStage:
                                   width, height), **packed}
         self.geometry = upload_scene(device.context, scene, bvh) if with_geometry else None
         self.camera = cl.Buffer(device.context, cl.mem_flags.READ_ONLY, CAMERA_DTYPE.itemsize)
+        self._camera_slots = [pinned_bytes(device.context, device.queue, CAMERA_DTYPE.itemsize)
+                              for _ in range(CAMERA_SLOTS)]  # (host array, its buffer)
+        self._camera_uploads: list = [None] * CAMERA_SLOTS  # each slot's last upload
+        self._camera_next = 0
         self.ctx = PassContext(device.queue, self.programs, width, height, self.camera,
                                self.geometry, settings, dict(features or {}))
         self.host = {k: p.empty(width, height) for k, p in self.ports.items()}
+        self._pinned = []  # the buffers behind pinned host arrays, kept as long as the arrays
+        for name in records:
+            self.host[name], buffer = pinned_array(device.context, device.queue, self.ports[name], width, height)
+            self._pinned.append(buffer)
 
     @property
     def queue(self) -> cl.CommandQueue:
@@ -113,9 +128,20 @@ class DeviceStage:
 
     def set_camera(self, camera: CameraMatrices, wait_for=None, packed=None) -> cl.Event:
         """Upload ``camera``; ``packed``: its ``pack()`` made already (one a frame for every
-        stage: it inverts two matrices)."""
-        return cl.enqueue_copy(self.queue, self.camera, camera.pack() if packed is None else packed,
-                               is_blocking=False, wait_for=wait_for)
+        stage: it inverts two matrices). The bytes go from the next of the stage's pinned host
+        slots: from a numpy array (pageable memory) each upload cost an H200 ~130 us of idle
+        GPU time and the host as much (``docs/gpu.md``, 2026-12-25, session 3), twice a frame.
+        A slot's last upload has finished before the slot is written again."""
+        index = self._camera_next
+        self._camera_next = (index + 1) % len(self._camera_slots)
+        host = self._camera_slots[index][0]
+        last = self._camera_uploads[index]
+        if last is not None:
+            last.wait()  # three uploads back: long finished in a sequence
+        host.view(CAMERA_DTYPE)[0] = (camera.pack() if packed is None else packed)[0]
+        event = cl.enqueue_copy(self.queue, self.camera, host, is_blocking=False, wait_for=wait_for)
+        self._camera_uploads[index] = event
+        return event
 
     def run(self, name: str, wait_for=None) -> cl.Event:
         return self.passes[name].run(self.ctx, self.images, wait_for)

@@ -114,3 +114,31 @@ def test_analytic_depth_of_plane_and_box(device):
     np.testing.assert_allclose(images["normal"][1][top], 1.0, atol=1e-5)
     world = images["position"]
     np.testing.assert_allclose(world[:, finite].T, (o + expected[..., None] * d)[finite], atol=2e-4)
+
+
+def test_camera_uploads_in_flight_each_reach_the_device_before_their_slot_is_reused(device):
+    """More camera uploads queued at once than the stage has pinned host slots, behind a long
+    fill, each followed by a read of the device's camera: every read sees its own camera, none
+    a later one written into a slot whose upload had not run yet."""
+    import pyopencl as cl
+
+    from ssr_cl.camera import CAMERA_DTYPE
+    from ssr_cl.stage import CAMERA_SLOTS
+
+    scene = load_scene(SCENES / "mirror_floor.toml").with_size(16, 9)
+    stage = DeviceStage(device, scene, build_bvh(scene.triangles), {"gbuffer": GBufferPass()}, ["gbuffer"],
+                        16, 9, settings=None)
+    n = 3 * CAMERA_SLOTS + 1
+    cams = [CameraMatrices.from_camera(scene.camera_at(k, n)) for k in range(n)]
+    reads, events = [np.zeros(1, CAMERA_DTYPE) for _ in cams], []
+    from ssr_cl.fill import fill
+
+    big = cl.Buffer(stage.queue.context, cl.mem_flags.READ_WRITE, 1 << 27)
+    fill(stage.queue, stage.programs, big, np.uint32(7), 1 << 27)  # the uploads queue behind it
+    for cam, host in zip(cams, reads):
+        events.append(cl.enqueue_copy(stage.queue, host, stage.camera, is_blocking=False,
+                                      wait_for=[stage.set_camera(cam)]))
+    cl.wait_for_events(events)
+    for cam, host in zip(cams, reads):
+        assert host.tobytes() == cam.pack().tobytes()
+    assert len({r["world_to_view"].tobytes() for r in reads}) == n  # the path's cameras all differ
