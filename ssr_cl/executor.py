@@ -184,6 +184,7 @@ class FrameExecutor:
         self._half: dict[str, cl.Buffer] = {}  # image -> its device half buffer (--half read-back)
         self._reading: dict[str, list] = {}  # read-back image -> its last read's events (ring)
         self._waited = HostWaits()  # the frame being rendered's blocked host time
+        self._late_frame: int | None = None  # see _render
 
     def read_into_ring(self, n_slots: int, half: Sequence[str] = ()) -> None:
         """Read the outputs of every frame from now on into a ring of ``n_slots`` pinned host
@@ -304,6 +305,9 @@ class FrameExecutor:
     def _render(self, k: int, camera, plan: Plan, held: list) -> Frame:
         start = time.perf_counter()
         self._waited = waited = HostWaits()
+        # the frame whose late commands (the lagged devices' work) this one reports: while the host
+        # waits at a gate, if they have finished by then (off the path of the next enqueue)
+        self._late_frame = k - 1 if plan.lagged_passes else None
         cam, packed = self._matrices(camera)
         home = self.stages[plan.home]
         state = self._frames.setdefault(k, _FrameState())
@@ -317,6 +321,7 @@ class FrameExecutor:
         slot = None
         waited_slots: set[tuple[str, str]] = set()
         batch = _CopyBatch()  # this frame's downloads an edge, enqueued together, and their one gate
+        uploaded: set[int] = set()  # the copies of a batch, made at its first copy's step
         source = k
         for index, step in enumerate(plan.steps):
             if isinstance(step, RunPass):
@@ -355,10 +360,20 @@ class FrameExecutor:
                 if self.fault and self.fault.kind == "copy" and self.fault.frame == k:
                     raise DeviceFailure(step.src if step.src != plan.home else step.dst,
                                         f"injected copy failure at frame {k}")
+                if id(step) in uploaded:
+                    continue
                 if step.lag == 0 and (step.src, step.dst) not in batch.downloads:
-                    for later in _same_edge_copies(plan.steps, index):
+                    edge = _same_edge_copies(plan.steps, index) or [step]  # it starts with this one
+                    for later in edge:
                         batch.add(later, self._download(later, k, plan, ready, state, timed, lagged_devices,
                                                         waited_slots, batch))
+                    # their uploads too, one after the other: the destination's work of the frame
+                    # starts with every copy into it, not with a copy between its kernels (where a
+                    # GPU shared by two contexts switched to the other context's work)
+                    for later in edge:
+                        self._copy(later, k, plan, ready, state, timed, lagged_devices, waited_slots, extra, batch)
+                        uploaded.add(id(later))
+                    continue
                 came = self._copy(step, k, plan, ready, state, timed, lagged_devices, waited_slots, extra, batch)
                 if step.lag:
                     source = came
@@ -386,10 +401,7 @@ class FrameExecutor:
         with waited.on("report"):  # its own commands finish (their counters are read)
             self._report(timed, k, timings)
         if plan.lagged_passes and 0 <= source != k:
-            previous = self._frames.get(source)
-            if previous is not None and previous.late:
-                self._report(previous.late, source, {})
-                previous.late = []
+            self._report_late(source)
             # the lagged devices' times of the frame whose result this one merges (reported
             # already when that frame ran synchronously: a lag-0 frame before a lag-1 one)
             for device in lagged_devices:
@@ -519,6 +531,9 @@ class FrameExecutor:
         of its context completed by the downloads."""
         if not downloads:
             return []
+        if self._late_frame is not None:  # host work while the device runs this frame's commands,
+            self._report_late(self._late_frame, wait=False)  # not after it ran out of them
+            self._late_frame = None
         if all(ev.get_info(_STATUS) == cl.command_execution_status.COMPLETE for ev in downloads):
             # finished already (PoCL's basic device runs a copy inside its enqueue): there is
             # nothing to order, and a bridge (a user event and a callback an event) costs more
@@ -567,6 +582,18 @@ class FrameExecutor:
                 clock = f"{item.device} device"
                 for start, end in spans:
                     self.trace.add_command(item.track, item.name, start, end, clock=clock, frame=frame)
+
+    def _report_late(self, frame: int, wait: bool = True) -> None:
+        """Report frame ``frame``'s late commands once; with ``wait=False`` only if every one has
+        finished already (a look at each status, where waiting could hold up the frame)."""
+        state = self._frames.get(frame)
+        if state is None or not state.late:
+            return
+        if not wait and not all(ev.get_info(_STATUS) == cl.command_execution_status.COMPLETE
+                                for item in state.late for ev in item.events):
+            return
+        self._report(state.late, frame, {})
+        state.late = []
 
     def _retire(self, k: int) -> None:
         """Forget the frames whose events are all reported: those before k, and k itself when

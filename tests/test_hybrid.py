@@ -531,3 +531,42 @@ def test_no_program_is_built_in_frame_time(device):
     built = {key: set(stage.programs.build_seconds) for key, stage in schedule.executor.stages.items()}
     _frames(schedule, 3)
     assert {key: set(stage.programs.build_seconds) for key, stage in schedule.executor.stages.items()} == built
+
+
+def test_the_previous_frames_late_work_is_reported_at_the_frames_first_gate(device, monkeypatch):
+    """Frame k reports frame k-1's SSR commands, finished by then, at its first gate (the
+    ordering of a copy to the other device, after the main passes are enqueued), not after its
+    own steps: host work while the device has work queued, not while it waits for the next
+    frame's first command (on an H200 the longest idle stretch of a frame, docs/gpu.md). The
+    merged reflection's SSR time still comes with the frame."""
+    scene = load_scene(SCENES / "mirror_floor.toml").with_size(64, 40)
+    schedule = HybridSchedule(scene, RenderSettings(mode="hybrid", lag=1), _roles(device))
+    ex, log = schedule.executor, []
+    report, gate = ex._report, ex._gate
+
+    def logged_report(items, frame, timings):
+        log.append(("report", frame, bool(items) and items[0].device))
+        return report(items, frame, timings)
+
+    def logged_gate(*args):
+        log.append(("gate", None, None))
+        try:
+            return gate(*args)
+        finally:
+            log.append(("gate done", None, None))
+
+    monkeypatch.setattr(ex, "_report", logged_report)
+    monkeypatch.setattr(ex, "_gate", logged_gate)
+    frames = []
+    for k in range(4):
+        for stage in ex.stages.values():
+            stage.queue.finish()  # frame k-1's SSR commands have finished before frame k starts
+        log.append(("frame", k, None))
+        frames.append(schedule.render_frame(k, scene.camera_at(k, 4), 1))
+    for k in (2, 3):
+        one = log[log.index(("frame", k, None)):]
+        one = one[:one.index(("frame", k + 1, None))] if ("frame", k + 1, None) in one else one
+        late = one.index(("report", k - 1, "ssr"))
+        assert one.index(("gate", None, None)) < late < one.index(("gate done", None, None)), one
+        assert late < one.index(("report", k, "main"))
+        assert frames[k].timings_ms.get("ssr", 0) > 0
