@@ -570,3 +570,32 @@ def test_the_previous_frames_late_work_is_reported_at_the_frames_first_gate(devi
         assert one.index(("gate", None, None)) < late < one.index(("gate done", None, None)), one
         assert late < one.index(("report", k, "main"))
         assert frames[k].timings_ms.get("ssr", 0) > 0
+
+
+def test_every_copy_into_the_ssr_device_comes_before_its_first_pass_of_the_frame(device):
+    """The uploads of an edge's batch are enqueued together, at its first copy: the SSR
+    device's frame starts with all of its inputs' copies (the segment list too, whose step comes
+    after the pyramids'), not with a copy between its kernels, where a GPU shared by two
+    contexts went over to the other context's work (docs/gpu.md). The frames are unchanged."""
+    scene = load_scene(SCENES / "mirror_floor.toml").with_size(64, 40)
+    schedule = HybridSchedule(scene, RenderSettings(mode="hybrid", lag=1), _roles(device))
+    log = []
+    edge = schedule.executor.staging[("main", "ssr")]
+    for name in ("upload", "upload_pack"):
+        def wrap(fn, what=name):
+            def inner(*args, **kw):
+                log.append(("copy", what))
+                return fn(*args, **kw)
+            return inner
+        setattr(edge, name, wrap(getattr(edge, name)))
+    stage = schedule.executor.stages["ssr"]
+    run = stage.run
+    stage.run = lambda name, *a, **kw: log.append(("run", name)) or run(name, *a, **kw)
+    frames = _frames(schedule, 3)
+    starts = [i for i, e in enumerate(log) if e == ("run", "hiz")]
+    assert len(starts) == 3
+    for start in starts:  # from the first pass (hiz) to the march: passes only, no copy between
+        end = log.index(("run", "ssr"), start)
+        assert all(e[0] == "run" for e in log[start:end]), log[start:end + 1]
+    assert ("copy", "upload") in log and ("copy", "upload_pack") in log  # the segments, the pack
+    assert frames[2].images["ssr"].any()
