@@ -179,3 +179,31 @@ class CameraMatrices:
         c["tan_half_fov_y"] = self.tan_half_fov_y
         c["aspect"] = self.width / self.height
         return c
+
+
+# A default lag-1 sequence renders a frame at lag 0 where the view moved more than this from the
+# previous frame (``view_shift``): there, the previous frame's reflection would sit visibly out of
+# place. mirror_floor's orbit at 640x360 on the split CPU (bench.lag, docs/results.md): 30 frames,
+# shift ~0.02, lag-1 RMSE 0.016 against single; 10 frames, ~0.05-0.066, 0.028; no reflection at
+# all, 0.040. The README says so; ``--lag 1`` pipelines every frame regardless.
+CUT_SHIFT = 0.05
+
+
+def view_shift(a, b) -> float:
+    """How far the view moves on screen from camera ``a`` to camera ``b`` (``scene.Camera``s of
+    one image size), as a fraction of the image's diagonal: the largest displacement, in b's
+    image, of the points that a's image centre and four corners show at a's focus distance
+    (``|look_at - position|``, the depth the view is framed for). A turn, a move and a zoom all
+    count; a point behind b (or on its eye plane) counts as infinitely far. 0 for equal cameras."""
+    ma, mb = CameraMatrices.from_camera(a), CameraMatrices.from_camera(b)
+    focus = norm3(tuple(t - p for t, p in zip(vec3(a.look_at), vec3(a.position))))
+    ndc = np.array([[0.0, 0.0], [-1.0, -1.0], [1.0, -1.0], [-1.0, 1.0], [1.0, 1.0]])
+    tan_y = ma.tan_half_fov_y
+    view = np.column_stack([ndc[:, 0] * tan_y * ma.width / ma.height * focus, ndc[:, 1] * tan_y * focus,
+                            np.full(len(ndc), -focus), np.ones(len(ndc))])
+    world = np.linalg.solve(ma.world_to_view, view.T)  # the points, (4, 5)
+    clip = mb.world_to_clip @ world
+    if not np.all(clip[3] > 1e-9 * focus):
+        return math.inf
+    moved = (clip[:2] / clip[3] - ndc.T) * np.array([[mb.width / 2.0], [mb.height / 2.0]])
+    return float(np.max(np.hypot(moved[0], moved[1])) / math.hypot(mb.width, mb.height))

@@ -28,6 +28,7 @@ import statistics
 
 from ssr_cl import log
 from ssr_cl.bvh import build_bvh
+from ssr_cl.camera import CUT_SHIFT, view_shift
 from ssr_cl.devices import Device
 from ssr_cl.errors import DeviceError
 from ssr_cl.executor import DeviceFailure, Fault, FrameExecutor, InjectedFault  # noqa: F401 - re-exported
@@ -220,12 +221,20 @@ class HybridSchedule(Schedule):
 
     def frames(self, n: int, lag: int | None = None, start: int = 0, stop: int | None = None):
         """Render frames ``start .. stop - 1`` (default all) of an ``n``-frame sequence along the
-        camera path; yields (index, Frame) in order. At lag 1 frame ``start`` has no reflection."""
-        lag = self.settings.lag if lag is None else lag
-        self.lag = (0 if n == 1 else 1) if lag is None else lag
+        camera path; yields (index, Frame) in order. At lag 1 frame ``start`` has no reflection.
+        At the default lag (neither ``lag`` nor the settings' given) a frame whose view moved more
+        than ``camera.CUT_SHIFT`` from the previous one (a cut, or a camera too fast for the
+        previous frame's reflection) is rendered at lag 0, with its own reflection."""
+        chosen = self.settings.lag if lag is None else lag
+        self.lag = (0 if n == 1 else 1) if chosen is None else chosen
+        cuts = chosen is None and self.lag == 1
+        previous = None
         try:
             for k in range(start, n if stop is None else stop):
-                yield k, self.render_frame(k, self.scene.camera_at(k, n), self.lag)
+                camera = self.scene.camera_at(k, n)
+                cut = cuts and previous is not None and view_shift(previous, camera) > CUT_SHIFT
+                yield k, self.render_frame(k, camera, 0 if cut else self.lag)
+                previous = camera
         finally:
             self.drain()
 

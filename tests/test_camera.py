@@ -86,3 +86,38 @@ def test_camera_struct_matches_common_h(device):
     cl.enqueue_copy(device.queue, out, obuf)
     expect = [packed["world_to_view"][0, 3], 3.0, 2.0, 50.0, packed["clip_to_view"][0, 15]]
     np.testing.assert_allclose(out, expect, rtol=1e-6)
+
+
+def _camera(position, target, fov_y=60.0, width=160, height=90):
+    import types
+
+    return types.SimpleNamespace(position=position, look_at=target, up=(0.0, 1.0, 0.0), fov_y=fov_y, near=0.1,
+                                 far=100.0, width=width, height=height)
+
+
+def test_view_shift_of_a_turn_against_pinhole_projection_by_hand():
+    """A camera at the origin looking down -z, turned by 10 degrees about +y: the points its
+    centre and corners showed at the focus distance (4 m), rotated into the turned camera's
+    frame and projected with the pinhole formula, move at most this much (written out here, not
+    through the module's matrices); equal cameras do not move; a half turn puts the points behind."""
+    from ssr_cl.camera import view_shift
+
+    w, h, fov, focus, turn = 160, 90, 60.0, 4.0, np.radians(10.0)
+    a = _camera((0.0, 0.0, 0.0), (0.0, 0.0, -focus), fov, w, h)
+    b = _camera((0.0, 0.0, 0.0), (-focus * np.sin(turn), 0.0, -focus * np.cos(turn)), fov, w, h)
+    ty = np.tan(np.radians(fov) / 2)
+    tx = ty * w / h
+    worst = 0.0
+    for sx, sy in [(0, 0), (-1, -1), (1, -1), (-1, 1), (1, 1)]:
+        p = np.array([sx * tx * focus, sy * ty * focus, -focus])  # a's view = world
+        # b's view space: world rotated by -turn about y (b turned by +turn towards -x)
+        c, s = np.cos(turn), np.sin(turn)
+        q = np.array([c * p[0] - s * p[2], p[1], s * p[0] + c * p[2]])
+        px = (q[0] / -q[2] / tx - sx) * w / 2
+        py = (q[1] / -q[2] / ty - sy) * h / 2
+        worst = max(worst, np.hypot(px, py))
+    assert view_shift(a, b) == pytest.approx(worst / np.hypot(w, h), rel=1e-9)
+    assert 0.05 < view_shift(a, b) < 0.5  # ten degrees of a 60-degree view is a cut
+    assert view_shift(a, a) == pytest.approx(0.0, abs=1e-12)
+    behind = _camera((0.0, 0.0, 0.0), (0.0, 0.0, focus), fov, w, h)
+    assert view_shift(a, behind) == float("inf")

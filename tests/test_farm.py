@@ -179,10 +179,13 @@ def test_sequence_on_two_workers_equals_one_process(cluster, tmp_path, mode):
     from ssr_cl.settings import RenderSettings
 
     scene, n = _scene(48, 32), 6
-    settings = RenderSettings(mode=mode)
+    # an explicit lag 1: six frames of the path move the view ~10 % a frame, which the default
+    # lag renders at lag 0 (camera.CUT_SHIFT), and a chunk's lead frame is what this checks
+    lag = 1 if mode == "hybrid" else None
+    settings = RenderSettings(mode=mode, lag=lag)
     one = _one_process(scene, settings, tmp_path / "one" / "f.exr", n)
     # complete frames of other settings already in the output: rewritten, as one process does
-    _one_process(scene, RenderSettings(mode=mode, ssr_method="dda"), tmp_path / "two" / "f.exr", n)
+    _one_process(scene, RenderSettings(mode=mode, ssr_method="dda", lag=lag), tmp_path / "two" / "f.exr", n)
     said = []
     opts = farm.FarmOptions(scheduler=cluster.scheduler_address, chunk=2, verbose=True)
     two = farm.render_sequence(scene, settings, farm.DeviceFlags(), tmp_path / "two" / "f.exr", n, opts,

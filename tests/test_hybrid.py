@@ -599,3 +599,26 @@ def test_every_copy_into_the_ssr_device_comes_before_its_first_pass_of_the_frame
         assert all(e[0] == "run" for e in log[start:end]), log[start:end + 1]
     assert ("copy", "upload") in log and ("copy", "upload_pack") in log  # the segments, the pack
     assert frames[2].images["ssr"].any()
+
+
+def test_a_default_lag_sequence_renders_a_cut_at_lag_0_and_a_smooth_path_pipelined(device):
+    """At the default lag, a frame whose view moved more than ``CUT_SHIFT`` from the previous
+    one merges its own reflection (lag 0: the image of single mode), where lag 1 would show the
+    previous view's reflection out of place; a smooth path stays pipelined, and ``--lag 1``
+    pipelines every frame whatever the camera does."""
+    from ssr_cl.camera import CUT_SHIFT, view_shift
+
+    scene = load_scene(SCENES / "mirror_floor.toml").with_size(64, 40)
+    assert view_shift(scene.camera_at(0, 3), scene.camera_at(1, 3)) > CUT_SHIFT
+    assert view_shift(scene.camera_at(0, 60), scene.camera_at(1, 60)) < CUT_SHIFT
+    fast = _frames(HybridSchedule(scene, RenderSettings(mode="hybrid"), _roles(device)), 3)
+    assert [f.extra["lag"] for f in fast] == [1, 0, 0]
+    single = SingleSchedule(scene, RenderSettings(mode="single"), _roles(device))
+    for k in (1, 2):
+        alone = single.render(scene.camera_at(k, 3))
+        np.testing.assert_allclose(fast[k].images["beauty"], alone.images["beauty"], rtol=1e-6, atol=1e-6)
+    smooth = HybridSchedule(scene, RenderSettings(mode="hybrid"), _roles(device))
+    assert [f.extra["lag"] for _, f in smooth.frames(60, stop=4)] == [1, 1, 1, 1]
+    forced = _frames(HybridSchedule(scene, RenderSettings(mode="hybrid", lag=1), _roles(device)), 3)
+    assert [f.extra["lag"] for f in forced] == [1, 1, 1]
+    assert [f.extra["ssr_source_frame"] for f in forced] == [-1, 0, 1]
