@@ -104,6 +104,49 @@ def test_gaps_runs(tmp_path):
     assert one["busy_ms_per_frame"] <= one["window_ms_per_frame"] + 1e-6 and one["switches_per_frame"] >= 1
 
 
+def test_timeline_puts_each_command_after_its_enqueue_and_leaves_the_executor_as_it_was(tmp_path):
+    """bench.timeline: every command of a shown frame starts at or after its enqueue, on the
+    host's time line within a frame of the host's marks, and the wrappers are gone afterwards."""
+    import re
+
+    from bench import timeline
+    from ssr_cl import executor, stage
+    from ssr_cl.devices import build_problem, list_devices
+
+    pocl = [d.index for d in list_devices() if d.is_pocl and build_problem(d) is None]
+    if not pocl:
+        pytest.skip("no PoCL device")
+    before = executor.FrameExecutor._report, stage.DeviceStage.run
+    out = tmp_path / "timeline.txt"
+    assert timeline.main(["--device", pocl[0], "--width", "48", "--height", "27", "--frames", "8",
+                          "--show", "1", "--out", str(out)]) == 0
+    assert (executor.FrameExecutor._report, stage.DeviceStage.run) == before
+    lines = out.read_text().splitlines()
+    assert lines[1].startswith("--- frame 4")
+    device = [ln for ln in lines if "  device  " in ln]
+    host = [ln for ln in lines if "  host  " in ln]
+    assert any("gbuffer" in ln for ln in device) and any("enqueued gbuffer" in ln for ln in host)
+    def at(ln):
+        return float(ln.split()[0])
+
+    spans = {}  # frame -> (its start, its return) on the time line
+    for ln in host:
+        f = int(re.search(r"\(frame (-?\d+)\)$", ln).group(1))
+        if "frame starts" in ln:
+            spans[f] = (at(ln), spans.get(f, (None, None))[1])
+        if "frame returned" in ln:
+            spans[f] = (spans.get(f, (None, None))[0], at(ln))
+    checked = 0
+    for ln in device:  # each command was enqueued while the host rendered its frame
+        f = int(re.search(r"frame +(\d+) ", ln.split("  device  ")[1]).group(1))
+        queued = float(re.search(r"enqueued at +(-?[0-9.]+)", ln).group(1))
+        start, end = spans.get(f, (None, None))
+        if start is not None and end is not None:
+            assert start - 50.0 <= queued <= end + 50.0, (ln, spans[f])
+            checked += 1
+    assert checked >= 5
+
+
 def test_kernel_ab_times_a_variant_and_refuses_one_that_changes_the_image(tmp_path):
     from bench.kernel_ab import compare
     from ssr_cl.devices import build_problem, list_devices
