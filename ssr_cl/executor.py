@@ -102,6 +102,11 @@ def _wait(events: Sequence[cl.Event]) -> None:
         cl.wait_for_events(list(events))
 
 
+def _finished(events: Sequence[cl.Event]) -> bool:
+    """Whether every one of ``events`` has completed (one status query each, no wait)."""
+    return all(ev.get_info(_STATUS) == cl.command_execution_status.COMPLETE for ev in events)
+
+
 def _failed(events: Sequence[cl.Event]) -> bool:
     return any(ev.command_execution_status < 0 for ev in events)
 
@@ -149,7 +154,8 @@ class FrameExecutor:
         self.failed: set[str] = set()
         self.records: dict[str, object] = {}
         self._frames: dict[int, _FrameState] = {}
-        self._camera_memo: tuple | None = None  # (scene.Camera, its matrices, packed): see _matrices
+        self._camera_memo: list = []  # up to two (scene.Camera, its matrices, packed): see _matrices
+        self._upcoming = None  # the next frame's camera (render's upcoming), until its matrices are made
         self._downloads: dict[tuple, dict[int, tuple]] = {}  # (image, src, dst) -> frame -> (events, span, packed, bytes)
         self._remote: dict[int, dict[str, dict[str, float]]] = {}  # frame -> device -> times reported
         plans = list(plans)
@@ -273,11 +279,13 @@ class FrameExecutor:
 
     # ------------------------------------------------------------------ one frame
 
-    def render(self, k: int, camera, plan: Plan) -> Frame:
+    def render(self, k: int, camera, plan: Plan, upcoming=None) -> Frame:
         """Frame ``k`` by ``plan``; raises ``DeviceFailure`` when a device other than home
         fails (the caller falls back and renders the frame again). A read-back slot the
-        failed frame took goes back to the ring, after its reads."""
+        failed frame took goes back to the ring, after its reads. ``upcoming``: the next
+        frame's camera, if known (a sequence), whose matrices are made while the host waits."""
         held: list = []
+        self._upcoming = upcoming
         try:
             return self._render(k, camera, plan, held)
         except BaseException:
@@ -291,15 +299,16 @@ class FrameExecutor:
 
     def _matrices(self, camera) -> tuple[CameraMatrices, np.ndarray]:
         """The camera's matrices and packed struct. A frozen ``scene.Camera`` (tuples inside)
-        that the last frame had is not built again: ~0.17 ms of numpy a frame, a tenth of a
-        GPU frame's host time."""
-        memo = self._camera_memo
-        if memo is not None and memo[0] is camera:
-            return memo[1], memo[2]
+        made already, the last frame's or the one made ahead for this frame (``upcoming``), is not
+        built again: ~0.17 ms of numpy a frame, a tenth of a GPU frame's host time; on an H200's
+        host the frame's start to its first enqueue took 340 us (docs/gpu.md)."""
+        for memo in self._camera_memo:
+            if memo[0] is camera:
+                return memo[1], memo[2]
         cam = CameraMatrices.from_camera(camera, self.width, self.height)
         packed = cam.pack()
-        if isinstance(camera, SceneCamera):
-            self._camera_memo = (camera, cam, packed)
+        if isinstance(camera, SceneCamera):  # this frame's and the next one's
+            self._camera_memo = [*self._camera_memo[-1:], (camera, cam, packed)]
         return cam, packed
 
     def _render(self, k: int, camera, plan: Plan, held: list) -> Frame:
@@ -531,15 +540,13 @@ class FrameExecutor:
         of its context completed by the downloads."""
         if not downloads:
             return []
-        if self._late_frame is not None:  # host work while the device runs this frame's commands,
-            self._report_late(self._late_frame, wait=False)  # not after it ran out of them
-            self._late_frame = None
-        if all(ev.get_info(_STATUS) == cl.command_execution_status.COMPLETE for ev in downloads):
+        if _finished(downloads):
             # finished already (PoCL's basic device runs a copy inside its enqueue): there is
             # nothing to order, and a bridge (a user event and a callback an event) costs more
             return []
         if orders_on_host(self.stages[step.src].device.info, self.stages[step.dst].device.info,
                           step.dst == plan.home):
+            self._while_waiting()
             try:
                 with self._waited.on("gate"):
                     _wait(downloads)
@@ -583,14 +590,25 @@ class FrameExecutor:
                 for start, end in spans:
                     self.trace.add_command(item.track, item.name, start, end, clock=clock, frame=frame)
 
+    def _while_waiting(self) -> None:
+        """Host work that can go where the host is about to block on the device (a gate whose
+        copies are still running), rather than where the device waits for the host: the late
+        report of the previous frame, if its commands have finished, and the matrices of the
+        next frame's camera (``render(..., upcoming=)``). Once a frame."""
+        if self._late_frame is not None:
+            self._report_late(self._late_frame, wait=False)
+            self._late_frame = None
+        if self._upcoming is not None:
+            self._matrices(self._upcoming)
+            self._upcoming = None
+
     def _report_late(self, frame: int, wait: bool = True) -> None:
         """Report frame ``frame``'s late commands once; with ``wait=False`` only if every one has
         finished already (a look at each status, where waiting could hold up the frame)."""
         state = self._frames.get(frame)
         if state is None or not state.late:
             return
-        if not wait and not all(ev.get_info(_STATUS) == cl.command_execution_status.COMPLETE
-                                for item in state.late for ev in item.events):
+        if not wait and not _finished([ev for item in state.late for ev in item.events]):
             return
         self._report(state.late, frame, {})
         state.late = []

@@ -45,6 +45,16 @@ def steady_state_ms(frame_ms: list[float], warmup: int = 2) -> float:
     return statistics.median(body) if body else float("nan")
 
 
+def _cameras(scene, n: int, start: int, stop: int):
+    """(k, camera of frame k, camera of frame k + 1 or None) for frames ``start .. stop - 1`` of
+    an ``n``-frame sequence, each camera made once: the executor makes a frame's matrices ahead,
+    while it waits, from the object it is then given."""
+    upcoming = scene.camera_at(start, n) if start < stop else None
+    for k in range(start, stop):
+        camera, upcoming = upcoming, scene.camera_at(k + 1, n) if k + 1 < stop else None
+        yield k, camera, upcoming
+
+
 class Schedule:
     """The policies' common part: the passes, the plans they may run and one executor.
 
@@ -102,13 +112,13 @@ class Schedule:
     def main_stage(self):
         return self.executor.stages["main"]
 
-    def _render(self, k: int, camera, name: str, lag: int) -> Frame:
+    def _render(self, k: int, camera, name: str, lag: int, upcoming=None) -> Frame:
         plan = self.plan(name, lag)
         try:
-            frame = self.executor.render(k, camera, plan)
+            frame = self.executor.render(k, camera, plan, upcoming)
         except DeviceFailure as failure:
             self.executor.fall_back(failure.device, f"the {failure.device} device failed at frame {k} ({failure})")
-            frame = self.executor.render(k, camera, self.plan("single", 0))
+            frame = self.executor.render(k, camera, self.plan("single", 0), upcoming)
         if self.executor.failed:
             frame.extra["fallback"] = "single"
         description = self._descriptions.get(id(plan))
@@ -171,9 +181,10 @@ class SingleSchedule(Schedule):
         """Frames ``start .. stop - 1`` (default all) of an ``n``-frame sequence, in order; a
         farm chunk (``ssr_cl.farm``) renders a part of the sequence this way."""
         lag = self.settings.lag if self.settings.lag is not None else (0 if n == 1 else 1)
+        stop = n if stop is None else stop
         try:
-            for index in range(start, n if stop is None else stop):
-                frame = self._render(index, self.scene.camera_at(index, n), "single", lag)
+            for index, camera, upcoming in _cameras(self.scene, n, start, stop):
+                frame = self._render(index, camera, "single", lag, upcoming)
                 self.frame_ms.append(frame.timings_ms["frame_wall"])
                 yield index, frame
         finally:
@@ -230,18 +241,18 @@ class HybridSchedule(Schedule):
         cuts = chosen is None and self.lag == 1
         previous = None
         try:
-            for k in range(start, n if stop is None else stop):
-                camera = self.scene.camera_at(k, n)
+            for k, camera, upcoming in _cameras(self.scene, n, start, n if stop is None else stop):
                 cut = cuts and previous is not None and view_shift(previous, camera) > CUT_SHIFT
-                yield k, self.render_frame(k, camera, 0 if cut else self.lag)
+                yield k, self.render_frame(k, camera, 0 if cut else self.lag, upcoming)
                 previous = camera
         finally:
             self.drain()
 
-    def render_frame(self, k: int, camera, lag: int) -> Frame:
+    def render_frame(self, k: int, camera, lag: int, upcoming=None) -> Frame:
         """Frame ``k``: hybrid, or single on the main device when there is no SSR pass or the
-        second device failed. Lag 1 needs frame k-1 to have been rendered by this method."""
-        frame = self._render(k, camera, "hybrid", lag)
+        second device failed. Lag 1 needs frame k-1 to have been rendered by this method.
+        ``upcoming``: the next frame's camera, when known (``FrameExecutor.render``)."""
+        frame = self._render(k, camera, "hybrid", lag, upcoming)
         self.frame_ms.append(frame.timings_ms["frame_wall"])
         return frame
 

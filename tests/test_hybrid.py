@@ -533,43 +533,58 @@ def test_no_program_is_built_in_frame_time(device):
     assert {key: set(stage.programs.build_seconds) for key, stage in schedule.executor.stages.items()} == built
 
 
-def test_the_previous_frames_late_work_is_reported_at_the_frames_first_gate(device, monkeypatch):
-    """Frame k reports frame k-1's SSR commands, finished by then, at its first gate (the
-    ordering of a copy to the other device, after the main passes are enqueued), not after its
-    own steps: host work while the device has work queued, not while it waits for the next
-    frame's first command (on an H200 the longest idle stretch of a frame, docs/gpu.md). The
-    merged reflection's SSR time still comes with the frame."""
+def test_a_blocking_gate_first_reports_the_previous_frames_late_work_and_makes_the_next_camera(device, monkeypatch):
+    """Where the host is about to block at a gate (copies ordered on the host, still running:
+    out of a GPU), it first reports frame k-1's finished SSR commands and makes frame k+1's
+    camera matrices: host work while the device runs, not after it, where the device would
+    wait for the next enqueue (docs/gpu.md). The gate is made to block here by saying the
+    copies are still running; the frames and their times are those of the unpatched run."""
+    import pyopencl as cl
+
+    import ssr_cl.executor as executor_module
+
     scene = load_scene(SCENES / "mirror_floor.toml").with_size(64, 40)
+    plain = _frames(HybridSchedule(scene, RenderSettings(mode="hybrid", lag=1), _roles(device)), 4)
+    monkeypatch.setattr(executor_module, "orders_on_host", lambda *a: True)
+    real_finished = executor_module._finished
+    log, gate_look = [], [False]
+
+    def finished(events):
+        if gate_look[0]:  # the gate's own look: its copies are still running
+            gate_look[0] = False
+            return False
+        return real_finished(events)
+
+    monkeypatch.setattr(executor_module, "_finished", finished)
     schedule = HybridSchedule(scene, RenderSettings(mode="hybrid", lag=1), _roles(device))
-    ex, log = schedule.executor, []
-    report, gate = ex._report, ex._gate
-
-    def logged_report(items, frame, timings):
-        log.append(("report", frame, bool(items) and items[0].device))
-        return report(items, frame, timings)
-
+    ex = schedule.executor
+    report, gate, matrices = ex._report, ex._gate, ex._matrices
+    monkeypatch.setattr(ex, "_report", lambda items, frame, t: log.append(("report", frame)) or report(items, frame, t))
     def logged_gate(*args):
-        log.append(("gate", None, None))
-        try:
-            return gate(*args)
-        finally:
-            log.append(("gate done", None, None))
+        log.append(("gate", None))
+        gate_look[0] = True
+        return gate(*args)
 
-    monkeypatch.setattr(ex, "_report", logged_report)
     monkeypatch.setattr(ex, "_gate", logged_gate)
+    monkeypatch.setattr(ex, "_matrices", lambda camera: log.append(("camera", camera)) or matrices(camera))
+    monkeypatch.setattr(executor_module, "_wait", lambda events: log.append(("wait", None)) or cl.wait_for_events(list(events)) if events else None)
     frames = []
-    for k in range(4):
+    for k, frame in schedule.frames(4):
+        frames.append(frame)
         for stage in ex.stages.values():
-            stage.queue.finish()  # frame k-1's SSR commands have finished before frame k starts
-        log.append(("frame", k, None))
-        frames.append(schedule.render_frame(k, scene.camera_at(k, 4), 1))
-    for k in (2, 3):
-        one = log[log.index(("frame", k, None)):]
-        one = one[:one.index(("frame", k + 1, None))] if ("frame", k + 1, None) in one else one
-        late = one.index(("report", k - 1, "ssr"))
-        assert one.index(("gate", None, None)) < late < one.index(("gate done", None, None)), one
-        assert late < one.index(("report", k, "main"))
-        assert frames[k].timings_ms.get("ssr", 0) > 0
+            stage.queue.finish()  # frame k's SSR commands have finished before frame k + 1 starts
+        log.append(("frame done", k))
+    for k in (1, 2):
+        one = log[log.index(("frame done", k - 1)) + 1:log.index(("frame done", k))]
+        first_wait = one.index(("wait", None), one.index(("gate", None)))
+        assert ("report", k - 1) in one[:first_wait], one
+        upcoming = scene.camera_at(k + 1, 4)
+        made = [i for i, e in enumerate(one) if e[0] == "camera" and e[1] == upcoming]
+        assert made and made[0] < first_wait, one
+    for a, b in zip(plain, frames):
+        for key in a.images:
+            np.testing.assert_array_equal(a.images[key], b.images[key], err_msg=key)
+        assert set(a.timings_ms) == set(b.timings_ms)
 
 
 def test_every_copy_into_the_ssr_device_comes_before_its_first_pass_of_the_frame(device):
