@@ -129,9 +129,9 @@ class DeviceStage:
     def set_camera(self, camera: CameraMatrices, wait_for=None, packed=None) -> cl.Event:
         """Upload ``camera``; ``packed``: its ``pack()`` made already (one a frame for every
         stage: it inverts two matrices). The bytes go from the next of the stage's pinned host
-        slots: from a numpy array (pageable memory) each upload cost an H200 ~130 us of idle
-        GPU time and the host as much (``docs/gpu.md``, 2026-12-25, session 3), twice a frame.
-        A slot's last upload has finished before the slot is written again."""
+        slots, as every other per-frame copy goes (the one-GPU lag-1 period did not move with it
+        on an H200 or an H100: ``docs/gpu.md``, 2026-12-25, third session). A slot's last upload
+        has finished before the slot is written again."""
         index = self._camera_next
         self._camera_next = (index + 1) % len(self._camera_slots)
         host = self._camera_slots[index][0]
