@@ -18,6 +18,7 @@ from __future__ import annotations
 import time
 
 from ssr_cl.adapt import CostModel, SsrController, StageTimes, reflective_pixels
+from ssr_cl.camera import CUT_SHIFT, view_shift
 from ssr_cl.mode_choice import ModeChooser
 from ssr_cl.errors import UsageError
 from ssr_cl.log import say, warn
@@ -58,7 +59,7 @@ class BalancedSchedule:
         lag_steady = self.settings.lag if self.settings.lag is not None else (0 if n == 1 else 1)
         params_of: dict[int, object] = {}  # frame -> the SSR setting its SSR ran with
         pixels_of: dict[int, int] = {}  # frame -> pixels its SSR marches
-        last_mode = None
+        last_mode = previous = None
         told = False  # auto has said what it chose, and why
         self.chooser.lag = lag_steady  # its hybrid estimate overlaps the two sides only in lag 1
         if self.mode == "auto":
@@ -74,6 +75,8 @@ class BalancedSchedule:
                 params_of[k] = self.params
                 if mode == "hybrid":
                     lag = lag_steady if last_mode == "hybrid" else 0  # a probe pipelines too
+                    if lag and self.settings.lag is None and view_shift(previous, camera) > CUT_SHIFT:
+                        lag = 0  # a cut at the default lag, as HybridSchedule.frames
                     frame = self.hybrid.render_frame(k, camera, lag)
                 else:
                     if last_mode == "hybrid":
@@ -107,7 +110,7 @@ class BalancedSchedule:
                 self.decisions.append(record)
                 params_of.pop(k - 1, None)  # only frame k's entry is read again (at lag 1)
                 pixels_of.pop(k - 1, None)
-                last_mode = mode
+                last_mode, previous = mode, camera
                 yield k, frame
         finally:
             self.hybrid.drain()

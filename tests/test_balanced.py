@@ -48,7 +48,8 @@ def test_auto_switches_keep_every_frame_reflected(device):
     scene = load_scene(SCENES / "mirror_floor.toml").with_size(48, 27)
     n = 7
     script = ["single", "single", "hybrid", "hybrid", "hybrid", "single", "hybrid"]
-    schedule = BalancedSchedule(scene, RenderSettings(mode="auto"), _roles(device), log=lambda m: None)
+    # lag 1 given: seven frames of the path move the view past the default lag's cut (CUT_SHIFT)
+    schedule = BalancedSchedule(scene, RenderSettings(mode="auto", lag=1), _roles(device), log=lambda m: None)
     schedule.chooser = ScriptedChooser(script)
     frames = [f for _, f in schedule.frames(n)]
     modes = [f.extra["balance"]["mode"] for f in frames]
@@ -96,3 +97,24 @@ def test_auto_says_how_it_starts_and_its_first_verdict(device):
     assert verdicts, logs
     assert any(word in verdicts[0] for word in ("stay", "switch to", "better than")), verdicts[0]
     assert "single" in verdicts[0] and "hybrid" in verdicts[0] and " ms" in verdicts[0]
+
+
+def test_adapt_renders_a_cut_at_lag_0_at_the_default_lag(device):
+    """--adapt's own frame loop takes the default lag's cut rule too (HybridSchedule.frames): a
+    3-frame path moves the view past CUT_SHIFT each frame, a 60-frame one does not; an explicit
+    lag 1 pipelines after the first hybrid frame whatever the camera does."""
+    scene = load_scene(SCENES / "mirror_floor.toml").with_size(48, 27)
+
+    def lags(n, take, lag=None):
+        schedule = BalancedSchedule(scene, RenderSettings(mode="hybrid", adapt=True, lag=lag), _roles(device),
+                                    log=lambda m: None)
+        out = []
+        for k, frame in schedule.frames(n):
+            out.append(frame.extra["balance"]["lag"])
+            if len(out) == take:
+                break
+        return out
+
+    assert lags(3, 3) == [0, 0, 0]
+    assert lags(60, 3) == [0, 1, 1]
+    assert lags(3, 3, lag=1) == [0, 1, 1]
