@@ -137,7 +137,10 @@ class DeviceStage:
         host = self._camera_slots[index][0]
         last = self._camera_uploads[index]
         if last is not None:
-            last.wait()  # three uploads back: long finished in a sequence
+            try:
+                last.wait()  # three uploads back: long finished in a sequence
+            except cl.Error:
+                pass  # it ended, failed: the slot is free (the failure is its frame's to report)
         host.view(CAMERA_DTYPE)[0] = (camera.pack() if packed is None else packed)[0]
         event = cl.enqueue_copy(self.queue, self.camera, host, is_blocking=False, wait_for=wait_for)
         self._camera_uploads[index] = event
