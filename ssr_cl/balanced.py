@@ -18,7 +18,7 @@ from __future__ import annotations
 import time
 
 from ssr_cl.adapt import CostModel, SsrController, StageTimes, reflective_pixels
-from ssr_cl.camera import CUT_SHIFT, view_shift
+from ssr_cl.camera import is_cut
 from ssr_cl.mode_choice import ModeChooser
 from ssr_cl.errors import UsageError
 from ssr_cl.log import say, warn
@@ -75,7 +75,7 @@ class BalancedSchedule:
                 params_of[k] = self.params
                 if mode == "hybrid":
                     lag = lag_steady if last_mode == "hybrid" else 0  # a probe pipelines too
-                    if lag and self.settings.lag is None and view_shift(previous, camera) > CUT_SHIFT:
+                    if lag and self.settings.lag is None and is_cut(previous, camera):
                         lag = 0  # a cut at the default lag, as HybridSchedule.frames
                     frame = self.hybrid.render_frame(k, camera, lag)
                 else:

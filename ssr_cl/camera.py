@@ -207,3 +207,9 @@ def view_shift(a, b) -> float:
         return math.inf
     moved = (clip[:2] / clip[3] - ndc.T) * np.array([[mb.width / 2.0], [mb.height / 2.0]])
     return float(np.max(np.hypot(moved[0], moved[1])) / math.hypot(mb.width, mb.height))
+
+
+def is_cut(previous, camera) -> bool:
+    """Whether a default-lag sequence renders ``camera``'s frame at lag 0: there is a previous
+    frame and the view moved more than ``CUT_SHIFT`` from it (``view_shift``)."""
+    return previous is not None and view_shift(previous, camera) > CUT_SHIFT

@@ -28,7 +28,7 @@ import statistics
 
 from ssr_cl import log
 from ssr_cl.bvh import build_bvh
-from ssr_cl.camera import CUT_SHIFT, view_shift
+from ssr_cl.camera import is_cut
 from ssr_cl.devices import Device
 from ssr_cl.errors import DeviceError
 from ssr_cl.executor import DeviceFailure, Fault, FrameExecutor, InjectedFault  # noqa: F401 - re-exported
@@ -242,8 +242,8 @@ class HybridSchedule(Schedule):
         previous = None
         try:
             for k, camera, upcoming in _cameras(self.scene, n, start, n if stop is None else stop):
-                cut = cuts and previous is not None and view_shift(previous, camera) > CUT_SHIFT
-                yield k, self.render_frame(k, camera, 0 if cut else self.lag, upcoming)
+                lag_k = 0 if cuts and is_cut(previous, camera) else self.lag
+                yield k, self.render_frame(k, camera, lag_k, upcoming)
                 previous = camera
         finally:
             self.drain()

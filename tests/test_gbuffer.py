@@ -123,6 +123,7 @@ def test_camera_uploads_in_flight_each_reach_the_device_before_their_slot_is_reu
     import pyopencl as cl
 
     from ssr_cl.camera import CAMERA_DTYPE
+    from ssr_cl.fill import fill
     from ssr_cl.stage import CAMERA_SLOTS
 
     scene = load_scene(SCENES / "mirror_floor.toml").with_size(16, 9)
@@ -131,8 +132,6 @@ def test_camera_uploads_in_flight_each_reach_the_device_before_their_slot_is_reu
     n = 3 * CAMERA_SLOTS + 1
     cams = [CameraMatrices.from_camera(scene.camera_at(k, n)) for k in range(n)]
     reads, events = [np.zeros(1, CAMERA_DTYPE) for _ in cams], []
-    from ssr_cl.fill import fill
-
     big = cl.Buffer(stage.queue.context, cl.mem_flags.READ_WRITE, 1 << 27)
     fill(stage.queue, stage.programs, big, np.uint32(7), 1 << 27)  # the uploads queue behind it
     for cam, host in zip(cams, reads):
