@@ -247,9 +247,9 @@ def _open_roles(args):
 
 def cmd_devices(args) -> int:
     devices, found = _list_devices(args)
-    _, problems = devices.buildable(found)
+    _, problems = devices.buildable(found)  # each device's probe once, for the table and the roles
     try:
-        roles = devices.choose_roles(found, args.main_device, args.ssr_device)
+        roles = devices.choose_roles(found, args.main_device, args.ssr_device, problems)
     except devices.DeviceError:  # the table first, then why no roles
         if not args.json:
             print(devices.describe_devices(found, None, problems))

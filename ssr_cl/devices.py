@@ -442,6 +442,7 @@ def choose_roles(
     devices: Sequence[DeviceInfo],
     main_spec: str | None = None,
     ssr_spec: str | None = None,
+    problems: Mapping[str, str] | None = None,
 ) -> Roles:
     """Give the main and SSR roles to devices.
 
@@ -456,18 +457,28 @@ def choose_roles(
 
     An explicit ``main_spec``/``ssr_spec`` (see :func:`resolve_spec`) fixes that role; the
     other one is then chosen as above among the remaining devices.
+
+    Only devices whose compiler builds a kernel get a role. ``problems``: what
+    :func:`buildable` already found for ``devices`` (index -> why), so that a caller that has
+    probed them (``ssr-cl devices``, for its table) does not probe them again; None: probe here.
     """
     devices = list(devices)
     if not devices:
         raise DeviceError(f"no OpenCL device found; {_PIP_HINT}")
     main = resolve_spec(main_spec, devices, "--main-device") if main_spec is not None else None
     ssr = resolve_spec(ssr_spec, devices, "--ssr-device") if ssr_spec is not None else None
+    def problem(d: DeviceInfo) -> str | None:
+        return build_problem(d) if problems is None else problems.get(d.index)
+
     for flag, given in (("--main-device", main), ("--ssr-device", ssr)):
-        if given is not None and (why := build_problem(given)) is not None:
+        if given is not None and (why := problem(given)) is not None:
             raise DeviceError(f"{flag} {given.index}: {_build_hint({given.index: why}, devices)}")
     if main is None or ssr is None:  # an auto choice: only among devices that build kernels
         listed = devices
-        devices, problems = buildable(devices)
+        if problems is None:
+            devices, problems = buildable(devices)
+        else:
+            devices = [d for d in devices if d.index not in problems]
         if not devices:
             raise DeviceError(f"no OpenCL device here can build kernels: {_build_hint(problems, listed)}")
 

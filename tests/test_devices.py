@@ -417,6 +417,36 @@ def test_the_table_marks_a_device_that_cannot_build(monkeypatch):
     assert [d["build_problem"] for d in j["devices"]] == [None, "unknown target CPU 'generic'"]
 
 
+def test_roles_take_the_problems_already_found_without_probing_again(monkeypatch):
+    """``ssr-cl devices`` probes each device once (its table needs the verdicts too) and hands
+    them to ``choose_roles``, which then builds nothing itself."""
+    from ssr_cl import devices as devmod
+
+    def no_probe(d):
+        raise AssertionError(f"probed {d.index} again")
+
+    monkeypatch.setattr(devmod, "build_problem", no_probe)
+    problems = {"0:0": "unknown target CPU 'generic'"}
+    r = choose_roles(LAPTOP, problems=problems)
+    assert (r.main.index, r.ssr.index) == ("1:0", "2:0")  # as when the probe itself says so
+    with pytest.raises(DeviceError, match=r"^--main-device 0:0: .*unknown target CPU"):
+        choose_roles(LAPTOP, main_spec="0:0", problems=problems)
+    assert choose_roles(LAPTOP, problems={}).main.index == "0:0"
+
+
+def test_the_devices_command_probes_each_device_once(monkeypatch, capsys):
+    from ssr_cl import cli
+    from ssr_cl import devices as devmod
+
+    calls = []
+    monkeypatch.setattr(devmod, "build_problem", lambda d: calls.append(d.index))
+    monkeypatch.setattr(cli, "_list_devices", lambda args: (devmod, list(LAPTOP)))
+    args = cli.build_parser().parse_args(["devices"])
+    assert cli.cmd_devices(args) == 0
+    assert sorted(calls) == sorted(d.index for d in LAPTOP)
+    assert "main" in capsys.readouterr().out
+
+
 def test_real_devices_are_probed_in_one_line():
     """Every device listed here: its probe says None or one line (never raises)."""
     from ssr_cl import devices as devmod
