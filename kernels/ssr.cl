@@ -390,7 +390,8 @@ SSR_INLINE int ssr_linear_finish(__constant const Camera *cam, int width, int he
  * (pixel x, y; ssr_linear8: 8 pixels from x = 8 * id0). With it: a 1D grid over the
  * n_segments reflective 8-pixel row segments that compact.cl listed in ssr_segments (8
  * work-items a segment for the one-pixel kernels, one for ssr_linear8); the pixels of other
- * segments are never visited, and the host has zero-filled their outputs. */
+ * segments are never visited, and the host has zero-filled their outputs. A listed index
+ * outside the image (a broken list) is no segment: nothing is marched or written for it. */
 #ifndef SSR_COMPACT
 #define SSR_COMPACT 0
 #endif
@@ -398,6 +399,7 @@ SSR_INLINE int ssr_linear_finish(__constant const Camera *cam, int width, int he
 #define SSR_SEGMENT_ORIGIN(item, x0, y)                                                      \
     if ((item) >= n_segments) return;                                                        \
     const int seg_ = ssr_segments[item], spr_ = (width + 7) / 8;                             \
+    if (seg_ < 0 || seg_ >= spr_ * height) return; /* no segment of this image */            \
     const int y = seg_ / spr_, x0 = (seg_ - y * spr_) * 8
 #define SSR_PIXEL_OF_ITEM(x, y)                                                              \
     const int item_ = get_global_id(0);                                                      \
@@ -1761,9 +1763,10 @@ SSR_INLINE void hiz16_split(const Hiz16March *m, Hiz8Bundle *b) {
 #if SSR_COMPACT
 #define HIZ_BUNDLE_ORIGIN(k, x0, y, valid)                                                    \
     const int item_##k = HIZ_BUNDLES * (int)get_global_id(0) + (k);                           \
-    const int valid = item_##k < n_segments;                                                  \
-    const int seg_##k = valid ? ssr_segments[item_##k] : 0, spr_##k = (width + 7) / 8;        \
-    const int y = seg_##k / spr_##k, x0 = (seg_##k - y * spr_##k) * 8
+    const int spr_##k = (width + 7) / 8;                                                      \
+    const int seg_##k = item_##k < n_segments ? ssr_segments[item_##k] : -1;                  \
+    const int valid = seg_##k >= 0 && seg_##k < spr_##k * height; /* else none of this image */ \
+    const int y = valid ? seg_##k / spr_##k : 0, x0 = valid ? (seg_##k - y * spr_##k) * 8 : 0
 #else
 #define HIZ_BUNDLE_ORIGIN(k, x0, y, valid)                                                    \
     const int x0 = 8 * (HIZ_BUNDLES * (int)get_global_id(0) + (k)), y = get_global_id(1);     \

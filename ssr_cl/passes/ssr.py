@@ -208,7 +208,8 @@ class SsrPass:
         lanes, segments = self.lanes_for(ctx.queue.device), self.segments_for(ctx.queue.device)
         _, kernel = defined_kernel(self, ctx, "ssr", self.kernel_name_for(ctx.queue.device))
         waits = list(wait_for) if wait_for else None
-        n_segments = ctx.records["ssr_region"].segments if self.compact else 0
+        # at most the list's room: a count past it (a broken record) reads no memory past the list
+        n_segments = min(ctx.records["ssr_region"].segments, ctx.height * -(-ctx.width // 8)) if self.compact else 0
         args = [
             ctx.camera, np.int32(ctx.width), np.int32(ctx.height),
             *self.params_for(ctx).kernel_args(), np.int32(n_segments),
