@@ -175,64 +175,29 @@ def test_a_record_without_reach_rows_bounds_no_copy():
     assert Region.from_array(found).span("reach_rows") == (0, 21)
 
 
-def _run_listed(env, cam, packed, method, lanes, segments, count):
-    """SsrPass(compact=True, debug=True) over the segment list ``segments`` (int32, the list's
-    room is the image's segment count) with the record saying ``count`` of them."""
-    import pyopencl as cl
-
-    from ssr_cl.graph.region import Region
-    from ssr_cl.passes.base import PassContext, allocate
-    from ssr_cl.passes.hiz import HizPass
-    from ssr_cl.passes.ssr import SsrPass
-
-    W, H = cam.width, cam.height
-    p = SsrPass(method, SsrParams(), debug=True, lanes=lanes, compact=True)
-    cbuf = cl.Buffer(env.context, cl.mem_flags.READ_ONLY | cl.mem_flags.COPY_HOST_PTR, hostbuf=cam.pack())
-    ctx = PassContext(env.queue, env.programs, W, H, cbuf, None, None)
-    ctx.records["ssr_region"] = Region(count, (0, H), (0, H))
-    images = allocate(env.context, p.inputs + p.outputs, W, H)
-    room = np.full(H * -(-W // 8), 0, np.int32)
-    room[:len(segments)] = segments
-    for port in p.inputs:
-        if port.name == "ssr_segments":
-            cl.enqueue_copy(env.queue, images[port.name], room)
-        elif port.name in packed:
-            cl.enqueue_copy(env.queue, images[port.name], np.ascontiguousarray(packed[port.name], port.dtype))
-    if p.entry.pyramid:
-        HizPass().run(ctx, images).wait()
-    p.run(ctx, images).wait()
-    out = {}
-    for port in p.outputs:
-        out[port.name] = port.empty(W, H)
-        cl.enqueue_copy(env.queue, out[port.name], images[port.name])
-    return out
-
-
 @pytest.mark.parametrize("method, lanes", [("linear", 1), ("linear", 8), ("dda", 1), ("hiz", 1), ("hiz", 8)])
 def test_segment_indices_outside_the_image_are_skipped(cl_env, method, lanes):
     """A broken segment list (negative indices, indices past the image, a count past the
     list's room) marches what its valid entries name and nothing else: the same outputs, bit
     for bit, as the clean list. Before the kernels checked the index, the negative ones made
     the process crash (reads and writes before the images)."""
-    from test_ssr import scene
+    from test_ssr import run_ssr, scene
 
     cam, _, packed = scene("room")
+
+    def run(segments, count):
+        return run_ssr(cl_env, cam, packed, method, SsrParams(), lanes=lanes, segments=segments, count=count)
+
     W, H = cam.width, cam.height
     n = H * -(-W // 8)
     clean = np.arange(0, n, 2, dtype=np.int32)  # every other segment
     bad = np.array([-1, -10**6, n, 2**31 - 1], np.int32)
-    broken = np.empty(len(clean) + len(bad), np.int32)
-    broken[0::2][:len(bad)] = bad  # the bad ones among the first entries
-    mask = np.zeros(len(broken), bool)
-    mask[0:2 * len(bad):2] = True
-    broken[~mask] = clean
-    want = _run_listed(cl_env, cam, packed, method, lanes, clean, len(clean))
-    got = _run_listed(cl_env, cam, packed, method, lanes, broken, len(broken))
+    broken = np.insert(clean, np.arange(len(bad)), bad)  # the bad ones among the first entries
+    want, got = run(clean, len(clean)), run(broken, len(broken))
     for name in want:
         np.testing.assert_array_equal(got[name].view(np.uint8), want[name].view(np.uint8), err_msg=name)
     assert (want["ssr_status"] != 0).any()  # the clean list marched something
     # a count past the list's room: the whole list, no more
-    full = _run_listed(cl_env, cam, packed, method, lanes, np.arange(n, dtype=np.int32), n + 1000)
-    ref = _run_listed(cl_env, cam, packed, method, lanes, np.arange(n, dtype=np.int32), n)
+    full, ref = run(np.arange(n, dtype=np.int32), n + 1000), run(np.arange(n, dtype=np.int32), n)
     for name in ref:
         np.testing.assert_array_equal(full[name].view(np.uint8), ref[name].view(np.uint8), err_msg=name)

@@ -22,6 +22,7 @@ import pytest
 from ssr_cl import ssr_reference
 from ssr_cl.camera import CameraMatrices
 from ssr_cl.errors import UsageError
+from ssr_cl.graph.region import Region
 from ssr_cl.passes.base import PassContext, allocate
 from ssr_cl.passes.hiz import HizPass
 from ssr_cl.passes.pack import pack_reference
@@ -49,16 +50,24 @@ def make_camera(position=(0.0, 1.0, 3.0), look_at=(0.0, 0.6, 0.0), fov_y=50.0, w
 
 
 def run_ssr(env, cam: CameraMatrices, packed, method="linear", params=None, settings=None, lanes=8,
-            bundles=None, wide_march=None):
+            bundles=None, wide_march=None, segments=None, count=None):
     """Run SsrPass(debug=True) on numpy inputs (after the HizPass for a method that marches
     through the depth pyramid); returns its outputs as numpy arrays. ``bundles``: the 8-pixel
     segments a work-item of the vector kernel, ``wide_march``: two of them as one 16-lane march,
-    instead of the device's choice."""
-    p = SsrPass(method, params, debug=True, lanes=lanes, bundles=bundles, wide_march=wide_march)
+    instead of the device's choice. ``segments``: march compacted (``compact=True``) over this
+    segment list (int32, from the start of the list's room), the record saying ``count`` of
+    them (default all)."""
+    compact = segments is not None
+    p = SsrPass(method, params, debug=True, lanes=lanes, bundles=bundles, wide_march=wide_march, compact=compact)
     W, H = cam.width, cam.height
     cbuf = cl.Buffer(env.context, MF.READ_ONLY | MF.COPY_HOST_PTR, hostbuf=cam.pack())
     ctx = PassContext(env.queue, env.programs, W, H, cbuf, None, settings)
     images = allocate(env.context, p.inputs + p.outputs, W, H)
+    if compact:
+        ctx.records["ssr_region"] = Region(len(segments) if count is None else count, (0, H), (0, H))
+        room = np.zeros(H * -(-W // 8), np.int32)
+        room[:len(segments)] = segments
+        packed = dict(packed, ssr_segments=room)
     for port in p.inputs:
         if port.name in packed:
             cl.enqueue_copy(env.queue, images[port.name], np.ascontiguousarray(packed[port.name], port.dtype))
