@@ -467,6 +467,7 @@ def choose_roles(
         raise DeviceError(f"no OpenCL device found; {_PIP_HINT}")
     main = resolve_spec(main_spec, devices, "--main-device") if main_spec is not None else None
     ssr = resolve_spec(ssr_spec, devices, "--ssr-device") if ssr_spec is not None else None
+
     def problem(d: DeviceInfo) -> str | None:
         return build_problem(d) if problems is None else problems.get(d.index)
 
