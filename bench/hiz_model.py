@@ -15,7 +15,10 @@ kernel's ``ssr_steps`` (``tests/test_hiz_model.py``). The other rules:
   pixels whose tangent plane faces the camera, grouped by normal, with the nearest offset);
 - ``climb``: after a cell, up a level for each trailing zero bit of the boundary it left by
   (at most 3) instead of one level at a parent's edge;
-- ``planes+climb``: both.
+- ``planes+climb``: both;
+- ``whole+climb``: the climb, and the plane test only for cells wholly on one plane (no other
+  pixels): what a cell of today's 8 bytes could carry (the plane's offset and its normal's
+  code in place of the depth range), with no room for the other pixels' range.
 
 A rule may only skip what cannot be hit: each rule's outcomes (hit, off screen, end of the
 ray, step cap) are compared with ``today``'s, ray by ray. Reported per scene: visits a ray,
@@ -34,7 +37,7 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parent.parent
 DEFAULT_SCENE = ROOT / "scenes" / "mirror_floor.toml"
-RULES = ("today", "planes", "climb", "planes+climb")
+RULES = ("today", "planes", "climb", "planes+climb", "whole+climb")
 CLIMB = 3  # the most levels the climb rule goes up after a cell
 MIN_NV = 0.02  # a pixel's plane counts when |n . v| >= MIN_NV |n| |v| at its centre
 
@@ -139,7 +142,8 @@ class TraversalModel:
         start = self.frame.setup(x, y)
         if start is None:
             return None
-        planes, climb = "planes" in rule, "climb" in rule
+        whole = rule.startswith("whole")
+        planes, climb = "planes" in rule or whole, "climb" in rule
         p0x, p0y, dx, dy, k0, dk, _ = self._screen_ray(*start)
         eps = 0.01 / max(abs(dx), abs(dy))
         idx, idy = (1 / dx if dx else math.inf), (1 / dy if dy else math.inf)
@@ -170,7 +174,10 @@ class TraversalModel:
                                             and key[0] * qx + key[1] * qy + key[2] + e * kb > 0)
                 rest = max(za, zb) >= rlo and min(za, zb) <= rhi + th + thd * rhi
                 no_plane = not np.isfinite(e)
-                overlap = rest or not (front or no_plane)
+                if whole:  # only a cell with nothing but its plane
+                    overlap = not (front and rlo == math.inf)
+                else:
+                    overlap = rest or not (front or no_plane)
             if overlap and level > 0:
                 level -= 1
                 continue
