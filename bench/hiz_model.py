@@ -96,8 +96,10 @@ class TraversalModel:
         sh, sw = lo.shape
         ys = np.minimum(2 * np.arange(h)[:, None] + np.array([0, 0, 1, 1]), sh - 1)
         xs = np.minimum(2 * np.arange(w)[:, None] + np.array([0, 1, 0, 1]), sw - 1)
-        ck, ce = key[ys[:, None, :], xs[None, :, :]], e[ys[:, None, :], xs[None, :, :]]  # (h, w, 4, ...)
-        pick = lambda a: a[ys[:, None, :], xs[None, :, :]]  # noqa: E731
+        def pick(a):  # the 4 children of every cell: (h, w, 4, ...)
+            return a[ys[:, None, :], xs[None, :, :]]
+
+        ck, ce = pick(key), pick(e)
         has = np.isfinite(ck).all(-1)
         eq = np.all(ck[..., :, None, :] == ck[..., None, :, :], -1) & has[..., :, None]
         d = np.argmax(eq.sum(-1), axis=2)

@@ -50,6 +50,7 @@ import pyopencl as cl
 from ssr_cl.errors import UsageError
 from ssr_cl.fill import fill
 from ssr_cl.graph.images import ports
+from ssr_cl.graph.region import Region
 from ssr_cl.passes.base import (EventChain, PassContext, defined_kernel, forget_defined_kernels, global_size,
                                 launch)
 from ssr_cl.ssr_methods import method as ssr_method
@@ -208,8 +209,10 @@ class SsrPass:
         lanes, segments = self.lanes_for(ctx.queue.device), self.segments_for(ctx.queue.device)
         _, kernel = defined_kernel(self, ctx, "ssr", self.kernel_name_for(ctx.queue.device))
         waits = list(wait_for) if wait_for else None
-        # at most the list's room: a count past it (a broken record) reads no memory past the list
-        n_segments = min(ctx.records["ssr_region"].segments, ctx.height * -(-ctx.width // 8)) if self.compact else 0
+        # at most the list's room (every segment of the image): a count past it, a broken record,
+        # reads no memory past the list
+        room = Region.whole(ctx.width, ctx.height).segments
+        n_segments = min(ctx.records["ssr_region"].segments, room) if self.compact else 0
         args = [
             ctx.camera, np.int32(ctx.width), np.int32(ctx.height),
             *self.params_for(ctx).kernel_args(), np.int32(n_segments),
