@@ -55,7 +55,7 @@ from ssr_cl.scene import Camera as SceneCamera
 from ssr_cl.passes.base import timed_events
 from ssr_cl.stage import DeviceStage, Frame, event_ms, event_span_ns
 from ssr_cl.trace import Trace
-from ssr_cl.transfer import CopyLedger, Staging, bridge, orders_on_host, span_bytes
+from ssr_cl.transfer import CopyLedger, HostGate, Staging, bridge, completed_by_host, orders_on_host, span_bytes
 
 _STATUS = cl.event_info.COMMAND_EXECUTION_STATUS
 
@@ -191,6 +191,7 @@ class FrameExecutor:
         self._reading: dict[str, list] = {}  # read-back image -> its last read's events (ring)
         self._waited = HostWaits()  # the frame being rendered's blocked host time
         self._late_frame: int | None = None  # see _render
+        self._open_gates: list[HostGate] = []  # this frame's host gates not completed yet (_gate)
 
     def read_into_ring(self, n_slots: int, half: Sequence[str] = ()) -> None:
         """Read the outputs of every frame from now on into a ring of ``n_slots`` pinned host
@@ -289,6 +290,7 @@ class FrameExecutor:
         try:
             return self._render(k, camera, plan, held)
         except BaseException:
+            self._settle_gates(raise_failure=False)  # nothing may stay behind a gate never completed
             for slot, reads in held:
                 try:
                     _wait(reads)
@@ -333,6 +335,8 @@ class FrameExecutor:
         uploaded: set[int] = set()  # the copies of a batch, made at its first copy's step
         source = k
         for index, step in enumerate(plan.steps):
+            if self._open_gates:
+                self._poll_gates()
             if isinstance(step, RunPass):
                 stage = self.stages[step.device]
                 obj = self.passes[step.pass_name]
@@ -356,6 +360,7 @@ class FrameExecutor:
             elif isinstance(step, ReadRecord):
                 stage = self.stages[step.device]
                 host = stage.host[step.image]
+                self._settle_gates()  # before the host blocks: nothing it waits for may wait on them
                 with waited.on("record"):  # a blocking read: the device's work up to it first
                     cl.enqueue_copy(stage.queue, host, stage.images[step.image],
                                     wait_for=ready.get((step.image, step.device)) or None)
@@ -394,6 +399,7 @@ class FrameExecutor:
                     reads += home.read([step.image], waits)
                 else:
                     if slot is None:
+                        self._settle_gates()  # the writer may wait for reads behind them
                         slot = self.ring.acquire()  # back-pressure: the writer holds them all
                         held.append((slot, reads))
                     got = self._read_ring(home, step.image, waits, slot)
@@ -401,6 +407,7 @@ class FrameExecutor:
                     reads += got
                 nbytes = (slot.arrays if slot is not None else home.host)[step.image].nbytes
                 self.ledger.count(k, "readback", plan.home, nbytes)
+        self._settle_gates()
         if self.ring is None:
             with waited.on("readback"):
                 _wait(reads)
@@ -460,7 +467,7 @@ class FrameExecutor:
         region = self.records.get("ssr_region") if step.region else None
         span = region.span(step.region) if isinstance(region, Region) else None
         if (step.src, step.dst) not in waited_slots:
-            with self._waited.on("slot"):
+            with self._waited.on("slot"):  # not behind a gate: those of older frames are settled
                 edge.slot(k).wait_readers()  # frame k-2's readers of this slot are done with it
             waited_slots.add((step.src, step.dst))
         packed = _packed(edge.pack, step, port, span, self.height)
@@ -535,17 +542,25 @@ class FrameExecutor:
         return source
 
     def _gate(self, step: Copy, plan: Plan, downloads) -> list:
-        """What the destination's upload waits on: nothing after a host wait (into home or a
-        PoCL ``basic`` device, or out of a GPU: ``transfer.orders_on_host``), else a user event
-        of its context completed by the downloads."""
+        """What the destination's upload waits on. Where ``transfer.orders_on_host`` (into home
+        or a PoCL ``basic`` device, or out of a GPU): into home or ``basic``, nothing after a host
+        wait; into another device a ``transfer.HostGate``, which the host completes once the
+        downloads have finished (``_poll_gates``, ``_settle_gates``), so that the destination's
+        commands of the frame are enqueued while they run. Else a bridge: a user event of its
+        context that a runtime callback completes."""
         if not downloads:
             return []
         if _finished(downloads):
             # finished already (PoCL's basic device runs a copy inside its enqueue): there is
             # nothing to order, and a bridge (a user event and a callback an event) costs more
             return []
-        if orders_on_host(self.stages[step.src].device.info, self.stages[step.dst].device.info,
-                          step.dst == plan.home):
+        src_info, dst_info = self.stages[step.src].device.info, self.stages[step.dst].device.info
+        if orders_on_host(src_info, dst_info, step.dst == plan.home):
+            if completed_by_host(dst_info, step.dst == plan.home):
+                gate = HostGate(downloads, self.stages[step.dst].device.context, step.src)
+                self._open_gates.append(gate)
+                return [gate.user]
+            self._settle_gates()
             self._while_waiting()
             try:
                 with self._waited.on("gate"):
@@ -556,6 +571,31 @@ class FrameExecutor:
                 raise DeviceFailure(step.src, f"a copy from device {step.src} failed")
             return []
         return [bridge(downloads, self.stages[step.dst].device.context)]
+
+    def _poll_gates(self) -> None:
+        """Complete the host gates whose downloads have ended (a look at each, no wait)."""
+        for gate in [g for g in self._open_gates if g.poll()]:
+            self._open_gates.remove(gate)
+            if gate.failed:
+                raise DeviceFailure(gate.source, f"a copy from device {gate.source} failed")
+
+    def _settle_gates(self, raise_failure: bool = True) -> None:
+        """Wait for the downloads of every open host gate and complete it: before the host
+        blocks on anything else (what it waits for may be behind a gate: a deadlock otherwise),
+        at the frame's end, on a failure and in ``drain``; after the work ``_while_waiting`` puts
+        where the host blocks. ``raise_failure``: a failed download is its device's failure."""
+        if not self._open_gates:
+            return
+        gates, self._open_gates = self._open_gates, []
+        if not all(g.poll() for g in gates):
+            if raise_failure:
+                self._while_waiting()
+            with self._waited.on("gate"):
+                for gate in gates:
+                    gate.settle()
+        failed = next((g for g in gates if g.failed), None)
+        if failed is not None and raise_failure:
+            raise DeviceFailure(failed.source, f"a copy from device {failed.source} failed")
 
     def _report(self, items: Sequence[_Timed], frame: int, timings: dict) -> None:
         """Add finished commands to ``timings`` and the trace; a failed one is its device's.
@@ -635,6 +675,7 @@ class FrameExecutor:
     def drain(self) -> None:
         """Let every queued command finish (or fail) before buffers can be released; their late
         times are not reported."""
+        self._settle_gates(raise_failure=False)
         for state in self._frames.values():
             for ev in state.keep:
                 try:

@@ -229,6 +229,59 @@ def orders_on_host(src_info, dst_info, into_home: bool) -> bool:
             or bool(getattr(src_info, "is_gpu", False)))
 
 
+def completed_by_host(dst_info, into_home: bool) -> bool:
+    """Whether a copy that ``orders_on_host`` orders by a host wait may have its upload enqueued
+    before that wait, behind a ``HostGate``: the destination's commands of the frame are then
+    queued while the downloads still run, and the host completes the gate once they have
+    finished (at its next look, or where it would block anyway). Not into the home device, whose
+    work is ordered on the host, nor into a PoCL ``basic`` device (PoCL issue 1177)."""
+    return not into_home and getattr(dst_info, "pocl_driver", "") != "basic"
+
+
+class HostGate:
+    """A ``UserEvent`` of the destination's context that the host thread itself completes once
+    ``downloads`` (events of the source's context) have finished: what a host wait orders,
+    without the wait before the destination's enqueues. Unlike a ``bridge`` no runtime callback
+    is involved (on NVIDIA's driver those waited for the GIL: ``_CopyBatch``), so it completes at
+    the host's next look after the downloads, ``poll``, or at ``settle``, which waits for them.
+    A failed download fails the gate (a negative status cuts off every command behind it)."""
+
+    def __init__(self, downloads: Sequence[cl.Event], context: cl.Context, source: str):
+        self.downloads = list(downloads)
+        self.source = source  # the device key whose downloads these are (a failure is its)
+        self.user = cl.UserEvent(context)
+        self.done = self.failed = False
+
+    def poll(self) -> bool:
+        """Complete the gate if every download has ended (one status look each, no wait);
+        whether it is done."""
+        if self.done:
+            return True
+        statuses = [ev.command_execution_status for ev in self.downloads]
+        if any(s < 0 for s in statuses):
+            self._end(failed=True)
+            return True
+        if all(s == COMPLETE for s in statuses):
+            self._end(failed=False)
+            return True
+        return False
+
+    def settle(self) -> None:
+        """Wait for the downloads, then complete the gate (or fail it: ``failed``)."""
+        if self.done:
+            return
+        try:
+            cl.wait_for_events(self.downloads)
+        except cl.Error:
+            self._end(failed=True)
+            return
+        self._end(failed=any(ev.command_execution_status < 0 for ev in self.downloads))
+
+    def _end(self, failed: bool) -> None:
+        self.done, self.failed = True, failed
+        _set_once(self.user, -1 if failed else COMPLETE)
+
+
 def bridge(events: Sequence[cl.Event], context: cl.Context) -> cl.UserEvent:
     """A ``UserEvent`` of ``context`` that completes when every event of ``events`` (of
     another context) has completed, or fails (negative status) if one of them fails."""

@@ -637,3 +637,106 @@ def test_a_default_lag_sequence_renders_a_cut_at_lag_0_and_a_smooth_path_pipelin
     forced = _frames(HybridSchedule(scene, RenderSettings(mode="hybrid", lag=1), _roles(device)), 3)
     assert [f.extra["lag"] for f in forced] == [1, 1, 1]
     assert [f.extra["ssr_source_frame"] for f in forced] == [-1, 0, 1]
+
+
+def _held_downloads(monkeypatch, main_stage, seconds: float, status: int, log: list):
+    """Hold every download out of ``main_stage`` ``seconds`` behind a user event that a timer
+    sets to ``status`` (COMPLETE, or negative: a failed copy); returns the timers to join."""
+    import threading
+
+    import pyopencl as cl
+
+    from ssr_cl import transfer
+
+    timers = []
+
+    def held(staging, wait_for):
+        if staging.src is not main_stage:
+            return wait_for
+        event = cl.UserEvent(main_stage.device.context)
+
+        def release():
+            log.append(("released", None))
+            event.set_status(status)
+
+        timers.append(threading.Timer(seconds, release))
+        timers[-1].start()
+        return [*(wait_for or []), event]
+
+    download, download_pack = transfer.Staging.download, transfer.Staging.download_pack
+    monkeypatch.setattr(transfer.Staging, "download", lambda self, name, frame, wait_for=None, span=None:
+                        download(self, name, frame, held(self, wait_for), span))
+    monkeypatch.setattr(transfer.Staging, "download_pack", lambda self, frame, wait_for=None:
+                        download_pack(self, frame, held(self, wait_for)))
+    return timers
+
+
+@pytest.mark.parametrize("lag", [0, 1])
+def test_a_host_gate_lets_the_ssr_device_enqueue_before_its_inputs_have_crossed(device, lag, monkeypatch):
+    """Out of a GPU a copy is ordered on the host (``transfer.orders_on_host``); into a device
+    other than home its upload waits on a ``transfer.HostGate`` that the host completes once the
+    downloads have ended, so that the SSR device's passes of the frame are enqueued while they
+    still run (on one GPU the host's enqueues otherwise came after the gate's wait, and the GPU
+    waited for them, docs/gpu.md). The main device is made to say it is a GPU and its downloads
+    are held back 300 ms: the SSR pass is enqueued before the hold ends, the host's gate wait
+    shows the hold, and the frames are those of the unpatched run, bit for bit."""
+    import dataclasses
+
+    from ssr_cl import executor, stage
+    from ssr_cl.transfer import COMPLETE
+
+    if device.info.pocl_driver == "basic":
+        pytest.skip("PoCL's basic device must not wait on a user event")
+    scene = load_scene(SCENES / "mirror_floor.toml").with_size(64, 40)
+    settings = RenderSettings(mode="hybrid", lag=lag)
+    plain = _frames(HybridSchedule(scene, settings, _roles(device)), 3)
+    real_rule = executor.orders_on_host
+    monkeypatch.setattr(executor, "orders_on_host",
+                        lambda src, dst, into_home: real_rule(dataclasses.replace(src, type="gpu"), dst, into_home))
+    schedule = HybridSchedule(scene, settings, _roles(device))
+    log = []
+    real_run = stage.DeviceStage.run
+    monkeypatch.setattr(stage.DeviceStage, "run",
+                        lambda self, name, wait_for=None: log.append(("run", name)) or real_run(self, name, wait_for))
+    timers = _held_downloads(monkeypatch, schedule.executor.stages["main"], 0.3, COMPLETE, log)
+    try:
+        gated = _frames(schedule, 3)
+    finally:
+        for timer in timers:
+            timer.join()
+    assert schedule.executor._open_gates == []
+    for k in range(3):
+        assert gated[k].extra["host_wait_ms"]["gate"] > 150  # the hold, less the enqueueing
+    first_release = log.index(("released", None))
+    assert ("run", "ssr") in log[:first_release], log[:first_release + 1]
+    for a, b in zip(plain, gated):
+        for key in a.images:
+            np.testing.assert_array_equal(a.images[key], b.images[key], err_msg=key)
+
+
+def test_a_failed_download_behind_a_host_gate_falls_back_without_a_hang(device, monkeypatch):
+    """A download that fails behind a host gate fails the gate (the SSR device's commands behind
+    it are cut off, none waits for ever): the frame is the SSR device's failure, the schedule
+    warns once and goes on in single mode, and every frame comes."""
+    import dataclasses
+
+    from ssr_cl import executor
+
+    if device.info.pocl_driver == "basic":
+        pytest.skip("PoCL's basic device must not wait on a user event")
+    scene = load_scene(SCENES / "mirror_floor.toml").with_size(40, 24)
+    real_rule = executor.orders_on_host
+    monkeypatch.setattr(executor, "orders_on_host",
+                        lambda src, dst, into_home: real_rule(dataclasses.replace(src, type="gpu"), dst, into_home))
+    warnings = []
+    schedule = HybridSchedule(scene, RenderSettings(mode="hybrid", lag=1), _roles(device), warn=warnings.append)
+    timers = _held_downloads(monkeypatch, schedule.executor.stages["main"], 0.05, -1, [])
+    try:
+        frames = _frames(schedule, 3)
+    finally:
+        for timer in timers:
+            timer.join()
+    assert len(frames) == 3 and len(warnings) == 1 and "single mode" in warnings[0]
+    single = _frames(SingleSchedule(scene, RenderSettings(), _roles(device)), 3)
+    for a, b in zip(single, frames):
+        np.testing.assert_array_equal(a.images["beauty"], b.images["beauty"])
