@@ -112,9 +112,9 @@ def test_one_device_runs_everything_and_copies_nothing():
     plan = compile_graph(TABLE, WANTED)
     assert plan.passes == ("gbuffer", "lighting", "pack", "compact", "ssr", "merge", "reference")
     assert plan.transfers == () and plan.device_keys == ("main",)
-    # the region record is read right after compaction, before the SSR that it sizes
+    # the region record is read after compaction, just before the SSR that it sizes
     steps = list(plan.steps)
-    assert steps.index(ReadRecord("ssr_region", "main")) == steps.index(RunPass("compact", "main")) + 1
+    assert steps.index(ReadRecord("ssr_region", "main")) == steps.index(RunPass("ssr", "main")) - 1
     assert [s.image for s in steps if isinstance(s, ReadBack)] == list(WANTED)
 
 
@@ -259,3 +259,33 @@ def test_grouping_by_device_moves_the_steps_but_copies_the_same(wanted):
     assert list(grouped.steps).index(up) < list(grouped.steps).index(RunPass("merge", "main"))
     # on one device key there is nothing to group: the plan is the graph order's
     assert compile_graph(table, wanted, lag=1, group_by_device=True).steps == compile_graph(table, wanted, lag=1).steps
+
+
+@pytest.mark.parametrize("lag", [0, 1])
+@pytest.mark.parametrize("grouped", [False, True])
+def test_a_record_is_read_just_before_the_first_step_that_needs_it(lag, grouped):
+    """The region record is a blocking read on the host: it comes after its producer and right
+    before the first step that needs it (the SSR pass it sizes, a copy of this frame's image it
+    bounds, a Stash), so that the steps which do not need it are queued on the device while the
+    host waits: at lag 1 on contexts of one device the merge and the lagged reflection's upload
+    go before it."""
+    from ssr_cl.graph import Stash
+
+    placement = {"ssr": "igpu"}
+    plan = compile_graph(TABLE, ("beauty",), placement, lag=lag, group_by_device=grouped)
+    steps = list(plan.steps)
+    read = steps.index(ReadRecord("ssr_region", "main"))
+    assert steps.index(RunPass("compact", "main")) < read
+
+    def needs(step) -> bool:
+        if isinstance(step, RunPass):
+            return any(plan.ports[i].record for i in plan.inputs[step.pass_name] if i in plan.ports)
+        if isinstance(step, Copy):
+            return step.region is not None and not step.lag
+        return isinstance(step, Stash) and step.copy.region is not None
+
+    first = next(i for i, s in enumerate(steps) if i > read and needs(s))
+    assert first == read + 1
+    assert not any(needs(s) for s in steps[:read])
+    if lag and grouped:
+        assert steps.index(RunPass("merge", "main")) < read

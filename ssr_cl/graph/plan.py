@@ -14,8 +14,10 @@ reads back, a placement (pass or role -> device key) and the lag, it
 3. orders the rest topologically, keeping the order of ``DEFAULT_GRAPH`` among equals (a
    history edge orders too, unless the devices are contexts of one device, whose work is
    then grouped: ``group_by_device``);
-4. inserts the steps that move data: ``ReadRecord`` after the producer of a record (the
-   compaction's region, read on the host), a ``Copy`` on every edge whose producer and
+4. inserts the steps that move data: ``ReadRecord`` of a record (the compaction's region,
+   read on the host, a blocking read) just before the first step that needs it (a pass that
+   reads it, a copy it bounds), so that the device has the steps between queued while the host
+   waits for it; a ``Copy`` on every edge whose producer and
    consumer sit on different devices (the Shared Data crossing of the paper), with the part
    of the image it carries, the destination's fill and its lag (a lag-1 copy uploads the
    previous frame's image; the ``Stash`` after its producer downloads this frame's), and a
@@ -302,6 +304,17 @@ def compile_graph(
     steps: list[Step] = []
     resident: dict[str, set[str]] = {}  # image -> devices holding a valid copy
     uploaded: set[tuple[str, str]] = set()  # the history copies placed
+    unread: list[ReadRecord] = []  # records made and not read yet
+
+    def add(step: Step, needs_record: bool) -> None:
+        if needs_record:
+            steps.extend(unread)
+            unread.clear()
+        steps.append(step)
+
+    def bounded(c: Copy) -> bool:  # a copy of this frame's image the region bounds
+        return c.region is not None and not c.lag
+
     for p in order:
         dst = device_of[p]
         for image in inputs[p]:
@@ -309,27 +322,32 @@ def compile_graph(
                 continue  # records reach every device through the host
             if (image, dst) in history:
                 if (image, dst) not in uploaded:
-                    steps.append(history[(image, dst)])
+                    add(history[(image, dst)], False)  # the previous frame's image and part
                     uploaded.add((image, dst))
                 continue
             if dst in resident[image]:
                 continue
-            steps.append(copy(image, device_of[producers[image]], dst, False))
+            c = copy(image, device_of[producers[image]], dst, False)
+            add(c, bounded(c))
             resident[image].add(dst)
-        steps.append(RunPass(p, dst))
+        add(RunPass(p, dst), any(table[i].record for i in inputs[p]))
         for image in outputs[p]:
             resident[image] = {dst}
             if table[image].record:
-                steps.append(ReadRecord(image, dst))
-        steps.extend(Stash(c) for (image, _), c in history.items() if image in outputs[p])
+                unread.append(ReadRecord(image, dst))
+        for (image, _), c in history.items():
+            if image in outputs[p]:
+                add(Stash(c), c.region is not None)  # this frame's image, its part
     for w in wanted:  # what the caller reads back comes home; a lagged pass's of the last frame
         if (w, home) in history:
             if (w, home) not in uploaded:
-                steps.append(history[(w, home)])
+                add(history[(w, home)], False)
                 uploaded.add((w, home))
         elif home not in resident[w]:
-            steps.append(copy(w, device_of[producers[w]], home, False))
+            c = copy(w, device_of[producers[w]], home, False)
+            add(c, bounded(c))
             resident[w].add(home)
+    steps.extend(unread)  # the frame's header carries the region
     read_back = tuple(wanted) if read_back is None else tuple(read_back)
     stray = [r for r in read_back if r not in wanted]
     if stray:
