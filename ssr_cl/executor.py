@@ -8,9 +8,11 @@ one ``transfer.Staging`` a crossing edge, and runs any ``Plan`` whose devices it
   stage's passes then see it in ``ctx.records``, and the copies after it carry only the part of
   an image the region bounds (``Copy.region``);
 - ``Copy``: source image -> the frame's staging slot -> destination image. The destination
-  waits on the source's copy through a ``bridge`` user event, or, where it is the home device
-  or a PoCL ``basic`` device (which must never wait on a user event, PoCL issue 1177), on the
-  host. ``lag`` 1 (a history edge) uploads the previous frame's slot instead, so that the
+  waits on the source's copy through a ``bridge`` user event (out of a CPU device), or, where
+  it is the home device or a PoCL ``basic`` device (which must never wait on a user event,
+  PoCL issue 1177), on the host; out of a GPU into another device, on a ``transfer.HostGate``
+  that the host completes once the downloads have ended, so that the destination's commands
+  are queued meanwhile (``transfer.orders_on_host``, ``completed_by_host``). ``lag`` 1 (a history edge) uploads the previous frame's slot instead, so that the
   source device works on frame N while the home device merges frame N-1's result; its
   download, of this frame's image for the next frame, is the ``Stash`` after its producer;
 - ``ReadBack``: the images read back (the ``--aov`` groups) into the home stage's reused host

@@ -13,9 +13,11 @@ views of it, and crosses whole with one download and one upload (``download_pack
 Ordering across contexts: an event of one context cannot be waited on in another
 (``INVALID_CONTEXT``). ``bridge`` makes a ``UserEvent`` in the consumer's context and completes
 it from a callback on the producer's events; a failed producer sets it to a negative status,
-which cuts off every command waiting on it. PoCL's ``basic`` device must never wait on a user
-event (PoCL issue 1177), so work for the main device is ordered on the host instead
-(``Slot.wait_readers``).
+which cuts off every command waiting on it. Out of a GPU a copy is ordered by the host instead
+(``orders_on_host``): into another device through a ``HostGate``, a user event that the host
+thread completes itself once the downloads have ended, with the destination's commands queued
+behind it meanwhile. PoCL's ``basic`` device must never wait on a user event (PoCL issue 1177),
+so work for the main device is ordered on the host instead (``Slot.wait_readers``).
 """
 
 from __future__ import annotations
