@@ -197,16 +197,23 @@ def view_shift(a, b) -> float:
     count; a point behind b (or on its eye plane) counts as infinitely far. 0 for equal cameras."""
     ma, mb = CameraMatrices.from_camera(a), CameraMatrices.from_camera(b)
     focus = norm3(tuple(t - p for t, p in zip(vec3(a.look_at), vec3(a.position))))
-    ndc = np.array([[0.0, 0.0], [-1.0, -1.0], [1.0, -1.0], [-1.0, 1.0], [1.0, 1.0]])
     tan_y = ma.tan_half_fov_y
-    view = np.column_stack([ndc[:, 0] * tan_y * ma.width / ma.height * focus, ndc[:, 1] * tan_y * focus,
-                            np.full(len(ndc), -focus), np.ones(len(ndc))])
-    world = np.linalg.solve(ma.world_to_view, view.T)  # the points, (4, 5)
-    clip = mb.world_to_clip @ world
-    if not np.all(clip[3] > 1e-9 * focus):
+    # the points in a's view space, then in the world: look_at's rotation is orthonormal, so
+    # its inverse is its transpose (rows of R are the view axes: R^T d is d @ R); no solve
+    view = _SHIFT_NDC * np.array([tan_y * ma.width / ma.height * focus, tan_y * focus, focus])
+    world = view @ ma.world_to_view[:3, :3] + ma.position
+    to_clip = mb.world_to_clip
+    clip = world @ to_clip[:, :3].T + to_clip[:, 3]  # (5, 4)
+    if not np.all(clip[:, 3] > 1e-9 * focus):
         return math.inf
-    moved = (clip[:2] / clip[3] - ndc.T) * np.array([[mb.width / 2.0], [mb.height / 2.0]])
-    return float(np.max(np.hypot(moved[0], moved[1])) / math.hypot(mb.width, mb.height))
+    moved = (clip[:, :2] / clip[:, 3:] - _SHIFT_NDC[:, :2]) * (0.5 * mb.width, 0.5 * mb.height)
+    return float(np.sqrt(np.max(np.einsum("ij,ij->i", moved, moved))) / math.hypot(mb.width, mb.height))
+
+
+# the image centre and four corners (NDC x, y) and the view-space z of the points view_shift
+# follows, at unit focus distance
+_SHIFT_NDC = np.array([[0.0, 0.0, -1.0], [-1.0, -1.0, -1.0], [1.0, -1.0, -1.0], [-1.0, 1.0, -1.0],
+                       [1.0, 1.0, -1.0]])
 
 
 def is_cut(previous, camera) -> bool:
