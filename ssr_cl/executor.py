@@ -363,9 +363,11 @@ class FrameExecutor:
                 stage = self.stages[step.device]
                 host = stage.host[step.image]
                 self._settle_gates()  # before the host blocks: nothing it waits for may wait on them
+                made = ready.get((step.image, step.device)) or []
+                if made and not _finished(made):  # the host is about to block on the device
+                    self._while_waiting()
                 with waited.on("record"):  # a blocking read: the device's work up to it first
-                    cl.enqueue_copy(stage.queue, host, stage.images[step.image],
-                                    wait_for=ready.get((step.image, step.device)) or None)
+                    cl.enqueue_copy(stage.queue, host, stage.images[step.image], wait_for=made or None)
                 value = RECORDS.get(step.image, lambda a: a.copy())(host)
                 self.records[step.image] = value
                 for s in self.stages.values():
@@ -633,8 +635,9 @@ class FrameExecutor:
                     self.trace.add_command(item.track, item.name, start, end, clock=clock, frame=frame)
 
     def _while_waiting(self) -> None:
-        """Host work that can go where the host is about to block on the device (a gate whose
-        copies are still running), rather than where the device waits for the host: the late
+        """Host work that can go where the host is about to block on the device (the record's
+        read, a gate whose copies are still running), rather than where the device waits for the
+        host: the late
         report of the previous frame, if its commands have finished, and the matrices of the
         next frame's camera (``render(..., upcoming=)``). Once a frame."""
         if self._late_frame is not None:

@@ -534,11 +534,12 @@ def test_no_program_is_built_in_frame_time(device):
 
 
 def test_a_blocking_gate_first_reports_the_previous_frames_late_work_and_makes_the_next_camera(device, monkeypatch):
-    """Where the host is about to block at a gate (copies ordered on the host, still running:
-    out of a GPU), it first reports frame k-1's finished SSR commands and makes frame k+1's
-    camera matrices: host work while the device runs, not after it, where the device would
-    wait for the next enqueue (docs/gpu.md). The gate is made to block here by saying the
-    copies are still running; the frames and their times are those of the unpatched run."""
+    """Where the host is about to block (the record's read while the compaction runs, or a gate
+    whose copies, ordered on the host, still run: out of a GPU), it first reports frame k-1's
+    finished SSR commands and makes frame k+1's camera matrices: host work while the device
+    runs, not after it, where the device would wait for the next enqueue (docs/gpu.md). The
+    gate is made to block here by saying the copies are still running; the frames and their
+    times are those of the unpatched run."""
     import pyopencl as cl
 
     import ssr_cl.executor as executor_module
