@@ -12,9 +12,10 @@ one ``transfer.Staging`` a crossing edge, and runs any ``Plan`` whose devices it
   it is the home device or a PoCL ``basic`` device (which must never wait on a user event,
   PoCL issue 1177), on the host; out of a GPU into another device, on a ``transfer.HostGate``
   that the host completes once the downloads have ended, so that the destination's commands
-  are queued meanwhile (``transfer.orders_on_host``, ``completed_by_host``). ``lag`` 1 (a history edge) uploads the previous frame's slot instead, so that the
-  source device works on frame N while the home device merges frame N-1's result; its
-  download, of this frame's image for the next frame, is the ``Stash`` after its producer;
+  are queued meanwhile (``transfer.orders_on_host``, ``completed_by_host``). ``lag`` 1 (a
+  history edge) uploads the previous frame's slot instead, so that the source device works on
+  frame N while the home device merges frame N-1's result; its download, of this frame's
+  image for the next frame, is the ``Stash`` after its producer;
 - ``ReadBack``: the images read back (the ``--aov`` groups) into the home stage's reused host
   arrays, then copied into the frame; or, after ``read_into_ring`` (sequences), non-blocking
   into a slot of pinned host images on a queue of their own, handed over without a copy. The
@@ -590,13 +591,12 @@ class FrameExecutor:
         where the host blocks. ``raise_failure``: a failed download is its device's failure."""
         if not self._open_gates:
             return
+        if raise_failure and not all(g.poll() for g in self._open_gates):
+            self._while_waiting()  # if it raises, the gates stay open for render's clean-up
         gates, self._open_gates = self._open_gates, []
-        if not all(g.poll() for g in gates):
-            if raise_failure:
-                self._while_waiting()
-            with self._waited.on("gate"):
-                for gate in gates:
-                    gate.settle()
+        with self._waited.on("gate"):
+            for gate in gates:
+                gate.settle()  # raises nothing: a failed wait fails the gate
         failed = next((g for g in gates if g.failed), None)
         if failed is not None and raise_failure:
             raise DeviceFailure(failed.source, f"a copy from device {failed.source} failed")
@@ -637,9 +637,8 @@ class FrameExecutor:
     def _while_waiting(self) -> None:
         """Host work that can go where the host is about to block on the device (the record's
         read, a gate whose copies are still running), rather than where the device waits for the
-        host: the late
-        report of the previous frame, if its commands have finished, and the matrices of the
-        next frame's camera (``render(..., upcoming=)``). Once a frame."""
+        host: the late report of the previous frame, if its commands have finished, and the
+        matrices of the next frame's camera (``render(..., upcoming=)``). Once a frame."""
         if self._late_frame is not None:
             self._report_late(self._late_frame, wait=False)
             self._late_frame = None
