@@ -640,36 +640,70 @@ def test_a_default_lag_sequence_renders_a_cut_at_lag_0_and_a_smooth_path_pipelin
     assert [f.extra["ssr_source_frame"] for f in forced] == [-1, 0, 1]
 
 
-def _held_downloads(monkeypatch, main_stage, seconds: float, status: int, log: list):
-    """Hold every download out of ``main_stage`` ``seconds`` behind a user event that a timer
-    sets to ``status`` (COMPLETE, or negative: a failed copy); returns the timers to join."""
-    import threading
+class _Holds:
+    """Every download out of one stage held back behind a user event (``install``), each
+    released with ``status`` (COMPLETE, or negative: a failed copy) by its own timer after
+    ``after`` seconds, or earlier by ``release_later``; ``log`` gets ("released", None) at the
+    release of each hold. ``join`` releases what is left and ends the timers."""
 
-    import pyopencl as cl
+    def __init__(self, main_stage, status: int, after: float, log: list):
+        import threading
 
-    from ssr_cl import transfer
+        self.main_stage, self.status, self.after, self.log = main_stage, status, after, log
+        self.lock = threading.Lock()
+        self.pending: list = []
+        self.timers: list = []
 
-    timers = []
+    def install(self, monkeypatch) -> None:
+        from ssr_cl import transfer
 
-    def held(staging, wait_for):
-        if staging.src is not main_stage:
+        download, download_pack = transfer.Staging.download, transfer.Staging.download_pack
+        monkeypatch.setattr(transfer.Staging, "download", lambda staging, name, frame, wait_for=None, span=None:
+                            download(staging, name, frame, self._held(staging, wait_for), span))
+        monkeypatch.setattr(transfer.Staging, "download_pack", lambda staging, frame, wait_for=None:
+                            download_pack(staging, frame, self._held(staging, wait_for)))
+
+    def _held(self, staging, wait_for):
+        import pyopencl as cl
+
+        if staging.src is not self.main_stage:
             return wait_for
-        event = cl.UserEvent(main_stage.device.context)
-
-        def release():
-            log.append(("released", None))
-            event.set_status(status)
-
-        timers.append(threading.Timer(seconds, release))
-        timers[-1].start()
+        event = cl.UserEvent(self.main_stage.device.context)
+        with self.lock:
+            self.pending.append(event)
+        self._timer(self.after, [event])
         return [*(wait_for or []), event]
 
-    download, download_pack = transfer.Staging.download, transfer.Staging.download_pack
-    monkeypatch.setattr(transfer.Staging, "download", lambda self, name, frame, wait_for=None, span=None:
-                        download(self, name, frame, held(self, wait_for), span))
-    monkeypatch.setattr(transfer.Staging, "download_pack", lambda self, frame, wait_for=None:
-                        download_pack(self, frame, held(self, wait_for)))
-    return timers
+    def release_later(self, seconds: float) -> None:
+        """Release the holds made so far ``seconds`` from now."""
+        with self.lock:
+            events = list(self.pending)
+        self._timer(seconds, events)
+
+    def _timer(self, seconds, events) -> None:
+        import threading
+
+        timer = threading.Timer(seconds, self._release, (events,))
+        self.timers.append(timer)
+        timer.start()
+
+    def _release(self, events) -> None:
+        with self.lock:
+            events = [e for e in events if e in self.pending]
+            for e in events:
+                self.pending.remove(e)
+        for e in events:
+            self.log.append(("released", None))
+            e.set_status(self.status)
+
+    def join(self) -> None:
+        """Release what is still held (a failed test's), stop the timers, wait for them."""
+        with self.lock:
+            events = list(self.pending)
+        self._release(events)
+        for timer in list(self.timers):
+            timer.cancel()
+            timer.join()
 
 
 @pytest.mark.parametrize("lag", [0, 1])
@@ -679,8 +713,10 @@ def test_a_host_gate_lets_the_ssr_device_enqueue_before_its_inputs_have_crossed(
     downloads have ended, so that the SSR device's passes of the frame are enqueued while they
     still run (on one GPU the host's enqueues otherwise came after the gate's wait, and the GPU
     waited for them, docs/gpu.md). The main device is made to say it is a GPU and its downloads
-    are held back 300 ms: the SSR pass is enqueued before the hold ends, the host's gate wait
-    shows the hold, and the frames are those of the unpatched run, bit for bit."""
+    are held back until 300 ms after the SSR pass's enqueue (or 5 s, where the host waits at the
+    gate first, as it did before): the SSR pass is enqueued before the hold ends, the host's
+    gate wait shows the hold, and the frames are those of the unpatched run, bit for bit. No
+    figure depends on how fast the machine runs: a loaded one only waits longer."""
     import dataclasses
 
     from ssr_cl import executor, stage
@@ -696,15 +732,22 @@ def test_a_host_gate_lets_the_ssr_device_enqueue_before_its_inputs_have_crossed(
                         lambda src, dst, into_home: real_rule(dataclasses.replace(src, type="gpu"), dst, into_home))
     schedule = HybridSchedule(scene, settings, _roles(device))
     log = []
+    holds = _Holds(schedule.executor.stages["main"], COMPLETE, 5.0, log)
+    holds.install(monkeypatch)
     real_run = stage.DeviceStage.run
-    monkeypatch.setattr(stage.DeviceStage, "run",
-                        lambda self, name, wait_for=None: log.append(("run", name)) or real_run(self, name, wait_for))
-    timers = _held_downloads(monkeypatch, schedule.executor.stages["main"], 0.3, COMPLETE, log)
+
+    def run(self, name, wait_for=None):
+        log.append(("run", name))
+        event = real_run(self, name, wait_for)
+        if name == "ssr":
+            holds.release_later(0.3)
+        return event
+
+    monkeypatch.setattr(stage.DeviceStage, "run", run)
     try:
         gated = _frames(schedule, 3)
     finally:
-        for timer in timers:
-            timer.join()
+        holds.join()
     assert schedule.executor._open_gates == []
     for k in range(3):
         assert gated[k].extra["host_wait_ms"]["gate"] > 150  # the hold, less the enqueueing
@@ -731,12 +774,12 @@ def test_a_failed_download_behind_a_host_gate_falls_back_without_a_hang(device, 
                         lambda src, dst, into_home: real_rule(dataclasses.replace(src, type="gpu"), dst, into_home))
     warnings = []
     schedule = HybridSchedule(scene, RenderSettings(mode="hybrid", lag=1), _roles(device), warn=warnings.append)
-    timers = _held_downloads(monkeypatch, schedule.executor.stages["main"], 0.05, -1, [])
+    holds = _Holds(schedule.executor.stages["main"], -1, 0.05, [])
+    holds.install(monkeypatch)
     try:
         frames = _frames(schedule, 3)
     finally:
-        for timer in timers:
-            timer.join()
+        holds.join()
     assert len(frames) == 3 and len(warnings) == 1 and "single mode" in warnings[0]
     single = _frames(SingleSchedule(scene, RenderSettings(), _roles(device)), 3)
     for a, b in zip(single, frames):
